@@ -1,0 +1,48 @@
+"""pedmpc.prediction: branching LQR pedestrian prediction on a walk graph (Batkovic et al., 2018).
+
+Public API::
+
+    from prediction import LQRPredictor, ModelParams, get_map
+    graph = get_map("paper_intersection")
+    pred = LQRPredictor(graph).predict([-3.5, -10, 1, 1.5708], horizon=50)
+    ell = pred.ellipses(0.99)          # centers, semi_axes, angles, shape_matrices per branch/step
+"""
+
+from prediction.contract import Branch, EllipseArrays, Prediction, Predictor
+from prediction.errors import DataError, InputError, MapError, ParameterError, PedmpcError
+from prediction.gaussian import (
+    chi2_quantile,
+    ellipse_axes,
+    gaussian_nll,
+    inside_ellipse,
+    mahalanobis_sq,
+    shape_matrix_from_axes,
+)
+from prediction.graph import Edge, Location, Node, WalkGraph
+from prediction.lqr import LQRPredictor
+from prediction.maps import (
+    HIGHWAY_GEOMETRY,
+    PAPER_GEOMETRY,
+    IntersectionGeometry,
+    builtin_map_names,
+    four_way_intersection,
+    get_map,
+    highway_intersection,
+    load_map,
+    paper_intersection,
+    save_map,
+)
+from prediction.model import ModelParams, discretize_zoh, dlqr_gain
+
+__all__ = [
+    "Branch", "EllipseArrays", "Prediction", "Predictor",
+    "DataError", "InputError", "MapError", "ParameterError", "PedmpcError",
+    "chi2_quantile", "ellipse_axes", "gaussian_nll", "inside_ellipse", "mahalanobis_sq",
+    "shape_matrix_from_axes",
+    "Edge", "Location", "Node", "WalkGraph",
+    "LQRPredictor",
+    "HIGHWAY_GEOMETRY", "PAPER_GEOMETRY", "IntersectionGeometry", "builtin_map_names",
+    "four_way_intersection", "get_map", "highway_intersection", "load_map", "paper_intersection",
+    "save_map",
+    "ModelParams", "discretize_zoh", "dlqr_gain",
+]

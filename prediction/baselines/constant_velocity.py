@@ -1,0 +1,93 @@
+"""Constant-velocity predictor with white-noise-acceleration covariance.
+
+The mean moves on a straight line at the current velocity ``v [cos theta, sin theta]``; the
+covariance of position and velocity follows the continuous white-noise-acceleration model with
+intensity ``accel_noise`` [m^2/s^3] per axis, whose closed form at time ``t`` is
+
+``P_pp(t) = P_pp + t (P_pv + P_vp) + t^2 P_vv + q t^3 / 3 I``,
+``P_pv(t) = P_pv + t P_vv + q t^2 / 2 I``, ``P_vv(t) = P_vv + q t I``.
+
+A strong, standard baseline (Schoeller et al., "What the constant velocity model can teach us
+about pedestrian motion prediction", RA-L 2020).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from prediction.contract import Branch, Prediction
+from prediction.validation import check_finite, check_positive, check_psd, check_shape, check_state
+
+
+class ConstantVelocityPredictor:
+    """Constant-velocity prediction, one branch.
+
+    Parameters
+    ----------
+    ts : float
+        Sampling time [s].
+    accel_noise : float
+        White-noise acceleration intensity ``q`` [m^2/s^3] per axis.
+    initial_cov : ndarray (4, 4) or None
+        Default covariance of the state ``[x, y, v, theta]`` (None: 0.05 m, 0.1 m/s, 5 deg std).
+    name : str
+    """
+
+    def __init__(
+        self,
+        ts: float = 0.1,
+        accel_noise: float = 0.3,
+        *,
+        initial_cov: np.ndarray | None = None,
+        name: str = "cv",
+    ) -> None:
+        self.ts = check_positive("ts", ts)
+        self.accel_noise = check_positive("accel_noise", accel_noise, allow_zero=True)
+        if initial_cov is None:
+            initial_cov = np.diag([0.05**2, 0.05**2, 0.1**2, np.deg2rad(5.0) ** 2])
+        self.initial_cov = check_psd("initial_cov", check_shape("initial_cov", initial_cov, (4, 4)))
+        self.name = name
+
+    def predict(
+        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+    ) -> Prediction:
+        """Predict ``horizon`` steps from ``state = [x, y, v, theta]`` (see class docstring)."""
+        from prediction.lqr import _check_horizon
+
+        horizon = _check_horizon(horizon)
+        x = check_state("state", state)
+        P0 = self.initial_cov if cov0 is None else check_psd(
+            "cov0", check_finite("cov0", check_shape("cov0", cov0, (4, 4)))
+        )
+        t = self.ts * np.arange(horizon + 1)
+        v, th = x[2], x[3]
+        c, s = np.cos(th), np.sin(th)
+        vel = v * np.array([c, s])
+        means = np.empty((horizon + 1, 4))
+        means[:, :2] = x[:2] + t[:, None] * vel
+        means[:, 2] = v
+        means[:, 3] = th
+        # covariance of [p, vel] (cartesian velocity) at t = 0
+        J = np.array([[c, -v * s], [s, v * c]])  # d vel / d (v, theta)
+        Ppp = P0[:2, :2]
+        Ppv = P0[:2, 2:] @ J.T
+        Pvv = J @ P0[2:, 2:] @ J.T
+        q = self.accel_noise
+        I2 = np.eye(2)
+        tt = t[:, None, None]
+        Cpp = Ppp + tt * (Ppv + Ppv.T) + tt**2 * Pvv + q * tt**3 / 3 * I2
+        Cpv = Ppv + tt * Pvv + q * tt**2 / 2 * I2
+        Cvv = Pvv + q * tt * I2
+        # back to (v, theta) with the inverse Jacobian at the (constant) mean velocity
+        speed = max(abs(v), 0.1)  # below 0.1 m/s the heading is undetermined: cap its variance
+        Jinv = np.array([[c, s], [-s / speed, c / speed]])
+        covs = np.empty((horizon + 1, 4, 4))
+        covs[:, :2, :2] = Cpp
+        covs[:, :2, 2:] = Cpv @ Jinv.T
+        covs[:, 2:, :2] = np.swapaxes(covs[:, :2, 2:], 1, 2)
+        covs[:, 2:, 2:] = Jinv @ Cvv @ Jinv.T
+        covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+        return Prediction(self.ts, horizon, (Branch((), means, covs, (), 1.0),))
+
+    def __repr__(self) -> str:
+        return f"ConstantVelocityPredictor(ts={self.ts}, accel_noise={self.accel_noise})"

@@ -1,0 +1,208 @@
+"""The prediction contract consumed by planners and evaluation (see DESIGN.md).
+
+Every predictor returns a :class:`Prediction`: a tuple of :class:`Branch` objects, each with
+per-step means ``(H+1, 4)`` and covariances ``(H+1, 4, 4)`` of the pedestrian state
+``[x, y, v, theta]``, the edge sequence it follows, the steps where it switched reference and
+a probability ``weight``. :meth:`Prediction.ellipses` gives flat arrays for constraints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from prediction.errors import InputError
+from prediction.gaussian import chi2_quantile, ellipse_axes, shape_matrix_from_axes
+
+
+@dataclass(frozen=True, eq=False)
+class Branch:
+    """One mode of a prediction.
+
+    Attributes
+    ----------
+    edges : tuple of str
+        Ids of the graph edges followed, in order (empty for map-free predictors; for goal-based
+        predictors such as the RL baseline, the goal name).
+    means : ndarray, shape (H+1, 4)
+        Mean state per step, ``[x, y, v, theta]`` in [m, m, m/s, rad]; row 0 is the initial state.
+    covs : ndarray, shape (H+1, 4, 4)
+        State covariance per step.
+    switch_steps : tuple of int
+        Step index at which each edge after the first became the reference
+        (``len(switch_steps) == len(edges) - 1``).
+    weight : float
+        Branch probability; the weights of a prediction sum to 1.
+    samples : ndarray or None, shape (S, H+1, 2)
+        Sampled positions, for sample-based predictors (plots only).
+    """
+
+    edges: tuple[str, ...]
+    means: np.ndarray
+    covs: np.ndarray
+    switch_steps: tuple[int, ...] = ()
+    weight: float = 1.0
+    samples: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Mean positions, shape (H+1, 2) [m]."""
+        return self.means[:, :2]
+
+    @property
+    def position_covs(self) -> np.ndarray:
+        """Position covariances, shape (H+1, 2, 2) [m^2]."""
+        return self.covs[:, :2, :2]
+
+
+@dataclass(frozen=True)
+class EllipseArrays:
+    """Flat per-branch, per-step confidence ellipses of a prediction.
+
+    Attributes
+    ----------
+    confidence : float
+        Probability mass inside each ellipse (marginal, per step).
+    centers : ndarray, shape (n_branches, H+1, 2) [m]
+    semi_axes : ndarray, shape (n_branches, H+1, 2) [m], major axis first
+    angles : ndarray, shape (n_branches, H+1) [rad], orientation of the major axis
+    shape_matrices : ndarray, shape (n_branches, H+1, 2, 2)
+        ``E`` such that ``(z - c)^T E (z - c) <= 1`` is the inside.
+    weights : ndarray, shape (n_branches,)
+    """
+
+    confidence: float
+    centers: np.ndarray
+    semi_axes: np.ndarray
+    angles: np.ndarray
+    shape_matrices: np.ndarray
+    weights: np.ndarray
+
+    def inflated_shape_matrices(self, radius: float) -> np.ndarray:
+        """Shape matrices of the ellipses grown by ``radius`` [m] on both semi-axes."""
+        return shape_matrix_from_axes(self.semi_axes, self.angles, inflate=radius)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Output of :meth:`Predictor.predict` for one pedestrian.
+
+    Attributes
+    ----------
+    ts : float
+        Sampling time [s].
+    horizon : int
+        Number of predicted steps ``H``; arrays have ``H + 1`` rows.
+    branches : tuple of Branch
+    """
+
+    ts: float
+    horizon: int
+    branches: tuple[Branch, ...]
+
+    def __post_init__(self) -> None:
+        if not self.branches:
+            raise InputError("a Prediction needs at least one branch")
+        for b in self.branches:
+            if b.means.shape != (self.horizon + 1, 4) or b.covs.shape != (self.horizon + 1, 4, 4):
+                raise InputError(
+                    f"branch {b.edges}: means/covs must have shapes ({self.horizon + 1}, 4) and "
+                    f"({self.horizon + 1}, 4, 4), got {b.means.shape} and {b.covs.shape}"
+                )
+
+    @property
+    def n_branches(self) -> int:
+        """Number of branches."""
+        return len(self.branches)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Branch probabilities, shape (n_branches,)."""
+        return np.array([b.weight for b in self.branches])
+
+    @property
+    def means(self) -> np.ndarray:
+        """Stacked means, shape (n_branches, H+1, 4)."""
+        return np.stack([b.means for b in self.branches])
+
+    @property
+    def covs(self) -> np.ndarray:
+        """Stacked covariances, shape (n_branches, H+1, 4, 4)."""
+        return np.stack([b.covs for b in self.branches])
+
+    @property
+    def times(self) -> np.ndarray:
+        """Time of each step relative to the prediction start [s], shape (H+1,)."""
+        return self.ts * np.arange(self.horizon + 1)
+
+    def ellipses(self, confidence: float = 0.99) -> EllipseArrays:
+        """Per-branch, per-step ``confidence`` ellipses of the position (chi2, 2 dof)."""
+        chi2_quantile(confidence)  # validates
+        covs = self.covs[:, :, :2, :2]
+        axes, angles = ellipse_axes(covs, confidence)
+        return EllipseArrays(
+            confidence=float(confidence),
+            centers=self.means[:, :, :2].copy(),
+            semi_axes=axes,
+            angles=angles,
+            shape_matrices=shape_matrix_from_axes(axes, angles),
+            weights=self.weights,
+        )
+
+    def prune(self, edges_taken: tuple[str, ...] | list[str]) -> Prediction:
+        """Keep the branches consistent with a known sequence of edges (the paper's pruning).
+
+        A branch is consistent when its edge sequence and ``edges_taken`` agree on their common
+        prefix. Weights are renormalised. If no branch is consistent, the prediction is
+        returned unchanged rather than empty (a mismatch is the evaluation's business).
+        """
+        taken = tuple(edges_taken)
+        keep = [
+            b for b in self.branches if b.edges[: len(taken)] == taken[: len(b.edges)]
+        ]
+        if not keep or len(keep) == len(self.branches):
+            return self
+        total = sum(b.weight for b in keep)
+        if total <= 0:
+            total = float(len(keep))
+            keep = [_reweight(b, 1.0) for b in keep]
+        return Prediction(self.ts, self.horizon, tuple(_reweight(b, b.weight / total) for b in keep))
+
+    def most_likely(self) -> Branch:
+        """The branch with the highest weight (first one on ties)."""
+        return self.branches[int(np.argmax(self.weights))]
+
+    def mixture_moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``(H+1, 4)`` and covariance ``(H+1, 4, 4)`` of the weighted branch mixture."""
+        w = self.weights / self.weights.sum()
+        m = self.means
+        mean = np.einsum("b,bkn->kn", w, m)
+        d = m - mean
+        cov = np.einsum("b,bkij->kij", w, self.covs) + np.einsum("b,bki,bkj->kij", w, d, d)
+        return mean, cov
+
+
+def _reweight(branch: Branch, weight: float) -> Branch:
+    return Branch(
+        branch.edges, branch.means, branch.covs, branch.switch_steps, weight, branch.samples
+    )
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """Anything with ``predict(state, *, horizon, cov0=None) -> Prediction``.
+
+    Implementations must be pure (no state changed by ``predict``) and deterministic for a
+    fixed seed. ``ts`` is the sampling time of the returned prediction [s].
+    """
+
+    name: str
+    ts: float
+
+    def predict(
+        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+    ) -> Prediction:
+        """Predict ``horizon`` steps from ``state = [x, y, v, theta]``."""
+        ...

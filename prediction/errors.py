@@ -1,0 +1,26 @@
+"""Exception types of pedmpc.
+
+Every error subclasses a built-in so callers can catch ``ValueError`` without importing these.
+"""
+
+from __future__ import annotations
+
+
+class PedmpcError(Exception):
+    """Base class of all pedmpc errors."""
+
+
+class MapError(PedmpcError, ValueError):
+    """A walk graph or map file is invalid, or a state is not on the map."""
+
+
+class InputError(PedmpcError, ValueError):
+    """An array passed to a public function has the wrong shape or non-finite values."""
+
+
+class ParameterError(PedmpcError, ValueError):
+    """A parameter is out of its admissible range."""
+
+
+class DataError(PedmpcError, FileNotFoundError):
+    """A dataset file is missing or malformed."""

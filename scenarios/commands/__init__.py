@@ -1,0 +1,1 @@
+"""Sub-commands of the ``pedmpc`` command line (one module each)."""
