@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from prediction._kernel import HAVE_NUMBA, branch_rows, grow_tree
 from prediction.contract import Branch, Prediction, Predictor
 from prediction.errors import InputError, MapError, ParameterError
 from prediction.graph import WalkGraph
@@ -35,6 +36,7 @@ from prediction.validation import check_finite, check_psd, check_shape, check_st
 
 ModelVariant = Literal["reference", "relinearised"]
 OffMapPolicy = Literal["error", "nearest"]
+Backend = Literal["auto", "numpy", "numba"]
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -54,6 +56,8 @@ class _Segment:
     weight: float
     stopped: bool = False
     parent: _Segment | None = None
+    end: int = 0  # last relative step of the segment
+    row: int = -1  # row of the segment in the batched result arrays
     means: np.ndarray | None = field(default=None, repr=False)
     covs: np.ndarray | None = field(default=None, repr=False)
     children: list[_Segment] = field(default_factory=list, repr=False)
@@ -79,6 +83,10 @@ class LQRPredictor(Predictor):
         Default ``cov0`` of :meth:`predict` (None: one step of process noise, ``params.W``).
     name : str
         Name used in tables and plots.
+    backend : {"auto", "numpy", "numba"}
+        Implementation of the fast reference model: vectorised numpy, or a compiled kernel
+        (needs ``numba``: ``pip install 'pedmpc[fast]'``); ``"auto"`` takes numba when it is
+        installed. Both give the same result (tested).
     """
 
     def __init__(
@@ -90,6 +98,7 @@ class LQRPredictor(Predictor):
         off_map: OffMapPolicy | Predictor = "error",
         initial_cov: np.ndarray | None = None,
         name: str | None = None,
+        backend: Backend = "auto",
     ) -> None:
         if not isinstance(graph, WalkGraph):
             raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
@@ -99,6 +108,11 @@ class LQRPredictor(Predictor):
             raise ParameterError(
                 f"off_map must be 'error', 'nearest' or a predictor, got {off_map!r}"
             )
+        if backend not in ("auto", "numpy", "numba"):
+            raise ParameterError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
+        if backend == "numba" and not HAVE_NUMBA:
+            raise ParameterError("backend='numba' needs numba: pip install 'pedmpc[fast]'")
+        self.backend = ("numba" if HAVE_NUMBA else "numpy") if backend == "auto" else backend
         self.graph = graph
         self._stepwise = False  # True: the step-by-step reference implementation (tests)
         self.params = params or ModelParams()
@@ -126,6 +140,25 @@ class LQRPredictor(Predictor):
             for i in ids
         ]
         self._has_succ = np.array([bool(s) for s in self._succ])
+        hd = self._heading
+        self._edata = np.column_stack(
+            [self._p0, np.cos(hd), np.sin(hd), self._len, hd]
+        )  # (E, 6): p0x, p0y, cos, sin, length, heading
+        T = np.zeros((len(ids), 4, 4))
+        T[:, 0, 0] = T[:, 1, 1] = np.cos(hd)
+        T[:, 0, 1], T[:, 1, 0] = np.sin(hd), -np.sin(hd)
+        T[:, 2, 2] = T[:, 3, 3] = 1.0
+        # vec(T X T^T) = kron(T, T) vec(X): row-major vec, one 16x16 matrix per edge
+        self._rot = np.einsum("eij,ekl->eikjl", T, T).reshape(len(ids), 16, 16)
+        self._table_cache: dict[tuple[float, int], _PathTables] = {}
+        # compiled-kernel inputs: edge data with v_ref and successors, successors as CSR
+        self._edata8 = np.column_stack([self._edata, self._vref, self._has_succ.astype(float)])
+        self._succ_ptr = np.cumsum([0] + [len(x) for x in self._succ]).astype(np.int64)
+        self._succ_idx = np.array([j for x in self._succ for j in x], dtype=np.int64)
+        speeds = sorted(set(self._vref.tolist()))
+        self._speeds = speeds
+        self._table_of_edge = np.array([speeds.index(v) for v in self._vref], dtype=np.int64)
+        self._kernel_tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ public API
     def predict(
@@ -200,14 +233,23 @@ class LQRPredictor(Predictor):
                 else:
                     raise
         if self.model == "reference" and not self._stepwise:
-            self._grow_fast([s for r in roots for s in r], horizon)
+            flat = [s for r in roots for s in r]
+            by_ped = self._grow_kernel(flat, horizon) if self.backend == "numba" else None
+            if by_ped is not None:
+                return [delegated[i] if i in delegated else
+                        self._prediction(by_ped[i], horizon) for i in range(n)]
+            means, covs = self._grow_fast(flat, horizon)
         else:
             for r in roots:
+                counts = {r[0].ped: len(r)} if r else {}
                 for s in r:
-                    self._grow_stepwise(s, horizon, relinearise=self.model == "relinearised")
+                    self._grow_stepwise(s, horizon, relinearise=self.model == "relinearised",
+                                        n_branches=counts)
+            means, covs = _pack_segments(roots, horizon)
         out = []
         for i in range(n):
-            out.append(delegated[i] if i in delegated else self._assemble(roots[i], horizon))
+            out.append(delegated[i] if i in delegated else
+                       self._assemble(roots[i], horizon, means, covs))
         return out
 
     # ------------------------------------------------------------------ tree construction
@@ -230,108 +272,198 @@ class LQRPredictor(Predictor):
         along = (x[:2] - self._p0[e]) @ self._dir[e]
         return (not self._succ[e]) and along >= self._len[e]
 
-    def _children(self, seg: _Segment, k: int, x: np.ndarray, P: np.ndarray) -> list[_Segment]:
-        """Segments that continue ``seg`` from step ``k`` (its switch or stop step)."""
+    def _children(self, seg: _Segment, k: int, x: np.ndarray, P: np.ndarray,
+                  n_branches: dict[int, int]) -> list[_Segment]:
+        """Segments that continue ``seg`` from step ``k`` (its switch or stop step).
+
+        ``n_branches`` counts each pedestrian's branches; a split that would exceed
+        ``params.max_branches`` follows only the first successor (the others are dropped and the
+        weights renormalised at the end), so every branch still reaches the horizon.
+        """
         succ = self._succ[seg.edge]
         if not succ:  # dead end: the reference stops at the end node
             return [_Segment(seg.ped, seg.edge, k, x, P, seg.weight, True, seg)]
         w = seg.weight / len(succ)
+        count = n_branches.get(seg.ped, 1)
+        if count + len(succ) - 1 > self.params.max_branches:
+            succ = succ[:1]
+        n_branches[seg.ped] = count + len(succ) - 1
         return [_Segment(seg.ped, j, k, x, P, w, False, seg) for j in succ]
 
     def _frame(self, e: int) -> tuple[float, float]:
         return math.cos(self._heading[e]), math.sin(self._heading[e])
 
-    def _grow_fast(self, frontier: list[_Segment], horizon: int) -> None:
-        """Breadth-first growth of all trees: one batched evaluation per tree level (and
-        reference speed), in the shared path frame, rotated to the world frame elementwise."""
+    def _tables(self, v_ref: float, horizon: int) -> _PathTables:
+        key = (v_ref, horizon)
+        tab = self._table_cache.get(key)
+        if tab is None:
+            tab = _path_tables(edge_dynamics(v_ref, self.params, horizon))
+            self._table_cache[key] = tab
+        return tab
+
+    def _grow_kernel(self, roots: list[_Segment], horizon: int) -> dict[int, list[Branch]] | None:
+        """The compiled version of :meth:`_grow_fast` and :meth:`_assemble`: branches per
+        pedestrian, or None when the branch cap is exceeded (the numpy path applies it)."""
+        if not roots:
+            return {}
+        bucket = edge_dynamics(self._speeds[0], self.params, horizon).horizon
+        tabs = self._kernel_tables.get(bucket)
+        if tabs is None:
+            dyns = [edge_dynamics(v, self.params, horizon) for v in self._speeds]
+            tabs = (np.ascontiguousarray(np.stack([dy.powers for dy in dyns])),
+                    np.ascontiguousarray(np.stack([dy.noise_sums.reshape(-1, 16) for dy in dyns])))
+            self._kernel_tables[bucket] = tabs
+        r_edge = np.array([s.edge for s in roots], dtype=np.int64)
+        r_ped = np.array([s.ped for s in roots], dtype=np.int64)
+        r_x0 = np.array([s.x0 for s in roots])
+        r_P0 = np.array([s.P0 for s in roots]).reshape(-1, 16)
+        r_w = np.array([s.weight for s in roots])
+        r_stop = np.array([s.stopped for s in roots])
+        max_seg = 32 * len(roots)
+        while True:
+            n, parent, edge, k0, end, weight, ped, stopped, means, covs = grow_tree(
+                r_edge, r_ped, r_x0, r_P0, r_w, r_stop, horizon, self.params.switch_distance,
+                self.params.ts, self._edata8, self._table_of_edge, tabs[0], tabs[1],
+                self._succ_ptr, self._succ_idx, max_seg)
+            if n >= 0:
+                break
+            max_seg *= 4
+        seg_ped, seg_edge, seg_k0 = ped[:n], edge[:n], k0[:n]
+        chains, rows, rel = branch_rows(n, parent, k0, horizon + 1)
+        leaf_ped = seg_ped[chains[:, 0]]
+        if np.bincount(leaf_ped).max() > self.params.max_branches:
+            return None
+        bm = means[rows, rel]
+        bc = covs[rows, rel].reshape(len(chains), horizon + 1, 4, 4)
+        by_ped: dict[int, list[Branch]] = {}
+        ids = self._ids
+        for b, chain in enumerate(chains.tolist()):
+            edges, switches = [], []
+            for sid in chain:
+                if sid < 0:
+                    break
+                eid = ids[seg_edge[sid]]
+                if edges and edges[-1] == eid:
+                    continue  # the reference stopping on a dead end is not a new edge
+                if edges:
+                    switches.append(int(seg_k0[sid]))
+                edges.append(eid)
+            leaf = max(x for x in chain if x >= 0)
+            by_ped.setdefault(int(leaf_ped[b]), []).append(
+                Branch(tuple(edges), bm[b], bc[b], tuple(switches), float(weight[leaf])))
+        return by_ped
+
+    def _grow_fast(self, frontier: list[_Segment], horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Grow all trees level by level, then evaluate every segment in one batch.
+
+        Phase 1 (sequential over tree levels, batched over segments): only the along-track
+        position of each segment's mean (to find its switch step) and the state and covariance
+        at that step (to start the children). Phase 2 (one batch for all segments): the full
+        mean and covariance sequences, in the shared path frame, rotated to the world frame.
+
+        Returns
+        -------
+        means : ndarray (n_segments, H+1, 4)
+        covs : ndarray (n_segments, H+1, 16)
+            Row ``seg.row`` holds the segment's relative steps ``0..H`` (valid up to its end).
+        """
         d = self.params.switch_distance
-        ts = self.params.ts
         S = horizon + 1
-        steps = np.arange(S) * ts
+        steps = np.arange(S) * self.params.ts
         rel_steps = np.arange(S)
+        done: list[tuple[float, list[_Segment], dict[str, np.ndarray]]] = []
+        n_branches: dict[int, int] = {}
+        for seg in frontier:
+            n_branches[seg.ped] = n_branches.get(seg.ped, 0) + 1
         while frontier:
             nxt: list[_Segment] = []
             groups: dict[float, list[_Segment]] = {}
             for seg in frontier:
                 groups.setdefault(self._vref[seg.edge], []).append(seg)
             for v_edge, segs in groups.items():
-                tab = _path_tables(edge_dynamics(float(v_edge), self.params, horizon))
-                m = len(segs)
-                e = np.array([seg.edge for seg in segs])
+                tab = self._tables(float(v_edge), horizon)
+                meta = np.array([(seg.edge, seg.k0, seg.stopped) for seg in segs])
+                e, k0, stopped = meta[:, 0], meta[:, 1], meta[:, 2].astype(bool)
                 x0 = np.array([seg.x0 for seg in segs])
-                P0 = np.array([seg.P0 for seg in segs])
-                stopped = np.array([seg.stopped for seg in segs])
-                p0, u, L = self._p0[e], self._dir[e], self._len[e]
-                c, sn = u[:, 0], u[:, 1]
+                P0 = np.array([seg.P0 for seg in segs]).reshape(-1, 16)
+                p0x, p0y, c, sn, L, hd = self._edata[e].T
                 # path-frame error to the reference (a moving point on the centre line that
                 # starts at the projection of x0, or the end node once stopped)
-                rel = x0[:, :2] - p0
-                along0 = rel[:, 0] * c + rel[:, 1] * sn
+                rx, ry = x0[:, 0] - p0x, x0[:, 1] - p0y
+                along0 = rx * c + ry * sn
                 v_r = np.where(stopped, 0.0, v_edge)
                 along_r0 = np.where(stopped, L, along0)
-                e0 = np.empty((m, 4))
-                e0[:, 0] = along0 - along_r0
-                e0[:, 1] = c * rel[:, 1] - sn * rel[:, 0]
-                e0[:, 2] = x0[:, 2] - v_r
-                e0[:, 3] = wrap_angle(x0[:, 3] - self._heading[e])
-                err = (e0 @ tab.mean_table[:, : S * 4]).reshape(m, S, 4)
-                along = along_r0[:, None] + v_r[:, None] * steps + err[:, :, 0]
-                lat = err[:, :, 1]
-                # where each segment ends (relative step), at most horizon - k0
-                last = horizon - np.array([seg.k0 for seg in segs])
-                has_succ = self._has_succ[e]
-                cond = np.where(
-                    has_succ[:, None],
-                    (L[:, None] - along) <= d,
-                    (along - err[:, :, 0]) >= L[:, None],  # dead end: the reference arrives
-                )
-                cond &= ~stopped[:, None] & (rel_steps >= 1) & (rel_steps <= last[:, None])
+                e0 = np.stack([along0 - along_r0, c * ry - sn * rx, x0[:, 2] - v_r,
+                               wrap_angle(x0[:, 3] - hd)], axis=1)
+                ref = along_r0[:, None] + v_r[:, None] * steps
+                along = ref + e0 @ tab.along_table[:, :S]
+                # the segment ends where the mean is within d of the end node or (dead end)
+                # where the reference reaches it; at the latest at the horizon
+                last = horizon - k0
+                cond = np.where(self._has_succ[e][:, None], along >= (L - d)[:, None],
+                                ref >= L[:, None])
+                cond &= (rel_steps >= 1) & (rel_steps <= last[:, None])
+                cond[stopped] = False
                 hit = cond.any(axis=1)
                 first = np.where(hit, cond.argmax(axis=1), last)
-                n = int(first.max()) + 1
-                means = np.empty((m, n, 4))
-                cc, ss = c[:, None], sn[:, None]
-                means[:, :, 0] = p0[:, 0, None] + cc * along[:, :n] - ss * lat[:, :n]
-                means[:, :, 1] = p0[:, 1, None] + ss * along[:, :n] + cc * lat[:, :n]
-                means[:, :, 2] = v_r[:, None] + err[:, :n, 2]
-                means[:, :, 3] = self._heading[e][:, None] + err[:, :n, 3]
-                T = np.zeros((m, 4, 4))
-                T[:, 0, 0] = T[:, 1, 1] = c
-                T[:, 0, 1], T[:, 1, 0] = sn, -sn
-                T[:, 2, 2] = T[:, 3, 3] = 1.0
-                Tt = T.transpose(0, 2, 1)
-                P0p = T @ P0 @ Tt
-                Pp = (P0p.reshape(m, 16) @ tab.kron_table[:, : n * 16]).reshape(m, n, 16)
-                Pp += tab.noise_vec[:n]
-                # back to the world frame: vec(T^T P T) = (T^T kron T^T) vec(P), one product
-                rot = np.einsum("mji,mlk->mikjl", T, T).reshape(m, 16, 16)
-                covs = (Pp @ rot.transpose(0, 2, 1)).reshape(m, n, 4, 4)
-                for j, seg in enumerate(segs):
-                    k = int(first[j])
-                    seg.means = means[j, : k + 1]
-                    seg.covs = covs[j, : k + 1]
-                    if hit[j]:
-                        seg.children = self._children(seg, seg.k0 + k, seg.means[-1], seg.covs[-1])
-                        nxt.extend(seg.children)
-            frontier = self._cap_branches(nxt)
-
-    def _cap_branches(self, frontier: list[_Segment]) -> list[_Segment]:
-        cap = self.params.max_branches
-        by_ped: dict[int, list[_Segment]] = {}
-        for s in frontier:
-            by_ped.setdefault(s.ped, []).append(s)
-        out = []
-        for segs in by_ped.values():
-            if len(segs) > cap:
-                segs = sorted(segs, key=lambda s: -s.weight)
-                for dropped in segs[cap:]:
-                    dropped.parent.children.remove(dropped)
-                segs = segs[:cap]
-            out.extend(segs)
-        return out
+                rot = self._rot[e]  # (m, 16, 16): vec(X) -> vec(T X T^T)
+                P0p = np.einsum("mij,mj->mi", rot, P0)
+                done.append((v_edge, segs, {"e0": e0, "P0p": P0p, "along_r0": along_r0,
+                                            "v_r": v_r, "e": e}))
+                if not hit.any():
+                    continue
+                h = np.flatnonzero(hit)
+                k = first[h]
+                err_k = np.einsum("mij,mj->mi", tab.powers[k], e0[h])
+                along_k = ref[h, k] + err_k[:, 0]
+                ch, sh = c[h], sn[h]
+                x_k = np.stack([p0x[h] + ch * along_k - sh * err_k[:, 1],
+                                p0y[h] + sh * along_k + ch * err_k[:, 1],
+                                v_r[h] + err_k[:, 2], hd[h] + err_k[:, 3]], axis=1)
+                Pk = np.einsum("mi,imj->mj", P0p[h], tab.kron_cube[:, k]) + tab.noise_vec[k]
+                Pk = np.einsum("mi,mij->mj", Pk, rot[h]).reshape(-1, 4, 4)
+                for j, i in enumerate(h):
+                    seg = segs[i]
+                    seg.end = int(k[j])
+                    seg.children = self._children(seg, seg.k0 + int(k[j]), x_k[j], Pk[j],
+                                                  n_branches)
+                    nxt.extend(seg.children)
+                for i in np.flatnonzero(~hit):
+                    segs[i].end = int(first[i])
+            frontier = nxt
+        # phase 2: every segment's whole sequence, one batch per reference speed
+        by_speed: dict[float, list[tuple[list[_Segment], dict[str, np.ndarray]]]] = {}
+        for v_edge, segs, a in done:
+            by_speed.setdefault(v_edge, []).append((segs, a))
+        n_seg = sum(len(segs) for _, segs, _ in done)
+        means = np.empty((n_seg, S, 4))
+        covs = np.empty((n_seg, S, 16))
+        row = 0
+        for v_edge, parts in by_speed.items():
+            tab = self._tables(float(v_edge), horizon)
+            a = {key: np.concatenate([p[1][key] for p in parts]) for key in parts[0][1]}
+            m = len(a["e"])
+            rows = slice(row, row + m)
+            for j, seg in enumerate(seg for p in parts for seg in p[0]):
+                seg.row = row + j
+            row += m
+            p0x, p0y, c, sn, _, hd = self._edata[a["e"]].T
+            err = (a["e0"] @ tab.mean_table[:, : S * 4]).reshape(m, S, 4)
+            along = a["along_r0"][:, None] + a["v_r"][:, None] * steps + err[:, :, 0]
+            cc, ss = c[:, None], sn[:, None]
+            lat = err[:, :, 1]
+            means[rows, :, 0] = p0x[:, None] + cc * along - ss * lat
+            means[rows, :, 1] = p0y[:, None] + ss * along + cc * lat
+            means[rows, :, 2] = a["v_r"][:, None] + err[:, :, 2]
+            means[rows, :, 3] = hd[:, None] + err[:, :, 3]
+            Pp = (a["P0p"] @ tab.kron_table[:, : S * 16]).reshape(m, S, 16)
+            Pp += tab.noise_vec[:S]
+            np.matmul(Pp, self._rot[a["e"]], out=covs[rows])  # rot^T is the inverse rotation
+        return means, covs
 
     # ------------------------------------------------------------------ step-by-step variant
-    def _grow_stepwise(self, root: _Segment, horizon: int, *, relinearise: bool) -> None:
+    def _grow_stepwise(self, root: _Segment, horizon: int, *, relinearise: bool,
+                       n_branches: dict[int, int]) -> None:
         """Depth-first growth, one time step at a time (relinearised model; also the reference
         implementation the fast path is tested against when ``relinearise`` is False)."""
         d = self.params.switch_distance
@@ -385,11 +517,14 @@ class LQRPredictor(Predictor):
                     break
             s.means, s.covs = np.array(means), np.array(covs)
             if stop_at is not None:
-                s.children = self._children(s, s.k0 + stop_at, x, P)
+                s.children = self._children(s, s.k0 + stop_at, x, P, n_branches)
                 stack.extend(s.children)
 
     # ------------------------------------------------------------------ output
-    def _assemble(self, roots: list[_Segment], horizon: int) -> Prediction:
+    def _assemble(self, roots: list[_Segment], horizon: int, means: np.ndarray,
+                  covs: np.ndarray) -> Prediction:
+        """Gather each leaf's chain of segments into flat per-branch arrays (one fancy index)."""
+        S = horizon + 1
         leaves: list[_Segment] = []
         stack = list(roots)
         while stack:
@@ -398,33 +533,66 @@ class LQRPredictor(Predictor):
                 stack.extend(s.children)
             else:
                 leaves.append(s)
-        branches = []
+        chains = []
         for leaf in leaves:
             chain = []
             s: _Segment | None = leaf
             while s is not None:
                 chain.append(s)
                 s = s.parent
-            chain.reverse()
-            means = np.concatenate([chain[0].means] + [c.means[1:] for c in chain[1:]])
-            covs = np.concatenate([chain[0].covs] + [c.covs[1:] for c in chain[1:]])
+            chains.append(chain[::-1])
+        rows = np.empty((len(chains), S), dtype=np.intp)
+        rel = np.empty((len(chains), S), dtype=np.intp)
+        ar = np.arange(S)
+        for b, chain in enumerate(chains):
+            for seg in chain:  # a child's step 0 is its parent's switch step: keep the parent's
+                k = seg.k0 + (seg.parent is not None)
+                rows[b, k:] = seg.row
+                rel[b, k:] = ar[k - seg.k0 : S - seg.k0]
+        bm = means[rows, rel]
+        bc = covs[rows, rel].reshape(len(chains), S, 4, 4)
+        branches = []
+        for b, chain in enumerate(chains):
             edges, switches = [], []
-            for c in chain:
-                if edges and edges[-1] == self._ids[c.edge]:
+            for seg in chain:
+                eid = self._ids[seg.edge]
+                if edges and edges[-1] == eid:
                     continue  # the reference stopping on a dead end is not a new edge
                 if edges:
-                    switches.append(int(c.k0))
-                edges.append(self._ids[c.edge])
-            branches.append(Branch(tuple(edges), means, covs, tuple(switches), leaf.weight))
+                    switches.append(int(seg.k0))
+                edges.append(eid)
+            branches.append(Branch(tuple(edges), bm[b], bc[b], tuple(switches),
+                                   chain[-1].weight))
+        return self._prediction(branches, horizon)
+
+    def _prediction(self, branches: list[Branch], horizon: int) -> Prediction:
+        """Normalise the weights, order the branches by edge sequence, wrap them up."""
         total = sum(b.weight for b in branches)
-        branches = [
-            Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total) for b in branches
-        ]
-        branches.sort(key=lambda b: b.edges)
-        return Prediction(self.ts, horizon, tuple(branches))
+        out = [Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total)
+               for b in sorted(branches, key=lambda br: br.edges)]
+        return Prediction(self.ts, horizon, tuple(out))
 
     def __repr__(self) -> str:
         return f"LQRPredictor({self.graph.name!r}, model={self.model!r})"
+
+
+def _pack_segments(roots: list[list[_Segment]], horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Batched result arrays from segments that hold their own ``means``/``covs``."""
+    segs = []
+    stack = [s for r in roots for s in r]
+    while stack:
+        s = stack.pop()
+        segs.append(s)
+        stack.extend(s.children)
+    S = horizon + 1
+    means = np.zeros((max(len(segs), 1), S, 4))
+    covs = np.zeros((max(len(segs), 1), S, 16))
+    for i, s in enumerate(segs):
+        s.row = i
+        n = len(s.means)
+        means[i, :n] = s.means
+        covs[i, :n] = s.covs.reshape(n, 16)
+    return means, covs
 
 
 @dataclass(frozen=True)
@@ -439,6 +607,13 @@ class _PathTables:
     mean_table: np.ndarray
     kron_table: np.ndarray
     noise_vec: np.ndarray
+    along_table: np.ndarray
+    powers: np.ndarray
+
+    @property
+    def kron_cube(self) -> np.ndarray:
+        """``kron_table`` as ``(16, S, 16)``."""
+        return self.kron_table.reshape(16, -1, 16)
 
 
 @lru_cache(maxsize=32)
@@ -449,7 +624,9 @@ def _path_tables(dyn: EdgeDynamics) -> _PathTables:
     kron = np.einsum("sij,slk->jksil", Phi, Phi)
     kron = 0.5 * (kron + kron.transpose(0, 1, 2, 4, 3))
     kron = 0.5 * (kron + kron.transpose(1, 0, 2, 3, 4))
-    return _PathTables(mean_table, kron.reshape(16, S * 16).copy(), dyn.noise_sums.reshape(S, 16))
+    along_table = Phi[:, 0, :].T.copy()  # (4, S): along-track row of A_K^s
+    return _PathTables(mean_table, kron.reshape(16, S * 16).copy(), dyn.noise_sums.reshape(S, 16),
+                       along_table, Phi)
 
 
 def _relinearised_gain(x: np.ndarray, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
