@@ -82,19 +82,26 @@ def main(argv: list[str] | None = None) -> int:
         rows.append([name] + [f"{per_h[h]['median'] * 1e3:.3f} ms" for h in HORIZONS])
     rows.append(["paper RL (MATLAB, 100 samples)"] + [f"{PAPER_RL_S[h]} s" for h in HORIZONS])
     rl = results.get("rl")
+    base = next(iter(results["lqr"]))
     if rl:
-        online = rl.get("online", rl)
-        rows.append(["rl (ours, 100 samples)"] + [
-            f"{online[h]['median'] * 1e3:.2f} ms" if h in online else "-" for h in HORIZONS])
-        base = next(iter(results["lqr"]))
-        rows.append([f"ratio rl / {base}"] + [
-            f"{online[h]['median'] / results['lqr'][base][h]['median']:.0f}x" if h in online else "-"
-            for h in HORIZONS])
+        for key, label in (("online_single_goal", "rl (ours, goal g, 100 samples)"),
+                           ("online_all_goals", "rl (ours, all goals, 100 samples each)")):
+            online = rl.get(key, {})
+            rows.append([label] + [
+                f"{online[h]['median_ms']:.2f} ms" if h in online else "-" for h in HORIZONS])
+        online = rl.get("online_single_goal", {})
+        rows.append([f"ratio rl (goal g) / {base}"] + [
+            f"{online[h]['median_ms'] / 1e3 / results['lqr'][base][h]['median']:.0f}x"
+            if h in online else "-" for h in HORIZONS])
     print(f"Prediction runtime, median of {runs} runs, from x0 on paper_intersection "
           f"({results['machine']['cpus']} cores)\n")
     print(markdown_table(header, rows))
-    branches = {h: results["lqr"][next(iter(results["lqr"]))][h]["branches"] for h in HORIZONS}
-    print(f"\nbranches per horizon: {branches}")
+    branches = {h: results["lqr"][base][h]["branches"] for h in HORIZONS}
+    print(f"\nLQR branches per horizon: {branches}")
+    if rl and "value_iteration" in rl:
+        vi = rl["value_iteration"]
+        print("RL value iteration per goal [s]: "
+              + ", ".join(f"{g}: {v['time_s']:.2f}" for g, v in vi.items()))
     path = write_json("predictor_runtime", results)
     print(f"wrote {path}")
     return 0
