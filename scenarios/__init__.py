@@ -1,0 +1,58 @@
+"""pedmpc.scenarios: closed-loop intersection driving with pedestrians on highway-env.
+
+Public API::
+
+    from scenarios import load_scenario, run_episode
+    scenario = load_scenario("crossing_straight")       # scenarios/library/*.toml
+    episode = run_episode(scenario, "lqr", seed=0)      # observe -> predict -> MPC -> act
+    episode.metrics                                     # collision, clearance, time to goal, ...
+    episode.save("out/ep.npz"); load_episode("out/ep.npz")
+
+    from scenarios.render import write_gif, summary_plot   # pictures (matplotlib, headless)
+    from scenarios.env import make_env                      # the gymnasium env (highway-env)
+
+Importing this package imports neither highway-env/pygame nor matplotlib.
+"""
+
+from scenarios.closed_loop import (
+    Episode,
+    EpisodeMetrics,
+    check_expectations,
+    default_planner,
+    ego_route,
+    load_episode,
+    run_episode,
+)
+from scenarios.errors import ScenarioError
+from scenarios.geometry import SCENARIO_GEOMETRY, road_layout, walk_graph
+from scenarios.pedestrians import PedestrianSpec, PedestrianTracks, spawn_pedestrians
+from scenarios.predictors import (
+    PREDICTOR_NAMES,
+    OraclePredictor,
+    StaticPredictor,
+    inflate_predictions,
+    make_predictor,
+    vehicle_prediction,
+)
+from scenarios.spec import (
+    EgoSpec,
+    Expectations,
+    Scenario,
+    VehicleSpec,
+    load_library,
+    load_scenario,
+    scenario_from_dict,
+    scenario_names,
+)
+
+__all__ = [
+    "Episode", "EpisodeMetrics", "check_expectations", "default_planner", "ego_route",
+    "load_episode", "run_episode",
+    "ScenarioError",
+    "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
+    "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",
+    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor", "inflate_predictions",
+    "make_predictor", "vehicle_prediction",
+    "EgoSpec", "Expectations", "Scenario", "VehicleSpec", "load_library", "load_scenario",
+    "scenario_from_dict", "scenario_names",
+]

@@ -1,0 +1,35 @@
+"""Chance-constrained MPC planner for the ego car (consumes the prediction contract).
+
+Public API::
+
+    from planner import MPCConfig, MPCPlanner, intersection_paths
+    planner = MPCPlanner(MPCConfig(horizon=30, n_slots=8, n_discs=3))
+    path = intersection_paths()["left"]
+    result = planner.solve(x0, predictions, reference=path)   # -> PlanResult
+    result.control                                            # [a, delta] to apply
+"""
+
+from planner.config import CostWeights, MPCConfig
+from planner.constraints import ObstacleArrays, risk_allocation, step_confidences
+from planner.fallback import braking_plan
+from planner.mpc import MPCPlanner, PlanResult
+from planner.reference import ReferencePath, intersection_paths, straight_path
+from planner.vehicle import VehicleParams, casadi_step, rollout, step
+
+__all__ = [
+    "CostWeights",
+    "MPCConfig",
+    "MPCPlanner",
+    "ObstacleArrays",
+    "PlanResult",
+    "ReferencePath",
+    "VehicleParams",
+    "braking_plan",
+    "casadi_step",
+    "intersection_paths",
+    "risk_allocation",
+    "rollout",
+    "step",
+    "step_confidences",
+    "straight_path",
+]

@@ -1,0 +1,158 @@
+"""Frozen, validated parameters of the MPC planner (units in each field's description)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from planner.vehicle import VehicleParams
+from prediction.errors import ParameterError
+from prediction.validation import check_positive, check_probability
+
+SOLVERS = ("rti", "sqp", "fatrop", "ipopt")
+RISK_SCHEMES = ("uniform", "linear")
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the quadratic tracking cost (per step).
+
+    Attributes
+    ----------
+    lateral : float
+        On the squared lateral error to the reference path [1/m^2].
+    heading : float
+        On the squared heading error [1/rad^2].
+    speed : float
+        On the squared speed error to the reference speed [s^2/m^2].
+    accel, steer : float
+        On the squared inputs [s^4/m^2], [1/rad^2].
+    accel_rate, steer_rate : float
+        On the squared input rates ``(u_k - u_{k-1}) / dt`` [s^6/m^2], [s^2/rad^2].
+    terminal : float
+        Multiplier of the state terms at the last step.
+    """
+
+    lateral: float = 1.0
+    heading: float = 2.0
+    speed: float = 0.5
+    accel: float = 0.05
+    steer: float = 1.0
+    accel_rate: float = 0.02
+    steer_rate: float = 2.0
+    terminal: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "lateral", "heading", "speed", "accel", "steer", "accel_rate", "steer_rate",
+            "terminal",
+        ):
+            check_positive(f"CostWeights.{name}", getattr(self, name), allow_zero=True)
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Parameters of :class:`planner.MPCPlanner`, fixed when the solver is built.
+
+    Attributes
+    ----------
+    horizon : int
+        Number of steps ``N``.
+    dt : float
+        Step [s].
+    n_slots : int
+        Obstacle ellipses constrained per step (nearest first; unused slots parked far away).
+    n_discs : int
+        Discs covering the ego body (2 or 3 recommended).
+    solver : str
+        ``"rti"`` (one Gauss-Newton SQP iteration per call, PIQP QP: the default, fastest),
+        ``"sqp"`` (the same SQP iterated to convergence), ``"fatrop"`` or ``"ipopt"``.
+    qp_solver : str
+        CasADi conic plugin for ``"rti"``/``"sqp"``.
+    max_iter : int
+        Iteration cap of the NLP solvers (SQP iterations for ``"sqp"``).
+    rti_max_iter : int
+        ``"rti"`` does one SQP iteration per call, and up to this many while the plan still
+        enters an ellipse by more than ``violation_tolerance``; then as many again from a cold
+        guess before the rescue solver or the fallback.
+    rescue_solver : str or None
+        For ``"rti"``/``"sqp"``: an NLP solver (``"fatrop"`` or ``"ipopt"``) run from the same
+        warm start when the QP-based plan fails or violates an ellipse, before falling back to
+        braking (escapes the local minima an RTI iterate can be stuck in; costs a full NLP
+        solve in those steps). None: fall back directly.
+    confidence : float
+        Per-step probability mass of each predicted ellipse (used when ``horizon_risk`` is None).
+    horizon_risk : float or None
+        If set, bound on the whole-horizon collision risk per obstacle: per-step levels are
+        allocated with Boole's inequality (see :func:`planner.constraints.risk_allocation`).
+    risk_scheme : str
+        ``"uniform"`` or ``"linear"`` (risk grows linearly with the step).
+    slack_penalty : float
+        L1 (exact) penalty on each constraint slack; a small quadratic term is added.
+    violation_tolerance : float
+        Largest accepted violation ``1 - (p - c)^T E (p - c)`` (dimensionless) or corridor /
+        stop-line violation [m] before the fallback is used.
+    corridor_left, corridor_right : float
+        Allowed lateral offset of the ego centre to the left / right of the path [m].
+    terminal_brake : float
+        Deceleration [m/s^2] assumed by the stop-line condition ``v^2 <= 2 b (s_stop - s)``.
+    vehicle : VehicleParams
+    weights : CostWeights
+    verbose : bool
+        Print the solver's output.
+    """
+
+    horizon: int = 30
+    dt: float = 0.1
+    n_slots: int = 8
+    n_discs: int = 3
+    solver: str = "rti"
+    qp_solver: str = "piqp"
+    max_iter: int = 100
+    rti_max_iter: int = 3
+    rescue_solver: str | None = None
+    confidence: float = 0.99
+    horizon_risk: float | None = None
+    risk_scheme: str = "uniform"
+    slack_penalty: float = 1000.0
+    violation_tolerance: float = 0.05
+    corridor_left: float = 5.0
+    corridor_right: float = 1.0
+    terminal_brake: float = 4.0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    weights: CostWeights = field(default_factory=CostWeights)
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        for name, lo in (("horizon", 2), ("n_slots", 1), ("n_discs", 1), ("max_iter", 1),
+                        ("rti_max_iter", 1)):
+            val = getattr(self, name)
+            if not isinstance(val, int) or val < lo:
+                raise ParameterError(f"MPCConfig.{name} must be an integer >= {lo}, got {val!r}")
+        check_positive("MPCConfig.dt", self.dt)
+        if self.solver not in SOLVERS:
+            raise ParameterError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.rescue_solver not in (None, "fatrop", "ipopt"):
+            raise ParameterError(
+                f"MPCConfig.rescue_solver must be None, 'fatrop' or 'ipopt', got {self.rescue_solver!r}"
+            )
+        if self.risk_scheme not in RISK_SCHEMES:
+            raise ParameterError(
+                f"MPCConfig.risk_scheme must be one of {RISK_SCHEMES}, got {self.risk_scheme!r}"
+            )
+        check_probability("MPCConfig.confidence", self.confidence)
+        if self.horizon_risk is not None:
+            check_probability("MPCConfig.horizon_risk", self.horizon_risk)
+        check_positive("MPCConfig.slack_penalty", self.slack_penalty)
+        check_positive("MPCConfig.violation_tolerance", self.violation_tolerance)
+        check_positive("MPCConfig.corridor_left", self.corridor_left, allow_zero=True)
+        check_positive("MPCConfig.corridor_right", self.corridor_right, allow_zero=True)
+        check_positive("MPCConfig.terminal_brake", self.terminal_brake)
+        if self.terminal_brake > self.vehicle.brake_max:
+            raise ParameterError(
+                f"MPCConfig.terminal_brake ({self.terminal_brake} m/s^2) must not exceed "
+                f"vehicle.brake_max ({self.vehicle.brake_max} m/s^2)"
+            )
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ParameterError(f"MPCConfig.vehicle must be VehicleParams, got {self.vehicle!r}")
+        if not isinstance(self.weights, CostWeights):
+            raise ParameterError(f"MPCConfig.weights must be CostWeights, got {self.weights!r}")

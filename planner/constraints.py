@@ -1,0 +1,338 @@
+"""Predicted ellipses -> fixed-size obstacle parameter arrays for the MPC.
+
+The planner constrains, at every step ``k = 1..N`` and for every ego disc, a fixed number of
+*slots* ``(p_disc - c)^T E (p_disc - c) >= 1``. This module turns the obstacle inputs into
+per-step ellipses aligned with the MPC time grid, picks the nearest ones per step when there are
+more than slots, inflates them by the disc radius and parks unused slots far away.
+
+Two input forms are accepted by :func:`as_obstacle_tracks`:
+
+- a list of :class:`prediction.contract.Prediction` (one per pedestrian, any ``ts``, any
+  horizon): every branch is one *track*; times are resampled onto ``k * dt`` by linear
+  interpolation of the mean and covariance, the last ellipse is held beyond the prediction's
+  horizon, and the ellipse at step ``k`` has the per-step confidence ``confidences[k]``;
+- :class:`ObstacleArrays` (plain centres ``(M, N+1, 2)`` and shape matrices
+  ``(M, N+1, 2, 2)``, already at the caller's confidence), mostly for tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prediction.contract import Branch, Prediction
+from prediction.errors import InputError, ParameterError
+from prediction.gaussian import eig_sym2, shape_matrix_from_axes
+from prediction.validation import check_finite, check_positive, check_probability, check_shape
+
+#: Offset [m] of parked (unused) slots from the ego's predicted position, and their radius [m].
+PARK_OFFSET = 1000.0
+PARK_RADIUS = 1000.0
+
+
+def risk_allocation(horizon_risk: float, n_steps: int, scheme: str = "uniform") -> np.ndarray:
+    """Per-step risk levels ``delta_k`` whose sum is the whole-horizon risk bound.
+
+    By Boole's inequality ``P(any step collides) <= sum_k P(step k collides) <= sum_k delta_k``,
+    so constraining every step's ``1 - delta_k`` ellipse bounds the horizon risk per obstacle
+    by ``horizon_risk`` (for a branch mixture, the ellipses of every branch at the same level
+    bound the mixture's step risk by ``delta_k`` too).
+
+    Parameters
+    ----------
+    horizon_risk : float
+        Bound on the horizon collision probability, in (0, 1).
+    n_steps : int
+        Number of constrained steps (``N``).
+    scheme : str
+        ``"uniform"``: ``delta_k = horizon_risk / N``; ``"linear"``: ``delta_k`` proportional
+        to ``k`` (tighter early, where the prediction is sharp and the plan is executed).
+
+    Returns
+    -------
+    ndarray, shape (n_steps,)
+        ``delta_k`` for steps ``1..N``, each in (0, 1), summing to ``horizon_risk`` (less a
+        relative 1e-6 margin for rounding).
+    """
+    check_probability("horizon_risk", horizon_risk)
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ParameterError(f"n_steps must be a positive integer, got {n_steps!r}")
+    if scheme == "uniform":
+        w = np.ones(int(n_steps))
+    elif scheme == "linear":
+        w = np.arange(1, int(n_steps) + 1, dtype=float)
+    else:
+        raise ParameterError(f"scheme must be 'uniform' or 'linear', got {scheme!r}")
+    # a relative margin of 1e-6 keeps the bound after rounding ``1 - (1 - delta)``
+    return horizon_risk * (1.0 - 1e-6) * w / w.sum()
+
+
+def step_confidences(
+    n_steps: int,
+    *,
+    confidence: float = 0.99,
+    horizon_risk: float | None = None,
+    scheme: str = "uniform",
+) -> np.ndarray:
+    """Confidence of the ellipse used at each step ``0..N`` (shape ``(N+1,)``).
+
+    A fixed per-step ``confidence`` when ``horizon_risk`` is None, otherwise
+    ``1 - delta_k`` from :func:`risk_allocation` (step 0 repeats step 1).
+    """
+    if horizon_risk is None:
+        check_probability("confidence", confidence)
+        return np.full(n_steps + 1, float(confidence))
+    delta = risk_allocation(horizon_risk, n_steps, scheme)
+    return 1.0 - np.concatenate([delta[:1], delta])
+
+
+@dataclass(frozen=True)
+class ObstacleArrays:
+    """Plain obstacle ellipses on the MPC time grid.
+
+    Attributes
+    ----------
+    centers : ndarray, shape (M, N+1, 2)
+        Ellipse centres per track and step [m].
+    shape_matrices : ndarray, shape (M, N+1, 2, 2)
+        Symmetric positive definite ``E`` with ``(z - c)^T E (z - c) <= 1`` inside [1/m^2],
+        *not* inflated by the ego discs (the planner does that).
+    """
+
+    centers: np.ndarray
+    shape_matrices: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = check_finite("obstacles.centers", check_shape("obstacles.centers", self.centers, (None, None, 2)))
+        m, k = c.shape[:2]
+        E = check_finite(
+            "obstacles.shape_matrices",
+            check_shape("obstacles.shape_matrices", self.shape_matrices, (m, k, 2, 2)),
+        )
+        det = E[..., 0, 0] * E[..., 1, 1] - E[..., 0, 1] * E[..., 1, 0]
+        if np.any(E[..., 0, 0] <= 0) or np.any(det <= 0) or not np.allclose(
+            E[..., 0, 1], E[..., 1, 0]
+        ):
+            raise InputError(
+                "obstacles.shape_matrices must be symmetric positive definite 2x2 matrices"
+            )
+        object.__setattr__(self, "centers", c)
+        object.__setattr__(self, "shape_matrices", E)
+
+    @property
+    def n_tracks(self) -> int:
+        """Number of ellipse tracks ``M``."""
+        return int(self.centers.shape[0])
+
+
+@dataclass(frozen=True)
+class ObstacleTracks:
+    """Ellipse tracks on the MPC grid as centres, semi-axes and angles (internal form).
+
+    Attributes
+    ----------
+    centers : ndarray, shape (T, N+1, 2) [m]
+    semi_axes : ndarray, shape (T, N+1, 2) [m], major first
+    angles : ndarray, shape (T, N+1) [rad]
+    """
+
+    centers: np.ndarray
+    semi_axes: np.ndarray
+    angles: np.ndarray
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @property
+    def n_tracks(self) -> int:
+        """Number of tracks ``T``."""
+        return int(self.centers.shape[0])
+
+    def shape_matrices(self, inflate: float = 0.0) -> np.ndarray:
+        """Shape matrices ``(T, N+1, 2, 2)``, semi-axes grown by ``inflate`` [m] (cached)."""
+        key = float(inflate)
+        if key not in self._cache:
+            self._cache[key] = shape_matrix_from_axes(self.semi_axes, self.angles, inflate=key)
+        return self._cache[key]
+
+
+def _empty_tracks(n_steps: int) -> ObstacleTracks:
+    return ObstacleTracks(
+        np.zeros((0, n_steps + 1, 2)), np.zeros((0, n_steps + 1, 2)), np.zeros((0, n_steps + 1))
+    )
+
+
+def tracks_from_arrays(obstacles: ObstacleArrays, n_steps: int) -> ObstacleTracks:
+    """Convert plain arrays (checked to have ``N + 1`` steps) to tracks."""
+    if obstacles.centers.shape[1] != n_steps + 1:
+        raise InputError(
+            f"obstacles.centers must have shape (M, {n_steps + 1}, 2) for horizon N = {n_steps}, "
+            f"got {obstacles.centers.shape}"
+        )
+    if obstacles.n_tracks == 0:
+        return _empty_tracks(n_steps)
+    E = obstacles.shape_matrices
+    det = E[..., 0, 0] * E[..., 1, 1] - E[..., 0, 1] ** 2
+    inv = np.empty_like(E)
+    inv[..., 0, 0] = E[..., 1, 1] / det
+    inv[..., 1, 1] = E[..., 0, 0] / det
+    inv[..., 0, 1] = inv[..., 1, 0] = -E[..., 0, 1] / det
+    lam, angle = eig_sym2(inv)
+    return ObstacleTracks(obstacles.centers, np.sqrt(np.maximum(lam, 1e-18)), angle)
+
+
+def tracks_from_predictions(
+    predictions: Sequence[Prediction],
+    *,
+    dt: float,
+    n_steps: int,
+    confidences: np.ndarray,
+    time_offset: float = 0.0,
+) -> ObstacleTracks:
+    """Resample predictions onto the MPC grid ``t_k = time_offset + k dt`` [s].
+
+    Means and position covariances are interpolated linearly in time (a convex combination of
+    covariances stays positive semi-definite); beyond a prediction's horizon its last step is
+    held. Each branch becomes one track; the ellipse at step ``k`` has confidence
+    ``confidences[k]``.
+    """
+    check_positive("dt", dt)
+    check_positive("time_offset", time_offset, allow_zero=True)
+    confidences = check_shape("confidences", confidences, (n_steps + 1,))
+    if not np.all((confidences > 0) & (confidences < 1)):
+        raise ParameterError(f"confidences must lie strictly between 0 and 1, got {confidences}")
+    scale = -2.0 * np.log1p(-confidences)  # chi2 quantile, 2 dof (closed form)
+    t = time_offset + dt * np.arange(n_steps + 1)
+    groups: dict[tuple[float, int], list[Branch]] = {}  # same grid: one vectorised pass
+    for i, pred in enumerate(predictions):
+        if not isinstance(pred, Prediction):
+            raise InputError(
+                f"obstacles[{i}] must be a prediction.contract.Prediction, got {type(pred).__name__}"
+            )
+        check_positive(f"obstacles[{i}].ts", pred.ts)
+        groups.setdefault((float(pred.ts), int(pred.horizon)), []).extend(pred.branches)
+    pos_all, cov_all = [], []
+    for (ts, horizon), branches in groups.items():
+        j = np.clip(t / ts, 0.0, float(horizon))
+        j0 = np.minimum(np.floor(j).astype(int), horizon)
+        j1 = np.minimum(j0 + 1, horizon)
+        w = (j - j0)[None, :, None]
+        means = np.stack([b.means[:, :2] for b in branches])  # (B, H+1, 2)
+        covs = np.stack([b.covs[:, :2, :2] for b in branches])  # (B, H+1, 2, 2)
+        check_finite("predicted means", means)
+        check_finite("predicted covariances", covs)
+        pos_all.append((1.0 - w) * means[:, j0] + w * means[:, j1])
+        cov_all.append((1.0 - w[..., None]) * covs[:, j0] + w[..., None] * covs[:, j1])
+    if not pos_all:
+        return _empty_tracks(n_steps)
+    lam, ang = eig_sym2(np.concatenate(cov_all))
+    axes = np.sqrt(scale[None, :, None] * lam)
+    return ObstacleTracks(np.concatenate(pos_all), axes, ang)
+
+
+def as_obstacle_tracks(
+    obstacles: object,
+    *,
+    dt: float,
+    n_steps: int,
+    confidences: np.ndarray,
+    time_offset: float = 0.0,
+) -> ObstacleTracks:
+    """Normalise any accepted obstacle input (see the module docstring) to tracks.
+
+    ``None`` or an empty sequence means no obstacle.
+    """
+    if obstacles is None:
+        return _empty_tracks(n_steps)
+    if isinstance(obstacles, ObstacleArrays):
+        return tracks_from_arrays(obstacles, n_steps)
+    if isinstance(obstacles, Prediction):
+        obstacles = [obstacles]
+    if isinstance(obstacles, Sequence) and not isinstance(obstacles, str | bytes):
+        return tracks_from_predictions(
+            list(obstacles), dt=dt, n_steps=n_steps, confidences=confidences,
+            time_offset=time_offset,
+        )
+    raise InputError(
+        "obstacles must be None, an ObstacleArrays or a list of Prediction, "
+        f"got {type(obstacles).__name__}"
+    )
+
+
+@dataclass(frozen=True)
+class SlotArrays:
+    """Obstacle parameters of the solver for steps ``1..N``.
+
+    Attributes
+    ----------
+    centers : ndarray, shape (N, n_slots, 2) [m]
+    shape_params : ndarray, shape (N, n_slots, 3)
+        ``(E11, E12, E22)`` of the inflated shape matrices [1/m^2].
+    active : ndarray of bool, shape (N, n_slots)
+        False for parked slots.
+    n_dropped : int
+        Largest number of tracks left out at one step (0 when all fit).
+    """
+
+    centers: np.ndarray
+    shape_params: np.ndarray
+    active: np.ndarray
+    n_dropped: int
+
+
+def assign_slots(
+    tracks: ObstacleTracks, ego_positions: np.ndarray, n_slots: int, inflate: float
+) -> SlotArrays:
+    """Fill the solver's slots with the nearest ellipses per step, parking the rest.
+
+    Parameters
+    ----------
+    tracks : ObstacleTracks
+        On the grid ``0..N``.
+    ego_positions : ndarray, shape (N+1, 2)
+        Guess of the ego centre per step [m] (the warm start); distances are measured from it
+        to the ellipse boundary (centre distance minus inflated major semi-axis).
+    n_slots : int
+    inflate : float
+        Disc radius [m] added to the semi-axes.
+    """
+    n1 = ego_positions.shape[0]
+    n = n1 - 1
+    centers = np.empty((n, n_slots, 2))
+    centers[:] = ego_positions[1:, None, :] + PARK_OFFSET
+    params = np.zeros((n, n_slots, 3))
+    params[..., 0] = params[..., 2] = 1.0 / PARK_RADIUS**2
+    active = np.zeros((n, n_slots), dtype=bool)
+    T = tracks.n_tracks
+    if T == 0:
+        return SlotArrays(centers, params, active, 0)
+    c = tracks.centers[:, 1:]  # (T, N, 2)
+    dist = np.hypot(*(c - ego_positions[None, 1:]).transpose(2, 0, 1)) - (
+        tracks.semi_axes[:, 1:, 0] + inflate
+    )
+    order = np.argsort(dist, axis=0, kind="stable")[: min(T, n_slots)]  # (S, N)
+    E = tracks.shape_matrices(inflate)[:, 1:]  # (T, N, 2, 2)
+    steps = np.arange(n)[None, :]
+    s = order.shape[0]
+    centers[:, :s] = c[order, steps].transpose(1, 0, 2)
+    sel = E[order, steps]  # (S, N, 2, 2)
+    params[:, :s, 0] = sel[..., 0, 0].T
+    params[:, :s, 1] = sel[..., 0, 1].T
+    params[:, :s, 2] = sel[..., 1, 1].T
+    active[:, :s] = True
+    return SlotArrays(centers, params, active, max(0, T - n_slots))
+
+
+def ellipse_values(
+    disc_positions: np.ndarray, tracks: ObstacleTracks, inflate: float
+) -> np.ndarray:
+    """``(p - c)^T E (p - c)`` for every track, step and disc: shape ``(T, K, n_discs)``.
+
+    ``disc_positions`` is ``(K, n_discs, 2)`` on the same grid as the tracks.
+    """
+    if tracks.n_tracks == 0:
+        return np.zeros((0,) + disc_positions.shape[:2])
+    E = tracks.shape_matrices(inflate)[:, :, None]  # (T, K, 1, 2, 2)
+    d = disc_positions[None] - tracks.centers[:, :, None, :]
+    dx, dy = d[..., 0], d[..., 1]
+    return E[..., 0, 0] * dx * dx + 2.0 * E[..., 0, 1] * dx * dy + E[..., 1, 1] * dy * dy

@@ -1,0 +1,677 @@
+"""Chance-constrained MPC for the ego car: CasADi problem built once, solved every step.
+
+Decision variables are in stage order (what FATROP's structure detection needs):
+``w = [z_0, u_0, z_1, u_1, ..., z_{N-1}, u_{N-1}, z_N]`` with the augmented state
+``z = [px, py, psi, v, a_prev, delta_prev]`` for the NLP solvers (the previous input is part
+of the state, so the input-rate cost couples no stages, which FATROP needs) and
+``z = [px, py, psi, v]`` for the QP-based ones (the rate terms couple neighbouring inputs: a
+smaller QP), and the stage input ``u = [a, delta, s_obs, s_road]``
+(exact-penalty slacks: ``s_obs`` shared by all obstacle slots of the step, ``s_road`` by the
+corridor and stop constraints). Stage ``k`` holds, in this order: the dynamics
+``z_{k+1} = F(z_k, u_k)``, (stage 0) the initial state, the steering-rate limit, and the soft
+constraints on the state of step ``k + 1`` (written as ``F(z_k, u_k)`` for FATROP, whose stage
+constraints may only depend on ``z_k, u_k``; as ``z_{k+1}`` for the QP-based solvers, which
+gives a sparser Jacobian):
+
+- obstacle slots ``j`` and discs ``i``: ``(p_i - c_j)^T E_j (p_i - c_j) - 1 + s_obs >= 0``;
+- road corridor: ``-right - s_road <= e_lat <= left + s_road``;
+- stop condition ``v^2 <= 2 b (s_stop - s + s_road)``: the car can always stop before
+  ``s_stop`` (the path end, a stop line) with deceleration ``b``; at the last step this is
+  the terminal condition: the plan ends in a state from which the car can still stop.
+
+The cost is a sum of squares (lateral and heading error to the path tangent at each step's
+reference point, speed error, inputs, input rates, slacks) plus the L1 slack penalty, so a
+Gauss-Newton Hessian is exact for the least-squares part. Solvers: ``"rti"`` (real-time
+iteration: one Gauss-Newton SQP iteration per call on a sparse PIQP QP, a few more while the
+plan still violates an ellipse), ``"sqp"`` (iterated to convergence), ``"fatrop"`` and
+``"ipopt"`` (CasADi ``nlpsol``). After every QP step the states are replaced by the model's
+rollout of the inputs, so the checked plan and the next linearisation are dynamically exact.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from planner.config import MPCConfig
+from planner.constraints import (
+    ObstacleTracks,
+    as_obstacle_tracks,
+    assign_slots,
+    ellipse_values,
+    step_confidences,
+)
+from planner.fallback import braking_plan
+from planner.reference import ReferencePath
+from planner.vehicle import _CA, NU, NX, VehicleParams, _rk4, casadi_step, disc_centers
+from prediction.errors import InputError, ParameterError
+from prediction.validation import check_finite, check_shape, check_state
+
+NZ = NX + NU  # augmented state
+N_REF = 5  # per-step reference: x, y, psi, v, s
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of one :meth:`MPCPlanner.solve`.
+
+    Attributes
+    ----------
+    success : bool
+        The solver converged (or the RTI QP was solved) *and* the plan violates no ellipse by
+        more than the tolerance. False whenever ``used_fallback``.
+    status : str
+        Solver status, or ``"fallback: <reason>"``.
+    states : ndarray, shape (N+1, 4)
+        Planned states ``[px, py, psi, v]`` (the nonlinear model's rollout of ``controls``).
+    controls : ndarray, shape (N, 2)
+        Planned inputs ``[a, delta]``; apply ``controls[0]``.
+    solve_time_s : float
+        Wall time of the whole call [s] (preparation, solver, checks).
+    solver_time_s : float
+        Wall time of the solver attempts [s] (reference and slot parameters, solver, plan
+        check, restarts and rescue; without input checks and obstacle resampling).
+    iterations : int
+        Solver iterations (SQP iterations or interior-point iterations).
+    max_violation : float
+        Largest ``1 - (p - c)^T E (p - c)`` over every given ellipse (not only the slotted
+        ones), disc and step ``1..N`` of ``states``; 0 when none is entered.
+    used_fallback : bool
+        The returned plan is the braking fallback.
+    n_obstacles : int
+        Number of ellipse tracks given (branches of all predictions).
+    n_dropped : int
+        Most tracks left out of the slots at one step (nearest first); 0 when all fit.
+    corridor_violation : float
+        Largest exit from the road corridor [m].
+    confidences : ndarray, shape (N+1,)
+        Ellipse confidence used per step.
+    solver : str
+    """
+
+    success: bool
+    status: str
+    states: np.ndarray
+    controls: np.ndarray
+    solve_time_s: float
+    solver_time_s: float
+    iterations: int
+    max_violation: float
+    used_fallback: bool
+    n_obstacles: int
+    n_dropped: int
+    corridor_violation: float
+    confidences: np.ndarray
+    solver: str
+
+    @property
+    def control(self) -> np.ndarray:
+        """The input to apply now, ``controls[0]`` ``[a, delta]``."""
+        return self.controls[0]
+
+
+class MPCPlanner:
+    """Receding-horizon planner; build once, call :meth:`solve` every step.
+
+    Parameters
+    ----------
+    config : MPCConfig
+    """
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        self.config = config or MPCConfig()
+        c = self.config
+        self._vp: VehicleParams = c.vehicle
+        self._offsets = c.vehicle.disc_offsets(c.n_discs)
+        self._radius = c.vehicle.disc_radius(c.n_discs)
+        self._confidences = step_confidences(
+            c.horizon, confidence=c.confidence, horizon_risk=c.horizon_risk, scheme=c.risk_scheme
+        )
+        self._nu = NU + 2  # inputs, obstacle slack, road slack
+        self._nzd = NZ if c.solver in ("ipopt", "fatrop") else NX  # decision state size
+        vp = c.vehicle
+        self._u_lo = np.array([-vp.brake_max, -vp.steer_max])
+        self._u_hi = np.array([vp.accel_max, vp.steer_max])
+        self._build()
+        self._rescue = (
+            MPCPlanner(replace(c, solver=c.rescue_solver, rescue_solver=None))
+            if c.rescue_solver is not None and c.solver in ("rti", "sqp")
+            else None
+        )
+        self.reset()
+
+    @property
+    def disc_offsets(self) -> np.ndarray:
+        """Longitudinal offsets [m] of the ego discs from the body centre."""
+        return self._offsets.copy()
+
+    @property
+    def disc_radius(self) -> float:
+        """Radius [m] of each ego disc."""
+        return self._radius
+
+    # ------------------------------------------------------------------ build
+    def _build(self) -> None:
+        c, vp = self.config, self._vp
+        N, M, nd, dt = c.horizon, c.n_slots, c.n_discs, c.dt
+        wts = c.weights
+        nu = self._nu
+        z = ca.SX.sym("z", NZ)
+        u = ca.SX.sym("u", nu)
+        x_next = _rk4(z[:NX], u[:NU], dt, vp, _CA)
+        z_next = ca.vertcat(x_next, u[:NU])
+        pref = ca.SX.sym("pref", N_REF)  # reference at the step of the state considered
+        pobs = ca.SX.sym("pobs", 5 * M)  # slots of the next step: cx, cy, E11, E12, E22
+        pglob = ca.SX.sym("pglob", 3)  # corridor left, right, s_stop
+
+        def lat_lon(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX]:
+            dx, dy = x[0] - r[0], x[1] - r[1]
+            cs, sn = ca.cos(r[2]), ca.sin(r[2])
+            return -sn * dx + cs * dy, cs * dx + sn * dy + r[4]
+
+        # soft path constraints on the next state xn (pref = reference of step k+1)
+        xn = ca.SX.sym("xn", NX)
+        lat, lon = lat_lon(xn, pref)
+        s_road = u[NU + 1]
+        g_obs = []
+        for j in range(M):
+            cx, cy, e11, e12, e22 = (pobs[5 * j + i] for i in range(5))
+            for off in self._offsets:
+                px = xn[0] + off * ca.cos(xn[2]) - cx
+                py = xn[1] + off * ca.sin(xn[2]) - cy
+                g_obs.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + u[NU])
+        g_soft = ca.vertcat(
+            *g_obs,
+            pglob[0] + s_road - lat,
+            lat + pglob[1] + s_road,
+            pglob[2] - lon + s_road - xn[3] ** 2 / (2 * c.terminal_brake),  # [m]
+        )
+        g_rate = u[1] - z[5]
+        stage_g = ca.Function(
+            "stage_g", [xn, z, u, pref, pobs, pglob], [ca.vertcat(g_rate, g_soft)]
+        )
+        # FATROP needs stage k's constraints to depend on (z_k, u_k) only: evaluate them on
+        # F(z_k, u_k); the QP-based solvers constrain z_{k+1} directly (a sparser Jacobian)
+        compose = c.solver == "fatrop" or c.qp_solver in ("hpipm", "fatrop")
+
+        # least-squares residuals of stage k (state z_k with reference pref_k, input u_k)
+        lat_k, _ = lat_lon(z, pref)
+        sq = math.sqrt
+        r_state = ca.vertcat(
+            sq(wts.lateral) * lat_k, sq(wts.heading) * (z[2] - pref[2]), sq(wts.speed) * (z[3] - pref[3])
+        )
+        r_input = ca.vertcat(
+            sq(wts.accel) * u[0], sq(wts.steer) * u[1],
+            sq(wts.accel_rate) * (u[0] - z[4]) / dt, sq(wts.steer_rate) * (u[1] - z[5]) / dt,
+            u[NU:],  # quadratic slack regulariser (weight 1)
+        )
+        r_stage = ca.Function("r_stage", [z, u, pref], [ca.vertcat(r_state, r_input)])
+        r_term = ca.Function("r_term", [z, pref], [sq(wts.terminal) * r_state])
+        f_next = ca.Function("z_next", [z, u], [z_next])
+
+        # parameters: x0 (NZ), refs (N+1, N_REF), obstacles (N, 5M), glob (3)
+        P = ca.SX.sym("P", NZ + (N + 1) * N_REF + N * 5 * M + 3)
+        p_x0 = P[:NZ]
+        off = NZ
+
+        def p_ref(k: int) -> ca.SX:
+            return P[off + k * N_REF: off + (k + 1) * N_REF]
+
+        off_obs = off + (N + 1) * N_REF
+        p_glob = P[off_obs + N * 5 * M:]
+        # NLP solvers carry the previous input in the state (FATROP needs stage-local costs);
+        # the QP-based solvers drop it (20 % fewer variables, a third fewer equalities): the
+        # "augmented" state of stage k is then (x_k, u_{k-1}[:2]), u_{-1} a parameter
+        nzd = self._nzd
+        Z = [ca.SX.sym(f"z{k}", nzd) for k in range(N + 1)]
+        U = [ca.SX.sym(f"u{k}", nu) for k in range(N)]
+
+        def aug(k: int) -> ca.SX:
+            if nzd == NZ:
+                return Z[k]
+            prev = p_x0[NX:] if k == 0 else U[k - 1][:NU]
+            return ca.vertcat(Z[k], prev)
+
+        w, g, lbg, ubg, eq, res = [], [], [], [], [], []
+        slack_sum = 0
+        n_soft = M * nd + 3
+        rate = vp.steer_rate_max * dt
+        for k in range(N):
+            w += [Z[k], U[k]]
+            gap = Z[k + 1] - f_next(aug(k), U[k])[:nzd]  # FATROP's form x_{k+1} - F(x_k, u_k)
+            g.append(gap if c.solver == "fatrop" else -gap)  # HPIPM's form A x + B u - x+
+            lbg += [0.0] * nzd
+            ubg += [0.0] * nzd
+            eq += [True] * nzd
+            if k == 0:
+                g.append(Z[0] - p_x0[:nzd])
+                lbg += [0.0] * nzd
+                ubg += [0.0] * nzd
+                eq += [True] * nzd
+            pobs_k = P[off_obs + k * 5 * M: off_obs + (k + 1) * 5 * M]
+            xnext = f_next(aug(k), U[k])[:NX] if compose else Z[k + 1][:NX]
+            g.append(stage_g(xnext, aug(k), U[k], p_ref(k + 1), pobs_k, p_glob))
+            lbg += [-rate] + [0.0] * n_soft
+            ubg += [rate] + [math.inf] * n_soft
+            eq += [False] * (1 + n_soft)
+            res.append(r_stage(aug(k), U[k], p_ref(k)))
+            slack_sum += ca.sum1(U[k][NU:])
+        w.append(Z[N])
+        res.append(r_term(aug(N), p_ref(N)))
+        W = ca.vertcat(*w)
+        G = ca.vertcat(*g)
+        R = ca.vertcat(*res)
+        F = 0.5 * ca.sumsqr(R) + c.slack_penalty * slack_sum
+        self._nw, self._ng, self._np = W.shape[0], G.shape[0], P.shape[0]
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self._off_ref, self._off_obs = off, off_obs
+        stride = nzd + nu
+        self._stride = stride
+        self._z_idx = np.array([k * stride + np.arange(nzd) for k in range(N + 1)])
+        self._u_idx = np.array([k * stride + nzd + np.arange(nu) for k in range(N)])
+        if c.solver in ("ipopt", "fatrop"):
+            nlp = {"x": W, "p": P, "f": F, "g": G}
+            opts: dict = {"print_time": False, "expand": True}
+            if c.solver == "ipopt":
+                opts.update({
+                    "ipopt.print_level": 5 if c.verbose else 0,
+                    "ipopt.sb": "yes",
+                    "ipopt.max_iter": c.max_iter,
+                })
+            else:
+                opts.update({
+                    "structure_detection": "auto",
+                    "equality": eq,
+                    "fatrop.print_level": 10 if c.verbose else 0,
+                    "fatrop.max_iter": c.max_iter,
+                })
+            self._nlp = ca.nlpsol("mpc", c.solver, nlp, opts)
+        else:
+            Jr = ca.jacobian(R, W)
+            H = ca.mtimes(Jr.T, Jr) + 1e-4 * ca.SX.eye(self._nw)
+            A = ca.jacobian(G, W)
+            grad = ca.jacobian(F, W).T  # exact gradient of the cost
+            self._qp_data = ca.Function("qp_data", [W, P], [H, grad, A, G])
+            qp_opts: dict = {"error_on_fail": False}
+            if c.qp_solver == "osqp":
+                qp_opts["osqp"] = {"verbose": c.verbose}
+            elif c.qp_solver in ("qrqp",):
+                qp_opts["print_iter"] = c.verbose
+                qp_opts["print_header"] = c.verbose
+            try:
+                self._qp = ca.conic("qp", c.qp_solver, {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
+            except RuntimeError as exc:
+                raise ParameterError(
+                    f"MPCConfig.qp_solver {c.qp_solver!r} cannot be loaded by this CasADi build "
+                    f"(try 'piqp'): {str(exc).splitlines()[-1]}"
+                ) from None
+        self._rollout_fn = casadi_step(dt, vp).mapaccum("rollout", N)
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the warm start and the last feasible plan."""
+        self._w: np.ndarray | None = None
+        self._last_states: np.ndarray | None = None
+        self._last_controls: np.ndarray | None = None
+        self._last_u: np.ndarray = np.zeros(NU)
+        self._s_hint: float | None = None
+        self._warm_states: np.ndarray | None = None  # a braking plan to restart from
+        self._warm_controls: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        x0: np.ndarray,
+        obstacles: object = None,
+        *,
+        reference: ReferencePath,
+        u_prev: np.ndarray | None = None,
+        stop_s: float | None = None,
+        time_offset: float = 0.0,
+        confidence: float | None = None,
+        horizon_risk: float | None = None,
+    ) -> PlanResult:
+        """Plan from ``x0`` around ``obstacles`` along ``reference``.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (4,)
+            Current state ``[px, py, psi, v]`` [m, m, rad, m/s].
+        obstacles : None, list of Prediction, Prediction or ObstacleArrays
+            See :mod:`planner.constraints`.
+        reference : ReferencePath
+            Path to follow; its ``speed`` is the reference speed [m/s].
+        u_prev : ndarray, shape (2,), optional
+            Input applied at the previous step (for the rate limits); defaults to the first
+            input of the previous plan.
+        stop_s : float, optional
+            Arc length [m] before which the car must always be able to stop (a stop line);
+            defaults to the path end.
+        time_offset : float
+            Age of the predictions [s] (their step 0 is ``time_offset`` before now).
+        confidence, horizon_risk : float, optional
+            Override the config's per-step ellipse confidence or whole-horizon risk bound for
+            this call (the ellipses are solver parameters: no rebuild). At most one of them.
+
+        Returns
+        -------
+        PlanResult
+            Never raises for solver trouble: the fallback is returned and flagged instead.
+
+        Raises
+        ------
+        InputError
+            If ``x0`` is not a finite ``(4,)`` array or an obstacle array has the wrong shape.
+        """
+        t_start = time.perf_counter()
+        c = self.config
+        N = c.horizon
+        x0 = check_state("x0", x0, NX)
+        if not isinstance(reference, ReferencePath):
+            raise InputError(f"reference must be a ReferencePath, got {type(reference).__name__}")
+        if u_prev is None:
+            u_last = self._last_u
+        else:
+            u_last = check_finite("u_prev", check_shape("u_prev", u_prev, (NU,)))
+        if confidence is not None and horizon_risk is not None:
+            raise ParameterError("pass at most one of confidence and horizon_risk")
+        if confidence is None and horizon_risk is None:
+            confidences = self._confidences
+        else:
+            confidences = step_confidences(
+                N, confidence=c.confidence if confidence is None else confidence,
+                horizon_risk=horizon_risk, scheme=c.risk_scheme,
+            )
+        tracks = as_obstacle_tracks(
+            obstacles, dt=c.dt, n_steps=N, confidences=confidences, time_offset=time_offset
+        )
+        z0 = np.concatenate([x0, u_last])
+        s_stop = reference.length if stop_s is None else float(stop_s)
+        lbx, ubx = self._bounds(x0)
+        t_solver = time.perf_counter()
+        warm = self._w is not None or self._warm_states is not None
+        w0 = self._initial_guess(z0, reference)
+        attempt = self._attempt(w0, z0, tracks, reference, s_stop, lbx, ubx)
+        w, ok, status, iters, states, controls, finite, viol, refs, slots = attempt
+        bad = not ok or not finite or viol > c.violation_tolerance
+        if bad and c.solver == "rti" and warm:
+            # the warm start may hold the iterate in a bad local minimum: restart cold
+            cold = self._attempt(
+                self._cold_guess(z0, reference), z0, tracks, reference, s_stop, lbx, ubx
+            )
+            iters += cold[3]
+            if cold[1] and cold[6] and cold[7] <= c.violation_tolerance:
+                w, ok, status, _, states, controls, finite, viol, refs, slots = cold
+                status, bad = f"cold restart: {status}", False
+        solver_time = time.perf_counter() - t_solver
+        used_fallback = False
+        if bad and self._rescue is not None:
+            rescue = self._rescue
+            rescue.reset()  # cold start: a fresh guess along the path, not the stuck iterate
+            rescue._s_hint = self._s_hint
+            r = rescue.solve(x0, obstacles, reference=reference, u_prev=u_last, stop_s=stop_s,
+                             time_offset=time_offset, confidence=confidence,
+                             horizon_risk=horizon_risk)
+            iters += r.iterations
+            if not r.used_fallback:
+                w, states, controls, viol = self._adopt(rescue), r.states, r.controls, r.max_violation
+                status, ok, finite, bad = f"rescued by {rescue.config.solver}: {r.status}", True, True, False
+            solver_time = time.perf_counter() - t_solver
+        if bad:
+            reason = status if not ok else ("non-finite plan" if not finite else
+                                            f"violation {viol:.3g} > tolerance {c.violation_tolerance:.3g}")
+            states, controls = braking_plan(
+                x0, N, c.dt, self._vp, last_states=self._last_states_shifted(),
+                last_controls=self._last_controls_shifted(), steer_prev=float(u_last[1]),
+            )
+            viol = self._violation(states, tracks)
+            status = f"fallback: {reason}"
+            used_fallback = True
+            self._w = None  # restart the warm start from the braking plan next time
+            self._warm_states, self._warm_controls = states, controls
+            self._last_states, self._last_controls = states, controls
+        else:
+            self._w = w
+            self._last_states, self._last_controls = states, controls
+        self._last_u = controls[0].copy()
+        self._s_hint = float(refs[0, 4])
+        corridor = self._corridor_violation(states, reference)
+        return PlanResult(
+            success=not used_fallback,
+            status=status,
+            states=states,
+            controls=controls,
+            solve_time_s=time.perf_counter() - t_start,
+            solver_time_s=solver_time,
+            iterations=int(iters),
+            max_violation=float(viol),
+            used_fallback=used_fallback,
+            n_obstacles=tracks.n_tracks,
+            n_dropped=slots.n_dropped,
+            corridor_violation=corridor,
+            confidences=confidences.copy(),
+            solver=c.solver,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _attempt(
+        self,
+        w0: np.ndarray,
+        z0: np.ndarray,
+        tracks: ObstacleTracks,
+        reference: ReferencePath,
+        s_stop: float,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+    ) -> tuple:
+        """Parameters from the guess ``w0``, one solver run, and the check of its plan.
+
+        Returns ``(w, ok, status, iterations, states, controls, finite, violation, refs,
+        slots)``.
+        """
+        c = self.config
+        x0 = z0[:NX]
+        guess_states = w0[self._z_idx][:, :NX]
+        refs = self._reference_params(guess_states, reference)
+        slots = assign_slots(tracks, guess_states[:, :2], c.n_slots, self._radius)
+        p = np.concatenate([
+            z0, refs.ravel(),
+            np.concatenate([slots.centers, slots.shape_params], axis=-1).ravel(),
+            [c.corridor_left, c.corridor_right, s_stop],
+        ])
+        w0 = np.clip(w0, lbx, ubx)
+        memo: list = [None, None]  # the last evaluated iterate and its result
+
+        def evaluate(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, float]:
+            if memo[0] is w:
+                return memo[1]
+            controls = np.clip(w[self._u_idx][:, :NU], self._u_lo, self._u_hi)
+            if c.solver in ("rti", "sqp") and w is not w0:
+                states = w[self._z_idx][:, :NX].copy()  # already the rollout (see _project)
+                states[1:, 3] = np.maximum(states[1:, 3], 0.0)
+            else:
+                states = self._rollout(x0, controls)
+            finite = bool(np.all(np.isfinite(states)))
+            viol = self._violation(states, tracks) if finite else math.inf
+            memo[:] = [w, (states, controls, finite, viol)]
+            return memo[1]
+
+        try:
+            w, ok, status, iters = self._run_solver(
+                w0, p, lbx, ubx, lambda w: evaluate(w)[3] <= c.violation_tolerance
+            )
+        except RuntimeError as exc:  # CasADi numerical errors: never break the control loop
+            w, ok, status, iters = w0, False, f"solver error: {exc}".splitlines()[0], 0
+        states, controls, finite, viol = evaluate(w)
+        return w, ok, status, iters, states, controls, finite, viol, refs, slots
+
+    def _run_solver(
+        self,
+        w0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        acceptable: Callable[[np.ndarray], bool],
+    ) -> tuple[np.ndarray, bool, str, int]:
+        """Run the solver from ``w0``; RTI stops at the first ``acceptable`` iterate."""
+        c = self.config
+        if c.solver in ("ipopt", "fatrop"):
+            sol = self._nlp(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            st = self._nlp.stats()
+            w = np.asarray(sol["x"]).ravel()
+            iters = int(st.get("iter_count", 0))
+            status = str(st.get("return_status", "unknown"))
+            ok = bool(st.get("success", False)) or status in ("Solved_To_Acceptable_Level",)
+            if c.solver == "fatrop":  # FATROP reports an integer code
+                status = "Solve_Succeeded" if ok else f"fatrop return code {status}"
+            return w, ok, status, iters
+        n_iter = c.rti_max_iter if c.solver == "rti" else c.max_iter
+        w = w0  # never modified in place
+        status = "unknown"
+        ok = False
+        for it in range(1, n_iter + 1):
+            H, q, A, g = self._qp_data(w, p)
+            g = np.asarray(g).ravel()
+            sol = self._qp(h=H, g=q, a=A, lba=self._lbg - g, uba=self._ubg - g,
+                           lbx=lbx - w, ubx=ubx - w)
+            st = self._qp.stats()
+            dw = np.asarray(sol["x"]).ravel()
+            ok = bool(st.get("success", False))
+            status = str(st.get("return_status", "unknown"))
+            if not ok or not np.all(np.isfinite(dw)):
+                return w, False, f"QP failed ({c.qp_solver}: {status})", it
+            w = self._project(w + dw, p[:NZ])
+            if np.max(np.abs(dw)) < 1e-4:
+                return w, True, "converged", it
+            if c.solver == "rti" and acceptable(w):
+                return w, True, "rti step", it
+        return w, ok, ("rti step" if c.solver == "rti" else f"max_iter ({status})"), n_iter
+
+    def _project(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
+        """Replace the states of ``w`` by the model's rollout of its inputs (no dynamics gaps).
+
+        The next linearisation (and the plan that is checked) is then dynamically consistent;
+        the QP's states only satisfy the linearised dynamics.
+        """
+        controls = np.clip(w[self._u_idx][:, :NU], self._u_lo, self._u_hi)
+        w = w.copy()
+        w[self._u_idx[:, :NU]] = controls
+        xs = np.asarray(self._rollout_fn(z0[:NX], controls.T)).T
+        w[self._z_idx[1:, :NX]] = xs
+        if self._nzd == NZ:
+            w[self._z_idx[1:, NX:]] = controls
+        w[self._z_idx[0]] = z0[: self._nzd]
+        return w
+
+    def _bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c, vp = self.config, self._vp
+        lbx = np.full(self._nw, -np.inf)
+        ubx = np.full(self._nw, np.inf)
+        k = np.arange(1, c.horizon + 1)
+        vmax = np.maximum(vp.v_max, x0[3] - 0.9 * vp.brake_max * c.dt * k)
+        lbx[self._z_idx[1:, 3]] = 0.0
+        ubx[self._z_idx[1:, 3]] = vmax
+        ui = self._u_idx
+        lbx[ui[:, 0]], ubx[ui[:, 0]] = -vp.brake_max, vp.accel_max
+        lbx[ui[:, 1]], ubx[ui[:, 1]] = -vp.steer_max, vp.steer_max
+        lbx[ui[:, NU:]] = 0.0
+        return lbx, ubx
+
+    def _initial_guess(self, z0: np.ndarray, reference: ReferencePath) -> np.ndarray:
+        """Shifted previous solution, or a constant-speed run along the path."""
+        N = self.config.horizon
+        w = np.zeros(self._nw)
+        if self._w is not None:
+            prev = self._w
+            Zp = prev[self._z_idx]
+            Up = prev[self._u_idx]
+            Z = np.vstack([Zp[1:], Zp[-1:]])
+            U = np.vstack([Up[1:], Up[-1:]])
+        elif self._warm_states is not None and self._warm_controls is not None:
+            xs, us = self._warm_states, self._warm_controls
+            self._warm_states = None
+            Z = np.hstack([np.vstack([xs[1:], xs[-1:]]),
+                           np.vstack([us, us[-1:], us[-1:]])[: N + 1]])
+            U = np.zeros((N, self._nu))
+            U[:, :NU] = np.vstack([us[1:], us[-1:]])
+        else:
+            return self._cold_guess(z0, reference)
+        Z = Z[:, : self._nzd]
+        Z[0] = z0[: self._nzd]
+        w[self._z_idx] = Z
+        w[self._u_idx] = U
+        return w
+
+    def _cold_guess(self, z0: np.ndarray, reference: ReferencePath) -> np.ndarray:
+        """A run along the path at the current speed, inputs held (no warm start)."""
+        N = self.config.horizon
+        s0 = float(reference.project(z0[:2], s_hint=self._s_hint))
+        s = s0 + max(z0[3], 0.0) * self.config.dt * np.arange(N + 1)
+        pose = reference.pose_at(s)
+        Z = np.zeros((N + 1, NZ))
+        Z[:, :2] = pose[:, :2]
+        Z[:, 2] = pose[:, 2] + 2 * math.pi * np.round((z0[2] - pose[0, 2]) / (2 * math.pi))
+        Z[:, 3] = max(z0[3], 0.0)
+        Z[:, 4:] = z0[4:]
+        U = np.zeros((N, self._nu))
+        U[:, :NU] = z0[4:]
+        Z = Z[:, : self._nzd]
+        Z[0] = z0[: self._nzd]
+        w = np.zeros(self._nw)
+        w[self._z_idx] = Z
+        w[self._u_idx] = U
+        return w
+
+    def _adopt(self, other: MPCPlanner) -> np.ndarray:
+        """``other``'s last solution in this planner's variable layout (for the warm start)."""
+        w = np.zeros(self._nw)
+        w[self._z_idx] = other._w[other._z_idx][:, : self._nzd]  # type: ignore[index]
+        w[self._u_idx] = other._w[other._u_idx]  # type: ignore[index]
+        return w
+
+    def _reference_params(self, states: np.ndarray, reference: ReferencePath) -> np.ndarray:
+        """Per-step ``[x_r, y_r, psi_r, v_r, s_r]`` from projecting the guess on the path."""
+        N = self.config.horizon
+        s0 = float(reference.project(states[0, :2], s_hint=self._s_hint))
+        reach = self._vp.v_max * N * self.config.dt + 10.0
+        s = reference.project(states[:, :2], s_hint=s0 + 0.5 * reach, window=0.5 * reach + 10.0)
+        s[0] = s0
+        s = np.maximum.accumulate(s)
+        pose = reference.pose_at(s)
+        psi_r = pose[:, 2] + 2 * math.pi * np.round((states[:, 2] - pose[:, 2]) / (2 * math.pi))
+        v_r = np.full(N + 1, min(reference.speed, self._vp.v_max))
+        return np.column_stack([pose[:, 0], pose[:, 1], psi_r, v_r, s])
+
+    def _rollout(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        xs = np.asarray(self._rollout_fn(x0, controls.T)).T
+        xs = np.vstack([x0, xs])
+        xs[1:, 3] = np.maximum(xs[1:, 3], 0.0)
+        return xs
+
+    def _violation(self, states: np.ndarray, tracks: ObstacleTracks) -> float:
+        """Largest ``1 - (p - c)^T E (p - c)`` over all tracks, discs and steps ``1..N``."""
+        if tracks.n_tracks == 0:
+            return 0.0
+        discs = disc_centers(states, self._offsets)
+        q = ellipse_values(discs, tracks, self._radius)[:, 1:]
+        return float(max(0.0, np.max(1.0 - q)))
+
+    def _corridor_violation(self, states: np.ndarray, reference: ReferencePath) -> float:
+        lat = reference.lateral_error(states[1:, :2])
+        c = self.config
+        return float(max(0.0, np.max(lat - c.corridor_left), np.max(-c.corridor_right - lat)))
+
+    def _last_states_shifted(self) -> np.ndarray | None:
+        return None if self._last_states is None else self._last_states[1:]
+
+    def _last_controls_shifted(self) -> np.ndarray | None:
+        if self._last_controls is None or len(self._last_controls) < 2:
+            return None
+        return self._last_controls[1:]
+
+

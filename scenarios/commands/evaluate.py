@@ -1,0 +1,155 @@
+"""``pedmpc evaluate``: score predictors on real pedestrian data (issue 5).
+
+Examples::
+
+    pedmpc evaluate --dataset dut --predictors lqr,lqr-relinearised,cv --horizons 1,2,...,10
+    pedmpc evaluate --dataset dut --params identified --figures docs/figures
+    pedmpc evaluate --csv my_tracks.csv --map my_map.json --predictors lqr,cv
+    pedmpc evaluate --benchmark          # constant velocity on ETH/UCY (published 0.39 / 0.83 m)
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_MAPS = {"dut": "dut_intersection"}
+
+
+def parse_horizons(text: str) -> tuple[float, ...]:
+    """``"1,2,3"`` or ``"1,2,...,10"`` (an arithmetic sequence) -> horizons [s]."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    out: list[float] = []
+    for i, p in enumerate(parts):
+        if p in ("...", "\u2026"):
+            if i < 2 or i + 1 >= len(parts):
+                raise ValueError(f"'...' in --horizons needs two values before and one after: "
+                                 f"{text!r}")
+            a, b, end = out[-2], out[-1], float(parts[i + 1])
+            step = b - a
+            if step <= 0:
+                raise ValueError(f"--horizons must increase: {text!r}")
+            x = b + step
+            while x < end - 1e-9:
+                out.append(round(x, 6))
+                x += step
+            continue
+        try:
+            out.append(float(p))
+        except ValueError:
+            raise ValueError(f"--horizons must be numbers in seconds, got {p!r}") from None
+    return tuple(out)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``evaluate`` parser."""
+    p = subparsers.add_parser("evaluate", help="score predictors on real pedestrian data",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--dataset", choices=("dut", "citr", "eth_ucy", "vru"), default=None,
+                     help="a dataset of ../shared/data (or $PEDMPC_DATA); default dut")
+    src.add_argument("--csv", type=Path, default=None,
+                     help="generic CSV with a header track_id,t,x,y (s, m); optional clip column")
+    p.add_argument("--data-root", type=Path, default=None, help="folder holding the datasets")
+    p.add_argument("--map", default=None,
+                   help="built-in map name or .json/.toml map file (default: dut_intersection "
+                        "for --dataset dut; none otherwise)")
+    p.add_argument("--predictors", default=None,
+                   help="comma list of lqr, lqr-relinearised, cv, rl (default: all of them that "
+                        "are available; without a map only cv)")
+    p.add_argument("--horizons", default="1,2,...,10", help="horizons in seconds")
+    p.add_argument("--params", choices=("paper", "identified"), default="paper",
+                   help="LQR/CV parameters: the paper's or those identified on DUT")
+    p.add_argument("--stride", type=float, default=0.5, help="start-point spacing [s]")
+    p.add_argument("--off-map", choices=("nearest", "skip"), default="nearest",
+                   help="start points off the map: snap to the nearest strip or drop them")
+    p.add_argument("--max-starts-slow", type=int, default=400,
+                   help="start points for lqr-relinearised (slow; evenly spaced subset)")
+    p.add_argument("--max-starts-rl", type=int, default=2000,
+                   help="start points for rl (sampling-based, ~60 ms each)")
+    p.add_argument("--clips", default=None, help="comma list of clips (DUT), default all")
+    p.add_argument("--out", type=Path, default=Path("evaluation_results"),
+                   help="folder for results.csv and results.json")
+    p.add_argument("--figures", type=Path, default=None,
+                   help="folder for the figures (analogues of the paper's Figs. 8-12)")
+    p.add_argument("--benchmark", action="store_true",
+                   help="only run the ETH/UCY constant-velocity benchmark check")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the evaluation; prints markdown tables, writes CSV/JSON (and figures)."""
+    from prediction.evaluation import runner
+    from prediction.evaluation.datasets import load_dataset, load_generic_csv
+
+    if args.benchmark:
+        res = runner.constant_velocity_benchmark(args.data_root)
+        print("| scene | ADE [m] | FDE [m] |\n|---|---|---|")
+        for k, (a, f) in res.items():
+            print(f"| {k} | {a:.3f} | {f:.3f} |")
+        print("\npublished (Schoeller et al., after the data-loading fix): mean 0.39 / 0.83 m")
+        return 0
+    horizons = parse_horizons(args.horizons)
+    dataset = args.dataset or ("csv" if args.csv else "dut")
+    if args.csv is not None:
+        tracks = load_generic_csv(args.csv)
+    else:
+        kw = {}
+        if dataset == "dut" and args.clips:
+            kw["clips"] = [c.strip() for c in args.clips.split(",")]
+        tracks = load_dataset(dataset, args.data_root, **kw)
+    map_name = args.map or DEFAULT_MAPS.get(dataset)
+    graph = None
+    if map_name is not None:
+        from prediction.maps import get_map
+
+        graph = get_map(map_name)
+    if args.predictors is None:
+        names = (["lqr", "lqr-relinearised", "cv"] + (["rl"] if runner.rl_available() else [])
+                 if graph is not None else ["cv"])
+    else:
+        names = [n.strip() for n in args.predictors.split(",") if n.strip()]
+    params, cv_noise = None, 0.3
+    lqr_cov = cv_cov = None
+    if args.params == "identified":
+        from prediction.evaluation.identification import identified_set
+
+        ident = identified_set("dut")
+        params, cv_noise = ident.params, ident.cv_accel_noise
+        lqr_cov, cv_cov = ident.lqr_initial_cov, ident.cv_initial_cov
+    predictors = runner.build_predictors(names, graph, params=params, cv_accel_noise=cv_noise,
+                                         lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov)
+    config = runner.EvaluationConfig(horizons_s=horizons, stride_s=args.stride,
+                                     off_map=args.off_map,
+                                     max_start_points={"lqr-relinearised": args.max_starts_slow,
+                                                       "rl": args.max_starts_rl})
+    result = runner.evaluate(tracks, predictors, graph=graph, config=config,
+                             progress=not args.no_progress)
+    result.meta.update({"dataset": dataset, "map": map_name, "params": args.params})
+    print(f"{dataset}: {result.n_tracks} tracks, {result.n_start_points} start points, "
+          f"{result.n_off_map} off the map ({args.off_map}); prediction time per start point: "
+          + ", ".join(f"{n} {result.runtime_s[n + '_ms']:.2f} ms" for n in predictors)
+          + "; capped start points: " + str({k: v for k, v in config.max_start_points.items()
+                                              if k in predictors}) + "\n")
+    subsets = sorted({r["subset"] for r in result.rows}, key=lambda s: (s != "all", s))
+    for subset in subsets:
+        modes = config.modes if "[" not in subset else ("pruned",)
+        for mode in modes:
+            print(result.to_markdown(mode=mode, subset=subset) + "\n")
+    args.out.mkdir(parents=True, exist_ok=True)
+    result.write_csv(args.out / "results.csv")
+    result.write_json(args.out / "results.json")
+    if result.meta.get("fallback_to_cv"):
+        print(f"start points predicted by the constant-velocity fallback (off the RL grid): "
+              f"{result.meta['fallback_to_cv']}")
+    print(f"wrote {args.out / 'results.csv'} and {args.out / 'results.json'}")
+    if args.figures is not None:
+        from prediction.evaluation.report import draw_figures
+
+        paths = draw_figures(result, tracks, predictors, graph, args.figures,
+                             prefix=f"{dataset}_{args.params}",
+                             y_down=dataset in ("dut", "citr"))
+        print("figures: " + ", ".join(str(p) for p in paths))
+    return 0

@@ -1,0 +1,400 @@
+"""Simulated pedestrians: stochastic walkers on the walk graph and replays of given tracks.
+
+Pedestrians do not react to the ego car (the worst case for the planner, and what makes an
+oracle predictor possible): a whole episode's pedestrian motion is therefore generated up front
+by the pure function :func:`spawn_pedestrians` from the specs and an explicit
+``numpy.random.Generator``, as :class:`PedestrianTracks` on the simulation time grid. The
+environment moves its pedestrian objects along these tracks and checks collisions.
+
+A walker follows a polyline (walk-graph nodes or explicit waypoints) at its own speed, with
+Ornstein-Uhlenbeck fluctuations of speed and lateral offset, random pauses, and optional
+off-nominal behaviour: a stop on the crosswalk (``stop_at``/``stop_duration``), turning back
+(``turn_back_at``), crossing outside the zebra (explicit ``waypoints``), a late start
+(``delay``). Groups are several members sharing a route and a speed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prediction.graph import WalkGraph
+from scenarios.errors import ScenarioError
+
+BEHAVIOURS = ("nominal", "stop_on_crosswalk", "turn_back", "jaywalk", "late_start", "replay")
+
+
+@dataclass(frozen=True)
+class PedestrianSpec:
+    """How one pedestrian (or a group) walks.
+
+    Attributes
+    ----------
+    route : tuple of str
+        Walk-graph node names visited in order (consecutive nodes joined by straight lines).
+    waypoints : tuple of (float, float)
+        Explicit polyline [m] instead of ``route`` (e.g. a jaywalker crossing mid-block).
+    start_s, start_s_std : float
+        Initial distance along the polyline [m] and its random spread (std) [m].
+    speed, speed_std : float
+        Mean walking speed [m/s] and the std of the per-person speed [m/s] (normal truncated
+        at two standard deviations, clipped to [0.4, 2.5] m/s).
+    speed_noise : float
+        Std of the Ornstein-Uhlenbeck speed fluctuation [m/s] (time constant 2 s).
+    lateral_std : float
+        Std of the Ornstein-Uhlenbeck lateral wander about the polyline [m] (time constant 3 s).
+    delay, delay_std : float
+        Time standing still at the start before walking [s] (a late starter) and its spread.
+    pause_rate : float
+        Rate of random pauses [1/s].
+    pause_duration : (float, float)
+        Range of a random pause's duration [s].
+    stop_at : float or None
+        Distance along the polyline [m] where the pedestrian stops (e.g. on the crosswalk).
+    stop_duration : float
+        Duration of that stop [s].
+    turn_back_at : float or None
+        Distance along the polyline [m] where the pedestrian turns round and walks back to the
+        start.
+    count : int
+        Members of the group (1: a single pedestrian).
+    spacing : float
+        Distance between group members along the polyline [m].
+    lateral_spacing : float
+        Lateral distance between group members [m].
+    radius : float
+        Body radius used for collisions and clearance [m].
+    behaviour : str
+        Label for tables and plots, one of :data:`BEHAVIOURS`.
+    track_t : tuple of float
+        Replay: sample times [s] of a given track (then ``track_xy`` is required).
+    track_xy : tuple of (float, float)
+        Replay: positions [m] at ``track_t``.
+    """
+
+    route: tuple[str, ...] = ()
+    waypoints: tuple[tuple[float, float], ...] = ()
+    start_s: float = 0.0
+    start_s_std: float = 0.0
+    speed: float = 1.3
+    speed_std: float = 0.1
+    speed_noise: float = 0.05
+    lateral_std: float = 0.1
+    delay: float = 0.0
+    delay_std: float = 0.0
+    pause_rate: float = 0.0
+    pause_duration: tuple[float, float] = (0.5, 2.0)
+    stop_at: float | None = None
+    stop_duration: float = 0.0
+    turn_back_at: float | None = None
+    count: int = 1
+    spacing: float = 1.0
+    lateral_spacing: float = 0.6
+    radius: float = 0.3
+    behaviour: str = "nominal"
+    track_t: tuple[float, ...] = ()
+    track_xy: tuple[tuple[float, float], ...] = field(default=(), repr=False)
+
+    def __post_init__(self) -> None:
+        if self.behaviour not in BEHAVIOURS:
+            raise ScenarioError(
+                f"pedestrian behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
+            )
+        is_replay = bool(self.track_t)
+        n_sources = sum([bool(self.route), bool(self.waypoints), is_replay])
+        if n_sources != 1:
+            raise ScenarioError(
+                "a pedestrian needs exactly one of 'route' (node names), 'waypoints' ([x, y] "
+                f"list) or 'track_t' + 'track_xy' (replay), got {n_sources}"
+            )
+        if is_replay and len(self.track_t) != len(self.track_xy):
+            raise ScenarioError(
+                f"replay track_t has {len(self.track_t)} samples but track_xy has "
+                f"{len(self.track_xy)}: they must match"
+            )
+        if is_replay and (len(self.track_t) < 2 or np.any(np.diff(self.track_t) <= 0)):
+            raise ScenarioError("replay track_t needs >= 2 strictly increasing times [s]")
+        if self.route and len(self.route) < 2:
+            raise ScenarioError(f"a route needs at least 2 nodes, got {list(self.route)}")
+        if self.waypoints and len(self.waypoints) < 2:
+            raise ScenarioError("waypoints need at least 2 points [[x, y], ...]")
+        for name in ("speed", "radius"):
+            if not getattr(self, name) > 0:
+                raise ScenarioError(f"pedestrian {name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("start_s_std", "speed_std", "speed_noise", "lateral_std", "delay",
+                     "delay_std", "pause_rate", "stop_duration", "spacing", "lateral_spacing"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(
+                    f"pedestrian {name} must be >= 0, got {getattr(self, name)!r}"
+                )
+        lo, hi = self.pause_duration
+        if not 0 <= lo <= hi:
+            raise ScenarioError(f"pause_duration must be [lo, hi] with 0 <= lo <= hi, got "
+                                f"{list(self.pause_duration)}")
+        if not (isinstance(self.count, int) and self.count >= 1):
+            raise ScenarioError(f"pedestrian count must be an integer >= 1, got {self.count!r}")
+
+
+@dataclass(frozen=True)
+class PedestrianTracks:
+    """Every pedestrian's true state over an episode, on the simulation grid.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Times [s], ``t[k] = k * dt``.
+    states : ndarray, shape (P, T, 4)
+        ``[x, y, v, theta]`` [m, m, m/s, rad] (NaN-free; held where inactive).
+    active : ndarray of bool, shape (P, T)
+        The pedestrian is in the scene (False once it has left at the end of its route).
+    radius : ndarray, shape (P,)
+        Body radii [m].
+    behaviours : tuple of str
+        Behaviour label per pedestrian.
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    active: np.ndarray
+    radius: np.ndarray
+    behaviours: tuple[str, ...]
+
+    @property
+    def dt(self) -> float:
+        """Grid step [s]."""
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+    @property
+    def n(self) -> int:
+        """Number of pedestrians ``P``."""
+        return int(self.states.shape[0])
+
+    def index_at(self, time: float) -> int:
+        """Grid index of ``time`` [s] (clamped to the grid)."""
+        return int(np.clip(round(time / self.dt), 0, len(self.t) - 1)) if self.dt else 0
+
+    def at(self, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(P, 4)`` and active flags ``(P,)`` at ``time`` [s]."""
+        k = self.index_at(time)
+        return self.states[:, k], self.active[:, k]
+
+    def future(self, ped: int, time: float, horizon: int, ts: float) -> np.ndarray:
+        """True states ``(horizon + 1, 4)`` of pedestrian ``ped`` at ``time + j ts`` [s]
+        (the last state is held past the end of the grid or of the pedestrian's presence)."""
+        times = time + ts * np.arange(horizon + 1)
+        idx = np.clip(np.round(times / self.dt).astype(int), 0, len(self.t) - 1)
+        act = self.active[ped]
+        last = int(np.flatnonzero(act)[-1]) if act.any() else 0
+        return self.states[ped, np.minimum(idx, max(last, int(idx[0])))]
+
+
+def empty_tracks(duration: float, dt: float) -> PedestrianTracks:
+    """Tracks with no pedestrian on the grid of ``duration`` [s] and step ``dt`` [s]."""
+    n = int(round(duration / dt)) + 1
+    return PedestrianTracks(dt * np.arange(n), np.zeros((0, n, 4)), np.zeros((0, n), bool),
+                            np.zeros(0), ())
+
+
+def route_polyline(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+    """The polyline ``(K, 2)`` [m] a walker follows (``turn_back_at`` folded in).
+
+    Raises
+    ------
+    ScenarioError
+        Unknown node, or consecutive route nodes not joined by a walk-graph edge.
+    """
+    if spec.route:
+        nodes = graph.nodes
+        edges = graph.edges
+        for name in spec.route:
+            if name not in nodes:
+                raise ScenarioError(
+                    f"route node '{name}' is not in map '{graph.name}' (known: {sorted(nodes)})"
+                )
+        for a, b in zip(spec.route[:-1], spec.route[1:], strict=True):
+            if f"{a}->{b}" not in edges:
+                raise ScenarioError(
+                    f"route {list(spec.route)}: no walking strip from '{a}' to '{b}' on map "
+                    f"'{graph.name}'; consecutive nodes must be joined by an edge (use "
+                    "'waypoints' for off-map paths)"
+                )
+        pts = np.array([nodes[n].xy for n in spec.route], dtype=float)
+    else:
+        pts = np.array(spec.waypoints, dtype=float)
+    if spec.turn_back_at is not None:
+        s = _arclength(pts)
+        s_tb = float(np.clip(spec.turn_back_at, 1e-3, s[-1]))
+        keep = pts[s < s_tb]
+        turn = _interp_polyline(pts, s, s_tb)
+        pts = np.vstack([keep, turn[None], keep[::-1]])
+    return pts
+
+
+def _arclength(pts: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+
+
+def _interp_polyline(pts: np.ndarray, s_pts: np.ndarray, s: np.ndarray | float) -> np.ndarray:
+    s = np.clip(s, 0.0, s_pts[-1])
+    return np.stack([np.interp(s, s_pts, pts[:, 0]), np.interp(s, s_pts, pts[:, 1])], axis=-1)
+
+
+def _tangents(pts: np.ndarray, s_pts: np.ndarray, s: np.ndarray) -> np.ndarray:
+    seg = np.diff(pts, axis=0)
+    seg = seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1])[:, None], 1e-12)
+    i = np.clip(np.searchsorted(s_pts, s, side="right") - 1, 0, len(seg) - 1)
+    return seg[i]
+
+
+def _ou(rng: np.random.Generator, n: int, std: float, tau: float, dt: float) -> np.ndarray:
+    """Stationary Ornstein-Uhlenbeck samples ``(n,)`` with std ``std`` and time constant ``tau``."""
+    if std <= 0:
+        return np.zeros(n)
+    a = math.exp(-dt / tau)
+    w = rng.normal(0.0, std * math.sqrt(1 - a * a), n)
+    out = np.empty(n)
+    out[0] = rng.normal(0.0, std)
+    for k in range(1, n):
+        out[k] = a * out[k - 1] + w[k]
+    return out
+
+
+def _walker(
+    spec: PedestrianSpec, pts: np.ndarray, member: int, group_speed: float,
+    rng: np.random.Generator, t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(T, 2)`` and active flags ``(T,)`` of one walker."""
+    dt = float(t[1] - t[0])
+    n = len(t)
+    s_pts = _arclength(pts)
+    s = spec.start_s - member * spec.spacing + rng.normal(0.0, spec.start_s_std) if \
+        spec.start_s_std > 0 else spec.start_s - member * spec.spacing
+    s = float(np.clip(s, 0.0, s_pts[-1]))
+    delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0 else 0.0))
+    speed_fluct = _ou(rng, n, spec.speed_noise, 2.0, dt)
+    lateral = _ou(rng, n, spec.lateral_std, 3.0, dt)
+    lateral += (member - (spec.count - 1) / 2) * spec.lateral_spacing
+    pause_draw = rng.random(n)
+    pause_len = rng.uniform(*spec.pause_duration, n) if spec.pause_rate > 0 else np.zeros(n)
+    s_hist = np.empty(n)
+    active = np.ones(n, dtype=bool)
+    paused_until = delay
+    stop_pending = spec.stop_at is not None and s < spec.stop_at
+    done = False
+    for k in range(n):
+        tk = t[k]
+        if done:
+            active[k] = False
+            s_hist[k] = s
+            continue
+        if tk >= paused_until:
+            if spec.pause_rate > 0 and pause_draw[k] < spec.pause_rate * dt:
+                paused_until = tk + pause_len[k]
+            else:
+                v = max(0.1, group_speed + speed_fluct[k])
+                s_new = s + v * dt
+                if stop_pending and s_new >= spec.stop_at:  # type: ignore[operator]
+                    s_new = float(spec.stop_at)  # type: ignore[arg-type]
+                    paused_until = tk + dt + spec.stop_duration
+                    stop_pending = False
+                s = s_new
+                if s >= s_pts[-1]:
+                    s = float(s_pts[-1])
+                    done = True
+        s_hist[k] = s
+    centre = _interp_polyline(pts, s_pts, s_hist)
+    tang = _tangents(pts, s_pts, s_hist)
+    normal = np.stack([-tang[:, 1], tang[:, 0]], axis=-1)
+    return centre + lateral[:, None] * normal, active
+
+
+def _states_from_positions(pos: np.ndarray, dt: float, heading0: float) -> np.ndarray:
+    """``[x, y, v, theta]`` ``(T, 4)`` from positions ``(T, 2)`` by finite differences over
+    0.2 s (heading held while standing)."""
+    n = len(pos)
+    lag = max(1, int(round(0.2 / dt)))
+    vel = np.zeros((n, 2))
+    if n > 1:
+        back = np.maximum(np.arange(n) - lag, 0)
+        span = (np.arange(n) - back) * dt
+        span[0] = 1.0
+        vel = (pos - pos[back]) / span[:, None]
+        vel[0] = vel[1] if n > 1 else 0.0
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    theta = np.empty(n)
+    last = heading0
+    for k in range(n):
+        if speed[k] > 0.05:
+            last = math.atan2(vel[k, 1], vel[k, 0])
+        theta[k] = last
+    return np.column_stack([pos, speed, theta])
+
+
+def _replay(spec: PedestrianSpec, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tt = np.asarray(spec.track_t, float)
+    xy = np.asarray(spec.track_xy, float)
+    pos = np.stack([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])], axis=-1)
+    active = (t >= tt[0] - 1e-9) & (t <= tt[-1] + 1e-9)
+    return pos, active
+
+
+def spawn_pedestrians(
+    specs: Sequence[PedestrianSpec],
+    graph: WalkGraph,
+    rng: np.random.Generator,
+    *,
+    duration: float,
+    dt: float,
+) -> PedestrianTracks:
+    """Generate every pedestrian's track for an episode (pure: all randomness from ``rng``).
+
+    Parameters
+    ----------
+    specs : sequence of PedestrianSpec
+        A spec with ``count > 1`` yields ``count`` pedestrians (a group).
+    graph : WalkGraph
+        Map of the node names in the routes.
+    rng : numpy.random.Generator
+    duration : float
+        Episode length [s] (tracks cover ``[0, duration]``).
+    dt : float
+        Simulation step [s].
+
+    Returns
+    -------
+    PedestrianTracks
+    """
+    if not dt > 0 or not duration > 0:
+        raise ScenarioError(f"duration and dt must be > 0 s, got {duration!r} and {dt!r}")
+    n = int(round(duration / dt)) + 1
+    t = dt * np.arange(n)
+    states, active, radius, labels = [], [], [], []
+    for spec in specs:
+        if spec.track_t:
+            pos, act = _replay(spec, t)
+            heading0 = math.atan2(*(np.subtract(spec.track_xy[1], spec.track_xy[0])[::-1]))
+            states.append(_states_from_positions(pos, dt, heading0))
+            active.append(act)
+            radius.append(spec.radius)
+            labels.append("replay")
+            continue
+        pts = route_polyline(spec, graph)
+        seg0 = pts[1] - pts[0]
+        heading0 = math.atan2(seg0[1], seg0[0])
+        group_speed = spec.speed
+        if spec.speed_std > 0:  # normal truncated at two standard deviations
+            z = float(np.clip(rng.normal(), -2.0, 2.0))
+            group_speed = spec.speed + spec.speed_std * z
+        group_speed = float(np.clip(group_speed, 0.4, 2.5))
+        for member in range(spec.count):
+            pos, act = _walker(spec, pts, member, group_speed, rng, t)
+            states.append(_states_from_positions(pos, dt, heading0))
+            active.append(act)
+            radius.append(spec.radius)
+            labels.append(spec.behaviour)
+    if not states:
+        return empty_tracks(duration, dt)
+    return PedestrianTracks(t, np.stack(states), np.stack(active), np.array(radius), tuple(labels))

@@ -1,0 +1,181 @@
+"""Predictors for the closed loop, all obeying the prediction contract.
+
+- ``lqr`` / ``lqr-relinearised``: :class:`prediction.LQRPredictor` on the scenario's walk graph,
+  with the constant-velocity predictor as its off-map model (a jaywalker never breaks the loop);
+- ``cv``: :class:`prediction.baselines.constant_velocity.ConstantVelocityPredictor`;
+- ``none``: :class:`StaticPredictor`, each pedestrian a static disc at its observed position;
+- ``oracle``: :class:`OraclePredictor`, the true future positions from the simulation.
+
+Also: :func:`inflate_predictions` grows every ellipse by the pedestrian body radius, and
+:func:`vehicle_prediction` turns an observed car into a one-branch prediction whose ellipse
+covers its body.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from prediction.baselines.constant_velocity import ConstantVelocityPredictor
+from prediction.contract import Branch, Prediction
+from prediction.gaussian import chi2_quantile, eig_sym2
+from prediction.graph import WalkGraph
+from prediction.lqr import LQRPredictor
+from prediction.validation import check_state
+from scenarios.errors import ScenarioError
+from scenarios.pedestrians import PedestrianTracks
+
+PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "none", "oracle")
+
+
+class StaticPredictor:
+    """No prediction: the pedestrian stays where it is, a disc of ``radius`` [m] at ``confidence``.
+
+    Parameters
+    ----------
+    ts : float
+        Sampling time [s].
+    radius : float
+        Radius of the ``confidence`` ellipse (a circle) [m].
+    confidence : float
+        Confidence at which the circle has that radius (planner's level).
+    name : str
+    """
+
+    def __init__(self, ts: float = 0.1, radius: float = 0.3, *, confidence: float = 0.99,
+                 name: str = "none") -> None:
+        self.ts = float(ts)
+        self.name = name
+        self._var = (radius / math.sqrt(chi2_quantile(confidence))) ** 2
+
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+                ) -> Prediction:
+        """``horizon + 1`` copies of ``state`` with a constant isotropic position covariance."""
+        x = check_state("state", state)
+        means = np.repeat(x[None], horizon + 1, axis=0)
+        means[:, 2] = 0.0
+        covs = np.zeros((horizon + 1, 4, 4))
+        covs[:, 0, 0] = covs[:, 1, 1] = self._var
+        covs[:, 2, 2] = covs[:, 3, 3] = 1e-6
+        return Prediction(self.ts, horizon, (Branch((), means, covs, (), 1.0),))
+
+
+class OraclePredictor:
+    """Perfect prediction from the simulated pedestrian tracks (a reference, not a predictor).
+
+    :meth:`predict_tracks` is used by the closed loop (pedestrian index and time known);
+    :meth:`predict` finds the pedestrian and time whose true state matches ``state``.
+
+    Parameters
+    ----------
+    tracks : PedestrianTracks
+    ts : float
+        Sampling time [s].
+    sigma : float
+        Position std of the returned (near-deterministic) Gaussians [m].
+    """
+
+    def __init__(self, tracks: PedestrianTracks, ts: float = 0.1, *, sigma: float = 0.02,
+                 name: str = "oracle") -> None:
+        self.tracks = tracks
+        self.ts = float(ts)
+        self.sigma = float(sigma)
+        self.name = name
+
+    def _prediction(self, future: np.ndarray, horizon: int) -> Prediction:
+        covs = np.zeros((horizon + 1, 4, 4))
+        covs[:, 0, 0] = covs[:, 1, 1] = self.sigma**2
+        covs[:, 2, 2] = covs[:, 3, 3] = 1e-6
+        return Prediction(self.ts, horizon, (Branch(("oracle",), future.copy(), covs, (), 1.0),))
+
+    def predict_tracks(self, ids: Sequence[int], time: float, *, horizon: int) -> list[Prediction]:
+        """True futures of pedestrians ``ids`` from ``time`` [s]."""
+        return [self._prediction(self.tracks.future(i, time, horizon, self.ts), horizon)
+                for i in ids]
+
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+                ) -> Prediction:
+        """The true future of the track sample nearest to ``state`` (position)."""
+        x = check_state("state", state)
+        d = np.hypot(*(self.tracks.states[..., :2] - x[:2]).transpose(2, 0, 1))
+        d = np.where(self.tracks.active, d, np.inf)
+        ped, k = np.unravel_index(int(np.argmin(d)), d.shape)
+        return self.predict_tracks([int(ped)], float(self.tracks.t[k]), horizon=horizon)[0]
+
+
+def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
+                   ts: float = 0.1) -> object:
+    """A predictor by name (one of :data:`PREDICTOR_NAMES`).
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, or ``"oracle"`` without ``tracks``.
+    """
+    if name == "lqr":
+        return LQRPredictor(graph, off_map=ConstantVelocityPredictor(ts), name="lqr")
+    if name == "lqr-relinearised":
+        return LQRPredictor(graph, model="relinearised", off_map=ConstantVelocityPredictor(ts),
+                            name="lqr-relinearised")
+    if name == "cv":
+        return ConstantVelocityPredictor(ts)
+    if name == "none":
+        return StaticPredictor(ts)
+    if name == "oracle":
+        if tracks is None:
+            raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks")
+        return OraclePredictor(tracks, ts)
+    raise ScenarioError(f"unknown predictor {name!r}: choose from {PREDICTOR_NAMES}")
+
+
+def inflate_predictions(predictions: Sequence[Prediction], radii: Sequence[float],
+                        confidence: float = 0.99) -> list[Prediction]:
+    """Grow each prediction's ``confidence`` ellipses by a body radius [m] on both semi-axes.
+
+    The position covariance ``P = V diag(l) V^T`` becomes ``V diag((sqrt(l) + r/q)^2) V^T``
+    with ``q = sqrt(chi2_2(confidence))``, so the ellipse of the obstacle *body* is constrained.
+    """
+    q = math.sqrt(chi2_quantile(confidence))
+    out = []
+    for pred, r in zip(predictions, radii, strict=True):
+        if r <= 0:
+            out.append(pred)
+            continue
+        branches = []
+        for b in pred.branches:
+            P = b.covs[:, :2, :2]
+            lam, ang = eig_sym2(P)
+            s = (np.sqrt(lam) + r / q) ** 2
+            c, sn = np.cos(ang), np.sin(ang)
+            covs = b.covs.copy()
+            covs[:, 0, 0] = s[:, 0] * c * c + s[:, 1] * sn * sn
+            covs[:, 1, 1] = s[:, 0] * sn * sn + s[:, 1] * c * c
+            covs[:, 0, 1] = covs[:, 1, 0] = (s[:, 0] - s[:, 1]) * c * sn
+            branches.append(Branch(b.edges, b.means, covs, b.switch_steps, b.weight, b.samples))
+        out.append(Prediction(pred.ts, pred.horizon, tuple(branches)))
+    return out
+
+
+def vehicle_prediction(state: np.ndarray, *, horizon: int, ts: float = 0.1,
+                       length: float = 5.0, width: float = 2.0, sigma_rate: float = 0.3,
+                       confidence: float = 0.99) -> Prediction:
+    """Constant-velocity prediction of a car ``[x, y, psi, v]`` whose ellipse covers its body.
+
+    The ``confidence`` ellipse has semi-axes ``(sqrt(2) L/2, sqrt(2) W/2)`` (the smallest
+    aligned ellipse of that aspect containing the rectangle) plus ``sigma_rate * t`` [m].
+    """
+    x, y, psi, v = (float(s) for s in state)
+    t = ts * np.arange(horizon + 1)
+    c, s = math.cos(psi), math.sin(psi)
+    means = np.column_stack([x + v * c * t, y + v * s * t, np.full_like(t, v), np.full_like(t, psi)])
+    q = math.sqrt(chi2_quantile(confidence))
+    a = (math.sqrt(2) * length / 2 + sigma_rate * t) / q
+    b = (math.sqrt(2) * width / 2 + sigma_rate * t) / q
+    covs = np.zeros((horizon + 1, 4, 4))
+    covs[:, 0, 0] = a * a * c * c + b * b * s * s
+    covs[:, 1, 1] = a * a * s * s + b * b * c * c
+    covs[:, 0, 1] = covs[:, 1, 0] = (a * a - b * b) * c * s
+    covs[:, 2, 2] = covs[:, 3, 3] = 1e-6
+    return Prediction(ts, horizon, (Branch(("vehicle",), means, covs, (), 1.0),))

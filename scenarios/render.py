@@ -1,0 +1,282 @@
+"""Pictures of closed-loop episodes: top-view animation (GIF) and a summary plot.
+
+Everything is drawn with matplotlib's Agg backend from an :class:`~scenarios.closed_loop.Episode`
+log (no display needed; matplotlib is imported inside the functions). The top view shows the
+road, sidewalks and zebra crossings, the walk graph, pedestrians (true and observed), their
+99 % prediction ellipses per branch, the ego body and its MPC plan.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.closed_loop import EGO_LENGTH, EGO_WIDTH, Episode
+from scenarios.geometry import LANE_WIDTH, road_layout, walk_graph
+
+ASPHALT = "#6b6b6b"
+GRASS = "#b9d3a5"
+SIDEWALK = "#d0d0d0"
+ZEBRA = "#f4f4f4"
+
+
+def _agg_figure(figsize: tuple[float, float], dpi: int) -> tuple[Any, Any]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot(111)
+
+
+def draw_background(ax: Any, *, extent: float = 45.0, show_graph: bool = True) -> Any:
+    """Road, sidewalks, zebra crossings and (optionally) the walk graph's centre lines.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    extent : float
+        Half size of the drawn area [m].
+    show_graph : bool
+        Draw the walk graph's edges (thin purple lines) and nodes.
+    """
+    from matplotlib.patches import Polygon, Rectangle
+
+    lay = road_layout()
+    k = lay.kerb
+    ax.set_facecolor(GRASS)
+    ax.add_patch(Rectangle((-k, -extent), 2 * k, 2 * extent, fc=ASPHALT, ec="none", zorder=0))
+    ax.add_patch(Rectangle((-extent, -k), 2 * extent, 2 * k, fc=ASPHALT, ec="none", zorder=0))
+    box = lay.box_half
+    style = {"color": "white", "lw": 0.8, "zorder": 1}
+    for sgn in (-1, 1):  # lane edges and centre lines outside the turning box
+        for a, b in ((-extent, -box), (box, extent)):
+            ax.plot([a, b], [sgn * LANE_WIDTH, sgn * LANE_WIDTH], **style)
+            ax.plot([sgn * LANE_WIDTH, sgn * LANE_WIDTH], [a, b], **style)
+    for a, b in ((-extent, -box), (box, extent)):
+        ax.plot([a, b], [0, 0], color="white", lw=0.8, ls=(0, (4, 4)), zorder=1)
+        ax.plot([0, 0], [a, b], color="white", lw=0.8, ls=(0, (4, 4)), zorder=1)
+    graph = walk_graph()
+    drawn: set[frozenset[str]] = set()
+    for e in graph.edges.values():
+        key = frozenset((e.start, e.end))
+        if key in drawn:
+            continue
+        drawn.add(key)
+        g = graph.geometry(e.id)
+        u = g.direction
+        n = np.array([-u[1], u[0]]) * e.width / 2
+        ext = u * e.width / 2 if e.kind != "crosswalk" else u * 0.0
+        a, b = g.p0 - ext, g.p1 + ext
+        if e.kind == "crosswalk":
+            ax.add_patch(Polygon([a + n, b + n, b - n, a - n], fc=ASPHALT, ec="none", zorder=1))
+            for s in np.arange(0.25, g.length - 0.25, 1.0):  # zebra bars across the walk line
+                c0 = g.p0 + u * s
+                bar = [c0 + n * 0.85, c0 + n * 0.85 + u * 0.5, c0 - n * 0.85 + u * 0.5,
+                       c0 - n * 0.85]
+                ax.add_patch(Polygon(bar, fc=ZEBRA, ec="none", zorder=1.5))
+        else:
+            ax.add_patch(Polygon([a + n, b + n, b - n, a - n], fc=SIDEWALK, ec="none", zorder=1))
+        if show_graph:
+            ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.5,
+                    alpha=0.7, zorder=2)
+    if show_graph:
+        xy = np.array([n.xy for n in graph.nodes.values()])
+        ax.plot(xy[:, 0], xy[:, 1], "o", ms=2, mfc="white", mec="#8e44ad", mew=0.5, zorder=2)
+    ax.set_xlim(-extent, extent)
+    ax.set_ylim(-extent, extent)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return ax
+
+
+def _ego_corners(state: np.ndarray) -> np.ndarray:
+    c, s = np.cos(state[2]), np.sin(state[2])
+    R = np.array([[c, -s], [s, c]])
+    half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [EGO_LENGTH / 2, EGO_WIDTH / 2]
+    return state[:2] + half @ R.T
+
+
+def draw_step(ax: Any, episode: Episode, k: int, *, ellipse_every: int = 5) -> list[Any]:
+    """Draw the dynamic content of policy step ``k``; returns the artists (to remove later)."""
+    from matplotlib.patches import Circle, Ellipse, Polygon
+
+    arts: list[Any] = []
+    ep = episode
+    K = len(ep.controls)
+    kk = min(k, K - 1) if K else 0
+    ego = ep.ego[k]
+    colours = ["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+               "tab:cyan", "tab:green"]
+    # predictions of this step
+    sel = np.flatnonzero(ep.pred_step == kk)
+    for j in sel:
+        col = colours[int(ep.pred_ped[j]) % len(colours)]
+        cen, axes, ang = ep.pred_centers[j], ep.pred_axes[j], ep.pred_angles[j]
+        arts += ax.plot(cen[:, 0], cen[:, 1], color=col, lw=0.8, alpha=0.8, zorder=4)
+        alpha = 0.25 + 0.5 * float(ep.pred_weight[j])
+        for h in range(ellipse_every, len(cen), ellipse_every):
+            e = Ellipse(cen[h], 2 * axes[h, 0], 2 * axes[h, 1], angle=float(np.degrees(ang[h])),
+                        fill=False, ec=col, lw=0.6, alpha=alpha, zorder=4)
+            ax.add_patch(e)
+            arts.append(e)
+    # pedestrians
+    for i in range(ep.ped_states.shape[1]):
+        if not ep.ped_active[k, i]:
+            continue
+        p = ep.ped_states[k, i]
+        col = colours[i % len(colours)]
+        c = Circle(p[:2], ep.ped_radius[i], fc=col, ec="k", lw=0.5, zorder=6)
+        ax.add_patch(c)
+        arts.append(c)
+        arts += ax.plot(p[0], p[1], "o", ms=6, mfc=col, mec="k", mew=0.6, zorder=6)
+        arts.append(ax.text(p[0] + 0.6, p[1] + 0.6, str(i), fontsize=6, zorder=7))
+        obs = ep.ped_observed[kk, i]
+        if np.all(np.isfinite(obs)):
+            arts += ax.plot(obs[0], obs[1], "x", color="k", ms=3, mew=0.6, zorder=7)
+    # other cars
+    for row in ep.vehicles[k]:
+        if row[0] > 0:
+            poly = Polygon(_ego_corners(np.array([row[1], row[2], row[3], row[4]])), fc="#3b7dd8",
+                           ec="k", lw=0.5, zorder=6)
+            ax.add_patch(poly)
+            arts.append(poly)
+    # ego plan and body
+    if K:
+        plan = ep.plans[kk]
+        colour = "tab:red" if ep.fallback[kk] else "tab:green"
+        arts += ax.plot(plan[:, 0], plan[:, 1], "-", color=colour, lw=1.5, zorder=9)
+        arts += ax.plot(plan[::5, 0], plan[::5, 1], "o", color=colour, ms=2, zorder=9)
+    body = Polygon(_ego_corners(ego), fc="#f1c40f", ec="k", lw=0.8, zorder=8)
+    ax.add_patch(body)
+    arts.append(body)
+    clear = ep.clearance[k]
+    finite = clear[np.isfinite(clear)]
+    txt = (f"t = {ep.t[k]:4.1f} s   v = {ego[3]:4.1f} m/s"
+           + (f"   clearance {finite.min():4.1f} m" if finite.size else "")
+           + ("   FALLBACK" if K and ep.fallback[kk] else ""))
+    arts.append(ax.text(0.02, 0.98, txt, transform=ax.transAxes, va="top", fontsize=8,
+                        family="monospace", bbox={"fc": "white", "alpha": 0.8, "lw": 0},
+                        zorder=10))
+    return arts
+
+
+def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
+              follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
+    """Animate an episode as a GIF (top view, every ``every``-th policy step).
+
+    Parameters
+    ----------
+    episode : Episode
+        Logged with ``log_predictions=True`` to show the ellipses.
+    path : str or Path
+    every : int
+        Frame stride in policy steps (10 Hz): 2 gives 5 frames per second of simulated time,
+        played in real time.
+    extent : float
+        Half width of the view [m].
+    follow : bool
+        Centre the view between the ego and the intersection centre.
+    """
+    from PIL import Image
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = _agg_figure((size, size), dpi)
+    draw_background(ax, extent=60.0)
+    ax.set_title(f"{episode.scenario} - predictor {episode.predictor} - seed {episode.seed}",
+                 fontsize=9)
+    ax.plot(episode.route_points[:, 0], episode.route_points[:, 1], color="white", lw=0.6,
+            ls=":", zorder=3)
+    fig.tight_layout()
+    frames = []
+    steps = list(range(0, len(episode.t), every))
+    if steps[-1] != len(episode.t) - 1:
+        steps.append(len(episode.t) - 1)
+    for k in steps:
+        if follow:
+            centre = 0.5 * episode.ego[k, :2]
+            ax.set_xlim(centre[0] - extent, centre[0] + extent)
+            ax.set_ylim(centre[1] - extent, centre[1] + extent)
+        arts = draw_step(ax, episode, k)
+        fig.canvas.draw()
+        frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
+        for a in arts:
+            a.remove()
+    duration_ms = int(round(1000 * episode.dt * every))
+    pal = [f.convert("P", palette=Image.Palette.ADAPTIVE, colors=128) for f in frames]
+    pal[0].save(p, save_all=True, append_images=pal[1:], duration=duration_ms, loop=0,
+                optimize=False)
+    return p
+
+
+def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 30.0,
+                dpi: int = 100) -> Path:
+    """One top-view frame of step ``k`` as a PNG."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = _agg_figure((6, 6), dpi)
+    draw_background(ax, extent=60.0)
+    centre = 0.5 * episode.ego[k, :2]
+    ax.set_xlim(centre[0] - extent, centre[0] + extent)
+    ax.set_ylim(centre[1] - extent, centre[1] + extent)
+    draw_step(ax, episode, k)
+    fig.tight_layout()
+    fig.savefig(p)
+    return p
+
+
+def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int = 100) -> Any:
+    """Speed, pedestrian clearance and solve time over the episode; saved if ``path`` is given.
+
+    Returns the matplotlib Figure.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    ep = episode
+    m = ep.metrics
+    fig = Figure(figsize=(7, 7), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
+    ax1.plot(ep.t, ep.ego[:, 3], color="tab:blue", label="speed")
+    if len(ep.controls):
+        ax1b = ax1.twinx()
+        ax1b.step(ep.t[:-1], ep.controls[:, 0], where="post", color="tab:gray", lw=0.8,
+                  label="acceleration")
+        ax1b.set_ylabel("a [m/s$^2$]", color="tab:gray")
+    ax1.set_ylabel("v [m/s]")
+    if m.goal_reached:
+        ax1.axvline(m.time_to_goal, color="tab:green", ls="--", lw=0.8)
+        ax1.text(m.time_to_goal, 0.5, " goal", color="tab:green", fontsize=8)
+    ax1.set_ylim(bottom=0)
+    title = (f"{ep.scenario} / {ep.predictor} / seed {ep.seed}: "
+             f"{'COLLISION' if m.collision else 'no collision'}, min clearance "
+             f"{m.min_clearance:.2f} m, goal {m.time_to_goal:.1f} s")
+    ax1.set_title(title, fontsize=9)
+    for i in range(ep.clearance.shape[1]):
+        c = np.where(ep.ped_active[:, i], ep.clearance[:, i], np.nan)
+        c = np.where(c < 30, c, np.nan)
+        ax2.plot(ep.t, c, lw=1, label=f"ped {i} ({ep.ped_behaviours[i]})")
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set_ylabel("clearance [m]")
+    if ep.clearance.shape[1]:
+        ax2.legend(fontsize=7, loc="upper right")
+    ax3.plot(ep.t[:-1], 1e3 * ep.solve_time, color="tab:purple", lw=0.8)
+    fb = np.flatnonzero(ep.fallback)
+    if fb.size:
+        ax3.plot(ep.t[fb], 1e3 * ep.solve_time[fb], "rx", ms=4, label="fallback")
+        ax3.legend(fontsize=7)
+    ax3.set_ylabel("solve time [ms]")
+    ax3.set_xlabel("t [s]")
+    for ax in (ax1, ax2, ax3):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    if path is not None:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p)
+    return fig

@@ -1,0 +1,207 @@
+"""Seeded sweeps of closed-loop episodes over scenarios x predictors, and their comparison table.
+
+:func:`run_sweep` runs every ``(scenario, predictor, seed)`` (optionally on several processes,
+each building its planner once), plus one pedestrian-free reference run per scenario (the same
+ego task on an empty intersection). :func:`summarize` aggregates per predictor (and per
+scenario): collision rate, minimum-clearance percentiles, mean time to goal and its ratio to the
+empty run, goal rate, fallback rate, solve times. :func:`format_table` prints markdown.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.spec import Scenario, load_scenario
+
+_WORKER_PLANNER: Any = None
+
+
+def _planner() -> Any:
+    global _WORKER_PLANNER
+    if _WORKER_PLANNER is None:
+        from scenarios.closed_loop import default_planner
+
+        _WORKER_PLANNER = default_planner()
+    return _WORKER_PLANNER
+
+
+def run_one(scenario: Scenario | str, predictor: str, seed: int) -> dict[str, Any]:
+    """One episode's result row: scenario, predictor, seed and every metric."""
+    from scenarios.closed_loop import check_expectations, run_episode
+
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    ep = run_episode(sc, predictor, _planner(), seed=int(seed), log_predictions=False)
+    m = ep.metrics
+    row = {"scenario": sc.name, "predictor": predictor, "seed": int(seed)}
+    row.update({k: v for k, v in m.to_dict().items() if k != "min_clearance_per_pedestrian"})
+    row["fallback_rate"] = m.fallback_count / max(1, m.n_steps)
+    row["expectations_failed"] = "; ".join(check_expectations(m, sc.expect))
+    return row
+
+
+def _run_packed(args: tuple[Scenario, str, int]) -> dict[str, Any]:
+    return run_one(*args)
+
+
+def empty_reference(scenario: Scenario) -> float:
+    """Time to goal [s] of the scenario's ego task without pedestrians (seed 0)."""
+    row = run_one(replace(scenario, name=f"{scenario.name}[empty]", pedestrians=()), "none", 0)
+    return float(row["time_to_goal"])
+
+
+def run_sweep(
+    scenarios: Sequence[Scenario],
+    predictors: Sequence[str],
+    seeds: Sequence[int],
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, float]]:
+    """Run the sweep; returns the result rows and the empty-run time to goal per scenario [s].
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+    predictors : sequence of str
+        Names from :data:`scenarios.predictors.PREDICTOR_NAMES`.
+    seeds : sequence of int
+        Every scenario and predictor runs on the same seeds (paired comparison).
+    workers : int
+        Processes (1: run in this process).
+    progress : bool
+        Show a tqdm progress bar (on stderr).
+    """
+    from tqdm import tqdm
+
+    jobs = [(sc, p, int(s)) for sc in scenarios for p in predictors for s in seeds]
+    jobs += [(replace(sc, name=f"{sc.name}[empty]", pedestrians=()), "none", 0)
+             for sc in scenarios]
+    rows: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, unit="ep")
+    if workers <= 1:
+        for job in jobs:
+            rows.append(_run_packed(job))
+            if on_row:
+                on_row(rows[-1])
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for row in pool.map(_run_packed, jobs, chunksize=4):
+                rows.append(row)
+                if on_row:
+                    on_row(row)
+                bar.update()
+    bar.close()
+    empty = {r["scenario"][: -len("[empty]")]: float(r["time_to_goal"])
+             for r in rows if r["scenario"].endswith("[empty]")}
+    return [r for r in rows if not r["scenario"].endswith("[empty]")], empty
+
+
+def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
+              by_scenario: bool = False) -> list[dict[str, Any]]:
+    """Aggregate rows per predictor (and scenario): one summary dict each.
+
+    Keys: ``predictor``, ``scenario`` (``"all"`` unless ``by_scenario``), ``episodes``,
+    ``collision_rate``, ``clearance_p5/p50/min`` [m] (per-episode minimum clearance),
+    ``time_to_goal_mean`` [s] (over episodes reaching the goal), ``time_ratio_empty`` (mean of
+    each episode's time to goal over its scenario's empty run), ``goal_rate``,
+    ``fallback_rate`` (fraction of steps), ``episodes_with_fallback``, ``solve_ms_median``,
+    ``solve_ms_p95``, ``max_decel_mean`` [m/s^2], ``real_time_factor_median``.
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        key = (r["predictor"], r["scenario"] if by_scenario else "all")
+        groups.setdefault(key, []).append(r)
+    out = []
+    for (pred, scen), rs in groups.items():
+        clear = np.array([r["min_clearance"] for r in rs], float)
+        clear = np.where(np.isfinite(clear), clear, np.nan)
+        seen = bool(np.isfinite(clear).any())
+        reached = [r for r in rs if r["goal_reached"]]
+        ratios = [r["time_to_goal"] / empty[r["scenario"]] for r in reached
+                  if r["scenario"] in empty and empty[r["scenario"]] > 0]
+        steps = sum(r["n_steps"] for r in rs)
+        out.append({
+            "predictor": pred, "scenario": scen, "episodes": len(rs),
+            "collision_rate": float(np.mean([r["collision"] for r in rs])),
+            "clearance_min": float(np.nanmin(clear)) if seen else math.nan,
+            "clearance_p5": float(np.nanpercentile(clear, 5)) if seen else math.nan,
+            "clearance_p50": float(np.nanpercentile(clear, 50)) if seen else math.nan,
+            "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached]))
+                                  if reached else math.nan),
+            "time_ratio_empty": float(np.mean(ratios)) if ratios else math.nan,
+            "goal_rate": len(reached) / len(rs),
+            "fallback_rate": sum(r["fallback_count"] for r in rs) / max(1, steps),
+            "episodes_with_fallback": float(np.mean([r["fallback_count"] > 0 for r in rs])),
+            "solve_ms_median": float(np.median([r["solve_ms_median"] for r in rs])),
+            "solve_ms_p95": float(np.median([r["solve_ms_p95"] for r in rs])),
+            "max_decel_mean": float(np.mean([r["max_decel"] for r in rs])),
+            "real_time_factor_median": float(np.median([r["real_time_factor"] for r in rs])),
+        })
+    order = {p: i for i, p in enumerate(dict.fromkeys(r["predictor"] for r in rows))}
+    out.sort(key=lambda d: (d["scenario"], order[d["predictor"]]))
+    return out
+
+
+COLUMNS = (
+    ("scenario", "scenario", "{}"), ("predictor", "predictor", "{}"), ("episodes", "n", "{}"),
+    ("collision_rate", "collision rate", "{:.3f}"), ("clearance_min", "min clr [m]", "{:.2f}"),
+    ("clearance_p5", "clr p5 [m]", "{:.2f}"), ("clearance_p50", "clr p50 [m]", "{:.2f}"),
+    ("time_to_goal_mean", "T goal [s]", "{:.2f}"), ("time_ratio_empty", "T / T_empty", "{:.3f}"),
+    ("goal_rate", "goal rate", "{:.3f}"), ("fallback_rate", "fallback rate", "{:.4f}"),
+    ("episodes_with_fallback", "ep. w/ fallback", "{:.2f}"),
+    ("solve_ms_median", "solve ms p50", "{:.1f}"), ("solve_ms_p95", "solve ms p95", "{:.1f}"),
+)
+
+
+def format_table(summary: Sequence[dict[str, Any]]) -> str:
+    """Markdown table of :func:`summarize` output."""
+    head = "| " + " | ".join(c[1] for c in COLUMNS) + " |"
+    sep = "|" + "|".join("---" for _ in COLUMNS) + "|"
+    lines = [head, sep]
+    for s in summary:
+        cells = []
+        for key, _, fmt in COLUMNS:
+            v = s[key]
+            cells.append("nan" if isinstance(v, float) and math.isnan(v) else fmt.format(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]],
+                  per_scenario: Sequence[dict[str, Any]], empty: dict[str, float],
+                  meta: dict[str, Any]) -> list[Path]:
+    """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, data in (("episodes.csv", rows), ("summary.csv", list(summary) + list(per_scenario))):
+        p = folder / name
+        with p.open("w", newline="") as fh:
+            if data:
+                w = csv.DictWriter(fh, fieldnames=list(data[0]))
+                w.writeheader()
+                w.writerows(data)
+        paths.append(p)
+    p = folder / "sweep.json"
+    p.write_text(json.dumps({"meta": meta, "empty_time_to_goal": empty, "summary": summary,
+                             "per_scenario": per_scenario, "episodes": rows},
+                            indent=1, default=float) + "\n")
+    paths.append(p)
+    return paths
+
+
+def default_workers() -> int:
+    """Worker processes for sweeps: the number of CPUs (at most 4)."""
+    return max(1, min(4, os.cpu_count() or 1))

@@ -1,0 +1,52 @@
+"""Every library scenario as a closed-loop regression test on its outcome (LQR predictor).
+
+Each scenario runs on two seeds with the default planner and must meet its file's
+expectations: no collision, clearance, goal reached in time, no needless stop.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from scenarios.closed_loop import check_expectations, default_planner, run_episode
+from scenarios.spec import load_scenario, scenario_names
+
+SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return default_planner()
+
+
+def test_library_has_at_least_twelve_scenarios():
+    names = scenario_names()
+    assert len(names) >= 12
+    for required in ("crossing_straight", "left_turn_crosswalk", "right_turn_crosswalk",
+                     "several_pedestrians", "group_crossing", "stop_on_crosswalk", "turn_back",
+                     "jaywalker", "late_starter", "cross_traffic", "empty"):
+        assert required in names
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_scenario_meets_expectations(name, planner):
+    scenario = load_scenario(name)
+    for seed in SEEDS:
+        episode = run_episode(scenario, "lqr", planner, seed=seed, log_predictions=False)
+        m = episode.metrics
+        fails = check_expectations(m, scenario.expect)
+        assert not fails, f"{name} seed {seed}: {fails}"
+        assert not m.collision
+
+
+def test_empty_intersection_never_brakes(planner):
+    m = run_episode(load_scenario("empty"), "lqr", planner, seed=3).metrics
+    assert m.goal_reached and m.max_decel < 0.5 and m.min_speed > 7.5
+    assert m.fallback_count == 0
+
+
+@pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "none", "oracle"])
+def test_other_predictors_run_the_default_scenario(predictor, planner):
+    m = run_episode(load_scenario("crossing_straight"), predictor, planner, seed=0,
+                    log_predictions=False).metrics
+    assert m.n_steps > 0 and m.min_clearance > -1.0  # runs to the end without raising

@@ -1,0 +1,69 @@
+"""Sweep machinery, the command line, and (marked slow) the target sweep."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from scenarios.cli import main
+from scenarios.spec import load_library, load_scenario
+from scenarios.sweep import format_table, run_sweep, summarize
+
+
+def _row(pred, seed, collision=False, clearance=1.0, t=10.0, reached=True, fb=0):
+    return {"scenario": "s", "predictor": pred, "seed": seed, "collision": collision,
+            "min_clearance": clearance, "goal_reached": reached, "time_to_goal": t,
+            "fallback_count": fb, "n_steps": 100, "solve_ms_median": 3.0, "solve_ms_p95": 5.0,
+            "max_decel": 1.0, "real_time_factor": 10.0}
+
+
+def test_summarize_and_table():
+    rows = [_row("lqr", 0), _row("lqr", 1, clearance=2.0, t=12.0, fb=2),
+            _row("none", 0, collision=True, clearance=-0.1, reached=False)]
+    summary = summarize(rows, {"s": 10.0})
+    lqr, none = summary
+    assert lqr["predictor"] == "lqr" and lqr["episodes"] == 2
+    assert lqr["collision_rate"] == 0.0 and none["collision_rate"] == 1.0
+    assert lqr["time_to_goal_mean"] == pytest.approx(11.0)
+    assert lqr["time_ratio_empty"] == pytest.approx(1.1)
+    assert lqr["fallback_rate"] == pytest.approx(0.01)
+    assert math.isnan(none["time_to_goal_mean"]) and none["goal_rate"] == 0.0
+    table = format_table(summary)
+    assert table.splitlines()[0].startswith("| scenario | predictor |") and "nan" in table
+
+
+def test_tiny_sweep_in_process():
+    rows, empty = run_sweep([load_scenario("crossing_straight")], ["lqr", "oracle"], [0],
+                            workers=1, progress=False)
+    assert {r["predictor"] for r in rows} == {"lqr", "oracle"}
+    assert empty["crossing_straight"] == pytest.approx(9.7, abs=0.5)
+
+
+def test_cli_list_and_bad_input(capsys):
+    assert main(["scenario", "list"]) == 0
+    assert "crossing_straight" in capsys.readouterr().out
+    assert main(["scenario", "run", "no_such_scenario"]) == 1
+    assert "library scenarios are" in capsys.readouterr().err
+    assert main(["scenario", "sweep", "--predictor", "magic", "--seeds", "1"]) == 1
+
+
+def test_cli_demo_writes_pictures(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--every", "5"]) == 0
+    for name in ("demo.gif", "demo_summary.png", "demo_episode.npz"):
+        assert (tmp_path / name).stat().st_size > 1000
+    assert "expectations: met" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_crossing_sweep_targets(tmp_path):
+    """The issue's target on a reduced sweep: no LQR collision on the crossing scenarios."""
+    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
+                 "--predictor", "lqr,cv,none,oracle", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    lqr = next(s for s in data["summary"] if s["predictor"] == "lqr")
+    assert lqr["episodes"] == 10 * len(load_library("crossing"))
+    assert lqr["collision_rate"] == 0.0
+    assert lqr["goal_rate"] == 1.0
