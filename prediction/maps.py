@@ -150,9 +150,12 @@ PAPER_GEOMETRY = IntersectionGeometry()
 """The paper's Fig. 3 intersection: sidewalk centre lines at x, y = +-3.5 m, 20 m arms."""
 
 HIGHWAY_GEOMETRY = IntersectionGeometry(
-    road_width=8.0, sidewalk_width=2.5, arm_length=45.0, crosswalk_offset=8.0, crosswalk_width=3.0
+    road_width=12.0, sidewalk_width=2.5, arm_length=45.0, crosswalk_offset=5.5, crosswalk_width=3.0
 )
-"""Matches highway-env's intersection-v0 (two 4 m lanes per arm); crossings outside the turns."""
+"""The highway-env scenarios' intersection (``intersection-v0``: two 4 m lanes per arm, plus a
+2 m shoulder on each side so the corner sidewalks clear the right-turn lane): kerbs at +-6 m,
+sidewalk centre lines at +-7.25 m, zebra crossings centred 12.75 m out, outside the turning box.
+The single geometry definition of ``scenarios`` (see ``scenarios/geometry.py``)."""
 
 
 def paper_intersection() -> WalkGraph:

@@ -2,9 +2,9 @@
 
 highway-env's ``intersection-v0`` has 4 m lanes (one per direction), right-turn radius 9 m,
 left-turn radius 13 m and the turning box ``[-11, 11]^2``. Its right-turn lane passes within
-4.6 m of the centre along the diagonal, so sidewalks at the kerb of an 8 m road
-(``prediction.HIGHWAY_GEOMETRY``, corner squares ``[4, 6.5]^2``) would lie under the turning
-cars. The scenarios therefore use a 12 m kerb-to-kerb carriageway (the two 4 m lanes plus a
+4.6 m of the centre along the diagonal, so sidewalks at the kerb of an 8 m road (corner
+squares ``[4, 6.5]^2``) would lie under the turning cars. The scenarios therefore use a 12 m
+kerb-to-kerb carriageway (the two 4 m lanes plus a
 2 m shoulder on each side, drawn as asphalt): the corner squares ``[6, 8.5]^2`` clear the
 right-turn lane (its inner edge is 7 m from the turn centre ``(11, 11)``; the corner square's
 nearest point is 7.07 m away) and the zebra crossings lie on the straight arms just outside the
@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from prediction.graph import WalkGraph
-from prediction.maps import IntersectionGeometry, four_way_intersection
+from prediction.maps import HIGHWAY_GEOMETRY, IntersectionGeometry, four_way_intersection
 from scenarios.errors import ScenarioError
 
 LANE_WIDTH = 4.0
@@ -38,13 +38,7 @@ BOX_HALF = RIGHT_TURN_RADIUS + LANE_WIDTH / 2
 ACCESS_LENGTH = 100.0
 """Length of highway-env's approach and exit lanes beyond the box [m]."""
 
-SCENARIO_GEOMETRY = IntersectionGeometry(
-    road_width=12.0,
-    sidewalk_width=2.5,
-    arm_length=45.0,
-    crosswalk_offset=5.5,
-    crosswalk_width=3.0,
-)
+SCENARIO_GEOMETRY = HIGHWAY_GEOMETRY
 """Walk-graph geometry of the simulated intersection: kerbs at +-6 m, sidewalk centre lines at
 +-7.25 m, zebra crossings centred 12.75 m from the centre (spanning 11.25-14.25 m)."""
 
