@@ -1,0 +1,48 @@
+"""``pedmpc evaluate`` on user data: a generic CSV and a map file (no dataset needed)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from prediction import paper_intersection, save_map
+from scenarios.cli import main
+
+
+def _write_csv(path) -> None:
+    rows = ["track_id,t,x,y,clip"]
+    for i in range(4):
+        for k in range(80):  # 8 s at 10 Hz walking north on the south arm's west sidewalk
+            t = 0.1 * k
+            rows.append(f"p{i},{t:.2f},{-3.5 + 0.05 * math.sin(t + i):.4f},"
+                        f"{-18 + 1.2 * t:.4f},c{i % 2}")
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_evaluate_generic_csv_with_map_file(tmp_path, capsys):
+    csv_path = tmp_path / "tracks.csv"
+    _write_csv(csv_path)
+    map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
+    out = tmp_path / "out"
+    rc = main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
+               "lqr,cv", "--horizons", "1,2,...,4", "--stride", "1.0", "--out", str(out),
+               "--no-progress", "--figures", str(tmp_path / "fig")])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "| lqr | 1 |" in text and "| cv | 4 |" in text
+    data = json.loads((out / "results.json").read_text())
+    assert data["n_tracks"] == 4
+    rows = [r for r in data["rows"] if r["mode"] == "pruned" and r["predictor"] == "cv"]
+    assert [r["horizon_s"] for r in rows] == [1.0, 2.0, 3.0, 4.0]
+    assert all(np.isfinite(r["coverage"]) for r in rows)
+    assert (out / "results.csv").read_text().startswith("predictor,mode,subset,horizon_s")
+    assert len(list((tmp_path / "fig").glob("*.png"))) == 6
+
+
+def test_evaluate_missing_csv_is_a_clear_error(tmp_path, capsys):
+    rc = main(["evaluate", "--csv", str(tmp_path / "absent.csv"), "--predictors", "cv",
+               "--out", str(tmp_path / "o"), "--no-progress"])
+    assert rc == 1
+    assert "absent.csv" in capsys.readouterr().err
