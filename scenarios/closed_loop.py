@@ -35,11 +35,21 @@ from scenarios.spec import Expectations, Scenario
 EGO_LENGTH = 5.0  # [m], highway-env's Vehicle.LENGTH
 EGO_WIDTH = 2.0  # [m]
 PATH_MARGIN_BEHIND = 5.0  # [m] of reference path behind the ego's start
+TRACK_MARGIN = 4.0
+"""Pedestrian track generated beyond the episode's duration [s] (the oracle's look-ahead; past
+it the last state is held). Fixed, not the planner's horizon: the random draws depend on the
+track length, so a seed must give the same pedestrians whatever planner runs the episode."""
 
 
 # --------------------------------------------------------------------------- planner / route
-def default_planner(horizon: int = 30) -> Any:
-    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver)."""
+def default_planner(horizon: int = 40) -> Any:
+    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver).
+
+    The horizon is 4 s (40 steps of 0.1 s) rather than ``MPCConfig``'s 3 s: a pedestrian
+    occupies the ego's lane for 3-8 s while crossing, and with a 3 s look-ahead the plan can
+    only approach the crossing and creep up to it; 4 s lets it time its arrival for when the
+    crossing clears (same 99 % ellipses; measured in ``docs/results.md``).
+    """
     from planner import MPCConfig, MPCPlanner
 
     return MPCPlanner(MPCConfig(horizon=horizon, n_slots=8, n_discs=3))
@@ -364,7 +374,7 @@ def run_episode(
         Never raises for solver failures (the planner's fallback is logged) or for pedestrians
         off the map (the predictor's off-map model is used).
     """
-    from planner import braking_plan
+    from planner import braking_plan, step_confidences
     from prediction.baselines.constant_velocity import ConstantVelocityPredictor
     from scenarios.env import make_env
 
@@ -375,9 +385,16 @@ def run_episode(
     planner = planner or default_planner()
     planner.reset()
     horizon_s = planner.config.horizon * planner.config.dt
+    # the body radius is added to the ellipses through the covariance, exact at one level
+    # only: use the lowest per-step confidence of the planner (with a risk allocation the
+    # levels differ per step), so every step's ellipse grows by at least the radius
+    pc = planner.config
+    inflate_confidence = float(np.min(step_confidences(
+        pc.horizon, confidence=pc.confidence, horizon_risk=pc.horizon_risk,
+        scheme=pc.risk_scheme)[1:]))
     dt = scenario.dt
     tracks: PedestrianTracks = spawn_pedestrians(
-        scenario.pedestrians, graph, ped_rng, duration=scenario.duration + horizon_s + 1.0,
+        scenario.pedestrians, graph, ped_rng, duration=scenario.duration + TRACK_MARGIN,
         dt=scenario.sim_dt,
     )
     if isinstance(predictor, str):
@@ -446,10 +463,11 @@ def run_episode(
                                           ell.semi_axes[b], ell.angles[b]))
             # constraints
             obstacles = inflate_predictions(preds, tracks.radius[ids] if ids else [],
-                                            planner.config.confidence)
+                                            inflate_confidence)
             for row in obs["vehicles"]:
                 if row[0] > 0 and np.hypot(*(row[1:3] - ego[:2])) < 60.0:
-                    obstacles.append(vehicle_prediction(row[1:], horizon=pred_h, ts=pred_ts))
+                    obstacles.append(vehicle_prediction(row[1:], horizon=pred_h, ts=pred_ts,
+                                                        confidence=inflate_confidence))
             # plan
             t_plan = time.perf_counter()
             try:

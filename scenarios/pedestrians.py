@@ -242,11 +242,27 @@ def _interp_polyline(pts: np.ndarray, s_pts: np.ndarray, s: np.ndarray | float) 
     return np.stack([np.interp(s, s_pts, pts[:, 0]), np.interp(s, s_pts, pts[:, 1])], axis=-1)
 
 
+#: Half length [m] of the stretch around a polyline corner over which a walker's lateral
+#: offset turns from one segment's normal to the next (continuous positions at corners).
+CORNER_BLEND = 1.5
+
+
 def _tangents(pts: np.ndarray, s_pts: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Unit tangents ``(n, 2)`` at arc lengths ``s``, turning linearly in angle over
+    ``+-CORNER_BLEND`` [m] around each corner (at most half of each adjacent segment), so that
+    an offset ``centre + lateral * normal`` moves continuously (no jump at corners)."""
     seg = np.diff(pts, axis=0)
-    seg = seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1])[:, None], 1e-12)
-    i = np.clip(np.searchsorted(s_pts, s, side="right") - 1, 0, len(seg) - 1)
-    return seg[i]
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    length = np.diff(s_pts)
+    knots, values = [0.0], [heading[0]]
+    for v in range(1, len(seg)):
+        h = min(CORNER_BLEND, 0.5 * length[v - 1], 0.5 * length[v])
+        knots += [s_pts[v] - h, s_pts[v] + h]
+        values += [heading[v - 1], heading[v]]
+    knots.append(s_pts[-1])
+    values.append(heading[-1])
+    psi = np.interp(s, knots, values)
+    return np.stack([np.cos(psi), np.sin(psi)], axis=-1)
 
 
 def _ou(rng: np.random.Generator, n: int, std: float, tau: float, dt: float) -> np.ndarray:

@@ -86,6 +86,20 @@ def test_group_members_are_spaced():
     assert 0.8 < d < 1.6
 
 
+@pytest.mark.parametrize("name", ["group_crossing", "several_pedestrians", "turn_back"])
+def test_walkers_move_continuously_round_corners(name):
+    # a lateral offset (group member, lateral noise) must not jump at route corners: a jump
+    # reads as a 10-30 m/s pedestrian and sends the predictor back across the road
+    sc = load_scenario(name)
+    for seed in range(3):
+        tr = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(seed),
+                               duration=sc.duration, dt=sc.sim_dt)
+        step = np.hypot(*np.diff(tr.states[..., :2], axis=1).transpose(2, 0, 1)) / sc.sim_dt
+        step = np.where(tr.active[:, 1:] & tr.active[:, :-1], step, 0.0)
+        assert step.max() < 3.0, f"seed {seed}: a walker moved at {step.max():.1f} m/s"
+        assert tr.states[..., 2].max() < 3.0
+
+
 def test_replay_interpolates_track():
     spec = PedestrianSpec(track_t=(1.0, 3.0), track_xy=((0.0, 0.0), (2.0, 0.0)),
                           behaviour="replay")
@@ -263,6 +277,13 @@ def test_run_is_deterministic_for_a_seed():
     a = run_episode(sc, "lqr", pl, seed=7, log_predictions=False)
     b = run_episode(sc, "lqr", pl, seed=7, log_predictions=False)
     np.testing.assert_allclose(a.ego, b.ego)
+
+
+def test_seed_gives_same_pedestrians_whatever_the_planner_horizon():
+    sc = replace(load_scenario("several_pedestrians"), duration=1.0)
+    a = run_episode(sc, "cv", default_planner(horizon=20), seed=1, log_predictions=False)
+    b = run_episode(sc, "cv", default_planner(horizon=30), seed=1, log_predictions=False)
+    np.testing.assert_array_equal(a.ped_states, b.ped_states)
 
 
 def test_route_goal_lies_on_path():
