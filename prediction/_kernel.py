@@ -161,30 +161,20 @@ def grow_tree(root_edge, root_ped, root_x0, root_P0, root_w, root_stopped, horiz
                         acc += tmp[a, k] * T[k, b]
                     covs[j, st, a * 4 + b] = acc
                     covs[j, st, b * 4 + a] = acc
-        if hit:
+        if hit:  # children: every successor, or (dead end) the same edge with a stopped reference
             if has_succ > 0.5:
-                ns = succ_ptr[e + 1] - succ_ptr[e]
-                for q in range(succ_ptr[e], succ_ptr[e + 1]):
-                    if n >= max_seg:
-                        return -1, parent, edge, k0, end, weight, ped, stopped, means, covs
-                    parent[n] = j
-                    edge[n] = succ_idx[q]
-                    k0[n] = k0[j] + stop
-                    ped[n] = ped[j]
-                    weight[n] = weight[j] / ns
-                    stopped[n] = False
-                    x_start[n] = means[j, stop]
-                    P_start[n] = covs[j, stop]
-                    n += 1
+                lo, hi, child_stopped = succ_ptr[e], succ_ptr[e + 1], False
             else:
+                lo, hi, child_stopped = 0, 1, True
+            for q in range(lo, hi):
                 if n >= max_seg:
                     return -1, parent, edge, k0, end, weight, ped, stopped, means, covs
                 parent[n] = j
-                edge[n] = e
+                edge[n] = e if child_stopped else succ_idx[q]
                 k0[n] = k0[j] + stop
                 ped[n] = ped[j]
-                weight[n] = weight[j]
-                stopped[n] = True
+                weight[n] = weight[j] / (hi - lo)
+                stopped[n] = child_stopped
                 x_start[n] = means[j, stop]
                 P_start[n] = covs[j, stop]
                 n += 1
