@@ -81,7 +81,8 @@ class EllipseArrays:
     weights: np.ndarray
 
     def inflated_shape_matrices(self, radius: float) -> np.ndarray:
-        """Shape matrices of the ellipses grown by ``radius`` [m] on both semi-axes."""
+        """Shape matrices of ellipses that contain each ellipse grown by a disc of ``radius``
+        [m] (Minkowski sum; see :func:`prediction.gaussian.inflate_axes`)."""
         return shape_matrix_from_axes(self.semi_axes, self.angles, inflate=radius)
 
 

@@ -65,6 +65,34 @@ def ellipse_axes(cov: np.ndarray, confidence: float = 0.99) -> tuple[np.ndarray,
     return np.sqrt(k * lam), angle
 
 
+def inflate_axes(semi_axes: np.ndarray, radius: float | np.ndarray) -> np.ndarray:
+    """Semi-axes of an ellipse that contains the Minkowski sum of an ellipse and a disc.
+
+    Growing both semi-axes by the radius is *not* enough for elongated ellipses (it misses the
+    offset curve near the ends of the major axis, by up to 20 % in scale for a 10:1 ellipse).
+    For shape matrices ``Q1 = diag(a^2, b^2)`` and ``Q2 = r^2 I`` and any ``p > 0`` the sum is
+    contained in ``(1 + 1/p) Q1 + (1 + p) Q2``; ``p = sqrt(tr Q1 / tr Q2)`` minimises the trace,
+    and the bound is exact (``a + r``) for circles. Orientation is unchanged.
+
+    Parameters
+    ----------
+    semi_axes : ndarray, shape (..., 2)
+        Semi-axes ``[a, b]`` [m].
+    radius : float or ndarray
+        Disc radius ``r >= 0`` [m] (broadcast over the leading axes).
+    """
+    ax = np.asarray(semi_axes, dtype=float)
+    r = np.asarray(radius, dtype=float)[..., None] if np.ndim(radius) else float(radius)
+    r2 = np.square(r)
+    tiny = r2 < 1e-24  # no disc (and no 0 * inf below)
+    if np.all(tiny):
+        return ax.copy()
+    r2s = np.where(tiny, 1.0, r2)
+    p = np.maximum(np.sqrt(np.sum(ax**2, axis=-1, keepdims=True) / (2.0 * r2s)), 1e-12)
+    grown = np.sqrt((1.0 + 1.0 / p) * ax**2 + (1.0 + p) * r2s)
+    return np.where(tiny, ax, grown)
+
+
 def shape_matrix_from_axes(
     semi_axes: np.ndarray, angle: np.ndarray, inflate: float | np.ndarray = 0.0
 ) -> np.ndarray:
@@ -75,10 +103,11 @@ def shape_matrix_from_axes(
     semi_axes : ndarray, shape (..., 2)
     angle : ndarray, shape (...)
     inflate : float
-        Added to both semi-axes [m] (e.g. an ego disc radius: the result then contains the
-        Minkowski sum of the ellipse and the disc).
+        A disc radius [m] (e.g. an ego disc): the result then contains the Minkowski sum of the
+        ellipse and the disc (see :func:`inflate_axes`).
     """
-    ax = np.asarray(semi_axes, dtype=float) + inflate
+    ax = inflate_axes(semi_axes, inflate) if np.any(np.asarray(inflate) != 0) else np.asarray(
+        semi_axes, dtype=float)
     ax = np.maximum(ax, 1e-9)
     ca, sa = np.cos(angle), np.sin(angle)
     i1 = 1.0 / ax[..., 0] ** 2

@@ -42,14 +42,8 @@ track length, so a seed must give the same pedestrians whatever planner runs the
 
 
 # --------------------------------------------------------------------------- planner / route
-def default_planner(horizon: int = 40) -> Any:
-    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver).
-
-    The horizon is 4 s (40 steps of 0.1 s) rather than ``MPCConfig``'s 3 s: a pedestrian
-    occupies the ego's lane for 3-8 s while crossing, and with a 3 s look-ahead the plan can
-    only approach the crossing and creep up to it; 4 s lets it time its arrival for when the
-    crossing clears (same 99 % ellipses; measured in ``docs/results.md``).
-    """
+def default_planner(horizon: int = 30) -> Any:
+    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver)."""
     from planner import MPCConfig, MPCPlanner
 
     return MPCPlanner(MPCConfig(horizon=horizon, n_slots=8, n_discs=3))
@@ -171,6 +165,10 @@ class Episode:
         Planner wall time [s].
     fallback : ndarray of bool (K,)
     max_violation : ndarray (K,)
+    iterations : ndarray of int (K,)
+        Solver iterations per step (0 when the planner raised).
+    n_dropped : ndarray of int (K,)
+        Ellipse tracks left out of the planner's slots per step (nearest first kept).
     status : list of str (K,)
     ped_states : ndarray (K+1, P, 4)
         True pedestrian states.
@@ -207,6 +205,8 @@ class Episode:
     solve_time: np.ndarray
     fallback: np.ndarray
     max_violation: np.ndarray
+    iterations: np.ndarray
+    n_dropped: np.ndarray
     status: list[str]
     ped_states: np.ndarray
     ped_active: np.ndarray
@@ -226,9 +226,9 @@ class Episode:
     extra: dict[str, Any] = field(default_factory=dict)
 
     _ARRAYS = ("route_points", "t", "ego", "s", "controls", "plans", "solve_time", "fallback",
-               "max_violation", "ped_states", "ped_active", "ped_observed", "ped_radius",
-               "clearance", "vehicles", "crashed", "pred_step", "pred_ped", "pred_weight",
-               "pred_centers", "pred_axes", "pred_angles")
+               "max_violation", "iterations", "n_dropped", "ped_states", "ped_active",
+               "ped_observed", "ped_radius", "clearance", "vehicles", "crashed", "pred_step",
+               "pred_ped", "pred_weight", "pred_centers", "pred_axes", "pred_angles")
 
     @property
     def metrics(self) -> EpisodeMetrics:
@@ -292,7 +292,10 @@ def load_episode(path: str | Path) -> Episode:
         meta = json.loads(str(data["meta"]))
         if meta.get("schema") != "pedmpc-episode/1":
             raise ValueError(f"'{p}' is not a pedmpc episode (schema {meta.get('schema')!r})")
-        arrays = {k: data[k] for k in Episode._ARRAYS}
+        # logs written before the solver iterations and dropped tracks were recorded
+        k_steps = len(data["controls"])
+        arrays = {k: data[k] if k in data.files else np.zeros(k_steps, int)
+                  for k in Episode._ARRAYS}
     return Episode(
         scenario=meta["scenario"], predictor=meta["predictor"], seed=int(meta["seed"]),
         dt=float(meta["dt"]), goal_s=float(meta["goal_s"]), status=list(meta["status"]),
@@ -412,7 +415,7 @@ def run_episode(
         P = tracks.n
         n_plan = planner.config.horizon + 1
         log: dict[str, list[Any]] = {k: [] for k in (
-            "ego", "s", "controls", "plans", "solve_time", "fallback", "viol", "status",
+            "ego", "s", "controls", "plans", "solve_time", "fallback", "viol", "iters", "dropped", "status",
             "ped_states", "ped_active", "ped_obs", "clearance", "vehicles", "crashed")}
         preds_log: list[tuple[int, int, float, np.ndarray, np.ndarray, np.ndarray]] = []
         noise = scenario.measurement_noise
@@ -475,18 +478,22 @@ def run_episode(
                 a, delta = (float(u) for u in result.control)
                 plan, fell_back = result.states[:n_plan], bool(result.used_fallback)
                 viol, status = float(result.max_violation), str(result.status)
+                iters, dropped = int(result.iterations), int(result.n_dropped)
                 solve_s = result.solve_time_s
             except (RuntimeError, ValueError) as exc:  # never let the planner end the run
                 plan, controls = braking_plan(ego, n_plan - 1, planner.config.dt,
                                               planner.config.vehicle)
                 a, delta = (float(u) for u in controls[0])
                 fell_back, viol, status = True, math.nan, f"planner error: {exc}"
+                iters, dropped = 0, 0
                 solve_s = time.perf_counter() - t_plan
             log["controls"].append(np.array([a, delta]))
             log["plans"].append(plan)
             log["solve_time"].append(solve_s)
             log["fallback"].append(fell_back)
             log["viol"].append(viol)
+            log["iters"].append(iters)
+            log["dropped"].append(dropped)
             log["status"].append(status)
             # act
             obs, _, _, _, _ = env.step(base.apply_control(a, delta))
@@ -517,6 +524,7 @@ def run_episode(
         plans=np.array(log["plans"]).reshape(K, n_plan, 4),
         solve_time=np.array(log["solve_time"]), fallback=np.array(log["fallback"], bool),
         max_violation=np.array(log["viol"]), status=log["status"],
+        iterations=np.array(log["iters"], int), n_dropped=np.array(log["dropped"], int),
         ped_states=np.array(log["ped_states"]).reshape(K + 1, P, 4),
         ped_active=np.array(log["ped_active"]).reshape(K + 1, P),
         ped_observed=np.array(log["ped_obs"] + [observed_end]).reshape(K + 1, P, 4),

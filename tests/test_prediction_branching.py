@@ -99,11 +99,32 @@ def test_ellipse_semi_axes_are_sqrt_chi2_times_eigenvalues(paper_predictor):
     assert chi2_quantile(0.99) == pytest.approx(9.2103, abs=1e-4)
 
 
-def test_inflated_shape_matrix_grows_axes(paper_predictor):
+def test_inflated_shape_matrix_contains_the_minkowski_sum(paper_predictor):
     ell = paper_predictor.predict(X0_PAPER, horizon=20).ellipses()
     E = ell.inflated_shape_matrices(1.0)[0, 10]
-    a = ell.semi_axes[0, 10] + 1.0
-    np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(E)), np.sort(1.0 / a**2))
+    a = ell.semi_axes[0, 10]
+    grown = np.sqrt(np.sort(1.0 / np.linalg.eigvalsh(E))[::-1])
+    assert np.all(grown >= a + 1.0 - 1e-12)  # never smaller than growing both axes
+
+
+@settings(max_examples=80, deadline=None)
+@given(a=st.floats(0.05, 10.0), ratio=st.floats(0.05, 1.0), r=st.floats(0.0, 3.0),
+       angle=st.floats(-3.2, 3.2))
+def test_inflated_ellipse_contains_ellipse_plus_disc(a, ratio, r, angle):
+    from prediction.gaussian import inflate_axes, shape_matrix_from_axes
+
+    b = a * ratio
+    E = shape_matrix_from_axes(np.array([a, b]), np.array(angle), inflate=r)
+    t = np.linspace(0.0, 2 * np.pi, 721)
+    # boundary of the Minkowski sum: ellipse point + r * outward unit normal, rotated
+    n = np.stack([b * np.cos(t), a * np.sin(t)], axis=1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    p = np.stack([a * np.cos(t), b * np.sin(t)], axis=1) + r * n
+    c, s = math.cos(angle), math.sin(angle)
+    p = p @ np.array([[c, s], [-s, c]])
+    assert np.einsum("ni,ij,nj->n", p, E, p).max() <= 1.0 + 1e-9
+    if ratio == 1.0:  # a disc grown by a disc: exact
+        np.testing.assert_allclose(inflate_axes(np.array([a, a]), r), a + r)
 
 
 def test_prune_keeps_consistent_branches(paper_predictor):

@@ -6,6 +6,7 @@ expectations: no collision, clearance, goal reached in time, no needless stop.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from scenarios.closed_loop import check_expectations, default_planner, run_episode
@@ -49,4 +50,6 @@ def test_empty_intersection_never_brakes(planner):
 def test_other_predictors_run_the_default_scenario(predictor, planner):
     m = run_episode(load_scenario("crossing_straight"), predictor, planner, seed=0,
                     log_predictions=False).metrics
-    assert m.n_steps > 0 and m.min_clearance > -1.0  # runs to the end without raising
+    assert m.n_steps > 0 and np.isfinite(m.min_clearance)  # runs to the end without raising
+    if predictor != "none":  # every predictor that looks ahead keeps the car clear here
+        assert not m.collision and m.goal_reached and m.min_clearance > 0.0
