@@ -12,6 +12,26 @@ from prediction.graph import WalkGraph
 STRIP_COLOURS = {"sidewalk": "#c9c9c9", "crosswalk": "#f2e6a0"}
 
 
+def strips(graph: WalkGraph) -> list[tuple[Any, np.ndarray]]:
+    """One ``(edge, corners (4, 2))`` per walking strip (the two directions of a strip give one
+    polygon): the rectangle of the edge's width around its centre line, extended by half a
+    width at both ends, as used for locating states (:meth:`WalkGraph.on_strip_mask`)."""
+    out = []
+    drawn: set[frozenset[str]] = set()
+    for e in graph.edges.values():
+        key = frozenset((e.start, e.end))
+        if key in drawn:
+            continue
+        drawn.add(key)
+        g = graph.geometry(e.id)
+        u = g.direction
+        n = np.array([-u[1], u[0]]) * e.width / 2
+        ext = u * e.width / 2
+        a, b = g.p0 - ext, g.p1 + ext
+        out.append((e, np.array([a + n, b + n, b - n, a - n])))
+    return out
+
+
 def _axes(ax: Any) -> Any:
     if ax is None:
         import matplotlib.pyplot as plt
@@ -32,18 +52,8 @@ def plot_map(graph: WalkGraph, ax: Any = None, *, show_nodes: bool = True,
     from matplotlib.patches import Circle, Polygon
 
     ax = _axes(ax)
-    drawn: set[frozenset[str]] = set()
-    for e in graph.edges.values():
-        key = frozenset((e.start, e.end))
-        if key in drawn:
-            continue
-        drawn.add(key)
+    for e, poly in strips(graph):
         g = graph.geometry(e.id)
-        u = g.direction
-        n = np.array([-u[1], u[0]]) * e.width / 2
-        ext = u * e.width / 2
-        a, b = g.p0 - ext, g.p1 + ext
-        poly = np.array([a + n, b + n, b - n, a - n])
         ax.add_patch(Polygon(poly, closed=True, fc=STRIP_COLOURS.get(e.kind, "#dddddd"),
                              ec="none", zorder=0))
         ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.8, zorder=1)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from prediction.plotting import strips
 from scenarios.closed_loop import EGO_LENGTH, EGO_WIDTH, Episode
 from scenarios.geometry import LANE_WIDTH, road_layout, walk_graph
 
@@ -59,26 +60,20 @@ def draw_background(ax: Any, *, extent: float = 45.0, show_graph: bool = True) -
         ax.plot([a, b], [0, 0], color="white", lw=0.8, ls=(0, (4, 4)), zorder=1)
         ax.plot([0, 0], [a, b], color="white", lw=0.8, ls=(0, (4, 4)), zorder=1)
     graph = walk_graph()
-    drawn: set[frozenset[str]] = set()
-    for e in graph.edges.values():
-        key = frozenset((e.start, e.end))
-        if key in drawn:
-            continue
-        drawn.add(key)
+    for e, poly in strips(graph):
         g = graph.geometry(e.id)
         u = g.direction
         n = np.array([-u[1], u[0]]) * e.width / 2
-        ext = u * e.width / 2 if e.kind != "crosswalk" else u * 0.0
-        a, b = g.p0 - ext, g.p1 + ext
-        if e.kind == "crosswalk":
-            ax.add_patch(Polygon([a + n, b + n, b - n, a - n], fc=ASPHALT, ec="none", zorder=1))
+        if e.kind == "crosswalk":  # painted between the kerbs only (no extension into corners)
+            inner = poly + np.array([u, -u, -u, u]) * e.width / 2
+            ax.add_patch(Polygon(inner, fc=ASPHALT, ec="none", zorder=1))
             for s in np.arange(0.25, g.length - 0.25, 1.0):  # zebra bars across the walk line
                 c0 = g.p0 + u * s
                 bar = [c0 + n * 0.85, c0 + n * 0.85 + u * 0.5, c0 - n * 0.85 + u * 0.5,
                        c0 - n * 0.85]
                 ax.add_patch(Polygon(bar, fc=ZEBRA, ec="none", zorder=1.5))
         else:
-            ax.add_patch(Polygon([a + n, b + n, b - n, a - n], fc=SIDEWALK, ec="none", zorder=1))
+            ax.add_patch(Polygon(poly, fc=SIDEWALK, ec="none", zorder=1))
         if show_graph:
             ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.5,
                     alpha=0.7, zorder=2)
