@@ -57,19 +57,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _with_branches(pred: Any, keep: list) -> Any:
+    """``pred`` restricted to the branches ``keep``, weights renormalised."""
+    from prediction.contract import Branch, Prediction
+
+    total = sum(b.weight for b in keep)
+    return Prediction(pred.ts, pred.horizon, tuple(
+        Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total, b.samples)
+        for b in keep))
+
+
 def branches_reaching(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
     """The LQR prediction restricted to branches following an edge whose strip contains
     ``goal`` (weights renormalised)."""
-    from prediction.contract import Branch, Prediction
 
     on = set(np.asarray(graph.edge_ids)[graph.on_strip_mask(np.asarray(goal, float))])
     keep = [b for b in pred.branches if on & set(b.edges)]
     if not keep:
         return pred
-    total = sum(b.weight for b in keep)
-    return Prediction(pred.ts, pred.horizon, tuple(
-        Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total, b.samples)
-        for b in keep))
+    return _with_branches(pred, keep)
 
 
 def _two_panels(graph: Any, rl_pred: Any, lqr_pred: Any, goal: tuple[float, float],
@@ -171,7 +177,6 @@ def fig5_symmetric_goal(path: str | Path, *, params: Any = None, horizon: int = 
 def _one_per_route(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
     """Per route to the node nearest ``goal`` (edge prefix up to the first edge ending there),
     keep the branch whose final mean is closest to the goal (weights renormalised)."""
-    from prediction.contract import Branch, Prediction
 
     g = np.asarray(goal, float)
     nodes = graph.nodes
@@ -188,7 +193,4 @@ def _one_per_route(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
     keep = [b for _, b in best.values()]
     if not keep:
         return pred
-    total = sum(b.weight for b in keep)
-    return Prediction(pred.ts, pred.horizon, tuple(
-        Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total, b.samples)
-        for b in keep))
+    return _with_branches(pred, keep)
