@@ -60,10 +60,8 @@ def test_off_map_state_names_nearest_edge(paper_predictor):
         paper_predictor.predict([0.0, 0.0, 1.0, 0.0], horizon=10)
 
 
-def test_heading_against_every_strip(paper_predictor):
-    # on the west sidewalk of the south arm, heading due east: 90 deg from both directions
-    # is accepted (cos >= 0), so turn slightly further to be against both... impossible on a
-    # two-way strip; use a one-way graph instead
+def test_heading_against_every_strip():
+    # on a two-way strip some direction always agrees within 90 deg: use a one-way strip
     g = WalkGraph([Node("a", 0, 0), Node("b", 10, 0)], [Edge("a->b", "a", "b")])
     with pytest.raises(MapError, match="heading is more than 90 deg"):
         LQRPredictor(g).predict([5.0, 0.0, 1.0, np.pi], horizon=5)
