@@ -6,9 +6,11 @@ Public API::
     scenario = load_scenario("crossing_straight")       # scenarios/library/*.toml
     episode = run_episode(scenario, "lqr", seed=0)      # observe -> predict -> MPC -> act
     episode.metrics                                     # collision, clearance, time to goal, ...
+    episode_tracks(scenario, seed)                      # the episode's true pedestrian tracks
     episode.save("out/ep.npz"); load_episode("out/ep.npz")
 
-    from scenarios.render import write_gif, summary_plot   # pictures (matplotlib, headless)
+    from scenarios.render import write_animation, summary_plot  # GIF/MP4 (matplotlib, headless)
+    from scenarios.replays import replay_candidates         # real DUT crossings to replay
     from scenarios.env import make_env                      # the gymnasium env (highway-env)
 
 Importing this package imports neither highway-env/pygame nor matplotlib.
@@ -20,6 +22,7 @@ from scenarios.closed_loop import (
     check_expectations,
     default_planner,
     ego_route,
+    episode_tracks,
     load_episode,
     run_episode,
 )
@@ -47,7 +50,7 @@ from scenarios.spec import (
 
 __all__ = [
     "Episode", "EpisodeMetrics", "check_expectations", "default_planner", "ego_route",
-    "load_episode", "run_episode",
+    "episode_tracks", "load_episode", "run_episode",
     "ScenarioError",
     "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
     "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",

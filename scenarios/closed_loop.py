@@ -325,6 +325,21 @@ def check_expectations(metrics: EpisodeMetrics, expect: Expectations) -> list[st
 
 
 # --------------------------------------------------------------------------- the loop
+def _episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The pedestrians' and the measurement noise's generators of an episode's seed."""
+    ped_rng, noise_rng = np.random.default_rng(seed).spawn(2)
+    return ped_rng, noise_rng
+
+
+def episode_tracks(scenario: Scenario, seed: int) -> PedestrianTracks:
+    """The true pedestrian tracks of ``scenario``'s episode ``seed`` (what :func:`run_episode`
+    simulates, whatever the predictor and planner), covering ``duration + TRACK_MARGIN`` s."""
+    return spawn_pedestrians(
+        scenario.pedestrians, walk_graph(), _episode_rngs(seed)[0],
+        duration=scenario.duration + TRACK_MARGIN, dt=scenario.sim_dt, seed=int(seed),
+    )
+
+
 def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
              horizon: int, fallback: Any) -> list[Prediction]:
     if not ids:
@@ -382,8 +397,7 @@ def run_episode(
     from scenarios.env import make_env
 
     wall0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    ped_rng, noise_rng = rng.spawn(2)
+    noise_rng = _episode_rngs(seed)[1]
     graph = walk_graph()
     planner = planner or default_planner()
     planner.reset()
@@ -396,10 +410,7 @@ def run_episode(
         pc.horizon, confidence=pc.confidence, horizon_risk=pc.horizon_risk,
         scheme=pc.risk_scheme)[1:]))
     dt = scenario.dt
-    tracks: PedestrianTracks = spawn_pedestrians(
-        scenario.pedestrians, graph, ped_rng, duration=scenario.duration + TRACK_MARGIN,
-        dt=scenario.sim_dt,
-    )
+    tracks = episode_tracks(scenario, seed)
     if isinstance(predictor, str):
         predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt)
     cv_fallback = ConstantVelocityPredictor(dt)
@@ -534,4 +545,5 @@ def run_episode(
         pred_step=p_step.astype(int), pred_ped=p_ped.astype(int), pred_weight=p_w,
         pred_centers=p_c, pred_axes=p_a, pred_angles=p_ang,
         wall_time_s=time.perf_counter() - wall0,
+        extra={"pedestrian_sources": list(tracks.sources)} if any(tracks.sources) else {},
     )

@@ -73,6 +73,21 @@ class PedestrianSpec:
         Replay: sample times [s] of a given track (then ``track_xy`` is required).
     track_xy : tuple of (float, float)
         Replay: positions [m] at ``track_t``.
+    dataset : str
+        Replay of a real recorded road crossing from this dataset (one of
+        :data:`scenarios.replays.DATASETS`), placed on ``crosswalk`` by
+        :func:`scenarios.replays.place_track`.
+    crosswalk : str
+        Dataset replay: the zebra crossed (``"S"``, ``"N"``, ``"E"`` or ``"W"``).
+    cross_time, cross_time_std : float
+        Dataset replay: episode time at which the pedestrian reaches the road's centre line [s],
+        and its random spread (std, truncated at two standard deviations) [s].
+    track_index : int or None
+        Dataset replay: which candidate track (:func:`scenarios.replays.replay_candidates`);
+        None: the episode seed's (``seed % n_candidates``, so seeds ``0 .. n - 1`` replay every
+        track once), or a random one when no seed is given.
+    flip : bool
+        Dataset replay: mirror the recorded walking direction.
     """
 
     route: tuple[str, ...] = ()
@@ -97,18 +112,44 @@ class PedestrianSpec:
     behaviour: str = "nominal"
     track_t: tuple[float, ...] = ()
     track_xy: tuple[tuple[float, float], ...] = field(default=(), repr=False)
+    dataset: str = ""
+    crosswalk: str = "S"
+    cross_time: float = 5.0
+    cross_time_std: float = 0.0
+    track_index: int | None = None
+    flip: bool = False
 
     def __post_init__(self) -> None:
+        from scenarios.replays import CROSSWALKS, DATASETS
+
         if self.behaviour not in BEHAVIOURS:
             raise ScenarioError(
                 f"pedestrian behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
             )
         is_replay = bool(self.track_t)
-        n_sources = sum([bool(self.route), bool(self.waypoints), is_replay])
+        n_sources = sum([bool(self.route), bool(self.waypoints), is_replay, bool(self.dataset)])
         if n_sources != 1:
             raise ScenarioError(
                 "a pedestrian needs exactly one of 'route' (node names), 'waypoints' ([x, y] "
-                f"list) or 'track_t' + 'track_xy' (replay), got {n_sources}"
+                f"list), 'track_t' + 'track_xy' (replay) or 'dataset' (replay of a recorded "
+                f"crossing), got {n_sources}"
+            )
+        if self.dataset and self.dataset not in DATASETS:
+            raise ScenarioError(f"pedestrian dataset must be one of {DATASETS}, got {self.dataset!r}")
+        if self.crosswalk not in CROSSWALKS:
+            raise ScenarioError(
+                f"pedestrian crosswalk must be one of {CROSSWALKS}, got {self.crosswalk!r}"
+            )
+        if not (math.isfinite(self.cross_time) and math.isfinite(self.cross_time_std)
+                and self.cross_time_std >= 0):
+            raise ScenarioError(
+                f"pedestrian cross_time must be finite and cross_time_std finite and >= 0, got "
+                f"{self.cross_time!r} and {self.cross_time_std!r}"
+            )
+        if self.track_index is not None and not (
+                isinstance(self.track_index, int) and self.track_index >= 0):
+            raise ScenarioError(
+                f"pedestrian track_index must be an integer >= 0 or absent, got {self.track_index!r}"
             )
         if is_replay and len(self.track_t) != len(self.track_xy):
             raise ScenarioError(
@@ -154,6 +195,9 @@ class PedestrianTracks:
         Body radii [m].
     behaviours : tuple of str
         Behaviour label per pedestrian.
+    sources : tuple of str
+        Per pedestrian: the replayed recording's track id (``"dut/<clip>/<id>"``), or ``""``
+        for simulated walkers and given tracks (empty when there are no pedestrians).
     """
 
     t: np.ndarray
@@ -161,6 +205,7 @@ class PedestrianTracks:
     active: np.ndarray
     radius: np.ndarray
     behaviours: tuple[str, ...]
+    sources: tuple[str, ...] = ()
 
     @property
     def dt(self) -> float:
@@ -349,9 +394,32 @@ def _states_from_positions(pos: np.ndarray, dt: float, heading0: float) -> np.nd
     return np.column_stack([pos, speed, theta])
 
 
-def _replay(spec: PedestrianSpec, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    tt = np.asarray(spec.track_t, float)
-    xy = np.asarray(spec.track_xy, float)
+def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | None
+                   ) -> tuple[np.ndarray, np.ndarray, str]:
+    """Times, world positions and id of the recorded crossing a dataset replay plays."""
+    from scenarios.replays import place_track, replay_candidates
+
+    candidates = replay_candidates(spec.dataset)
+    if spec.track_index is not None:
+        if spec.track_index >= len(candidates):
+            raise ScenarioError(f"track_index {spec.track_index} is out of range: '{spec.dataset}' "
+                                f"has {len(candidates)} crossing tracks")
+        index = spec.track_index
+    elif seed is not None:
+        index = int(seed) % len(candidates)
+    else:
+        index = int(rng.integers(len(candidates)))
+    cross_time = spec.cross_time
+    if spec.cross_time_std > 0:
+        cross_time += spec.cross_time_std * float(np.clip(rng.normal(), -2.0, 2.0))
+    track = candidates[index]
+    tt, xy = place_track(track, crosswalk=spec.crosswalk, cross_time=cross_time, flip=spec.flip)
+    return tt, xy, track.id
+
+
+def _replay(tt: np.ndarray, xy: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tt = np.asarray(tt, float)
+    xy = np.asarray(xy, float)
     pos = np.stack([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])], axis=-1)
     active = (t >= tt[0] - 1e-9) & (t <= tt[-1] + 1e-9)
     return pos, active
@@ -364,6 +432,7 @@ def spawn_pedestrians(
     *,
     duration: float,
     dt: float,
+    seed: int | None = None,
 ) -> PedestrianTracks:
     """Generate every pedestrian's track for an episode (pure: all randomness from ``rng``).
 
@@ -378,6 +447,9 @@ def spawn_pedestrians(
         Episode length [s] (tracks cover ``[0, duration]``).
     dt : float
         Simulation step [s].
+    seed : int or None
+        The episode's seed: picks the recorded track of a dataset replay whose
+        ``track_index`` is None (``seed % n_candidates``; without a seed, ``rng`` picks it).
 
     Returns
     -------
@@ -387,15 +459,20 @@ def spawn_pedestrians(
         raise ScenarioError(f"duration and dt must be > 0 s, got {duration!r} and {dt!r}")
     n = int(round(duration / dt)) + 1
     t = dt * np.arange(n)
-    states, active, radius, labels = [], [], [], []
+    states, active, radius, labels, sources = [], [], [], [], []
     for spec in specs:
-        if spec.track_t:
-            pos, act = _replay(spec, t)
-            heading0 = math.atan2(*(np.subtract(spec.track_xy[1], spec.track_xy[0])[::-1]))
+        if spec.track_t or spec.dataset:
+            if spec.dataset:
+                track_t, track_xy, source = _dataset_track(spec, rng, seed)
+            else:
+                track_t, track_xy, source = np.asarray(spec.track_t), np.asarray(spec.track_xy), ""
+            pos, act = _replay(track_t, track_xy, t)
+            heading0 = math.atan2(*(np.subtract(track_xy[1], track_xy[0])[::-1]))
             states.append(_states_from_positions(pos, dt, heading0))
             active.append(act)
             radius.append(spec.radius)
             labels.append("replay")
+            sources.append(source)
             continue
         pts = route_polyline(spec, graph)
         seg0 = pts[1] - pts[0]
@@ -411,6 +488,8 @@ def spawn_pedestrians(
             active.append(act)
             radius.append(spec.radius)
             labels.append(spec.behaviour)
+            sources.append("")
     if not states:
         return empty_tracks(duration, dt)
-    return PedestrianTracks(t, np.stack(states), np.stack(active), np.array(radius), tuple(labels))
+    return PedestrianTracks(t, np.stack(states), np.stack(active), np.array(radius), tuple(labels),
+                            tuple(sources))

@@ -1,4 +1,4 @@
-"""Pictures of closed-loop episodes: top-view animation (GIF) and a summary plot.
+"""Pictures of closed-loop episodes: top-view animation (GIF or MP4) and a summary plot.
 
 Everything is drawn with matplotlib's Agg backend from an :class:`~scenarios.closed_loop.Episode`
 log (no display needed; matplotlib is imported inside the functions). The top view shows the
@@ -8,6 +8,7 @@ road, sidewalks and zebra crossings, the walk graph, pedestrians (true and obser
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -159,27 +160,9 @@ def draw_step(ax: Any, episode: Episode, k: int, *, ellipse_every: int = 5) -> l
     return arts
 
 
-def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
-              follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
-    """Animate an episode as a GIF (top view, every ``every``-th policy step).
-
-    Parameters
-    ----------
-    episode : Episode
-        Logged with ``log_predictions=True`` to show the ellipses.
-    path : str or Path
-    every : int
-        Frame stride in policy steps (10 Hz): 2 gives 5 frames per second of simulated time,
-        played in real time.
-    extent : float
-        Half width of the view [m].
-    follow : bool
-        Centre the view between the ego and the intersection centre.
-    """
-    from PIL import Image
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+def _frames(episode: Episode, every: int, extent: float, follow: bool, dpi: int,
+            size: float) -> Iterator[np.ndarray]:
+    """RGB frames ``(H, W, 3)`` uint8 of the top view, every ``every``-th policy step."""
     fig, ax = _agg_figure((size, size), dpi)
     draw_background(ax, extent=60.0)
     ax.set_title(f"{episode.scenario} - predictor {episode.predictor} - seed {episode.seed}",
@@ -187,7 +170,6 @@ def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: flo
     ax.plot(episode.route_points[:, 0], episode.route_points[:, 1], color="white", lw=0.6,
             ls=":", zorder=3)
     fig.tight_layout()
-    frames = []
     steps = list(range(0, len(episode.t), every))
     if steps[-1] != len(episode.t) - 1:
         steps.append(len(episode.t) - 1)
@@ -198,14 +180,85 @@ def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: flo
             ax.set_ylim(centre[1] - extent, centre[1] + extent)
         arts = draw_step(ax, episode, k)
         fig.canvas.draw()
-        frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
+        yield np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
         for a in arts:
             a.remove()
-    duration_ms = int(round(1000 * episode.dt * every))
-    pal = [f.convert("P", palette=Image.Palette.ADAPTIVE, colors=128) for f in frames]
-    pal[0].save(p, save_all=True, append_images=pal[1:], duration=duration_ms, loop=0,
-                optimize=False)
+
+
+def write_animation(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
+                    follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
+    """Animate an episode (top view, every ``every``-th policy step) as a GIF or an MP4.
+
+    Parameters
+    ----------
+    episode : Episode
+        Logged with ``log_predictions=True`` to show the ellipses.
+    path : str or Path
+        ``.gif`` (Pillow) or ``.mp4`` (H.264 through the optional ``imageio-ffmpeg``, which
+        ships its own ffmpeg: ``pip install 'pedmpc[video]'``).
+    every : int
+        Frame stride in policy steps (10 Hz): 2 gives 5 frames per second of simulated time,
+        played in real time.
+    extent : float
+        Half width of the view [m].
+    follow : bool
+        Centre the view between the ego and the intersection centre.
+    dpi, size : int, float
+        Resolution [dots per inch] and size [inch] of the square frames.
+
+    Raises
+    ------
+    ValueError
+        Another file suffix, or a stride below 1.
+    ImportError
+        ``.mp4`` without ``imageio-ffmpeg`` (the message says how to install it).
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"animation path must end in .gif or .mp4, got '{p}'")
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every must be an integer >= 1, got {every!r}")
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            raise ImportError("writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' "
+                              "(or write a .gif)") from None
+    p.parent.mkdir(parents=True, exist_ok=True)
+    frames = _frames(episode, every, extent, follow, dpi, size)
+    fps = 1.0 / (episode.dt * every)
+    if suffix == ".gif":
+        from PIL import Image
+
+        pal = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE, colors=128)
+               for f in frames]
+        pal[0].save(p, save_all=True, append_images=pal[1:], duration=int(round(1000 / fps)),
+                    loop=0, optimize=False)
+        return p
+    first = next(frames)
+    h, w = first.shape[:2]
+    writer = imageio_ffmpeg.write_frames(str(p), (w, h), fps=fps, codec="libx264",
+                                         pix_fmt_out="yuv420p", macro_block_size=2,
+                                         output_params=["-loglevel", "error"])
+    writer.send(None)  # start the ffmpeg process
+    try:
+        writer.send(np.ascontiguousarray(first))
+        for f in frames:
+            writer.send(np.ascontiguousarray(f))
+    finally:
+        writer.close()
     return p
+
+
+def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
+              follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
+    """Animate an episode as a GIF: :func:`write_animation` with a ``.gif`` path."""
+    p = Path(path)
+    if p.suffix.lower() != ".gif":
+        raise ValueError(f"write_gif writes a .gif, got '{p}' (use write_animation for .mp4)")
+    return write_animation(episode, p, every=every, extent=extent, follow=follow, dpi=dpi,
+                           size=size)
 
 
 def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 30.0,

@@ -22,6 +22,14 @@ Scenario file schema (``pedmpc-scenario/1``)::
     start_s = 30.0
     delay = 1.0
 
+    [[pedestrians]]                  # a replay of a real recorded crossing (needs the data)
+    dataset = "dut"                  # scenarios.replays.DATASETS
+    crosswalk = "S"                  # zebra crossed: "S" | "N" | "E" | "W"
+    cross_time = 5.0                 # reaches the road's centre line at this time [s]
+    cross_time_std = 1.0             # its spread [s]
+    # track_index = 3                # optional; default: the episode seed's track
+    # flip = true                    # optional: cross in the other direction
+
     [[vehicles]]                     # optional cross traffic (highway-env IDM cars)
     origin = "west"                  # "west" | "east" | "north"
     destination = "east"
@@ -320,7 +328,7 @@ def scenario_from_dict(data: dict[str, Any], *, default_name: str = "scenario") 
     expect = _build(Expectations, f"{where} [expect]", data.get("expect", {}))
     graph = walk_graph()
     for i, spec in enumerate(ped_specs):
-        if not spec.track_t:
+        if spec.route or spec.waypoints:
             try:
                 route_polyline(spec, graph)
             except ScenarioError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from prediction.evaluation.datasets import data_root
 from scenarios.closed_loop import check_expectations, default_planner, run_episode
 from scenarios.spec import load_scenario, scenario_names
 
@@ -29,9 +30,15 @@ def test_library_has_at_least_twelve_scenarios():
         assert required in names
 
 
+def _needs_data(scenario) -> bool:
+    return any(p.dataset for p in scenario.pedestrians)
+
+
 @pytest.mark.parametrize("name", scenario_names())
 def test_scenario_meets_expectations(name, planner):
     scenario = load_scenario(name)
+    if _needs_data(scenario) and data_root(required=False) is None:
+        pytest.skip(f"{name} replays recorded tracks: pedestrian data (../shared/data) not found")
     for seed in SEEDS:
         episode = run_episode(scenario, "lqr", planner, seed=seed, log_predictions=False)
         m = episode.metrics

@@ -4,7 +4,8 @@ Runs the library scenario ``crossing_straight`` (a pedestrian crosses the zebra 
 ego car) with the LQR predictor and the MPC planner in highway-env, headless, and writes
 ``<out>/demo.gif`` (top view: road, walk graph, pedestrian, its 99 % ellipses per branch, the
 ego's plan), ``<out>/demo_summary.png`` (speed, clearance, solve time) and
-``<out>/demo_episode.npz`` (the full log, reloadable with ``scenarios.load_episode``).
+``<out>/demo_episode.npz`` (the full log, reloadable with ``scenarios.load_episode``); with
+``--mp4`` also ``<out>/demo.mp4`` (H.264; needs the ``video`` extra, ``imageio-ffmpeg``).
 """
 
 from __future__ import annotations
@@ -31,13 +32,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     p.add_argument("--every", type=int, default=2,
                    help="GIF frame stride in 0.1 s policy steps (default 2)")
+    p.add_argument("--mp4", action="store_true",
+                   help="also write out/demo.mp4 (needs imageio-ffmpeg: pip install 'pedmpc[video]')")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the episode and write the pictures; prints the outcome and the files written."""
     from scenarios.closed_loop import check_expectations, run_episode
-    from scenarios.render import summary_plot, write_gif
+    from scenarios.render import summary_plot, write_animation
     from scenarios.spec import load_scenario
 
     t0 = time.perf_counter()
@@ -47,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log = episode.save(out / "demo_episode.npz")
-    gif = write_gif(episode, out / "demo.gif", every=args.every)
+    videos = [write_animation(episode, out / "demo.gif", every=args.every)]
+    if args.mp4:
+        videos.append(write_animation(episode, out / "demo.mp4", every=args.every))
     png = out / "demo_summary.png"
     summary_plot(episode, png)
     fails = check_expectations(m, scenario.expect)
@@ -58,5 +63,7 @@ def run(args: argparse.Namespace) -> int:
           f"fallbacks {m.fallback_count}, solve {m.solve_ms_median:.1f} ms median, "
           f"episode {m.real_time_factor:.0f}x real time")
     print("expectations: " + ("met" if not fails else "FAILED: " + "; ".join(fails)))
-    print(f"wrote {gif}\nwrote {png}\nwrote {log}\n({time.perf_counter() - t0:.1f} s)")
+    for v in videos:
+        print(f"wrote {v}")
+    print(f"wrote {png}\nwrote {log}\n({time.perf_counter() - t0:.1f} s)")
     return 0

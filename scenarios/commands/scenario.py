@@ -32,6 +32,8 @@ def register(subparsers: Any) -> None:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", type=Path, default=None, help="folder for the log (and pictures)")
     r.add_argument("--gif", action="store_true", help="also write the GIF and summary plot")
+    r.add_argument("--mp4", action="store_true",
+                   help="also write an MP4 and the summary plot (needs pedmpc[video])")
     r.set_defaults(func=run_one)
     s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors")
     s.add_argument("--scenarios", default="tag:crossing",
@@ -66,7 +68,7 @@ def run_one(args: argparse.Namespace) -> int:
     from scenarios.spec import load_scenario
 
     sc = load_scenario(args.name)
-    ep = run_episode(sc, args.predictor, seed=args.seed, log_predictions=bool(args.gif))
+    ep = run_episode(sc, args.predictor, seed=args.seed, log_predictions=bool(args.gif or args.mp4))
     m = ep.metrics
     for key, val in m.to_dict().items():
         print(f"  {key:30s} {val}")
@@ -75,10 +77,11 @@ def run_one(args: argparse.Namespace) -> int:
     if args.out is not None:
         stem = Path(args.out) / f"{sc.name}_{ep.predictor}_{args.seed}"
         print(f"wrote {ep.save(stem.with_suffix('.npz'))}")
-        if args.gif:
-            from scenarios.render import summary_plot, write_gif
+        if args.gif or args.mp4:
+            from scenarios.render import summary_plot, write_animation
 
-            print(f"wrote {write_gif(ep, stem.with_suffix('.gif'))}")
+            for suffix in [".gif"] * args.gif + [".mp4"] * args.mp4:
+                print(f"wrote {write_animation(ep, stem.with_suffix(suffix))}")
             png = stem.parent / (stem.name + "_summary.png")
             summary_plot(ep, png)
             print(f"wrote {png}")

@@ -1,0 +1,91 @@
+"""Replays of real recorded crossings (DUT) placed on the scenario's zebras."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prediction.evaluation.datasets import data_root
+from scenarios.closed_loop import episode_tracks
+from scenarios.errors import ScenarioError
+from scenarios.geometry import road_layout, walk_graph
+from scenarios.pedestrians import PedestrianSpec, spawn_pedestrians
+from scenarios.replays import place_track, replay_candidates
+from scenarios.spec import load_scenario
+
+needs_data = pytest.mark.skipif(data_root(required=False) is None,
+                                reason="pedestrian data (../shared/data/dut) not found")
+
+
+def test_missing_data_is_a_clear_error(tmp_path):
+    with pytest.raises(ScenarioError, match="needs the DUT data"):
+        replay_candidates("dut", str(tmp_path))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"dataset": "nope"}, "dataset must be one of"),
+    ({"dataset": "dut", "crosswalk": "Q"}, "crosswalk must be one of"),
+    ({"dataset": "dut", "track_index": -1}, "track_index"),
+    ({"dataset": "dut", "cross_time_std": -1.0}, "cross_time"),
+    ({"dataset": "dut", "route": ("S_w", "X_S_w")}, "exactly one of"),
+])
+def test_bad_replay_specs_are_rejected(kwargs, match):
+    with pytest.raises(ScenarioError, match=match):
+        PedestrianSpec(**kwargs)
+
+
+@needs_data
+def test_candidates_cross_the_whole_carriageway():
+    from prediction.evaluation.datasets import dut_road_x
+
+    cands = replay_candidates("dut")
+    assert len(cands) >= 50
+    half = road_layout().kerb
+    for tr in cands:
+        u = tr.x - dut_road_x()
+        assert u.min() <= -half and u.max() >= half
+    assert [tr.id for tr in cands] == sorted(tr.id for tr in cands)
+
+
+@needs_data
+@pytest.mark.parametrize("crosswalk", ["S", "N", "E", "W"])
+@pytest.mark.parametrize("flip", [False, True])
+def test_placement_is_rigid_and_crosses_the_zebra_centre_on_time(crosswalk, flip):
+    track = replay_candidates("dut")[7]
+    t, xy = place_track(track, crosswalk=crosswalk, cross_time=4.0, flip=flip)
+    # a rigid motion (or mirror) keeps every distance between samples and the timing
+    for a, b in ((0, -1), (3, len(t) // 2), (10, 20)):
+        assert np.hypot(*(xy[a] - xy[b])) == pytest.approx(np.hypot(*(track.xy[a] - track.xy[b])))
+    np.testing.assert_allclose(np.diff(t), np.diff(track.t))
+    c = road_layout().crosswalk_center
+    centre = {"S": (0, -c), "N": (0, c), "E": (c, 0), "W": (-c, 0)}[crosswalk]
+    p4 = np.array([np.interp(4.0, t, xy[:, 0]), np.interp(4.0, t, xy[:, 1])])
+    np.testing.assert_allclose(p4, centre, atol=1e-9)
+    # the pedestrian walks across the road (along the zebra), from one kerb past the other
+    axis = np.array({"S": (1, 0), "N": (-1, 0), "E": (0, 1), "W": (0, -1)}[crosswalk], float)
+    u = (xy - centre) @ axis
+    assert (u[-1] - u[0]) * (-1 if flip else 1) > 2 * road_layout().kerb
+
+
+@needs_data
+def test_seed_picks_the_track_and_is_reproducible():
+    sc = load_scenario("dut_replay_crossing")
+    n = len(replay_candidates("dut"))
+    ids = [episode_tracks(sc, seed).sources[0] for seed in (0, 1, n)]
+    assert ids[0] != ids[1] and ids[0] == ids[2]  # seed % n
+    assert ids[0] == replay_candidates("dut")[0].id
+    a, b = episode_tracks(sc, 5), episode_tracks(sc, 5)
+    np.testing.assert_array_equal(a.states, b.states)
+    assert a.behaviours == ("replay",)
+
+
+@needs_data
+def test_fixed_index_and_range_error():
+    spec = PedestrianSpec(dataset="dut", track_index=3, cross_time=6.0)
+    tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=20.0, dt=0.05)
+    assert tr.sources == (replay_candidates("dut")[3].id,)
+    # active only while the recording covers the time; speed is a walker's
+    assert tr.active[0].any() and np.nanmax(tr.states[0, tr.active[0], 2]) < 4.0
+    bad = PedestrianSpec(dataset="dut", track_index=10_000)
+    with pytest.raises(ScenarioError, match="out of range"):
+        spawn_pedestrians([bad], walk_graph(), np.random.default_rng(0), duration=5.0, dt=0.05)
