@@ -8,7 +8,8 @@ road, sidewalks and zebra crossings, the walk graph, pedestrians (true and obser
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -322,6 +323,79 @@ def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int =
     ax3.set_xlabel("t [s]")
     for ax in (ax1, ax2, ax3):
         ax.grid(alpha=0.3)
+    fig.tight_layout()
+    if path is not None:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p)
+    return fig
+
+
+def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str | Path | None = None,
+               *, margin: float = 0.5, dpi: int = 100) -> Any:
+    """Arc length over time of episodes of one scenario seed, against the zebras' blocked times.
+
+    Each crossing of the ego's path is a band of arc length (body on the zebra); the times
+    during which a pedestrian is in conflict with it are shaded (light: the yield rule, dark:
+    occupancy only, see :mod:`scenarios.yield_reference`). The dashed line is the yield
+    reference (speed limit, no acceleration limit); each episode's ``s(t)`` is drawn on top.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int
+    episodes : sequence of Episode
+        Runs of ``scenario`` with ``seed`` (e.g. one per predictor).
+    path : str, Path or None
+        Save the figure there (PNG) if given.
+    margin : float
+        Clearance margin of the references [m].
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from scenarios.closed_loop import PATH_MARGIN_BEHIND, ego_route, episode_tracks
+    from scenarios.yield_reference import blocked_intervals, yield_reference
+
+    for ep in episodes:
+        if ep.scenario != scenario.name or ep.seed != seed:
+            raise ValueError(f"episode {ep.scenario!r} seed {ep.seed} is not of scenario "
+                             f"{scenario.name!r} seed {seed}")
+    tracks = episode_tracks(scenario, seed)
+    goal_s = ego_route(scenario)[1]
+    ref = yield_reference(scenario, seed, margin=margin, tracks=tracks)
+    occ = yield_reference(scenario, seed, margin=margin, tracks=tracks, still_speed=math.inf)
+    fig, ax = _agg_figure((7, 4.5), dpi)
+    t_end = max([ref.time_to_goal if ref.feasible else 0.0]
+                + [float(ep.t[-1]) for ep in episodes] + [scenario.duration * 0.5]) + 1.0
+    for cw in ref.crossings:
+        c = cw.crossing
+        ax.axhspan(c.s_enter, c.s_exit, color="0.9", zorder=0)
+        ax.text(0.2, 0.5 * (c.s_enter + c.s_exit), f"zebra {c.name}", va="center", fontsize=7)
+        for still, colour in ((None, "#f4b6b6"), (math.inf, "#c0392b")):
+            kw = {} if still is None else {"still_speed": still}
+            for a, b in blocked_intervals(tracks, c, margin=margin, **kw):
+                ax.fill_between([max(a, 0.0), min(b, t_end)], c.s_enter, c.s_exit, color=colour,
+                                lw=0, zorder=1)
+    if ref.feasible:
+        pts = [(0.0, PATH_MARGIN_BEHIND)]
+        for cw in ref.crossings:
+            pts += [(cw.arrival, cw.crossing.s_enter), (cw.enter, cw.crossing.s_enter)]
+        pts.append((ref.time_to_goal, goal_s))
+        ax.plot(*zip(*pts, strict=True), ls="--", color="k", lw=1.2,
+                label=f"yield reference ({ref.ratio:.2f}x free)")
+    for ep in episodes:
+        m = ep.metrics
+        ax.plot(ep.t, ep.s, lw=1.6, label=f"{ep.predictor}: goal {m.time_to_goal:.1f} s, "
+                f"min clr {m.min_clearance:.2f} m")
+    ax.axhline(goal_s, color="tab:green", lw=0.8)
+    ax.set_xlim(0, t_end)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("ego arc length s [m]")
+    ax.set_title(f"{scenario.name}, seed {seed}: light = yield rule, dark = occupancy "
+                 f"(occupancy reference {occ.ratio:.2f}x)", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     if path is not None:
         p = Path(path)

@@ -4,7 +4,8 @@
 each building its planner once), plus one pedestrian-free reference run per scenario (the same
 ego task on an empty intersection). :func:`summarize` aggregates per predictor (and per
 scenario): collision rate, minimum-clearance percentiles, mean time to goal and its ratio to the
-empty run, goal rate, fallback rate, solve times. :func:`format_table` prints markdown.
+empty run, the analytic yield and occupancy references of the same seeds, goal rate, fallback
+rate, solve times. :func:`format_table` prints markdown.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def _planner() -> Any:
 
 def run_one(scenario: Scenario | str, predictor: str, seed: int) -> dict[str, Any]:
     """One episode's result row: scenario, predictor, seed and every metric."""
-    from scenarios.closed_loop import check_expectations, run_episode
+    from scenarios.closed_loop import check_expectations, episode_tracks, run_episode
+    from scenarios.yield_reference import yield_reference
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     ep = run_episode(sc, predictor, _planner(), seed=int(seed), log_predictions=False)
@@ -46,6 +48,12 @@ def run_one(scenario: Scenario | str, predictor: str, seed: int) -> dict[str, An
     row.update({k: v for k, v in m.to_dict().items() if k != "min_clearance_per_pedestrian"})
     row["fallback_rate"] = m.fallback_count / max(1, m.n_steps)
     row["expectations_failed"] = "; ".join(check_expectations(m, sc.expect))
+    # analytic references of the same seed (no acceleration limits): yielding at every zebra,
+    # and only keeping clear of pedestrians near the ego's corridor (scenarios.yield_reference)
+    tracks = episode_tracks(sc, int(seed))
+    row["yield_time"] = yield_reference(sc, int(seed), tracks=tracks).time_to_goal
+    row["occupancy_time"] = yield_reference(sc, int(seed), tracks=tracks,
+                                            still_speed=math.inf).time_to_goal
     return row
 
 
@@ -115,7 +123,11 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
     Keys: ``predictor``, ``scenario`` (``"all"`` unless ``by_scenario``), ``episodes``,
     ``collision_rate``, ``clearance_p5/p50/min`` [m] (per-episode minimum clearance),
     ``time_to_goal_mean`` [s] (over episodes reaching the goal), ``time_ratio_empty`` (mean of
-    each episode's time to goal over its scenario's empty run), ``goal_rate``,
+    each episode's time to goal over its scenario's empty run), ``yield_ratio_empty`` and
+    ``occupancy_ratio_empty`` (the same ratio for the analytic references of
+    :mod:`scenarios.yield_reference`: a car without acceleration limits that yields at every
+    zebra, and one that only keeps clear of pedestrians near its corridor), ``time_ratio_yield``
+    (mean of each episode's time over its yield reference), ``goal_rate``,
     ``fallback_rate`` (fraction of steps), ``episodes_with_fallback``, ``solve_ms_median``,
     ``solve_ms_p95``, ``max_decel_mean`` [m/s^2], ``real_time_factor_median``.
     """
@@ -132,6 +144,14 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
         ratios = [r["time_to_goal"] / empty[r["scenario"]] for r in reached
                   if r["scenario"] in empty and empty[r["scenario"]] > 0]
         steps = sum(r["n_steps"] for r in rs)
+
+        def bound_ratio(key: str, rs: list[dict[str, Any]] = rs) -> float:
+            vals = [r[key] / empty[r["scenario"]] for r in rs
+                    if math.isfinite(r.get(key, math.nan)) and empty.get(r["scenario"], 0) > 0]
+            return float(np.mean(vals)) if vals else math.nan
+
+        over_yield = [r["time_to_goal"] / r["yield_time"] for r in reached
+                      if math.isfinite(r.get("yield_time", math.nan)) and r["yield_time"] > 0]
         out.append({
             "predictor": pred, "scenario": scen, "episodes": len(rs),
             "collision_rate": float(np.mean([r["collision"] for r in rs])),
@@ -141,6 +161,9 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
             "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached]))
                                   if reached else math.nan),
             "time_ratio_empty": float(np.mean(ratios)) if ratios else math.nan,
+            "yield_ratio_empty": bound_ratio("yield_time"),
+            "occupancy_ratio_empty": bound_ratio("occupancy_time"),
+            "time_ratio_yield": float(np.mean(over_yield)) if over_yield else math.nan,
             "goal_rate": len(reached) / len(rs),
             "fallback_rate": sum(r["fallback_count"] for r in rs) / max(1, steps),
             "episodes_with_fallback": float(np.mean([r["fallback_count"] > 0 for r in rs])),
@@ -159,6 +182,9 @@ COLUMNS = (
     ("collision_rate", "collision rate", "{:.3f}"), ("clearance_min", "min clr [m]", "{:.2f}"),
     ("clearance_p5", "clr p5 [m]", "{:.2f}"), ("clearance_p50", "clr p50 [m]", "{:.2f}"),
     ("time_to_goal_mean", "T goal [s]", "{:.2f}"), ("time_ratio_empty", "T / T_empty", "{:.3f}"),
+    ("yield_ratio_empty", "T_yield / T_empty", "{:.3f}"),
+    ("occupancy_ratio_empty", "T_occ / T_empty", "{:.3f}"),
+    ("time_ratio_yield", "T / T_yield", "{:.3f}"),
     ("goal_rate", "goal rate", "{:.3f}"), ("fallback_rate", "fallback rate", "{:.4f}"),
     ("episodes_with_fallback", "ep. w/ fallback", "{:.2f}"),
     ("solve_ms_median", "solve ms p50", "{:.1f}"), ("solve_ms_p95", "solve ms p95", "{:.1f}"),

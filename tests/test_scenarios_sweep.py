@@ -30,6 +30,13 @@ def test_summarize_and_table():
     assert lqr["time_ratio_empty"] == pytest.approx(1.1)
     assert lqr["fallback_rate"] == pytest.approx(0.01)
     assert math.isnan(none["time_to_goal_mean"]) and none["goal_rate"] == 0.0
+    assert math.isnan(lqr["time_ratio_yield"])  # rows without references
+    for r in rows:
+        r.update(yield_time=11.0, occupancy_time=10.5)
+    lqr = summarize(rows, {"s": 10.0})[0]
+    assert lqr["yield_ratio_empty"] == pytest.approx(1.1)
+    assert lqr["occupancy_ratio_empty"] == pytest.approx(1.05)
+    assert lqr["time_ratio_yield"] == pytest.approx((10 / 11 + 12 / 11) / 2)
     table = format_table(summary)
     assert table.splitlines()[0].startswith("| scenario | predictor |") and "nan" in table
 
@@ -38,6 +45,8 @@ def test_tiny_sweep_in_process():
     rows, empty = run_sweep([load_scenario("crossing_straight")], ["lqr", "oracle"], [0],
                             workers=1, progress=False)
     assert {r["predictor"] for r in rows} == {"lqr", "oracle"}
+    for r in rows:  # the references bound the closed loop's time from below when it yields
+        assert 9.5 < r["occupancy_time"] <= r["yield_time"] < 20.0
     assert empty["crossing_straight"] == pytest.approx(9.7, abs=0.5)
 
 
@@ -67,3 +76,12 @@ def test_crossing_sweep_targets(tmp_path):
     assert lqr["episodes"] == 10 * len(load_library("crossing"))
     assert lqr["collision_rate"] == 0.0
     assert lqr["goal_rate"] == 1.0
+
+
+def test_cli_st_diagram(tmp_path, capsys):
+    out = tmp_path / "st.png"
+    assert main(["scenario", "st", "crossing_straight", "--predictor", "lqr,oracle",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.stat().st_size > 10_000 and "yield reference: goal at" in text
+    assert main(["scenario", "st", "crossing_straight", "--predictor", "magic"]) == 1

@@ -3,9 +3,12 @@
 - ``list``: library scenarios with their tags and descriptions;
 - ``run NAME``: one episode; prints the metrics and the expectation check; with ``--out`` writes
   the log (``.npz``), and with ``--gif`` the animation and the summary plot;
+- ``st NAME``: one seed run with several predictors, drawn as arc length over time against the
+  zebras' blocked times and the yield reference (:mod:`scenarios.yield_reference`);
 - ``sweep``: seeded episodes of several scenarios x predictors (same seeds for every
   predictor), a progress bar, a comparison table (collision rate, min-clearance percentiles,
-  mean time to goal and its ratio to the empty-intersection run, fallback rate) and
+  mean time to goal and its ratio to the empty-intersection run and to the yield reference,
+  fallback rate) and
   ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md`` in ``--out``.
 """
 
@@ -20,7 +23,7 @@ from typing import Any
 def register(subparsers: Any) -> None:
     """Add the ``scenario`` sub-command."""
     p = subparsers.add_parser(
-        "scenario", help="list, run or sweep the closed-loop scenario library",
+        "scenario", help="list, run, st or sweep the closed-loop scenario library",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="action", metavar="ACTION")
@@ -35,6 +38,15 @@ def register(subparsers: Any) -> None:
     r.add_argument("--mp4", action="store_true",
                    help="also write an MP4 and the summary plot (needs pedmpc[video])")
     r.set_defaults(func=run_one)
+    st = sub.add_parser("st", help="arc length over time of one seed's runs against the zebras' "
+                        "blocked times and the yield reference (PNG)")
+    st.add_argument("name", help="library scenario name or .toml path")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--predictor", default="lqr,cv,oracle",
+                    help="comma-separated predictors (default lqr,cv,oracle)")
+    st.add_argument("--out", type=Path, default=None,
+                    help="PNG path (default out/st_<name>_<seed>.png)")
+    st.set_defaults(func=run_st)
     s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors")
     s.add_argument("--scenarios", default="tag:crossing",
                    help="comma-separated names, or tag:TAG (default tag:crossing)")
@@ -88,6 +100,41 @@ def run_one(args: argparse.Namespace) -> int:
     return 0 if not fails else 1
 
 
+def run_st(args: argparse.Namespace) -> int:
+    """Run one seed with each predictor and draw the s-t diagram."""
+    from scenarios.closed_loop import run_episode
+    from scenarios.render import st_diagram
+    from scenarios.spec import load_scenario
+    from scenarios.yield_reference import yield_reference
+
+    sc = load_scenario(args.name)
+    names = parse_predictors(args.predictor)
+    episodes = [run_episode(sc, p, seed=args.seed, log_predictions=False) for p in names]
+    out = args.out or Path("out") / f"st_{sc.name}_{args.seed}.png"
+    st_diagram(sc, args.seed, episodes, out)
+    ref = yield_reference(sc, args.seed)
+    print(f"yield reference: goal at {ref.time_to_goal:.2f} s ({ref.ratio:.3f}x the free "
+          f"{ref.free_time:.2f} s); waits " + ", ".join(f"{n} {w:.2f} s" for n, w in ref.waits))
+    for ep in episodes:
+        m = ep.metrics
+        print(f"{ep.predictor:>16s}: goal {m.time_to_goal:.2f} s, min clearance "
+              f"{m.min_clearance:.2f} m, collision {m.collision}")
+    print(f"wrote {out}")
+    return 0
+
+
+def parse_predictors(spec: str) -> list[str]:
+    """Predictor names from a comma-separated list, checked against the known ones."""
+    from scenarios.errors import ScenarioError
+    from scenarios.predictors import PREDICTOR_NAMES
+
+    predictors = [p.strip() for p in spec.split(",") if p.strip()]
+    bad = [p for p in predictors if p not in PREDICTOR_NAMES]
+    if bad or not predictors:
+        raise ScenarioError(f"unknown predictor(s) {bad or spec!r}: choose from {PREDICTOR_NAMES}")
+    return predictors
+
+
 def select_scenarios(spec: str) -> list[Any]:
     """Scenarios from ``"tag:TAG"`` or comma-separated names/paths."""
     from scenarios.errors import ScenarioError
@@ -104,14 +151,10 @@ def select_scenarios(spec: str) -> list[Any]:
 def run_sweep(args: argparse.Namespace) -> int:
     """Run the sweep, print the tables, write the files."""
     from scenarios.errors import ScenarioError
-    from scenarios.predictors import PREDICTOR_NAMES
     from scenarios.sweep import default_workers, format_table, run_sweep, summarize, write_results
 
     scenarios = select_scenarios(args.scenarios)
-    predictors = [p.strip() for p in args.predictor.split(",") if p.strip()]
-    bad = [p for p in predictors if p not in PREDICTOR_NAMES]
-    if bad:
-        raise ScenarioError(f"unknown predictor(s) {bad}: choose from {PREDICTOR_NAMES}")
+    predictors = parse_predictors(args.predictor)
     if args.seeds < 1:
         raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
