@@ -23,7 +23,8 @@ class CostWeights:
     heading : float
         On the squared heading error [1/rad^2].
     speed : float
-        On the squared speed error to the reference speed [s^2/m^2].
+        On the squared error of the speed along the path, ``v cos(psi - psi_ref) - v_ref``
+        [s^2/m^2].
     accel, steer : float
         On the squared inputs [s^4/m^2], [1/rad^2].
     accel_rate, steer_rate : float

@@ -50,7 +50,7 @@ from planner.fallback import braking_plan
 from planner.reference import ReferencePath
 from planner.vehicle import _CA, NU, NX, VehicleParams, _rk4, casadi_step, disc_centers
 from prediction.errors import InputError, ParameterError
-from prediction.validation import check_finite, check_shape, check_state
+from prediction.validation import check_finite, check_positive, check_shape, check_state
 
 NZ = NX + NU  # augmented state
 N_REF = 5  # per-step reference: x, y, psi, v, s
@@ -203,7 +203,9 @@ class MPCPlanner:
         lat_k, _ = lat_lon(z, pref)
         sq = math.sqrt
         r_state = ca.vertcat(
-            sq(wts.lateral) * lat_k, sq(wts.heading) * (z[2] - pref[2]), sq(wts.speed) * (z[3] - pref[3])
+            sq(wts.lateral) * lat_k, sq(wts.heading) * (z[2] - pref[2]),
+            # speed *along the path* (progress rate): driving fast across the path earns nothing
+            sq(wts.speed) * (z[3] * ca.cos(z[2] - pref[2]) - pref[3]),
         )
         r_input = ca.vertcat(
             sq(wts.accel) * u[0], sq(wts.steer) * u[1],
@@ -335,6 +337,7 @@ class MPCPlanner:
         time_offset: float = 0.0,
         confidence: float | None = None,
         horizon_risk: float | None = None,
+        speed_limit: float | None = None,
     ) -> PlanResult:
         """Plan from ``x0`` around ``obstacles`` along ``reference``.
 
@@ -357,6 +360,10 @@ class MPCPlanner:
         confidence, horizon_risk : float, optional
             Override the config's per-step ellipse confidence or whole-horizon risk bound for
             this call (the ellipses are solver parameters: no rebuild). At most one of them.
+        speed_limit : float, optional
+            Hard upper bound on the planned speed [m/s] (a legal limit; the reference speed
+            is only a cost target); defaults to the vehicle's ``v_max``. A car faster than it
+            is planned down to it at 0.9 of the maximal braking.
 
         Returns
         -------
@@ -380,6 +387,8 @@ class MPCPlanner:
             u_last = check_finite("u_prev", check_shape("u_prev", u_prev, (NU,)))
         if confidence is not None and horizon_risk is not None:
             raise ParameterError("pass at most one of confidence and horizon_risk")
+        if speed_limit is not None:
+            check_positive("speed_limit", speed_limit)
         if confidence is None and horizon_risk is None:
             confidences = self._confidences
         else:
@@ -392,7 +401,7 @@ class MPCPlanner:
         )
         z0 = np.concatenate([x0, u_last])
         s_stop = reference.length if stop_s is None else float(stop_s)
-        lbx, ubx = self._bounds(x0)
+        lbx, ubx = self._bounds(x0, speed_limit)
         t_solver = time.perf_counter()
         warm = self._w is not None or self._warm_states is not None
         w0 = self._initial_guess(z0, reference)
@@ -416,7 +425,7 @@ class MPCPlanner:
             rescue._s_hint = self._s_hint
             r = rescue.solve(x0, obstacles, reference=reference, u_prev=u_last, stop_s=stop_s,
                              time_offset=time_offset, confidence=confidence,
-                             horizon_risk=horizon_risk)
+                             horizon_risk=horizon_risk, speed_limit=speed_limit)
             iters += r.iterations
             if not r.used_fallback:
                 w, states, controls, viol = self._adopt(rescue), r.states, r.controls, r.max_violation
@@ -568,12 +577,14 @@ class MPCPlanner:
         w[self._z_idx[0]] = z0[: self._nzd]
         return w
 
-    def _bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, x0: np.ndarray, speed_limit: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
         c, vp = self.config, self._vp
         lbx = np.full(self._nw, -np.inf)
         ubx = np.full(self._nw, np.inf)
         k = np.arange(1, c.horizon + 1)
-        vmax = np.maximum(vp.v_max, x0[3] - 0.9 * vp.brake_max * c.dt * k)
+        limit = vp.v_max if speed_limit is None else min(vp.v_max, float(speed_limit))
+        vmax = np.maximum(limit, x0[3] - 0.9 * vp.brake_max * c.dt * k)
         lbx[self._z_idx[1:, 3]] = 0.0
         ubx[self._z_idx[1:, 3]] = vmax
         ui = self._u_idx

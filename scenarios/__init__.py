@@ -11,6 +11,7 @@ Public API::
 
     from scenarios.render import write_animation, summary_plot  # GIF/MP4 (matplotlib, headless)
     from scenarios.replays import replay_candidates         # real DUT crossings to replay
+    from scenarios.yield_reference import yield_reference   # time bound of a yielding car
     from scenarios.env import make_env                      # the gymnasium env (highway-env)
 
 Importing this package imports neither highway-env/pygame nor matplotlib.

@@ -485,7 +485,8 @@ def run_episode(
             # plan
             t_plan = time.perf_counter()
             try:
-                result = planner.solve(ego, obstacles, reference=path)
+                result = planner.solve(ego, obstacles, reference=path,
+                                       speed_limit=scenario.ego.ref_speed)
                 a, delta = (float(u) for u in result.control)
                 plan, fell_back = result.states[:n_plan], bool(result.used_fallback)
                 viol, status = float(result.max_violation), str(result.status)

@@ -84,8 +84,9 @@ class PedestrianSpec:
         and its random spread (std, truncated at two standard deviations) [s].
     track_index : int or None
         Dataset replay: which candidate track (:func:`scenarios.replays.replay_candidates`);
-        None: the episode seed's (``seed % n_candidates``, so seeds ``0 .. n - 1`` replay every
-        track once), or a random one when no seed is given.
+        None: the episode seed's (``(seed + i) % n_candidates`` for the scenario's ``i``-th
+        dataset replay, so seeds ``0 .. n - 1`` replay every track once and two replays of one
+        episode differ), or a random one when no seed is given.
     flip : bool
         Dataset replay: mirror the recorded walking direction.
     """
@@ -134,6 +135,18 @@ class PedestrianSpec:
                 f"list), 'track_t' + 'track_xy' (replay) or 'dataset' (replay of a recorded "
                 f"crossing), got {n_sources}"
             )
+        if not isinstance(self.flip, bool):
+            raise ScenarioError(f"pedestrian flip must be true or false, got {self.flip!r}")
+        replay_only = {"crosswalk": self.crosswalk != "S", "cross_time": self.cross_time != 5.0,
+                       "cross_time_std": self.cross_time_std != 0.0,
+                       "track_index": self.track_index is not None, "flip": self.flip}
+        set_keys = [k for k, v in replay_only.items() if v]
+        if set_keys and not self.dataset:
+            raise ScenarioError(f"pedestrian keys {set_keys} only apply to a dataset replay "
+                                "(set 'dataset')")
+        if (is_replay or self.dataset) and self.count != 1:
+            raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got "
+                                f"{self.count!r}")
         if self.dataset and self.dataset not in DATASETS:
             raise ScenarioError(f"pedestrian dataset must be one of {DATASETS}, got {self.dataset!r}")
         if self.crosswalk not in CROSSWALKS:
@@ -146,8 +159,8 @@ class PedestrianSpec:
                 f"pedestrian cross_time must be finite and cross_time_std finite and >= 0, got "
                 f"{self.cross_time!r} and {self.cross_time_std!r}"
             )
-        if self.track_index is not None and not (
-                isinstance(self.track_index, int) and self.track_index >= 0):
+        if self.track_index is not None and (isinstance(self.track_index, bool) or not (
+                isinstance(self.track_index, int) and self.track_index >= 0)):
             raise ScenarioError(
                 f"pedestrian track_index must be an integer >= 0 or absent, got {self.track_index!r}"
             )
@@ -384,19 +397,39 @@ def _states_from_positions(pos: np.ndarray, dt: float, heading0: float) -> np.nd
         span[0] = 1.0
         vel = (pos - pos[back]) / span[:, None]
         vel[0] = vel[1] if n > 1 else 0.0
+    return _states_from_velocity(pos, vel, heading0)
+
+
+def _states_from_velocity(pos: np.ndarray, vel: np.ndarray, heading0: float) -> np.ndarray:
+    """``[x, y, v, theta]`` ``(T, 4)`` from positions and velocities (heading held while the
+    speed is below 0.05 m/s, starting from ``heading0``)."""
     speed = np.hypot(vel[:, 0], vel[:, 1])
-    theta = np.empty(n)
+    theta = np.empty(len(pos))
     last = heading0
-    for k in range(n):
+    for k in range(len(pos)):
         if speed[k] > 0.05:
             last = math.atan2(vel[k, 1], vel[k, 0])
         theta[k] = last
     return np.column_stack([pos, speed, theta])
 
 
-def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | None
-                   ) -> tuple[np.ndarray, np.ndarray, str]:
-    """Times, world positions and id of the recorded crossing a dataset replay plays."""
+def _replay_states(tt: np.ndarray, xy: np.ndarray, t: np.ndarray, heading0: float) -> np.ndarray:
+    """States of a replayed track on the grid ``t``: positions interpolated, velocities from
+    the track's own samples (central differences), so a track that starts or ends inside the
+    episode has its recorded speed from its first sample on."""
+    tt = np.asarray(tt, float)
+    xy = np.asarray(xy, float)
+    vel_tt = np.gradient(xy, tt, axis=0) if len(tt) > 2 else np.repeat(
+        ((xy[-1] - xy[0]) / (tt[-1] - tt[0]))[None], len(tt), axis=0)
+    pos = np.stack([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])], axis=-1)
+    vel = np.stack([np.interp(t, tt, vel_tt[:, 0]), np.interp(t, tt, vel_tt[:, 1])], axis=-1)
+    return _states_from_velocity(pos, vel, heading0)
+
+
+def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | None,
+                   ordinal: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
+    """Times, world positions and id of the recorded crossing a dataset replay plays
+    (``ordinal``: how many dataset replays of the scenario come before this one)."""
     from scenarios.replays import place_track, replay_candidates
 
     candidates = replay_candidates(spec.dataset)
@@ -406,7 +439,7 @@ def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | N
                                 f"has {len(candidates)} crossing tracks")
         index = spec.track_index
     elif seed is not None:
-        index = int(seed) % len(candidates)
+        index = (int(seed) + ordinal) % len(candidates)
     else:
         index = int(rng.integers(len(candidates)))
     cross_time = spec.cross_time
@@ -417,12 +450,6 @@ def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | N
     return tt, xy, track.id
 
 
-def _replay(tt: np.ndarray, xy: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    tt = np.asarray(tt, float)
-    xy = np.asarray(xy, float)
-    pos = np.stack([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])], axis=-1)
-    active = (t >= tt[0] - 1e-9) & (t <= tt[-1] + 1e-9)
-    return pos, active
 
 
 def spawn_pedestrians(
@@ -449,7 +476,8 @@ def spawn_pedestrians(
         Simulation step [s].
     seed : int or None
         The episode's seed: picks the recorded track of a dataset replay whose
-        ``track_index`` is None (``seed % n_candidates``; without a seed, ``rng`` picks it).
+        ``track_index`` is None (``(seed + i) % n_candidates`` for the ``i``-th such replay;
+        without a seed, ``rng`` picks it).
 
     Returns
     -------
@@ -460,16 +488,17 @@ def spawn_pedestrians(
     n = int(round(duration / dt)) + 1
     t = dt * np.arange(n)
     states, active, radius, labels, sources = [], [], [], [], []
+    n_dataset = 0
     for spec in specs:
         if spec.track_t or spec.dataset:
             if spec.dataset:
-                track_t, track_xy, source = _dataset_track(spec, rng, seed)
+                track_t, track_xy, source = _dataset_track(spec, rng, seed, n_dataset)
+                n_dataset += 1
             else:
                 track_t, track_xy, source = np.asarray(spec.track_t), np.asarray(spec.track_xy), ""
-            pos, act = _replay(track_t, track_xy, t)
             heading0 = math.atan2(*(np.subtract(track_xy[1], track_xy[0])[::-1]))
-            states.append(_states_from_positions(pos, dt, heading0))
-            active.append(act)
+            states.append(_replay_states(track_t, track_xy, t, heading0))
+            active.append((t >= track_t[0] - 1e-9) & (t <= track_t[-1] + 1e-9))
             radius.append(spec.radius)
             labels.append("replay")
             sources.append(source)

@@ -186,6 +186,30 @@ def _frames(episode: Episode, every: int, extent: float, follow: bool, dpi: int,
             a.remove()
 
 
+def check_animation_path(path: str | Path) -> None:
+    """Fail early (before an episode is run) if ``path`` cannot be written as an animation.
+
+    Raises
+    ------
+    ValueError
+        The suffix is neither ``.gif`` nor ``.mp4``.
+    ScenarioError
+        ``.mp4`` and the optional ``imageio-ffmpeg`` is not installed.
+    """
+    from scenarios.errors import ScenarioError
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"animation path must end in .gif or .mp4, got '{p}'")
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise ScenarioError("writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' "
+                                "(or write a .gif)") from None
+
+
 def write_animation(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
                     follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
     """Animate an episode (top view, every ``every``-th policy step) as a GIF or an MP4.
@@ -211,21 +235,14 @@ def write_animation(episode: Episode, path: str | Path, *, every: int = 2, exten
     ------
     ValueError
         Another file suffix, or a stride below 1.
-    ImportError
+    ScenarioError
         ``.mp4`` without ``imageio-ffmpeg`` (the message says how to install it).
     """
     p = Path(path)
+    check_animation_path(p)
     suffix = p.suffix.lower()
-    if suffix not in (".gif", ".mp4"):
-        raise ValueError(f"animation path must end in .gif or .mp4, got '{p}'")
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"every must be an integer >= 1, got {every!r}")
-    if suffix == ".mp4":
-        try:
-            import imageio_ffmpeg
-        except ImportError:
-            raise ImportError("writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' "
-                              "(or write a .gif)") from None
     p.parent.mkdir(parents=True, exist_ok=True)
     frames = _frames(episode, every, extent, follow, dpi, size)
     fps = 1.0 / (episode.dt * every)
@@ -237,6 +254,8 @@ def write_animation(episode: Episode, path: str | Path, *, every: int = 2, exten
         pal[0].save(p, save_all=True, append_images=pal[1:], duration=int(round(1000 / fps)),
                     loop=0, optimize=False)
         return p
+    import imageio_ffmpeg
+
     first = next(frames)
     h, w = first.shape[:2]
     writer = imageio_ffmpeg.write_frames(str(p), (w, h), fps=fps, codec="libx264",

@@ -127,7 +127,8 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
     ``occupancy_ratio_empty`` (the same ratio for the analytic references of
     :mod:`scenarios.yield_reference`: a car without acceleration limits that yields at every
     zebra, and one that only keeps clear of pedestrians near its corridor), ``time_ratio_yield``
-    (mean of each episode's time over its yield reference), ``goal_rate``,
+    (mean of each episode's time over its yield reference; the reference ratios leave out
+    episodes whose reference is infinite, counted in ``yield_infeasible``), ``goal_rate``,
     ``fallback_rate`` (fraction of steps), ``episodes_with_fallback``, ``solve_ms_median``,
     ``solve_ms_p95``, ``max_decel_mean`` [m/s^2], ``real_time_factor_median``.
     """
@@ -164,6 +165,7 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
             "yield_ratio_empty": bound_ratio("yield_time"),
             "occupancy_ratio_empty": bound_ratio("occupancy_time"),
             "time_ratio_yield": float(np.mean(over_yield)) if over_yield else math.nan,
+            "yield_infeasible": sum(not math.isfinite(r.get("yield_time", 0.0)) for r in rs),
             "goal_rate": len(reached) / len(rs),
             "fallback_rate": sum(r["fallback_count"] for r in rs) / max(1, steps),
             "episodes_with_fallback": float(np.mean([r["fallback_count"] > 0 for r in rs])),
@@ -184,7 +186,7 @@ COLUMNS = (
     ("time_to_goal_mean", "T goal [s]", "{:.2f}"), ("time_ratio_empty", "T / T_empty", "{:.3f}"),
     ("yield_ratio_empty", "T_yield / T_empty", "{:.3f}"),
     ("occupancy_ratio_empty", "T_occ / T_empty", "{:.3f}"),
-    ("time_ratio_yield", "T / T_yield", "{:.3f}"),
+    ("time_ratio_yield", "T / T_yield", "{:.3f}"), ("yield_infeasible", "no T_yield", "{}"),
     ("goal_rate", "goal rate", "{:.3f}"), ("fallback_rate", "fallback rate", "{:.4f}"),
     ("episodes_with_fallback", "ep. w/ fallback", "{:.2f}"),
     ("solve_ms_median", "solve ms p50", "{:.1f}"), ("solve_ms_p95", "solve ms p95", "{:.1f}"),
@@ -208,7 +210,8 @@ def format_table(summary: Sequence[dict[str, Any]]) -> str:
 def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]],
                   per_scenario: Sequence[dict[str, Any]], empty: dict[str, float],
                   meta: dict[str, Any]) -> list[Path]:
-    """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``."""
+    """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``
+    (in the JSON, NaN and infinite values are written as null)."""
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -221,11 +224,26 @@ def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequ
                 w.writerows(data)
         paths.append(p)
     p = folder / "sweep.json"
-    p.write_text(json.dumps({"meta": meta, "empty_time_to_goal": empty, "summary": summary,
-                             "per_scenario": per_scenario, "episodes": rows},
-                            indent=1, default=float) + "\n")
+    doc = _json_safe({"meta": meta, "empty_time_to_goal": empty, "summary": summary,
+                      "per_scenario": per_scenario, "episodes": rows})
+    p.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
     paths.append(p)
     return paths
+
+
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with numpy scalars as Python numbers and NaN/inf as None (standard JSON)."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
 
 
 def default_workers() -> int:

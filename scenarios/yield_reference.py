@@ -529,5 +529,5 @@ def _check_rule(margin: float, approach: float, still_speed: float) -> None:
         if not (math.isfinite(v) and v >= 0):
             raise ScenarioError(f"yield reference: {name} must be finite and >= 0, got {value!r}")
     v = _as_float("still_speed", still_speed)
-    if not v >= 0:  # inf allowed: the occupancy-only variant
-        raise ScenarioError(f"yield reference: still_speed must be >= 0 (inf allowed), got {still_speed!r}")
+    if not v > 0:  # inf allowed: the occupancy-only variant; 0 would make standing walkers "walk"
+        raise ScenarioError(f"yield reference: still_speed must be > 0 (inf allowed), got {still_speed!r}")

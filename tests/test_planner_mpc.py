@@ -120,11 +120,28 @@ def test_crossing_pedestrian_predicted_ellipses_are_not_violated(rti) -> None:
     rti.reset()
     results, xs = run(rti, np.array([2.0, -75.0, math.pi / 2, 8.0]), crossing, 80)
     assert max(r.max_violation for r in results) <= TOL
-    # where the warm-started iterate got stuck behind the pedestrian, a cold restart solved it
     assert not any(r.used_fallback for r in results)
-    assert any(r.status.startswith("cold restart") for r in results)
     assert crossing_clearance(xs, rti) > 0.3
     assert xs[-1, 1] > -40.0  # and it did get through
+
+
+def test_failed_warm_started_rti_is_restarted_cold(rti, monkeypatch) -> None:
+    """When the warm-started RTI iterate fails, the planner retries from a fresh guess along
+    the path and adopts that plan (before any fallback)."""
+    rti.reset()
+    x = np.array([2.0, -60.0, math.pi / 2, 8.0])
+    rti.solve(x, None, reference=PATH)  # a warm start exists now
+    real_attempt, calls = rti._attempt, []
+
+    def failing_first(w0, *args):
+        out = real_attempt(w0, *args)
+        calls.append(w0.copy())
+        return (out[0], False, "forced failure", *out[3:]) if len(calls) == 1 else out
+
+    monkeypatch.setattr(rti, "_attempt", failing_first)
+    r = rti.solve(step(x, np.zeros(2), 0.1), None, reference=PATH)
+    assert len(calls) == 2 and not np.allclose(calls[0], calls[1])  # warm, then cold guess
+    assert r.status.startswith("cold restart") and not r.used_fallback and r.success
 
 
 def test_crossing_pedestrian_with_rescue_solver_needs_no_fallback() -> None:
@@ -229,3 +246,23 @@ def test_sqp_converges_and_unknown_qp_solver_is_reported() -> None:
     assert r.success and r.status == "converged" and r.iterations > 1
     with pytest.raises(ParameterError, match="qp_solver 'nope' cannot be loaded"):
         MPCPlanner(MPCConfig(horizon=5, n_slots=1, qp_solver="nope"))
+
+
+def test_speed_limit_caps_the_plan_below_the_reference_speed(rti) -> None:
+    rti.reset()
+    x = np.array([2.0, -70.0, math.pi / 2, 4.0])
+    xs = [x]
+    for _ in range(60):
+        r = rti.solve(x, None, reference=PATH, speed_limit=6.0)
+        assert r.success and np.max(r.states[1:, 3]) <= 6.0 + 1e-6
+        x = step(x, r.control, rti.config.dt)
+        xs.append(x)
+    assert abs(xs[-1][3] - 6.0) < 0.05  # it drives at the limit, not at the 8 m/s reference
+    # a car above the limit is planned down to it, braking at most 0.9 of the maximum
+    r = rti.solve(np.array([2.0, -70.0, math.pi / 2, 9.0]), None, reference=PATH, speed_limit=6.0)
+    v = r.states[:, 3]
+    k = np.arange(len(v))
+    envelope = np.maximum(6.0, 9.0 - 0.9 * rti._vp.brake_max * rti.config.dt * k)
+    assert np.all(v[1:] <= envelope[1:] + 1e-6) and 5.5 < v[-1] <= 6.0 + 1e-6
+    with pytest.raises(ParameterError, match="speed_limit"):
+        rti.solve(x, None, reference=PATH, speed_limit=-1.0)

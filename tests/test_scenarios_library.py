@@ -37,8 +37,9 @@ def _needs_data(scenario) -> bool:
 @pytest.mark.parametrize("name", scenario_names())
 def test_scenario_meets_expectations(name, planner):
     scenario = load_scenario(name)
-    if _needs_data(scenario) and data_root(required=False) is None:
-        pytest.skip(f"{name} replays recorded tracks: pedestrian data (../shared/data) not found")
+    root = data_root(required=False)
+    if _needs_data(scenario) and (root is None or not (root / "dut").is_dir()):
+        pytest.skip(f"{name} replays recorded tracks: DUT data (../shared/data/dut) not found")
     for seed in SEEDS:
         episode = run_episode(scenario, "lqr", planner, seed=seed, log_predictions=False)
         m = episode.metrics

@@ -50,3 +50,14 @@ def test_bad_animation_requests(episode, tmp_path):
         write_animation(episode, tmp_path / "a.gif", every=0)
     with pytest.raises(ValueError, match="write_animation"):
         write_gif(episode, tmp_path / "a.mp4")
+
+
+def test_mp4_without_imageio_ffmpeg_fails_before_the_episode(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from scenarios.cli import main
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import raises ImportError
+    assert main(["demo", "--mp4", "--out", str(tmp_path)]) == 1
+    assert "imageio-ffmpeg" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing was run or written

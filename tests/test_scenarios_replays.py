@@ -13,8 +13,18 @@ from scenarios.pedestrians import PedestrianSpec, spawn_pedestrians
 from scenarios.replays import place_track, replay_candidates
 from scenarios.spec import load_scenario
 
-needs_data = pytest.mark.skipif(data_root(required=False) is None,
-                                reason="pedestrian data (../shared/data/dut) not found")
+_ROOT = data_root(required=False)
+_NO_DUT = pytest.mark.skipif(_ROOT is None or not (_ROOT / "dut").is_dir(),
+                             reason="DUT pedestrian data (../shared/data/dut) not found")
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def needs_data(test):
+    """Mark a test as needing the DUT recordings (marker ``data``; skipped without them)."""
+    return pytest.mark.data(_NO_DUT(test))
 
 
 def test_missing_data_is_a_clear_error(tmp_path):
@@ -28,6 +38,11 @@ def test_missing_data_is_a_clear_error(tmp_path):
     ({"dataset": "dut", "track_index": -1}, "track_index"),
     ({"dataset": "dut", "cross_time_std": -1.0}, "cross_time"),
     ({"dataset": "dut", "route": ("S_w", "X_S_w")}, "exactly one of"),
+    ({"dataset": "dut", "count": 3}, "count must be 1"),
+    ({"dataset": "dut", "flip": "yes"}, "flip must be"),
+    ({"dataset": "dut", "track_index": True}, "track_index"),
+    ({"route": ("S_w", "X_S_w"), "cross_time": 3.0}, "only apply to a dataset replay"),
+    ({"route": ("S_w", "X_S_w"), "flip": True}, "only apply to a dataset replay"),
 ])
 def test_bad_replay_specs_are_rejected(kwargs, match):
     with pytest.raises(ScenarioError, match=match):
@@ -65,6 +80,15 @@ def test_placement_is_rigid_and_crosses_the_zebra_centre_on_time(crosswalk, flip
     axis = np.array({"S": (1, 0), "N": (-1, 0), "E": (0, 1), "W": (0, -1)}[crosswalk], float)
     u = (xy - centre) @ axis
     assert (u[-1] - u[0]) * (-1 if flip else 1) > 2 * road_layout().kerb
+    # orientation: the recording's image frame (y down) is the mirror of the scene, so the
+    # scene is (x, -y); the placement is a rotation of it (a mirror with flip)
+    scene = np.column_stack([track.xy[:, 0], -track.xy[:, 1]])
+    i, j, k = 0, len(t) // 2, len(t) - 1
+    for a, b, c in ((i, j, k), (i, 5, j), (3, 8, 14)):
+        area_scene = _cross(scene[b] - scene[a], scene[c] - scene[a])
+        area_world = _cross(xy[b] - xy[a], xy[c] - xy[a])
+        if abs(area_scene) > 1e-3:
+            assert np.sign(area_world) == np.sign(area_scene) * (-1 if flip else 1)
 
 
 @needs_data
@@ -89,3 +113,22 @@ def test_fixed_index_and_range_error():
     bad = PedestrianSpec(dataset="dut", track_index=10_000)
     with pytest.raises(ScenarioError, match="out of range"):
         spawn_pedestrians([bad], walk_graph(), np.random.default_rng(0), duration=5.0, dt=0.05)
+
+
+@needs_data
+def test_replay_starting_mid_episode_has_its_recorded_speed_at_once():
+    track = replay_candidates("dut")[0]
+    spec = PedestrianSpec(dataset="dut", track_index=0, cross_time=12.0)  # starts after t = 0
+    tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=25.0, dt=0.05)
+    k = int(np.flatnonzero(tr.active[0])[0])
+    assert tr.t[k] > 1.0
+    np.testing.assert_allclose(tr.states[0, k:k + 4, 2], track.speed[1:3].mean(), atol=0.25)
+
+
+@needs_data
+def test_two_replays_of_one_episode_play_different_tracks():
+    specs = [PedestrianSpec(dataset="dut"), PedestrianSpec(dataset="dut", crosswalk="N")]
+    for seed in (0, 4, 81):
+        tr = spawn_pedestrians(specs, walk_graph(), np.random.default_rng(seed), duration=5.0,
+                               dt=0.05, seed=seed)
+        assert tr.sources[0] != tr.sources[1]

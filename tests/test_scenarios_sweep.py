@@ -85,3 +85,19 @@ def test_cli_st_diagram(tmp_path, capsys):
     text = capsys.readouterr().out
     assert out.stat().st_size > 10_000 and "yield reference: goal at" in text
     assert main(["scenario", "st", "crossing_straight", "--predictor", "magic"]) == 1
+
+
+def test_infinite_references_are_counted_and_written_as_null(tmp_path):
+    from scenarios.sweep import write_results
+
+    rows = [_row("lqr", 0), _row("lqr", 1)]
+    rows[0].update(yield_time=math.inf, occupancy_time=10.5)
+    rows[1].update(yield_time=11.0, occupancy_time=10.5)
+    summary = summarize(rows, {"s": 10.0})
+    assert summary[0]["yield_infeasible"] == 1
+    assert summary[0]["yield_ratio_empty"] == pytest.approx(1.1)  # the finite one only
+    write_results(tmp_path, rows, summary, summary, {"s": 10.0}, {"note": "test"})
+    text = (tmp_path / "sweep.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    data = json.loads(text)
+    assert data["episodes"][0]["yield_time"] is None

@@ -251,7 +251,8 @@ def test_monotone_in_margin_and_approach() -> None:
 
 # --------------------------------------------------------------------------- errors
 @pytest.mark.parametrize("kw", [{"margin": -0.1}, {"margin": math.nan}, {"approach": -1.0},
-                                {"approach": math.inf}, {"still_speed": -0.2}, {"margin": "big"}])
+                                {"approach": math.inf}, {"still_speed": -0.2}, {"still_speed": 0.0},
+                                {"margin": "big"}])
 def test_bad_rule_parameters(kw: dict, straight) -> None:
     path, goal_s = straight
     with pytest.raises(ScenarioError):

@@ -40,14 +40,16 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the episode and write the pictures; prints the outcome and the files written."""
     from scenarios.closed_loop import check_expectations, run_episode
-    from scenarios.render import summary_plot, write_animation
+    from scenarios.render import check_animation_path, summary_plot, write_animation
     from scenarios.spec import load_scenario
 
     t0 = time.perf_counter()
+    out = Path(args.out)
+    if args.mp4:
+        check_animation_path(out / "demo.mp4")  # before the episode, not after it
     scenario = load_scenario(args.scenario)
     episode = run_episode(scenario, args.predictor, seed=args.seed)
     m = episode.metrics
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log = episode.save(out / "demo_episode.npz")
     videos = [write_animation(episode, out / "demo.gif", every=args.every)]

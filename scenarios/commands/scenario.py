@@ -33,7 +33,8 @@ def register(subparsers: Any) -> None:
     r.add_argument("--predictor", default="lqr",
                    help="lqr, lqr-relinearised, cv, none or oracle (default lqr)")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", type=Path, default=None, help="folder for the log (and pictures)")
+    r.add_argument("--out", type=Path, default=None,
+                   help="folder for the log and pictures (default out/runs with --gif/--mp4)")
     r.add_argument("--gif", action="store_true", help="also write the GIF and summary plot")
     r.add_argument("--mp4", action="store_true",
                    help="also write an MP4 and the summary plot (needs pedmpc[video])")
@@ -80,6 +81,12 @@ def run_one(args: argparse.Namespace) -> int:
     from scenarios.spec import load_scenario
 
     sc = load_scenario(args.name)
+    if args.mp4:
+        from scenarios.render import check_animation_path
+
+        check_animation_path(Path("x.mp4"))  # fail before the episode, not after it
+    if (args.gif or args.mp4) and args.out is None:
+        args.out = Path("out") / "runs"
     ep = run_episode(sc, args.predictor, seed=args.seed, log_predictions=bool(args.gif or args.mp4))
     m = ep.metrics
     for key, val in m.to_dict().items():
