@@ -25,6 +25,14 @@ SIDEWALK = "#d0d0d0"
 ZEBRA = "#f4f4f4"
 
 
+def _save_figure(fig: Any, path: str | Path) -> Path:
+    """Save ``fig`` at ``path``, creating the folder."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    return p
+
+
 def _agg_figure(figsize: tuple[float, float], dpi: int) -> tuple[Any, Any]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -284,8 +292,6 @@ def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: flo
 def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 30.0,
                 dpi: int = 100) -> Path:
     """One top-view frame of step ``k`` as a PNG."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = _agg_figure((6, 6), dpi)
     draw_background(ax, extent=60.0)
     centre = 0.5 * episode.ego[k, :2]
@@ -293,8 +299,7 @@ def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 3
     ax.set_ylim(centre[1] - extent, centre[1] + extent)
     draw_step(ax, episode, k)
     fig.tight_layout()
-    fig.savefig(p)
-    return p
+    return _save_figure(fig, path)
 
 
 def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int = 100) -> Any:
@@ -344,9 +349,7 @@ def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int =
         ax.grid(alpha=0.3)
     fig.tight_layout()
     if path is not None:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p)
+        _save_figure(fig, path)
     return fig
 
 
@@ -417,7 +420,5 @@ def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str 
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     if path is not None:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p)
+        _save_figure(fig, path)
     return fig

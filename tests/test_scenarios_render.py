@@ -61,3 +61,15 @@ def test_mp4_without_imageio_ffmpeg_fails_before_the_episode(tmp_path, monkeypat
     assert main(["demo", "--mp4", "--out", str(tmp_path)]) == 1
     assert "imageio-ffmpeg" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing was run or written
+
+
+def test_single_frame_and_summary_plot(episode, tmp_path):
+    from PIL import Image
+
+    from scenarios.render import summary_plot, write_frame
+
+    p = write_frame(episode, 10, tmp_path / "sub" / "f.png", dpi=50)
+    with Image.open(p) as im:
+        assert im.size == (300, 300)
+    fig = summary_plot(episode, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 10_000 and len(fig.axes) >= 3
