@@ -3,6 +3,9 @@
 - ``lqr`` / ``lqr-relinearised``: :class:`prediction.LQRPredictor` on the scenario's walk graph,
   with the constant-velocity predictor as its off-map model (a jaywalker never breaks the loop);
 - ``cv``: :class:`prediction.baselines.constant_velocity.ConstantVelocityPredictor`;
+- ``rl``: :class:`prediction.baselines.rl.RLPredictor` (the paper's planning baseline) on the
+  scenario's walk graph with its eight arm-end goals, built once per process (the value
+  functions are cached on disk: the first build runs value iteration, about 1-2 min);
 - ``none``: :class:`StaticPredictor`, each pedestrian a static disc at its observed position;
 - ``oracle``: :class:`OraclePredictor`, the true future positions from the simulation.
 
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 
@@ -27,7 +31,7 @@ from prediction.validation import check_state
 from scenarios.errors import ScenarioError
 from scenarios.pedestrians import PedestrianTracks
 
-PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "none", "oracle")
+PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "none", "oracle")
 
 
 class StaticPredictor:
@@ -121,6 +125,8 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
                             name="lqr-relinearised")
     if name == "cv":
         return ConstantVelocityPredictor(ts)
+    if name == "rl":
+        return _rl_predictor(graph, float(ts))
     if name == "none":
         return StaticPredictor(ts)
     if name == "oracle":
@@ -128,6 +134,14 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
             raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks")
         return OraclePredictor(tracks, ts)
     raise ScenarioError(f"unknown predictor {name!r}: choose from {PREDICTOR_NAMES}")
+
+
+@lru_cache(maxsize=2)
+def _rl_predictor(graph: WalkGraph, ts: float) -> object:
+    """The RL baseline on ``graph`` (pure ``predict``: safe to share between episodes)."""
+    from prediction.baselines.rl import RLPredictor
+
+    return RLPredictor(graph, ts=ts, name="rl")
 
 
 def inflate_predictions(predictions: Sequence[Prediction], radii: Sequence[float],

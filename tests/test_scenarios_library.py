@@ -61,3 +61,41 @@ def test_other_predictors_run_the_default_scenario(predictor, planner):
     assert m.n_steps > 0 and np.isfinite(m.min_clearance)  # runs to the end without raising
     if predictor != "none":  # every predictor that looks ahead keeps the car clear here
         assert not m.collision and m.goal_reached and m.min_clearance > 0.0
+
+
+def test_rl_baseline_plugs_into_the_closed_loop(planner):
+    """The paper's RL baseline (here on a coarse 0.5 m grid with three goals, to stay fast)
+    drives the default scenario through the same contract."""
+    from prediction.baselines.grid import GridParams
+    from prediction.baselines.rl import RLPredictor, arm_end_goals
+    from scenarios.geometry import walk_graph
+
+    graph = walk_graph()
+    goals = {k: v for k, v in arm_end_goals(graph).items() if k in ("S_e", "S_w", "E_s")}
+    rl = RLPredictor(graph, goals=goals, ts=0.1, grid_params=GridParams(resolution=0.5),
+                     cache_dir=None, name="rl")
+    ep = run_episode(load_scenario("crossing_straight"), rl, planner, seed=0,
+                     log_predictions=False)
+    m = ep.metrics
+    assert ep.predictor == "rl" and not m.collision and m.goal_reached and m.min_clearance > 0.3
+
+
+def test_rl_by_name_is_built_once_per_process(monkeypatch):
+    import prediction.baselines.rl as rl_module
+    from scenarios.geometry import walk_graph
+    from scenarios.predictors import _rl_predictor, make_predictor
+
+    built = []
+
+    class FakeRL:
+        def __init__(self, graph, *, ts, name):
+            built.append((graph, ts, name))
+
+    monkeypatch.setattr(rl_module, "RLPredictor", FakeRL)
+    _rl_predictor.cache_clear()
+    try:
+        a = make_predictor("rl", walk_graph(), ts=0.1)
+        b = make_predictor("rl", walk_graph(), ts=0.1)
+        assert a is b and built == [(walk_graph(), 0.1, "rl")]
+    finally:
+        _rl_predictor.cache_clear()

@@ -28,7 +28,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                    help=f"library scenario name or .toml path (default {DEFAULT_SCENARIO})")
     p.add_argument("--predictor", default="lqr",
-                   help="lqr, lqr-relinearised, cv, none or oracle (default lqr)")
+                   help="lqr, lqr-relinearised, cv, rl, none or oracle (default lqr)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     p.add_argument("--every", type=int, default=2,
                    help="GIF frame stride in 0.1 s policy steps (default 2)")

@@ -31,7 +31,7 @@ def register(subparsers: Any) -> None:
     r = sub.add_parser("run", help="run one episode")
     r.add_argument("name", help="library scenario name or .toml path")
     r.add_argument("--predictor", default="lqr",
-                   help="lqr, lqr-relinearised, cv, none or oracle (default lqr)")
+                   help="lqr, lqr-relinearised, cv, rl, none or oracle (default lqr)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", type=Path, default=None,
                    help="folder for the log and pictures (default out/runs with --gif/--mp4)")
