@@ -1,7 +1,8 @@
 """Every library scenario as a closed-loop regression test on its outcome (LQR predictor).
 
 Each scenario runs on two seeds with the default planner and must meet its file's
-expectations: no collision, clearance, goal reached in time, no needless stop.
+expectations: no collision, clearance, goal reached in time, no needless stop; crossing
+scenarios also within 15 % of the yield reference (`scenarios.yield_reference`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import pytest
 from prediction.evaluation.datasets import data_root
 from scenarios.closed_loop import check_expectations, default_planner, run_episode
 from scenarios.spec import load_scenario, scenario_names
+from scenarios.yield_reference import yield_reference
 
 SEEDS = (0, 1)
 
@@ -46,6 +48,9 @@ def test_scenario_meets_expectations(name, planner):
         fails = check_expectations(m, scenario.expect)
         assert not fails, f"{name} seed {seed}: {fails}"
         assert not m.collision
+        if "crossing" in scenario.tags:  # no needless waiting: close to the ideal yielding car
+            bound = yield_reference(scenario, seed).time_to_goal
+            assert m.time_to_goal <= 1.15 * bound, f"{name} seed {seed}: {m.time_to_goal} s"
 
 
 def test_empty_intersection_never_brakes(planner):
