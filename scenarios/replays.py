@@ -21,11 +21,15 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scenarios.errors import ScenarioError
 from scenarios.geometry import road_layout
+
+if TYPE_CHECKING:
+    from prediction.evaluation.datasets import Track
 
 DATASETS = ("dut",)
 """Datasets whose tracks can be replayed."""
@@ -34,7 +38,7 @@ CROSSWALKS = ("S", "N", "E", "W")
 
 
 @lru_cache(maxsize=2)
-def replay_candidates(dataset: str = "dut", root: str | None = None) -> tuple:
+def replay_candidates(dataset: str = "dut", root: str | None = None) -> tuple[Track, ...]:
     """Recorded tracks that cross the whole simulated carriageway (cached, sorted by id).
 
     Parameters
@@ -86,7 +90,7 @@ def _crosswalk_frame(crosswalk: str) -> tuple[np.ndarray, np.ndarray]:
     return centre, axis
 
 
-def place_track(track: object, *, crosswalk: str = "S", cross_time: float = 5.0,
+def place_track(track: Track, *, crosswalk: str = "S", cross_time: float = 5.0,
                 flip: bool = False, root: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Move a recorded DUT crossing onto a zebra of the scenario.
 
@@ -114,13 +118,13 @@ def place_track(track: object, *, crosswalk: str = "S", cross_time: float = 5.0,
 
     if not math.isfinite(cross_time):
         raise ScenarioError(f"replay cross_time must be finite, got {cross_time!r}")
-    u = np.asarray(track.x, float) - dut_road_x(root)  # type: ignore[attr-defined]
-    y = np.asarray(track.y, float)  # type: ignore[attr-defined]
-    t = np.asarray(track.t, float)  # type: ignore[attr-defined]
+    u = np.asarray(track.x, float) - dut_road_x(root)
+    y = np.asarray(track.y, float)
+    t = np.asarray(track.t, float)
     # first crossing of the recorded road's centre line, interpolated between samples
     change = np.flatnonzero(np.sign(u[:-1]) != np.sign(u[1:]))
     if change.size == 0:
-        raise ScenarioError(f"track '{track.id}' never crosses the road's centre line")  # type: ignore[attr-defined]
+        raise ScenarioError(f"track '{track.id}' never crosses the road's centre line")
     k = int(change[0])
     w = float(-u[k] / (u[k + 1] - u[k])) if u[k + 1] != u[k] else 0.0
     t_c = t[k] + w * (t[k + 1] - t[k])
