@@ -33,7 +33,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--every", type=int, default=2,
                    help="GIF frame stride in 0.1 s policy steps (default 2)")
     p.add_argument("--mp4", action="store_true",
-                   help="also write out/demo.mp4 (needs imageio-ffmpeg: pip install 'pedmpc[video]')")
+                   help="also write <out>/demo.mp4 (needs imageio-ffmpeg: pip install 'pedmpc[video]')")
     p.set_defaults(func=run)
 
 
