@@ -10,13 +10,20 @@ Public API::
 """
 
 from planner.config import CostWeights, MPCConfig
-from planner.constraints import ObstacleArrays, risk_allocation, step_confidences
+from planner.constraints import (
+    CHANCE_FORMS,
+    ObstacleArrays,
+    mahalanobis_radius,
+    risk_allocation,
+    step_confidences,
+)
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.reference import ReferencePath, intersection_paths, straight_path
 from planner.vehicle import VehicleParams, casadi_step, rollout, step
 
 __all__ = [
+    "CHANCE_FORMS",
     "CostWeights",
     "MPCConfig",
     "MPCPlanner",
@@ -27,6 +34,7 @@ __all__ = [
     "braking_plan",
     "casadi_step",
     "intersection_paths",
+    "mahalanobis_radius",
     "risk_allocation",
     "rollout",
     "step",

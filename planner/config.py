@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from planner.constraints import CHANCE_FORMS, mahalanobis_radius, step_confidences
 from planner.vehicle import VehicleParams
 from prediction.errors import ParameterError
 from prediction.validation import check_positive, check_probability
@@ -81,7 +82,14 @@ class MPCConfig:
         braking (escapes the local minima an RTI iterate can be stuck in; costs a full NLP
         solve in those steps). None: fall back directly.
     confidence : float
-        Per-step probability mass of each predicted ellipse (used when ``horizon_risk`` is None).
+        Per-step level of the chance constraints (used when ``horizon_risk`` is None): with the
+        default ``chance_form`` the collision probability with each predicted branch at each
+        step is at most ``1 - confidence``.
+    chance_form : str
+        ``"halfplane"`` (default): ellipses scaled by the normal quantile ``Phi^-1(confidence)``,
+        the exact separating-line bound; ``"ellipse"``: by ``sqrt(chi2_2(confidence))``, the
+        ellipse holding ``confidence`` of the mass (about 30 % larger, more conservative).
+        See :func:`planner.constraints.mahalanobis_radius`.
     horizon_risk : float or None
         If set, bound on the whole-horizon collision risk per obstacle: per-step levels are
         allocated with Boole's inequality (see :func:`planner.constraints.risk_allocation`).
@@ -112,6 +120,7 @@ class MPCConfig:
     rti_max_iter: int = 3
     rescue_solver: str | None = None
     confidence: float = 0.99
+    chance_form: str = "halfplane"
     horizon_risk: float | None = None
     risk_scheme: str = "uniform"
     slack_penalty: float = 1000.0
@@ -143,6 +152,14 @@ class MPCConfig:
         check_probability("MPCConfig.confidence", self.confidence)
         if self.horizon_risk is not None:
             check_probability("MPCConfig.horizon_risk", self.horizon_risk)
+        if self.chance_form not in CHANCE_FORMS:
+            raise ParameterError(
+                f"MPCConfig.chance_form must be one of {CHANCE_FORMS}, got {self.chance_form!r}"
+            )
+        # fail at construction, not at the first solve, on a level the form cannot use
+        mahalanobis_radius(step_confidences(
+            self.horizon, confidence=self.confidence, horizon_risk=self.horizon_risk,
+            scheme=self.risk_scheme), self.chance_form)
         check_positive("MPCConfig.slack_penalty", self.slack_penalty)
         check_positive("MPCConfig.violation_tolerance", self.violation_tolerance)
         check_positive("MPCConfig.corridor_left", self.corridor_left, allow_zero=True)

@@ -11,6 +11,8 @@ Two input forms are accepted by :func:`as_obstacle_tracks`:
   horizon): every branch is one *track*; times are resampled onto ``k * dt`` by linear
   interpolation of the mean and covariance, the last ellipse is held beyond the prediction's
   horizon, and the ellipse at step ``k`` has the per-step confidence ``confidences[k]``;
+  an optional body radius per prediction is added to its ellipses with the ego disc radius in
+  one Minkowski step;
 - :class:`ObstacleArrays` (plain centres ``(M, N+1, 2)`` and shape matrices
   ``(M, N+1, 2, 2)``, already at the caller's confidence), mostly for tests.
 """
@@ -21,11 +23,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.special import ndtri
 
 from prediction.contract import Branch, Prediction
 from prediction.errors import InputError, ParameterError
 from prediction.gaussian import eig_sym2, shape_matrix_from_axes
 from prediction.validation import check_finite, check_positive, check_probability, check_shape
+
+#: How a per-step confidence becomes an ellipse scale, see :func:`mahalanobis_radius`.
+CHANCE_FORMS = ("halfplane", "ellipse")
 
 #: Offset [m] of parked (unused) slots from the ego's predicted position, and their radius [m].
 PARK_OFFSET = 1000.0
@@ -67,6 +73,53 @@ def risk_allocation(horizon_risk: float, n_steps: int, scheme: str = "uniform") 
         raise ParameterError(f"scheme must be 'uniform' or 'linear', got {scheme!r}")
     # a relative margin of 1e-6 keeps the bound after rounding ``1 - (1 - delta)``
     return horizon_risk * (1.0 - 1e-6) * w / w.sum()
+
+
+def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") -> np.ndarray:
+    """Scale ``k`` (in standard deviations) of the ellipse kept clear at ``confidence``.
+
+    The planner keeps the ego body (grown by the pedestrian body) out of the ellipse
+    ``{mu + k Sigma^(1/2) u : |u| <= 1}`` of each predicted position ``N(mu, Sigma)``.
+
+    - ``"halfplane"``: ``k = Phi^-1(confidence)``, the one-dimensional normal quantile. The
+      collision set (car rectangle grown by the pedestrian disc) is convex, so when it misses
+      the ``k``-ellipse a line separates the two; the pedestrian is on the car's side of that
+      line with probability ``1 - Phi(k)``, so ``P(collision at the step) <= 1 - confidence``
+      exactly (the separating-hyperplane argument of chance-constrained planning). At 0.99,
+      ``k = 2.326``.
+    - ``"ellipse"``: ``k = sqrt(chi2_2(confidence))``, the ellipse holding ``confidence`` of the
+      probability mass (``k = 3.035`` at 0.99). It bounds the same collision probability, but
+      more loosely: its ellipses are 30 % larger than needed.
+
+    Parameters
+    ----------
+    confidence : float or ndarray
+        In (0, 1); above 0.5 for ``"halfplane"`` (a chance constraint below 50 % is not one).
+    form : str
+        One of :data:`CHANCE_FORMS`.
+
+    Returns
+    -------
+    ndarray
+        ``k``, the shape of ``confidence``.
+
+    Raises
+    ------
+    ParameterError
+        On an unknown ``form`` or a confidence outside its range.
+    """
+    conf = np.asarray(confidence, dtype=float)
+    if form not in CHANCE_FORMS:
+        raise ParameterError(f"chance form must be one of {CHANCE_FORMS}, got {form!r}")
+    if not np.all(np.isfinite(conf) & (conf > 0.0) & (conf < 1.0)):
+        raise ParameterError(f"confidence must lie strictly between 0 and 1, got {confidence}")
+    if form == "ellipse":
+        return np.sqrt(-2.0 * np.log1p(-conf))  # chi2 quantile, 2 dof (closed form)
+    if np.any(conf <= 0.5):
+        raise ParameterError(
+            f"a half-plane chance constraint needs a confidence above 0.5, got {confidence}"
+        )
+    return ndtri(conf)
 
 
 def step_confidences(
@@ -136,11 +189,14 @@ class ObstacleTracks:
     centers : ndarray, shape (T, N+1, 2) [m]
     semi_axes : ndarray, shape (T, N+1, 2) [m], major first
     angles : ndarray, shape (T, N+1) [rad]
+    radii : ndarray, shape (T,) [m], optional
+        Body radius of each track's obstacle, added with the ego disc radius (zeros if None).
     """
 
     centers: np.ndarray
     semi_axes: np.ndarray
     angles: np.ndarray
+    radii: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -148,11 +204,23 @@ class ObstacleTracks:
         """Number of tracks ``T``."""
         return int(self.centers.shape[0])
 
+    def __post_init__(self) -> None:
+        radii = np.zeros(self.centers.shape[0]) if self.radii is None else np.asarray(
+            self.radii, dtype=float)
+        object.__setattr__(self, "radii", radii)
+
+    def growth(self, inflate: float = 0.0) -> np.ndarray:
+        """Disc radius ``inflate + radii`` [m] per track, shape ``(T, 1)`` (broadcasts on steps)."""
+        return (float(inflate) + self.radii)[:, None]
+
     def shape_matrices(self, inflate: float = 0.0) -> np.ndarray:
-        """Shape matrices ``(T, N+1, 2, 2)``, semi-axes grown by ``inflate`` [m] (cached)."""
+        """Shape matrices ``(T, N+1, 2, 2)`` of ellipses containing each ellipse grown by a
+        disc of radius ``inflate + radii`` [m] (Minkowski sum; cached per ``inflate``)."""
         key = float(inflate)
         if key not in self._cache:
-            self._cache[key] = shape_matrix_from_axes(self.semi_axes, self.angles, inflate=key)
+            self._cache[key] = shape_matrix_from_axes(
+                self.semi_axes, self.angles, inflate=self.growth(key)
+            )
         return self._cache[key]
 
 
@@ -188,46 +256,55 @@ def tracks_from_predictions(
     n_steps: int,
     confidences: np.ndarray,
     time_offset: float = 0.0,
+    radii: Sequence[float] | np.ndarray | None = None,
+    chance_form: str = "halfplane",
 ) -> ObstacleTracks:
     """Resample predictions onto the MPC grid ``t_k = time_offset + k dt`` [s].
 
     Means and position covariances are interpolated linearly in time (a convex combination of
     covariances stays positive semi-definite); beyond a prediction's horizon its last step is
-    held. Each branch becomes one track; the ellipse at step ``k`` has confidence
-    ``confidences[k]``.
+    held. Each branch becomes one track; the ellipse at step ``k`` has the scale
+    :func:`mahalanobis_radius` ``(confidences[k], chance_form)`` and every branch of
+    prediction ``i`` carries the body radius ``radii[i]`` [m] (default 0).
     """
     check_positive("dt", dt)
     check_positive("time_offset", time_offset, allow_zero=True)
     confidences = check_shape("confidences", confidences, (n_steps + 1,))
-    if not np.all((confidences > 0) & (confidences < 1)):
-        raise ParameterError(f"confidences must lie strictly between 0 and 1, got {confidences}")
-    scale = -2.0 * np.log1p(-confidences)  # chi2 quantile, 2 dof (closed form)
+    scale = mahalanobis_radius(confidences, chance_form)
+    if radii is None:
+        radii = np.zeros(len(predictions))
+    radii = check_finite("obstacle radii", check_shape(
+        "obstacle radii", np.asarray(radii, dtype=float), (len(predictions),)))
+    if np.any(radii < 0):
+        raise InputError(f"obstacle radii must be >= 0, got {radii}")
     t = time_offset + dt * np.arange(n_steps + 1)
-    groups: dict[tuple[float, int], list[Branch]] = {}  # same grid: one vectorised pass
+    groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}  # one pass per grid
     for i, pred in enumerate(predictions):
         if not isinstance(pred, Prediction):
             raise InputError(
                 f"obstacles[{i}] must be a prediction.contract.Prediction, got {type(pred).__name__}"
             )
         check_positive(f"obstacles[{i}].ts", pred.ts)
-        groups.setdefault((float(pred.ts), int(pred.horizon)), []).extend(pred.branches)
-    pos_all, cov_all = [], []
-    for (ts, horizon), branches in groups.items():
+        groups.setdefault((float(pred.ts), int(pred.horizon)), []).extend(
+            (b, float(radii[i])) for b in pred.branches)
+    pos_all, cov_all, rad_all = [], [], []
+    for (ts, horizon), items in groups.items():
         j = np.clip(t / ts, 0.0, float(horizon))
         j0 = np.minimum(np.floor(j).astype(int), horizon)
         j1 = np.minimum(j0 + 1, horizon)
         w = (j - j0)[None, :, None]
-        means = np.stack([b.means[:, :2] for b in branches])  # (B, H+1, 2)
-        covs = np.stack([b.covs[:, :2, :2] for b in branches])  # (B, H+1, 2, 2)
+        means = np.stack([b.means[:, :2] for b, _ in items])  # (B, H+1, 2)
+        covs = np.stack([b.covs[:, :2, :2] for b, _ in items])  # (B, H+1, 2, 2)
         check_finite("predicted means", means)
         check_finite("predicted covariances", covs)
         pos_all.append((1.0 - w) * means[:, j0] + w * means[:, j1])
         cov_all.append((1.0 - w[..., None]) * covs[:, j0] + w[..., None] * covs[:, j1])
+        rad_all.extend(r for _, r in items)
     if not pos_all:
         return _empty_tracks(n_steps)
     lam, ang = eig_sym2(np.concatenate(cov_all))
-    axes = np.sqrt(scale[None, :, None] * lam)
-    return ObstacleTracks(np.concatenate(pos_all), axes, ang)
+    axes = scale[None, :, None] * np.sqrt(lam)
+    return ObstacleTracks(np.concatenate(pos_all), axes, ang, np.asarray(rad_all))
 
 
 def as_obstacle_tracks(
@@ -237,21 +314,33 @@ def as_obstacle_tracks(
     n_steps: int,
     confidences: np.ndarray,
     time_offset: float = 0.0,
+    radii: Sequence[float] | np.ndarray | None = None,
+    chance_form: str = "halfplane",
 ) -> ObstacleTracks:
     """Normalise any accepted obstacle input (see the module docstring) to tracks.
 
-    ``None`` or an empty sequence means no obstacle.
+    ``None`` or an empty sequence means no obstacle. ``radii`` (one body radius [m] per
+    prediction, or per track of an :class:`ObstacleArrays`) must match the obstacles.
     """
     if obstacles is None:
+        if radii is not None and len(radii) > 0:
+            raise InputError(f"obstacle radii given for no obstacle: {len(radii)} radii")
         return _empty_tracks(n_steps)
     if isinstance(obstacles, ObstacleArrays):
-        return tracks_from_arrays(obstacles, n_steps)
+        tracks = tracks_from_arrays(obstacles, n_steps)
+        if radii is None:
+            return tracks
+        r = check_finite("obstacle radii", check_shape(
+            "obstacle radii", np.asarray(radii, dtype=float), (obstacles.n_tracks,)))
+        if np.any(r < 0):
+            raise InputError(f"obstacle radii must be >= 0, got {r}")
+        return ObstacleTracks(tracks.centers, tracks.semi_axes, tracks.angles, r)
     if isinstance(obstacles, Prediction):
         obstacles = [obstacles]
     if isinstance(obstacles, Sequence) and not isinstance(obstacles, str | bytes):
         return tracks_from_predictions(
             list(obstacles), dt=dt, n_steps=n_steps, confidences=confidences,
-            time_offset=time_offset,
+            time_offset=time_offset, radii=radii, chance_form=chance_form,
         )
     raise InputError(
         "obstacles must be None, an ObstacleArrays or a list of Prediction, "
@@ -294,7 +383,7 @@ def assign_slots(
         to the ellipse boundary (centre distance minus inflated major semi-axis).
     n_slots : int
     inflate : float
-        Disc radius [m] added to the semi-axes.
+        Ego disc radius [m], grown with each track's body radius.
     """
     n1 = ego_positions.shape[0]
     n = n1 - 1
@@ -308,7 +397,7 @@ def assign_slots(
         return SlotArrays(centers, params, active, 0)
     c = tracks.centers[:, 1:]  # (T, N, 2)
     dist = np.hypot(*(c - ego_positions[None, 1:]).transpose(2, 0, 1)) - (
-        tracks.semi_axes[:, 1:, 0] + inflate
+        tracks.semi_axes[:, 1:, 0] + tracks.growth(inflate)
     )
     order = np.argsort(dist, axis=0, kind="stable")[: min(T, n_slots)]  # (S, N)
     E = tracks.shape_matrices(inflate)[:, 1:]  # (T, N, 2, 2)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -90,7 +90,7 @@ class PlanResult:
     corridor_violation : float
         Largest exit from the road corridor [m].
     confidences : ndarray, shape (N+1,)
-        Ellipse confidence used per step.
+        Chance-constraint level used per step (see ``MPCConfig.chance_form``).
     solver : str
     """
 
@@ -338,6 +338,7 @@ class MPCPlanner:
         confidence: float | None = None,
         horizon_risk: float | None = None,
         speed_limit: float | None = None,
+        obstacle_radii: Sequence[float] | np.ndarray | None = None,
     ) -> PlanResult:
         """Plan from ``x0`` around ``obstacles`` along ``reference``.
 
@@ -364,6 +365,10 @@ class MPCPlanner:
             Hard upper bound on the planned speed [m/s] (a legal limit; the reference speed
             is only a cost target); defaults to the vehicle's ``v_max``. A car faster than it
             is planned down to it at 0.9 of the maximal braking.
+        obstacle_radii : sequence of float, optional
+            Body radius [m] of each obstacle (a pedestrian's disc), one per prediction: it is
+            added to the ego disc radius in one Minkowski step, so the constrained set contains
+            every ellipse grown by both bodies. Default 0.
 
         Returns
         -------
@@ -397,7 +402,8 @@ class MPCPlanner:
                 horizon_risk=horizon_risk, scheme=c.risk_scheme,
             )
         tracks = as_obstacle_tracks(
-            obstacles, dt=c.dt, n_steps=N, confidences=confidences, time_offset=time_offset
+            obstacles, dt=c.dt, n_steps=N, confidences=confidences, time_offset=time_offset,
+            radii=obstacle_radii, chance_form=c.chance_form,
         )
         z0 = np.concatenate([x0, u_last])
         s_stop = reference.length if stop_s is None else float(stop_s)

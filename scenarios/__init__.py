@@ -34,7 +34,6 @@ from scenarios.predictors import (
     PREDICTOR_NAMES,
     OraclePredictor,
     StaticPredictor,
-    inflate_predictions,
     make_predictor,
     vehicle_prediction,
 )
@@ -55,7 +54,7 @@ __all__ = [
     "ScenarioError",
     "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
     "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",
-    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor", "inflate_predictions",
+    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor",
     "make_predictor", "vehicle_prediction",
     "EgoSpec", "Expectations", "Scenario", "VehicleSpec", "load_library", "load_scenario",
     "scenario_from_dict", "scenario_names",

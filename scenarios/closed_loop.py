@@ -26,7 +26,6 @@ from scenarios.geometry import BOX_HALF, LANE_WIDTH, LEFT_TURN_RADIUS, RIGHT_TUR
 from scenarios.pedestrians import PedestrianTracks, spawn_pedestrians
 from scenarios.predictors import (
     OraclePredictor,
-    inflate_predictions,
     make_predictor,
     vehicle_prediction,
 )
@@ -402,11 +401,10 @@ def run_episode(
     planner = planner or default_planner()
     planner.reset()
     horizon_s = planner.config.horizon * planner.config.dt
-    # the body radius is added to the ellipses through the covariance, exact at one level
-    # only: use the lowest per-step confidence of the planner (with a risk allocation the
-    # levels differ per step), so every step's ellipse grows by at least the radius
+    # a car ellipse must cover its body at the planner's own level (lowest per-step one when
+    # a risk allocation varies it) and chance-constraint form
     pc = planner.config
-    inflate_confidence = float(np.min(step_confidences(
+    car_confidence = float(np.min(step_confidences(
         pc.horizon, confidence=pc.confidence, horizon_risk=pc.horizon_risk,
         scheme=pc.risk_scheme)[1:]))
     dt = scenario.dt
@@ -476,17 +474,19 @@ def run_episode(
                         preds_log.append((k, i, float(ell.weights[b]), ell.centers[b],
                                           ell.semi_axes[b], ell.angles[b]))
             # constraints
-            obstacles = inflate_predictions(preds, tracks.radius[ids] if ids else [],
-                                            inflate_confidence)
+            obstacles = list(preds)
+            radii = [float(tracks.radius[i]) for i in ids]  # bodies: added by the planner
             for row in obs["vehicles"]:
                 if row[0] > 0 and np.hypot(*(row[1:3] - ego[:2])) < 60.0:
-                    obstacles.append(vehicle_prediction(row[1:], horizon=pred_h, ts=pred_ts,
-                                                        confidence=inflate_confidence))
+                    obstacles.append(vehicle_prediction(
+                        row[1:], horizon=pred_h, ts=pred_ts, confidence=car_confidence,
+                        chance_form=pc.chance_form))
+                    radii.append(0.0)
             # plan
             t_plan = time.perf_counter()
             try:
                 result = planner.solve(ego, obstacles, reference=path,
-                                       speed_limit=scenario.ego.ref_speed)
+                                       speed_limit=scenario.ego.ref_speed, obstacle_radii=radii)
                 a, delta = (float(u) for u in result.control)
                 plan, fell_back = result.states[:n_plan], bool(result.used_fallback)
                 viol, status = float(result.max_violation), str(result.status)

@@ -9,9 +9,9 @@
 - ``none``: :class:`StaticPredictor`, each pedestrian a static disc at its observed position;
 - ``oracle``: :class:`OraclePredictor`, the true future positions from the simulation.
 
-Also: :func:`inflate_predictions` grows every ellipse by the pedestrian body radius, and
-:func:`vehicle_prediction` turns an observed car into a one-branch prediction whose ellipse
-covers its body.
+Also: :func:`vehicle_prediction` turns an observed car into a one-branch prediction whose
+ellipse at the planner's level covers its body. (Pedestrian body radii go to the planner
+separately, ``MPCPlanner.solve(..., obstacle_radii=)``.)
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from planner.constraints import mahalanobis_radius
 from prediction.baselines.constant_velocity import ConstantVelocityPredictor
 from prediction.contract import Branch, Prediction
-from prediction.gaussian import chi2_quantile, eig_sym2
 from prediction.graph import WalkGraph
 from prediction.lqr import LQRPredictor
 from prediction.validation import check_state
@@ -35,7 +35,8 @@ PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "none", "oracle")
 
 
 class StaticPredictor:
-    """No prediction: the pedestrian stays where it is, a disc of ``radius`` [m] at ``confidence``.
+    """No prediction: the pedestrian stays where it is, a disc of ``radius`` [m] at the planner's
+    ``confidence`` and ``chance_form`` (see :func:`planner.mahalanobis_radius`).
 
     Parameters
     ----------
@@ -45,14 +46,16 @@ class StaticPredictor:
         Radius of the ``confidence`` ellipse (a circle) [m].
     confidence : float
         Confidence at which the circle has that radius (planner's level).
+    chance_form : str
+        The planner's chance-constraint form (``MPCConfig.chance_form``).
     name : str
     """
 
     def __init__(self, ts: float = 0.1, radius: float = 0.3, *, confidence: float = 0.99,
-                 name: str = "none") -> None:
+                 chance_form: str = "halfplane", name: str = "none") -> None:
         self.ts = float(ts)
         self.name = name
-        self._var = (radius / math.sqrt(chi2_quantile(confidence))) ** 2
+        self._var = (radius / float(mahalanobis_radius(confidence, chance_form))) ** 2
 
     def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
                 ) -> Prediction:
@@ -144,47 +147,20 @@ def _rl_predictor(graph: WalkGraph, ts: float) -> object:
     return RLPredictor(graph, ts=ts, name="rl")
 
 
-def inflate_predictions(predictions: Sequence[Prediction], radii: Sequence[float],
-                        confidence: float = 0.99) -> list[Prediction]:
-    """Grow each prediction's ``confidence`` ellipses by a body radius [m] on both semi-axes.
-
-    The position covariance ``P = V diag(l) V^T`` becomes ``V diag((sqrt(l) + r/q)^2) V^T``
-    with ``q = sqrt(chi2_2(confidence))``, so the ellipse of the obstacle *body* is constrained.
-    """
-    q = math.sqrt(chi2_quantile(confidence))
-    out = []
-    for pred, r in zip(predictions, radii, strict=True):
-        if r <= 0:
-            out.append(pred)
-            continue
-        branches = []
-        for b in pred.branches:
-            P = b.covs[:, :2, :2]
-            lam, ang = eig_sym2(P)
-            s = (np.sqrt(lam) + r / q) ** 2
-            c, sn = np.cos(ang), np.sin(ang)
-            covs = b.covs.copy()
-            covs[:, 0, 0] = s[:, 0] * c * c + s[:, 1] * sn * sn
-            covs[:, 1, 1] = s[:, 0] * sn * sn + s[:, 1] * c * c
-            covs[:, 0, 1] = covs[:, 1, 0] = (s[:, 0] - s[:, 1]) * c * sn
-            branches.append(Branch(b.edges, b.means, covs, b.switch_steps, b.weight, b.samples))
-        out.append(Prediction(pred.ts, pred.horizon, tuple(branches)))
-    return out
-
-
 def vehicle_prediction(state: np.ndarray, *, horizon: int, ts: float = 0.1,
                        length: float = 5.0, width: float = 2.0, sigma_rate: float = 0.3,
-                       confidence: float = 0.99) -> Prediction:
+                       confidence: float = 0.99, chance_form: str = "halfplane") -> Prediction:
     """Constant-velocity prediction of a car ``[x, y, psi, v]`` whose ellipse covers its body.
 
-    The ``confidence`` ellipse has semi-axes ``(sqrt(2) L/2, sqrt(2) W/2)`` (the smallest
+    The ellipse the planner keeps clear at ``confidence`` and ``chance_form`` (see
+    :func:`planner.mahalanobis_radius`) has semi-axes ``(sqrt(2) L/2, sqrt(2) W/2)`` (the smallest
     aligned ellipse of that aspect containing the rectangle) plus ``sigma_rate * t`` [m].
     """
     x, y, psi, v = (float(s) for s in state)
     t = ts * np.arange(horizon + 1)
     c, s = math.cos(psi), math.sin(psi)
     means = np.column_stack([x + v * c * t, y + v * s * t, np.full_like(t, v), np.full_like(t, psi)])
-    q = math.sqrt(chi2_quantile(confidence))
+    q = float(mahalanobis_radius(confidence, chance_form))
     a = (math.sqrt(2) * length / 2 + sigma_rate * t) / q
     b = (math.sqrt(2) * width / 2 + sigma_rate * t) / q
     covs = np.zeros((horizon + 1, 4, 4))

@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import ObstacleArrays, risk_allocation, step_confidences
+from planner import (
+    ObstacleArrays,
+    VehicleParams,
+    mahalanobis_radius,
+    risk_allocation,
+    step_confidences,
+)
 from planner.constraints import (
     PARK_OFFSET,
     as_obstacle_tracks,
     assign_slots,
+    ellipse_values,
     tracks_from_arrays,
 )
 from planner.synthetic import constant_velocity_prediction
+from prediction.contract import Branch, Prediction
 from prediction.errors import InputError, ParameterError
 from prediction.gaussian import chi2_quantile, shape_matrix_from_axes
 
@@ -55,7 +65,10 @@ def test_predictions_are_resampled_in_time_and_held_past_their_horizon() -> None
     np.testing.assert_allclose(tr.centers[0, 10:, 0], 1.0)  # held
     sigma = 0.1 + 0.5 * 0.3  # exact at t = 0.3 s (linear sigma -> interpolated variance)
     var = 0.5 * ((0.1 + 0.5 * 0.2) ** 2 + (0.1 + 0.5 * 0.4) ** 2)
-    assert tr.semi_axes[0, 3, 0] == pytest.approx(np.sqrt(chi2_quantile(0.99) * var))
+    # default half-plane form: the 1-D normal quantile Phi^-1(0.99) = 2.3263
+    assert tr.semi_axes[0, 3, 0] == pytest.approx(2.3263478740408408 * np.sqrt(var))
+    full = as_obstacle_tracks([pred], dt=0.1, n_steps=20, confidences=conf, chance_form="ellipse")
+    assert full.semi_axes[0, 3, 0] == pytest.approx(np.sqrt(chi2_quantile(0.99) * var))
     assert sigma**2 <= var  # interpolating variances is conservative
     # time offset: a 0.5 s old prediction starts half-way
     old = as_obstacle_tracks([pred], dt=0.1, n_steps=20, confidences=conf, time_offset=0.5)
@@ -105,3 +118,83 @@ def test_bad_obstacle_inputs_fail_at_the_call() -> None:
         as_obstacle_tracks(42, dt=0.1, n_steps=3, confidences=np.full(4, 0.99))
     with pytest.raises(InputError, match=r"obstacles\[0\] must be a prediction"):
         as_obstacle_tracks([np.zeros(3)], dt=0.1, n_steps=3, confidences=np.full(4, 0.99))
+
+
+# --------------------------------------------------------------------------- chance constraints
+def test_mahalanobis_radius_reference_values() -> None:
+    # Phi^-1(0.99) = 2.32635, Phi^-1(0.95) = 1.64485; chi2_2(0.99) = 9.21034
+    np.testing.assert_allclose(mahalanobis_radius([0.99, 0.95]), [2.3263479, 1.6448536], rtol=1e-7)
+    assert mahalanobis_radius(0.99, "ellipse") == pytest.approx(math.sqrt(9.2103404), rel=1e-7)
+    with pytest.raises(ParameterError, match="above 0.5"):
+        mahalanobis_radius(0.4)
+    with pytest.raises(ParameterError, match="chance form"):
+        mahalanobis_radius(0.99, "box")
+    with pytest.raises(ParameterError, match="between 0 and 1"):
+        mahalanobis_radius(np.nan, "ellipse")
+
+
+def _one_step_prediction(cov: np.ndarray) -> Prediction:
+    means = np.zeros((2, 4))
+    covs = np.zeros((2, 4, 4))
+    covs[:, :2, :2] = cov
+    covs[:, 2, 2] = covs[:, 3, 3] = 1e-6
+    return Prediction(0.1, 1, (Branch((), means, covs, (), 1.0),))
+
+
+def _tangent_collision_rate(form: str, cov: np.ndarray, direction: float, heading: float,
+                            rng: np.random.Generator, r_ped: float = 0.3) -> float:
+    """Empirical P(pedestrian body touches the 5 x 2 m car) with the car placed where its
+    tightest disc constraint is exactly active."""
+    from scenarios.closed_loop import ego_clearance
+
+    vp = VehicleParams()
+    off, radius = vp.disc_offsets(3), vp.disc_radius(3)
+    tracks = as_obstacle_tracks([_one_step_prediction(cov)], dt=0.1, n_steps=1,
+                                confidences=np.full(2, 0.99), radii=[r_ped], chance_form=form)
+    u = np.array([math.cos(direction), math.sin(direction)])
+    axis = np.array([math.cos(heading), math.sin(heading)])
+
+    def value(t: float) -> float:
+        discs = t * u + off[:, None] * axis
+        return float(ellipse_values(np.repeat(discs[None], 2, 0), tracks, radius)[0, 1].min())
+
+    lo, hi = 0.0, 50.0
+    for _ in range(60):  # bisection on the distance where min_disc value == 1
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if value(mid) < 1.0 else (lo, mid)
+    ego = np.array([*(hi * u), heading, 0.0])
+    pts = rng.multivariate_normal(np.zeros(2), cov, 200_000)
+    return float(np.mean(ego_clearance(ego, pts, np.full(len(pts), r_ped)) < 0.0))
+
+
+def test_halfplane_chance_constraint_bounds_collision_probability() -> None:
+    """At the boundary of the planner's constraint the Monte-Carlo collision rate stays below
+    1 - confidence = 1 %; the 2-D ellipse form is an order of magnitude more conservative."""
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        a, b = rng.uniform(0.2, 1.5, 2)
+        ang = rng.uniform(0.0, np.pi)
+        rot = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
+        cov = rot @ np.diag([a * a, b * b]) @ rot.T
+        d = rng.uniform(0.0, 2 * np.pi)
+        heading = d + rng.choice([0.0, np.pi / 2])  # head-on or broadside
+        half = _tangent_collision_rate("halfplane", cov, d, heading, rng)
+        full = _tangent_collision_rate("ellipse", cov, d, heading, rng)
+        assert half <= 0.01 + 4 * math.sqrt(0.01 * 0.99 / 200_000)
+        assert full < half
+
+
+def test_obstacle_radii_grow_each_track_in_one_minkowski_step() -> None:
+    pred = constant_velocity_prediction((0.0, 0.0), (1.0, 0.0), horizon=5, ts=0.1, sigma_rate=0.5)
+    conf = np.full(6, 0.99)
+    tr = as_obstacle_tracks([pred, pred], dt=0.1, n_steps=5, confidences=conf, radii=[0.0, 0.4])
+    np.testing.assert_allclose(tr.radii, [0.0, 0.4])
+    E = tr.shape_matrices(1.3)
+    np.testing.assert_allclose(E[0], shape_matrix_from_axes(tr.semi_axes[0], tr.angles[0], 1.3))
+    np.testing.assert_allclose(E[1], shape_matrix_from_axes(tr.semi_axes[1], tr.angles[1], 1.7))
+    with pytest.raises(InputError, match="obstacle radii"):
+        as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[0.1, 0.2])
+    with pytest.raises(InputError, match=">= 0"):
+        as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[-0.1])
+    with pytest.raises(InputError, match="not finite|finite"):
+        as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[np.nan])

@@ -12,6 +12,7 @@ from planner import (
     MPCPlanner,
     ObstacleArrays,
     intersection_paths,
+    mahalanobis_radius,
     step,
     straight_path,
 )
@@ -121,7 +122,8 @@ def test_crossing_pedestrian_predicted_ellipses_are_not_violated(rti) -> None:
     results, xs = run(rti, np.array([2.0, -75.0, math.pi / 2, 8.0]), crossing, 80)
     assert max(r.max_violation for r in results) <= TOL
     assert not any(r.used_fallback for r in results)
-    assert crossing_clearance(xs, rti) > 0.3
+    # the pedestrian walks on the predicted mean: the discs stay at least k * sigma0 clear
+    assert crossing_clearance(xs, rti) > float(mahalanobis_radius(0.99)) * 0.1
     assert xs[-1, 1] > -40.0  # and it did get through
 
 
@@ -149,7 +151,7 @@ def test_crossing_pedestrian_with_rescue_solver_needs_no_fallback() -> None:
     results, xs = run(planner, np.array([2.0, -75.0, math.pi / 2, 8.0]), crossing, 80)
     assert max(r.max_violation for r in results) <= TOL
     assert not any(r.used_fallback for r in results)
-    assert crossing_clearance(xs, planner) > 0.3
+    assert crossing_clearance(xs, planner) > float(mahalanobis_radius(0.99)) * 0.1
 
 
 def test_impossible_situation_falls_back_and_never_raises(rti) -> None:

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from planner import mahalanobis_radius
 from prediction.contract import Prediction
 from scenarios import (
     PedestrianSpec,
@@ -22,7 +23,6 @@ from scenarios import (
 from scenarios.closed_loop import default_planner, ego_clearance, ego_route
 from scenarios.predictors import (
     StaticPredictor,
-    inflate_predictions,
     make_predictor,
     vehicle_prediction,
 )
@@ -216,21 +216,17 @@ def test_env_render_headless_draws_walkways():
 
 
 # --------------------------------------------------------------------------- predictors
-def test_static_and_vehicle_predictions_obey_contract():
-    p = StaticPredictor(0.1, radius=0.5).predict(np.array([1.0, 2.0, 1.3, 0.0]), horizon=10)
+@pytest.mark.parametrize("form", ["halfplane", "ellipse"])
+def test_static_and_vehicle_predictions_obey_contract(form):
+    k = float(mahalanobis_radius(0.99, form))  # the planner's ellipse scale
+    p = StaticPredictor(0.1, radius=0.5, chance_form=form).predict(
+        np.array([1.0, 2.0, 1.3, 0.0]), horizon=10)
     assert isinstance(p, Prediction) and p.means.shape == (1, 11, 4)
-    np.testing.assert_allclose(p.ellipses(0.99).semi_axes[0, -1], [0.5, 0.5], atol=1e-9)
-    v = vehicle_prediction(np.array([0.0, 0.0, 0.0, 10.0]), horizon=10)
-    ell = v.ellipses(0.99)
-    np.testing.assert_allclose(ell.centers[0, -1], [10.0, 0.0])
-    a, b = ell.semi_axes[0, 0]
+    np.testing.assert_allclose(k * np.sqrt(p.covs[0, -1, 0, 0]), 0.5, atol=1e-9)
+    v = vehicle_prediction(np.array([0.0, 0.0, 0.0, 10.0]), horizon=10, chance_form=form)
+    np.testing.assert_allclose(v.means[0, -1, :2], [10.0, 0.0])
+    a, b = k * np.sqrt(np.diag(v.covs[0, 0, :2, :2]))
     assert (2.5 / a) ** 2 + (1.0 / b) ** 2 <= 1.0 + 1e-9  # the body corner is inside
-
-
-def test_inflate_grows_semi_axes_by_radius():
-    p = StaticPredictor(0.1, radius=0.5).predict(np.zeros(4), horizon=3)
-    (q,) = inflate_predictions([p], [0.3])
-    np.testing.assert_allclose(q.ellipses(0.99).semi_axes, 0.8, atol=1e-9)
 
 
 def test_lqr_predictor_handles_off_map_pedestrian():
