@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from planner.constraints import CHANCE_FORMS, mahalanobis_radius, step_confidences
+from planner.constraints import CHANCE_FORMS, check_levels, step_confidences
 from planner.vehicle import VehicleParams
 from prediction.errors import ParameterError
 from prediction.validation import check_positive, check_probability
@@ -104,6 +104,10 @@ class MPCConfig:
         Allowed lateral offset of the ego centre to the left / right of the path [m].
     terminal_brake : float
         Deceleration [m/s^2] assumed by the stop-line condition ``v^2 <= 2 b (s_stop - s)``.
+    terminal_stop_check : bool
+        Also keep the car's stopping pose after the last step (braking straight ahead at
+        ``terminal_brake``) out of the last step's ellipses, softened like the other obstacle
+        constraints: a passive-safety terminal condition against the last prediction held.
     vehicle : VehicleParams
     weights : CostWeights
     verbose : bool
@@ -128,6 +132,7 @@ class MPCConfig:
     corridor_left: float = 5.0
     corridor_right: float = 1.0
     terminal_brake: float = 4.0
+    terminal_stop_check: bool = False
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     weights: CostWeights = field(default_factory=CostWeights)
     verbose: bool = False
@@ -157,9 +162,10 @@ class MPCConfig:
                 f"MPCConfig.chance_form must be one of {CHANCE_FORMS}, got {self.chance_form!r}"
             )
         # fail at construction, not at the first solve, on a level the form cannot use
-        mahalanobis_radius(step_confidences(
+        check_levels(step_confidences(
             self.horizon, confidence=self.confidence, horizon_risk=self.horizon_risk,
-            scheme=self.risk_scheme), self.chance_form)
+            scheme=self.risk_scheme), self.chance_form,
+            "MPCConfig.confidence / horizon_risk with chance_form " + repr(self.chance_form))
         check_positive("MPCConfig.slack_penalty", self.slack_penalty)
         check_positive("MPCConfig.violation_tolerance", self.violation_tolerance)
         check_positive("MPCConfig.corridor_left", self.corridor_left, allow_zero=True)

@@ -111,15 +111,27 @@ def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") 
     conf = np.asarray(confidence, dtype=float)
     if form not in CHANCE_FORMS:
         raise ParameterError(f"chance form must be one of {CHANCE_FORMS}, got {form!r}")
-    if not np.all(np.isfinite(conf) & (conf > 0.0) & (conf < 1.0)):
-        raise ParameterError(f"confidence must lie strictly between 0 and 1, got {confidence}")
+    bad = ~(np.isfinite(conf) & (conf > 0.0) & (conf < 1.0))
+    if np.any(bad):
+        raise ParameterError(
+            f"confidence must lie strictly between 0 and 1, got {conf[bad].ravel()[0]!r}"
+        )
     if form == "ellipse":
         return np.sqrt(-2.0 * np.log1p(-conf))  # chi2 quantile, 2 dof (closed form)
     if np.any(conf <= 0.5):
         raise ParameterError(
-            f"a half-plane chance constraint needs a confidence above 0.5, got {confidence}"
+            "a half-plane chance constraint needs a confidence above 0.5, got "
+            f"{float(np.min(conf)):g} (use chance_form='ellipse' for lower levels)"
         )
     return ndtri(conf)
+
+
+def check_levels(confidences: np.ndarray, form: str, what: str) -> None:
+    """Raise a ``ParameterError`` naming ``what`` if ``confidences`` do not suit ``form``."""
+    try:
+        mahalanobis_radius(confidences, form)
+    except ParameterError as exc:
+        raise ParameterError(f"{what}: {exc}") from None
 
 
 def step_confidences(
@@ -249,6 +261,19 @@ def tracks_from_arrays(obstacles: ObstacleArrays, n_steps: int) -> ObstacleTrack
     return ObstacleTracks(obstacles.centers, np.sqrt(np.maximum(lam, 1e-18)), angle)
 
 
+def _check_radii(radii: object, n: int, per: str) -> np.ndarray:
+    """Body radii as a finite, non-negative ``(n,)`` array, one per ``per``."""
+    r = np.asarray(radii, dtype=float) if not isinstance(radii, str) else np.array([np.nan])
+    if r.ndim != 1 or r.shape[0] != n:
+        raise InputError(
+            f"obstacle radii must be a sequence of {n} radii [m], one per {per} (not per "
+            f"branch), got shape {r.shape}"
+        )
+    if not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise InputError(f"obstacle radii must be finite and >= 0 [m], got {r.tolist()}")
+    return r
+
+
 def tracks_from_predictions(
     predictions: Sequence[Prediction],
     *,
@@ -271,12 +296,8 @@ def tracks_from_predictions(
     check_positive("time_offset", time_offset, allow_zero=True)
     confidences = check_shape("confidences", confidences, (n_steps + 1,))
     scale = mahalanobis_radius(confidences, chance_form)
-    if radii is None:
-        radii = np.zeros(len(predictions))
-    radii = check_finite("obstacle radii", check_shape(
-        "obstacle radii", np.asarray(radii, dtype=float), (len(predictions),)))
-    if np.any(radii < 0):
-        raise InputError(f"obstacle radii must be >= 0, got {radii}")
+    radii = np.zeros(len(predictions)) if radii is None else _check_radii(
+        radii, len(predictions), "prediction")
     t = time_offset + dt * np.arange(n_steps + 1)
     groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}  # one pass per grid
     for i, pred in enumerate(predictions):
@@ -323,17 +344,14 @@ def as_obstacle_tracks(
     prediction, or per track of an :class:`ObstacleArrays`) must match the obstacles.
     """
     if obstacles is None:
-        if radii is not None and len(radii) > 0:
-            raise InputError(f"obstacle radii given for no obstacle: {len(radii)} radii")
+        if radii is not None:
+            _check_radii(radii, 0, "obstacle")
         return _empty_tracks(n_steps)
     if isinstance(obstacles, ObstacleArrays):
         tracks = tracks_from_arrays(obstacles, n_steps)
         if radii is None:
             return tracks
-        r = check_finite("obstacle radii", check_shape(
-            "obstacle radii", np.asarray(radii, dtype=float), (obstacles.n_tracks,)))
-        if np.any(r < 0):
-            raise InputError(f"obstacle radii must be >= 0, got {r}")
+        r = _check_radii(radii, obstacles.n_tracks, "ObstacleArrays track")
         return ObstacleTracks(tracks.centers, tracks.semi_axes, tracks.angles, r)
     if isinstance(obstacles, Prediction):
         obstacles = [obstacles]

@@ -43,6 +43,7 @@ from planner.constraints import (
     ObstacleTracks,
     as_obstacle_tracks,
     assign_slots,
+    check_levels,
     ellipse_values,
     step_confidences,
 )
@@ -195,6 +196,17 @@ class MPCPlanner:
         stage_g = ca.Function(
             "stage_g", [xn, z, u, pref, pobs, pglob], [ca.vertcat(g_rate, g_soft)]
         )
+        # terminal passive safety: the pose reached by braking straight ahead at
+        # terminal_brake after the last step keeps its discs out of the last step's ellipses
+        d_stop = ca.fmax(xn[3], 0) ** 2 / (2 * c.terminal_brake)
+        g_stop = []
+        for j in range(M):
+            cx, cy, e11, e12, e22 = (pobs[5 * j + i] for i in range(5))
+            for off in self._offsets:
+                px = xn[0] + (d_stop + off) * ca.cos(xn[2]) - cx
+                py = xn[1] + (d_stop + off) * ca.sin(xn[2]) - cy
+                g_stop.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + u[NU])
+        stop_g = ca.Function("stop_g", [xn, u, pobs], [ca.vertcat(*g_stop)])
         # FATROP needs stage k's constraints to depend on (z_k, u_k) only: evaluate them on
         # F(z_k, u_k); the QP-based solvers constrain z_{k+1} directly (a sparser Jacobian)
         compose = c.solver == "fatrop" or c.qp_solver in ("hpipm", "fatrop")
@@ -261,6 +273,11 @@ class MPCPlanner:
             lbg += [-rate] + [0.0] * n_soft
             ubg += [rate] + [math.inf] * n_soft
             eq += [False] * (1 + n_soft)
+            if k == N - 1 and c.terminal_stop_check:
+                g.append(stop_g(xnext, U[k], pobs_k))
+                lbg += [0.0] * (M * nd)
+                ubg += [math.inf] * (M * nd)
+                eq += [False] * (M * nd)
             res.append(r_stage(aug(k), U[k], p_ref(k)))
             slack_sum += ca.sum1(U[k][NU:])
         w.append(Z[N])
@@ -401,6 +418,7 @@ class MPCPlanner:
                 N, confidence=c.confidence if confidence is None else confidence,
                 horizon_risk=horizon_risk, scheme=c.risk_scheme,
             )
+            check_levels(confidences, c.chance_form, "solve(confidence=/horizon_risk=)")
         tracks = as_obstacle_tracks(
             obstacles, dt=c.dt, n_steps=N, confidences=confidences, time_offset=time_offset,
             radii=obstacle_radii, chance_form=c.chance_form,
@@ -431,7 +449,8 @@ class MPCPlanner:
             rescue._s_hint = self._s_hint
             r = rescue.solve(x0, obstacles, reference=reference, u_prev=u_last, stop_s=stop_s,
                              time_offset=time_offset, confidence=confidence,
-                             horizon_risk=horizon_risk, speed_limit=speed_limit)
+                             horizon_risk=horizon_risk, speed_limit=speed_limit,
+                             obstacle_radii=obstacle_radii)
             iters += r.iterations
             if not r.used_fallback:
                 w, states, controls, viol = self._adopt(rescue), r.states, r.controls, r.max_violation

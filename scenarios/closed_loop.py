@@ -41,11 +41,20 @@ track length, so a seed must give the same pedestrians whatever planner runs the
 
 
 # --------------------------------------------------------------------------- planner / route
-def default_planner(horizon: int = 30) -> Any:
-    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver)."""
-    from planner import MPCConfig, MPCPlanner
+def default_planner(horizon: int = 30, **options: Any) -> Any:
+    """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver).
 
-    return MPCPlanner(MPCConfig(horizon=horizon, n_slots=8, n_discs=3))
+    ``options`` override further ``MPCConfig`` fields (e.g. ``confidence=0.95``,
+    ``chance_form="ellipse"``); a bad one raises ``ParameterError`` naming it.
+    """
+    from planner import MPCConfig, MPCPlanner
+    from prediction.errors import ParameterError
+
+    try:
+        config = MPCConfig(**{"horizon": horizon, "n_slots": 8, "n_discs": 3, **options})
+    except TypeError as exc:  # an unknown field name
+        raise ParameterError(f"bad planner option: {exc}") from None
+    return MPCPlanner(config)
 
 
 def ego_route(scenario: Scenario) -> tuple[Any, float]:
@@ -410,7 +419,8 @@ def run_episode(
     dt = scenario.dt
     tracks = episode_tracks(scenario, seed)
     if isinstance(predictor, str):
-        predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt)
+        predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt,
+                                   confidence=car_confidence, chance_form=pc.chance_form)
     cv_fallback = ConstantVelocityPredictor(dt)
     pred_ts = float(getattr(predictor, "ts", dt))
     pred_h = max(1, int(math.ceil(horizon_s / pred_ts - 1e-9)))

@@ -47,7 +47,11 @@ class PedestrianSpec:
     lateral_std : float
         Std of the Ornstein-Uhlenbeck lateral wander about the polyline [m] (time constant 3 s).
     delay, delay_std : float
-        Time standing still at the start before walking [s] (a late starter) and its spread.
+        Time standing still at the start before walking [s] (a late starter) and its spread
+        (std of a normal draw, clipped at 0).
+    delay_max : float or None
+        If set, the delay is drawn uniformly from ``[delay, delay_max]`` instead (arrivals
+        timed independently of the ego; ``delay_std`` must then be 0).
     pause_rate : float
         Rate of random pauses [1/s].
     pause_duration : (float, float)
@@ -101,6 +105,7 @@ class PedestrianSpec:
     lateral_std: float = 0.1
     delay: float = 0.0
     delay_std: float = 0.0
+    delay_max: float | None = None
     pause_rate: float = 0.0
     pause_duration: tuple[float, float] = (0.5, 2.0)
     stop_at: float | None = None
@@ -184,6 +189,15 @@ class PedestrianSpec:
                 raise ScenarioError(
                     f"pedestrian {name} must be >= 0, got {getattr(self, name)!r}"
                 )
+        if self.delay_max is not None:
+            if not (math.isfinite(self.delay_max) and self.delay_max >= self.delay):
+                raise ScenarioError(
+                    f"pedestrian delay_max must be finite and >= delay ({self.delay}), got "
+                    f"{self.delay_max!r}"
+                )
+            if self.delay_std > 0:
+                raise ScenarioError("pedestrian delay_max (uniform delay) and delay_std (normal "
+                                    "delay) exclude each other: set one")
         lo, hi = self.pause_duration
         if not 0 <= lo <= hi:
             raise ScenarioError(f"pause_duration must be [lo, hi] with 0 <= lo <= hi, got "
@@ -347,7 +361,11 @@ def _walker(
     s = spec.start_s - member * spec.spacing + rng.normal(0.0, spec.start_s_std) if \
         spec.start_s_std > 0 else spec.start_s - member * spec.spacing
     s = float(np.clip(s, 0.0, s_pts[-1]))
-    delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0 else 0.0))
+    if spec.delay_max is not None:
+        delay = float(rng.uniform(spec.delay, spec.delay_max))
+    else:
+        delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0
+                                       else 0.0))
     speed_fluct = _ou(rng, n, spec.speed_noise, 2.0, dt)
     lateral = _ou(rng, n, spec.lateral_std, 3.0, dt)
     lateral += (member - (spec.count - 1) / 2) * spec.lateral_spacing

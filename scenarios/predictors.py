@@ -113,8 +113,11 @@ class OraclePredictor:
 
 
 def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
-                   ts: float = 0.1) -> object:
+                   ts: float = 0.1, confidence: float = 0.99,
+                   chance_form: str = "halfplane") -> object:
     """A predictor by name (one of :data:`PREDICTOR_NAMES`).
+
+    ``confidence`` and ``chance_form`` are the planner's (they size the ``"none"`` disc).
 
     Raises
     ------
@@ -131,7 +134,7 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
     if name == "rl":
         return _rl_predictor(graph, float(ts))
     if name == "none":
-        return StaticPredictor(ts)
+        return StaticPredictor(ts, confidence=confidence, chance_form=chance_form)
     if name == "oracle":
         if tracks is None:
             raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks")

@@ -24,25 +24,30 @@ import numpy as np
 
 from scenarios.spec import Scenario, load_scenario
 
-_WORKER_PLANNER: Any = None
+_WORKER_PLANNERS: dict[tuple, Any] = {}
 
 
-def _planner() -> Any:
-    global _WORKER_PLANNER
-    if _WORKER_PLANNER is None:
+def _planner(options: tuple[tuple[str, Any], ...] = ()) -> Any:
+    """This process's planner for ``options`` (``MPCConfig`` overrides), built once."""
+    if options not in _WORKER_PLANNERS:
         from scenarios.closed_loop import default_planner
 
-        _WORKER_PLANNER = default_planner()
-    return _WORKER_PLANNER
+        _WORKER_PLANNERS[options] = default_planner(**dict(options))
+    return _WORKER_PLANNERS[options]
 
 
-def run_one(scenario: Scenario | str, predictor: str, seed: int) -> dict[str, Any]:
-    """One episode's result row: scenario, predictor, seed and every metric."""
+def run_one(scenario: Scenario | str, predictor: str, seed: int,
+            planner_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One episode's result row: scenario, predictor, seed and every metric.
+
+    ``planner_options`` override ``MPCConfig`` fields of the default planner.
+    """
     from scenarios.closed_loop import check_expectations, episode_tracks, run_episode
     from scenarios.yield_reference import yield_reference
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    ep = run_episode(sc, predictor, _planner(), seed=int(seed), log_predictions=False)
+    planner = _planner(tuple(sorted((planner_options or {}).items())))
+    ep = run_episode(sc, predictor, planner, seed=int(seed), log_predictions=False)
     m = ep.metrics
     row = {"scenario": sc.name, "predictor": predictor, "seed": int(seed)}
     row.update({k: v for k, v in m.to_dict().items() if k != "min_clearance_per_pedestrian"})
@@ -57,7 +62,7 @@ def run_one(scenario: Scenario | str, predictor: str, seed: int) -> dict[str, An
     return row
 
 
-def _run_packed(args: tuple[Scenario, str, int]) -> dict[str, Any]:
+def _run_packed(args: tuple[Scenario, str, int, dict[str, Any] | None]) -> dict[str, Any]:
     return run_one(*args)
 
 
@@ -75,6 +80,7 @@ def run_sweep(
     workers: int = 1,
     progress: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    planner_options: dict[str, Any] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
     """Run the sweep; returns the result rows and the empty-run time to goal per scenario [s].
 
@@ -89,11 +95,18 @@ def run_sweep(
         Processes (1: run in this process).
     progress : bool
         Show a tqdm progress bar (on stderr).
+    on_row : callable, optional
+        Called with each result row as it arrives.
+    planner_options : dict, optional
+        ``MPCConfig`` overrides for every episode (e.g. ``{"confidence": 0.95}``), checked
+        here before any episode runs.
     """
     from tqdm import tqdm
 
-    jobs = [(sc, p, int(s)) for sc in scenarios for p in predictors for s in seeds]
-    jobs += [(replace(sc, name=f"{sc.name}[empty]", pedestrians=()), "none", 0)
+    opts = dict(planner_options or {})
+    _planner(tuple(sorted(opts.items())))  # fail now on a bad option, not in a worker
+    jobs = [(sc, p, int(s), opts) for sc in scenarios for p in predictors for s in seeds]
+    jobs += [(replace(sc, name=f"{sc.name}[empty]", pedestrians=()), "none", 0, opts)
              for sc in scenarios]
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, unit="ep")

@@ -142,15 +142,19 @@ def _one_step_prediction(cov: np.ndarray) -> Prediction:
 
 
 def _tangent_collision_rate(form: str, cov: np.ndarray, direction: float, heading: float,
-                            rng: np.random.Generator, r_ped: float = 0.3) -> float:
-    """Empirical P(pedestrian body touches the 5 x 2 m car) with the car placed where its
-    tightest disc constraint is exactly active."""
+                            rng: np.random.Generator, r_ped: float = 0.3,
+                            planner_radius: float | None = None) -> float:
+    """Empirical P(pedestrian body of radius ``r_ped`` touches the 5 x 2 m car) with the car
+    placed where its tightest disc constraint (body radius ``planner_radius``, default
+    ``r_ped``) is exactly active."""
     from scenarios.closed_loop import ego_clearance
 
     vp = VehicleParams()
     off, radius = vp.disc_offsets(3), vp.disc_radius(3)
     tracks = as_obstacle_tracks([_one_step_prediction(cov)], dt=0.1, n_steps=1,
-                                confidences=np.full(2, 0.99), radii=[r_ped], chance_form=form)
+                                confidences=np.full(2, 0.99),
+                                radii=[r_ped if planner_radius is None else planner_radius],
+                                chance_form=form)
     u = np.array([math.cos(direction), math.sin(direction)])
     axis = np.array([math.cos(heading), math.sin(heading)])
 
@@ -167,9 +171,30 @@ def _tangent_collision_rate(form: str, cov: np.ndarray, direction: float, headin
     return float(np.mean(ego_clearance(ego, pts, np.full(len(pts), r_ped)) < 0.0))
 
 
+@pytest.mark.parametrize("form, expected", [("halfplane", 0.01), ("ellipse", 0.0012)])
+def test_chance_constraint_is_tight_against_a_half_plane(form: str, expected: float) -> None:
+    """A disc of 100 m is locally a half-plane: at the constraint boundary the pedestrian is
+    inside it with probability 1 - Phi(k): 1 % for the half-plane form at 0.99 (tight), and
+    1 - Phi(3.035) = 0.12 % for the 2-D 99 % ellipse."""
+    big = 100.0
+    cov = np.diag([1.0, 1.0])
+    tracks = as_obstacle_tracks([_one_step_prediction(cov)], dt=0.1, n_steps=1,
+                                confidences=np.full(2, 0.99), radii=[0.0], chance_form=form)
+    lo, hi = 0.0, 200.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        disc = np.array([[[mid, 0.0]]] * 2)
+        lo, hi = (mid, hi) if ellipse_values(disc, tracks, big)[0, 1, 0] < 1.0 else (lo, mid)
+    assert hi - big == pytest.approx(float(mahalanobis_radius(0.99, form)), rel=1e-6)
+    pts = np.random.default_rng(11).standard_normal((400_000, 2))
+    rate = float(np.mean(np.hypot(pts[:, 0] - hi, pts[:, 1]) <= big))
+    assert rate == pytest.approx(expected, rel=0.1)
+
+
 def test_halfplane_chance_constraint_bounds_collision_probability() -> None:
-    """At the boundary of the planner's constraint the Monte-Carlo collision rate stays below
-    1 - confidence = 1 %; the 2-D ellipse form is an order of magnitude more conservative."""
+    """At the boundary of the planner's constraint the Monte-Carlo collision rate with the
+    5 x 2 m car stays below 1 - confidence = 1 %; the 2-D ellipse form is an order of magnitude
+    more conservative, and leaving out the pedestrian's body radius raises the rate."""
     rng = np.random.default_rng(3)
     for _ in range(4):
         a, b = rng.uniform(0.2, 1.5, 2)
@@ -180,8 +205,10 @@ def test_halfplane_chance_constraint_bounds_collision_probability() -> None:
         heading = d + rng.choice([0.0, np.pi / 2])  # head-on or broadside
         half = _tangent_collision_rate("halfplane", cov, d, heading, rng)
         full = _tangent_collision_rate("ellipse", cov, d, heading, rng)
+        bare = _tangent_collision_rate("halfplane", cov, d, heading, rng, r_ped=0.3,
+                                       planner_radius=0.0)
         assert half <= 0.01 + 4 * math.sqrt(0.01 * 0.99 / 200_000)
-        assert full < half
+        assert full < half < bare
 
 
 def test_obstacle_radii_grow_each_track_in_one_minkowski_step() -> None:
@@ -192,9 +219,11 @@ def test_obstacle_radii_grow_each_track_in_one_minkowski_step() -> None:
     E = tr.shape_matrices(1.3)
     np.testing.assert_allclose(E[0], shape_matrix_from_axes(tr.semi_axes[0], tr.angles[0], 1.3))
     np.testing.assert_allclose(E[1], shape_matrix_from_axes(tr.semi_axes[1], tr.angles[1], 1.7))
-    with pytest.raises(InputError, match="obstacle radii"):
+    with pytest.raises(InputError, match="one per prediction"):
         as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[0.1, 0.2])
     with pytest.raises(InputError, match=">= 0"):
         as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[-0.1])
-    with pytest.raises(InputError, match="not finite|finite"):
+    with pytest.raises(InputError, match="finite"):
         as_obstacle_tracks([pred], dt=0.1, n_steps=5, confidences=conf, radii=[np.nan])
+    with pytest.raises(InputError, match="sequence of 0 radii"):
+        as_obstacle_tracks(None, dt=0.1, n_steps=5, confidences=conf, radii=0.3)

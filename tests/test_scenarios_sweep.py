@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from prediction.errors import ParameterError
 from scenarios.cli import main
 from scenarios.spec import load_library, load_scenario
 from scenarios.sweep import format_table, run_sweep, summarize
@@ -48,6 +49,22 @@ def test_tiny_sweep_in_process():
     for r in rows:  # the references bound the closed loop's time from below when it yields
         assert 9.5 < r["occupancy_time"] <= r["yield_time"] < 20.0
     assert empty["crossing_straight"] == pytest.approx(9.7, abs=0.5)
+
+
+def test_sweep_planner_options_reach_the_planner():
+    sc = [load_scenario("crossing_straight")]
+    half, _ = run_sweep(sc, ["lqr"], [0], workers=1, progress=False)
+    full, _ = run_sweep(sc, ["lqr"], [0], workers=1, progress=False,
+                        planner_options={"chance_form": "ellipse"})
+    # the 2-D 99 % ellipses are 30 % larger than the half-plane ones: the car keeps farther
+    assert full[0]["min_clearance"] > half[0]["min_clearance"] + 0.1
+    assert full[0]["time_to_goal"] >= half[0]["time_to_goal"]
+    with pytest.raises(ParameterError, match="above 0.5"):
+        run_sweep(sc, ["lqr"], [0], workers=1, progress=False,
+                  planner_options={"confidence": 0.3})
+    with pytest.raises(ParameterError, match="bad planner option"):
+        run_sweep(sc, ["lqr"], [0], workers=1, progress=False, planner_options={"colour": 1})
+    assert main(["scenario", "sweep", "--seeds", "1", "--confidence", "0.2"]) == 1
 
 
 def test_cli_list_and_bad_input(capsys):

@@ -76,6 +76,25 @@ def test_stop_turn_back_late_start_and_leaving():
     assert not tr.active[:, -1].any()
 
 
+def test_uniform_delay_spreads_start_times_over_its_range():
+    spec = PedestrianSpec(route=("X_S_w", "X_S_e"), speed_std=0.0, speed_noise=0.0,
+                          lateral_std=0.0, delay=2.0, delay_max=10.0)
+    rng = np.random.default_rng(7)
+    starts = []
+    for _ in range(60):
+        tr = spawn_pedestrians([spec], walk_graph(), rng, duration=14, dt=0.1)
+        moving = np.flatnonzero(np.abs(tr.states[0, :, 0] - tr.states[0, 0, 0]) > 1e-9)
+        starts.append(tr.t[moving[0]])
+    starts = np.array(starts)
+    assert starts.min() >= 2.0 and starts.max() <= 10.0 + 0.2
+    # uniform on [2, 10]: mean 6, std 8 / sqrt(12) = 2.31 (a normal draw or a constant fails)
+    assert abs(starts.mean() - 6.0) < 0.9 and 1.7 < starts.std() < 2.9
+    with pytest.raises(ScenarioError, match="delay_max"):
+        PedestrianSpec(route=("X_S_w", "X_S_e"), delay=3.0, delay_max=1.0)
+    with pytest.raises(ScenarioError, match="exclude each other"):
+        PedestrianSpec(route=("X_S_w", "X_S_e"), delay_std=0.5, delay_max=4.0)
+
+
 def test_group_members_are_spaced():
     spec = PedestrianSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30, count=3,
                           spacing=1.0, lateral_spacing=0.7, lateral_std=0.0)

@@ -59,6 +59,12 @@ def register(subparsers: Any) -> None:
     s.add_argument("--out", type=Path, default=Path("out/sweep"),
                    help="output folder (default out/sweep)")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    s.add_argument("--confidence", type=float, default=None,
+                   help="planner's per-step chance-constraint level (default 0.99)")
+    s.add_argument("--chance-form", choices=("halfplane", "ellipse"), default=None,
+                   help="planner's chance-constraint form (default halfplane)")
+    s.add_argument("--horizon-risk", type=float, default=None,
+                   help="whole-horizon risk bound per obstacle instead of a per-step level")
     s.set_defaults(func=run_sweep)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -166,9 +172,12 @@ def run_sweep(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     workers = args.workers or default_workers()
+    options = {k: v for k, v in (("confidence", args.confidence),
+                                 ("chance_form", args.chance_form),
+                                 ("horizon_risk", args.horizon_risk)) if v is not None}
     t0 = time.perf_counter()
     rows, empty = run_sweep(scenarios, predictors, seeds, workers=workers,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, planner_options=options)
     wall = time.perf_counter() - t0
     summary = summarize(rows, empty)
     per = summarize(rows, empty, by_scenario=True)
@@ -176,11 +185,14 @@ def run_sweep(args: argparse.Namespace) -> int:
     per_table = format_table(per)
     print(table + "\n\nper scenario:\n" + per_table)
     meta = {"scenarios": [s.name for s in scenarios], "predictors": predictors,
-            "seeds": [seeds[0], seeds[-1]], "workers": workers, "wall_time_s": wall}
+            "seeds": [seeds[0], seeds[-1]], "workers": workers, "wall_time_s": wall,
+            "planner_options": options}
     paths = write_results(args.out, rows, summary, per, empty, meta)
     md = Path(args.out) / "table.md"
+    opt_note = f"; planner options {options}" if options else ""
     md.write_text(f"{len(rows)} episodes ({len(scenarios)} scenarios x {len(predictors)} "
-                  f"predictors x {len(seeds)} seeds), {wall:.0f} s on {workers} workers\n\n"
+                  f"predictors x {len(seeds)} seeds), {wall:.0f} s on {workers} workers"
+                  f"{opt_note}\n\n"
                   f"{table}\n\nPer scenario:\n\n{per_table}\n")
     print("\n".join(f"wrote {p}" for p in [*paths, md]) + f"\n({wall:.0f} s)")
     return 0
