@@ -85,8 +85,8 @@ def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") 
       collision set (car rectangle grown by the pedestrian disc) is convex, so when it misses
       the ``k``-ellipse a line separates the two; the pedestrian is on the car's side of that
       line with probability ``1 - Phi(k)``, so ``P(collision at the step) <= 1 - confidence``
-      exactly (the separating-hyperplane argument of chance-constrained planning). At 0.99,
-      ``k = 2.326``.
+      for a Gaussian position (the separating-hyperplane bound of chance-constrained planning;
+      tight when the collision set is locally a half-plane). At 0.99, ``k = 2.326``.
     - ``"ellipse"``: ``k = sqrt(chi2_2(confidence))``, the ellipse holding ``confidence`` of the
       probability mass (``k = 3.035`` at 0.99). It bounds the same collision probability, but
       more loosely: its ellipses are 30 % larger than needed.
@@ -263,7 +263,10 @@ def tracks_from_arrays(obstacles: ObstacleArrays, n_steps: int) -> ObstacleTrack
 
 def _check_radii(radii: object, n: int, per: str) -> np.ndarray:
     """Body radii as a finite, non-negative ``(n,)`` array, one per ``per``."""
-    r = np.asarray(radii, dtype=float) if not isinstance(radii, str) else np.array([np.nan])
+    try:
+        r = np.asarray(radii, dtype=float) if not isinstance(radii, str) else np.array([np.nan])
+    except (TypeError, ValueError):
+        raise InputError(f"obstacle radii must be numbers [m], got {radii!r}") from None
     if r.ndim != 1 or r.shape[0] != n:
         raise InputError(
             f"obstacle radii must be a sequence of {n} radii [m], one per {per} (not per "
