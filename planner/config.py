@@ -104,10 +104,6 @@ class MPCConfig:
         Allowed lateral offset of the ego centre to the left / right of the path [m].
     terminal_brake : float
         Deceleration [m/s^2] assumed by the stop-line condition ``v^2 <= 2 b (s_stop - s)``.
-    terminal_stop_check : bool
-        Also keep the car's stopping pose after the last step (braking straight ahead at
-        ``terminal_brake``) out of the last step's ellipses, softened like the other obstacle
-        constraints: a passive-safety terminal condition against the last prediction held.
     vehicle : VehicleParams
     weights : CostWeights
     verbose : bool
@@ -132,7 +128,6 @@ class MPCConfig:
     corridor_left: float = 5.0
     corridor_right: float = 1.0
     terminal_brake: float = 4.0
-    terminal_stop_check: bool = False
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     weights: CostWeights = field(default_factory=CostWeights)
     verbose: bool = False

@@ -114,7 +114,7 @@ def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") 
     bad = ~(np.isfinite(conf) & (conf > 0.0) & (conf < 1.0))
     if np.any(bad):
         raise ParameterError(
-            f"confidence must lie strictly between 0 and 1, got {conf[bad].ravel()[0]!r}"
+            f"confidence must lie strictly between 0 and 1, got {float(conf[bad].ravel()[0])!r}"
         )
     if form == "ellipse":
         return np.sqrt(-2.0 * np.log1p(-conf))  # chi2 quantile, 2 dof (closed form)

@@ -179,20 +179,13 @@ class MPCPlanner:
         xn = ca.SX.sym("xn", NX)
         lat, lon = lat_lon(xn, pref)
         s_road = u[NU + 1]
-
-        def slot_margins(x: ca.SX, ahead: ca.SX | float) -> list[ca.SX]:
-            """(p - c)^T E (p - c) - 1 + s_obs for every slot and disc of the pose ``x``
-            moved ``ahead`` [m] along its heading."""
-            out = []
-            for j in range(M):
-                cx, cy, e11, e12, e22 = (pobs[5 * j + i] for i in range(5))
-                for off in self._offsets:
-                    px = x[0] + (ahead + off) * ca.cos(x[2]) - cx
-                    py = x[1] + (ahead + off) * ca.sin(x[2]) - cy
-                    out.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + u[NU])
-            return out
-
-        g_obs = slot_margins(xn, 0.0)
+        g_obs = []
+        for j in range(M):
+            cx, cy, e11, e12, e22 = (pobs[5 * j + i] for i in range(5))
+            for off in self._offsets:
+                px = xn[0] + off * ca.cos(xn[2]) - cx
+                py = xn[1] + off * ca.sin(xn[2]) - cy
+                g_obs.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + u[NU])
         g_soft = ca.vertcat(
             *g_obs,
             pglob[0] + s_road - lat,
@@ -203,10 +196,6 @@ class MPCPlanner:
         stage_g = ca.Function(
             "stage_g", [xn, z, u, pref, pobs, pglob], [ca.vertcat(g_rate, g_soft)]
         )
-        # terminal passive safety: the pose reached by braking straight ahead at
-        # terminal_brake after the last step keeps its discs out of the last step's ellipses
-        d_stop = ca.fmax(xn[3], 0) ** 2 / (2 * c.terminal_brake)
-        stop_g = ca.Function("stop_g", [xn, u, pobs], [ca.vertcat(*slot_margins(xn, d_stop))])
         # FATROP needs stage k's constraints to depend on (z_k, u_k) only: evaluate them on
         # F(z_k, u_k); the QP-based solvers constrain z_{k+1} directly (a sparser Jacobian)
         compose = c.solver == "fatrop" or c.qp_solver in ("hpipm", "fatrop")
@@ -273,11 +262,6 @@ class MPCPlanner:
             lbg += [-rate] + [0.0] * n_soft
             ubg += [rate] + [math.inf] * n_soft
             eq += [False] * (1 + n_soft)
-            if k == N - 1 and c.terminal_stop_check:
-                g.append(stop_g(xnext, U[k], pobs_k))
-                lbg += [0.0] * (M * nd)
-                ubg += [math.inf] * (M * nd)
-                eq += [False] * (M * nd)
             res.append(r_stage(aug(k), U[k], p_ref(k)))
             slack_sum += ca.sum1(U[k][NU:])
         w.append(Z[N])

@@ -51,7 +51,8 @@ class PedestrianSpec:
         (std of a normal draw, clipped at 0).
     delay_max : float or None
         If set, the delay is drawn uniformly from ``[delay, delay_max]`` instead (arrivals
-        timed independently of the ego; ``delay_std`` must then be 0).
+        timed independently of the ego; ``delay_std`` must then be 0). Walkers only; each
+        member of a group draws its own delay.
     pause_rate : float
         Rate of random pauses [1/s].
     pause_duration : (float, float)
@@ -190,6 +191,9 @@ class PedestrianSpec:
                     f"pedestrian {name} must be >= 0, got {getattr(self, name)!r}"
                 )
         if self.delay_max is not None:
+            if is_replay or self.dataset:
+                raise ScenarioError("pedestrian delay_max applies to walkers (route or "
+                                    "waypoints), not to replays (use cross_time for those)")
             if not (math.isfinite(self.delay_max) and self.delay_max >= self.delay):
                 raise ScenarioError(
                     f"pedestrian delay_max must be finite and >= delay ({self.delay}), got "

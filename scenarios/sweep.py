@@ -29,6 +29,13 @@ _WORKER_PLANNERS: dict[tuple, Any] = {}
 
 def _planner(options: tuple[tuple[str, Any], ...] = ()) -> Any:
     """This process's planner for ``options`` (``MPCConfig`` overrides), built once."""
+    try:
+        hash(options)
+    except TypeError:
+        from prediction.errors import ParameterError
+
+        raise ParameterError(
+            f"planner options must have hashable values, got {dict(options)}") from None
     if options not in _WORKER_PLANNERS:
         from scenarios.closed_loop import default_planner
 

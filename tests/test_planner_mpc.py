@@ -270,26 +270,6 @@ def test_speed_limit_caps_the_plan_below_the_reference_speed(rti) -> None:
         rti.solve(x, None, reference=PATH, speed_limit=-1.0)
 
 
-@pytest.mark.parametrize("check", [False, True])
-def test_terminal_stop_check_keeps_the_braking_pose_clear(check) -> None:
-    """A disc just beyond the plan's reach: without the check the plan may end at speed with
-    no room to stop before it; with it, the pose after braking at terminal_brake stays clear."""
-    cfg = MPCConfig(horizon=20, n_slots=1, solver="ipopt", corridor_left=0.5,
-                    terminal_stop_check=check)
-    planner = MPCPlanner(cfg)
-    centre, radius = (2.0, -44.0), 1.5
-    r = planner.solve(np.array([2.0, -70.0, math.pi / 2, 8.0]), static_disc(cfg.horizon, centre,
-                      radius), reference=PATH)
-    assert r.success and r.max_violation <= TOL
-    y_end, v_end = r.states[-1, 1], r.states[-1, 3]
-    stop_front = y_end + v_end**2 / (2 * cfg.terminal_brake) + planner.disc_offsets.max()
-    room = centre[1] - radius - planner.disc_radius - stop_front  # < 0: would hit the disc
-    if check:
-        assert room > -0.05
-    else:
-        assert room < -1.0  # the plain terminal set lets it arrive too fast
-
-
 def test_rescue_solve_gets_the_obstacle_radii(monkeypatch) -> None:
     planner = MPCPlanner(MPCConfig(horizon=10, n_slots=1, rescue_solver="ipopt"))
     real_attempt = planner._attempt

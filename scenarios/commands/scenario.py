@@ -59,12 +59,13 @@ def register(subparsers: Any) -> None:
     s.add_argument("--out", type=Path, default=Path("out/sweep"),
                    help="output folder (default out/sweep)")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    s.add_argument("--confidence", type=float, default=None,
-                   help="planner's per-step chance-constraint level (default 0.99)")
+    level = s.add_mutually_exclusive_group()
+    level.add_argument("--confidence", type=float, default=None,
+                       help="planner's per-step chance-constraint level (default 0.99)")
+    level.add_argument("--horizon-risk", type=float, default=None,
+                       help="whole-horizon risk bound per obstacle instead of a per-step level")
     s.add_argument("--chance-form", choices=("halfplane", "ellipse"), default=None,
                    help="planner's chance-constraint form (default halfplane)")
-    s.add_argument("--horizon-risk", type=float, default=None,
-                   help="whole-horizon risk bound per obstacle instead of a per-step level")
     s.set_defaults(func=run_sweep)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
