@@ -93,6 +93,8 @@ def test_uniform_delay_spreads_start_times_over_its_range():
         PedestrianSpec(route=("X_S_w", "X_S_e"), delay=3.0, delay_max=1.0)
     with pytest.raises(ScenarioError, match="exclude each other"):
         PedestrianSpec(route=("X_S_w", "X_S_e"), delay_std=0.5, delay_max=4.0)
+    with pytest.raises(ScenarioError, match="not to replays"):
+        PedestrianSpec(track_t=(0.0, 1.0), track_xy=((0.0, 0.0), (1.0, 0.0)), delay_max=4.0)
 
 
 def test_group_members_are_spaced():
