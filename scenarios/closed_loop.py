@@ -410,17 +410,17 @@ def run_episode(
     planner = planner or default_planner()
     planner.reset()
     horizon_s = planner.config.horizon * planner.config.dt
-    # a car ellipse must cover its body at the planner's own level (lowest per-step one when
-    # a risk allocation varies it) and chance-constraint form
+    # ellipses sized to cover a body (other cars, the "none" predictor's disc) must use the
+    # planner's own level (the lowest per-step one under a risk allocation) and form
     pc = planner.config
-    car_confidence = float(np.min(step_confidences(
+    min_level = float(np.min(step_confidences(
         pc.horizon, confidence=pc.confidence, horizon_risk=pc.horizon_risk,
         scheme=pc.risk_scheme)[1:]))
     dt = scenario.dt
     tracks = episode_tracks(scenario, seed)
     if isinstance(predictor, str):
         predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt,
-                                   confidence=car_confidence, chance_form=pc.chance_form)
+                                   confidence=min_level, chance_form=pc.chance_form)
     cv_fallback = ConstantVelocityPredictor(dt)
     pred_ts = float(getattr(predictor, "ts", dt))
     pred_h = max(1, int(math.ceil(horizon_s / pred_ts - 1e-9)))
@@ -489,7 +489,7 @@ def run_episode(
             for row in obs["vehicles"]:
                 if row[0] > 0 and np.hypot(*(row[1:3] - ego[:2])) < 60.0:
                     obstacles.append(vehicle_prediction(
-                        row[1:], horizon=pred_h, ts=pred_ts, confidence=car_confidence,
+                        row[1:], horizon=pred_h, ts=pred_ts, confidence=min_level,
                         chance_form=pc.chance_form))
                     radii.append(0.0)
             # plan
