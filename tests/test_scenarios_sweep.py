@@ -93,6 +93,21 @@ def test_crossing_sweep_targets(tmp_path):
     assert lqr["episodes"] == 10 * len(load_library("crossing"))
     assert lqr["collision_rate"] == 0.0
     assert lqr["goal_rate"] == 1.0
+    assert lqr["time_ratio_yield"] <= 1.0  # no slower than the ideal yielding car (0.92)
+
+
+@pytest.mark.slow
+def test_crossing_sweep_meets_the_time_target_at_95_percent(tmp_path):
+    """At a 95 % per-step level the time target is met too (docs/results.md: 1.167 x on
+    these seeds, 1.160 x on 200)."""
+    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
+                 "--predictor", "lqr", "--confidence", "0.95", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["meta"]["planner_options"] == {"confidence": 0.95}
+    lqr = data["summary"][0]
+    assert lqr["collision_rate"] == 0.0 and lqr["goal_rate"] == 1.0
+    assert lqr["time_ratio_empty"] <= 1.2
 
 
 def test_cli_st_diagram(tmp_path, capsys):
