@@ -87,7 +87,7 @@ class MPCConfig:
         step is at most ``1 - confidence``.
     chance_form : str
         ``"halfplane"`` (default): ellipses scaled by the normal quantile ``Phi^-1(confidence)``,
-        the exact separating-line bound; ``"ellipse"``: by ``sqrt(chi2_2(confidence))``, the
+        the separating-line bound; ``"ellipse"``: by ``sqrt(chi2_2(confidence))``, the
         ellipse holding ``confidence`` of the mass (about 30 % larger, more conservative).
         See :func:`planner.constraints.mahalanobis_radius`.
     horizon_risk : float or None
