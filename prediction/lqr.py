@@ -63,6 +63,9 @@ class _Segment:
     children: list[_Segment] = field(default_factory=list, repr=False)
 
 
+_COS_REVERSAL = math.cos(math.radians(135.0))
+"""A successor more than 135 deg from the pedestrian's heading would reverse it (a U-turn)."""
+
 class LQRPredictor(Predictor):
     """Branching LQR prediction of a pedestrian on a :class:`WalkGraph`.
 
@@ -259,8 +262,16 @@ class LQRPredictor(Predictor):
         idx = [self.graph.edge_index(loc.edge.id) for loc in locs]
         d = self.params.switch_distance
         remaining = {i: self._len[i] - loc.along for i, loc in zip(idx, locs, strict=True)}
-        # an edge about to hand over to a located successor would only duplicate its branches
-        keep = [i for i in idx if not (remaining[i] <= d and any(j in idx for j in self._succ[i]))]
+        # An edge about to hand over (within the switch distance of its end) to a located
+        # successor is replaced by its successors: the located ones are roots already; the
+        # others (e.g. the turn onto a crosswalk at a corner, more than 90 deg from the
+        # pedestrian's heading, so not located) are added unless they would reverse the
+        # pedestrian's direction (more than 135 deg from its heading: a U-turn).
+        handing = [i for i in idx if remaining[i] <= d and any(j in idx for j in self._succ[i])]
+        keep = [i for i in idx if i not in handing]
+        for i in handing:
+            keep.extend(j for j in self._succ[i] if j not in idx and j not in keep
+                        and math.cos(state[3] - self._heading[j]) > _COS_REVERSAL)
         keep = keep or idx[:1]
         w = 1.0 / len(keep)
         return [

@@ -199,3 +199,41 @@ def test_covariances_spd_and_outputs_finite(state, horizon):
     ell = pred.ellipses()
     assert np.all(ell.semi_axes > 0) and np.all(ell.semi_axes[..., 0] >= ell.semi_axes[..., 1])
     np.testing.assert_array_equal(ell.centers, pred.means[:, :, :2])
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 13.0, -13.0])
+def test_pedestrian_about_to_reach_a_node_keeps_every_onward_edge(turn_deg):
+    """Within the switch distance of a node, a pedestrian located on its edge and on the
+    straight-on successor must still get a branch along every other successor (a corner's
+    turn onto a zebra is more than 90 deg from its heading, so it is not located itself).
+
+    Regression: the incoming edge used to be dropped with all its successors but the located
+    one, so a walker turning onto the zebra at a corner had only the straight-on branch."""
+    from scenarios.geometry import walk_graph
+
+    graph = walk_graph()
+    pred = LQRPredictor(graph)
+    d = pred.params.switch_distance
+    checked = 0
+    for edge in graph.edge_ids:
+        succ = {e.id for e in graph.successors(edge)}
+        if len(succ) < 2:
+            continue
+        g = graph.geometry(edge)
+        heading = math.atan2(g.direction[1], g.direction[0]) + math.radians(turn_deg)
+        xy = g.p0 + g.direction * (g.length - 0.5 * d)
+        state = np.array([xy[0], xy[1], 1.3, heading])
+        located = {loc.edge.id for loc in graph.locate(state)}
+        if not (located & succ):
+            continue  # only the edge itself is located: the ordinary switch covers this
+        first = set()
+        for b in pred.predict(state, horizon=30).branches:
+            first.add(b.edges[0])
+            if len(b.edges) > 1:
+                first.add(b.edges[1])
+        reversal = {s for s in succ if math.cos(heading - math.atan2(
+            *graph.geometry(s).direction[::-1])) <= math.cos(math.radians(135))}
+        assert succ - reversal <= first, (edge, succ, first)
+        assert not (first & reversal)
+        checked += 1
+    assert checked >= 8
