@@ -17,12 +17,14 @@ from planner.constraints import (
     risk_allocation,
     step_confidences,
 )
+from planner.failsafe import FailSafePlanner
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.reference import ReferencePath, intersection_paths, straight_path
 from planner.vehicle import VehicleParams, casadi_step, rollout, step
 
 __all__ = [
+    "FailSafePlanner",
     "CHANCE_FORMS",
     "CostWeights",
     "MPCConfig",

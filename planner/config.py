@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from planner.constraints import CHANCE_FORMS, check_levels, step_confidences
 from planner.vehicle import VehicleParams
 from prediction.errors import ParameterError
@@ -95,6 +97,14 @@ class MPCConfig:
         allocated with Boole's inequality (see :func:`planner.constraints.risk_allocation`).
     risk_scheme : str
         ``"uniform"`` or ``"linear"`` (risk grows linearly with the step).
+    far_confidence : float or None
+        If set, the steps after ``near_horizon`` [s] use this lower level (at most
+        ``confidence``; not with ``horizon_risk``). Meant for :class:`planner.FailSafePlanner`,
+        which accepts such a plan only when braking after its first step keeps the full
+        ``confidence`` at every step; a plain :class:`MPCPlanner` with it has no such check.
+    near_horizon : float
+        Duration [s] at the start of the horizon that keeps ``confidence`` when
+        ``far_confidence`` is set.
     slack_penalty : float
         L1 (exact) penalty on each constraint slack; a small quadratic term is added.
     violation_tolerance : float
@@ -123,6 +133,8 @@ class MPCConfig:
     chance_form: str = "halfplane"
     horizon_risk: float | None = None
     risk_scheme: str = "uniform"
+    far_confidence: float | None = None
+    near_horizon: float = 1.5
     slack_penalty: float = 1000.0
     violation_tolerance: float = 0.05
     corridor_left: float = 5.0
@@ -131,6 +143,19 @@ class MPCConfig:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     weights: CostWeights = field(default_factory=CostWeights)
     verbose: bool = False
+
+    @property
+    def near_steps(self) -> int:
+        """Steps ``1..near_steps`` keep ``confidence`` when ``far_confidence`` is set."""
+        return int(round(self.near_horizon / self.dt))
+
+    def step_levels(self) -> np.ndarray:
+        """Chance-constraint level of each step ``0..N`` (shape ``(N+1,)``), see
+        :func:`planner.constraints.step_confidences`."""
+        return step_confidences(
+            self.horizon, confidence=self.confidence, horizon_risk=self.horizon_risk,
+            scheme=self.risk_scheme, far_confidence=self.far_confidence,
+            near_steps=self.near_steps)
 
     def __post_init__(self) -> None:
         for name, lo in (("horizon", 2), ("n_slots", 1), ("n_discs", 1), ("max_iter", 1),
@@ -156,11 +181,20 @@ class MPCConfig:
             raise ParameterError(
                 f"MPCConfig.chance_form must be one of {CHANCE_FORMS}, got {self.chance_form!r}"
             )
+        check_positive("MPCConfig.near_horizon", self.near_horizon, allow_zero=True)
+        if self.far_confidence is not None:
+            check_probability("MPCConfig.far_confidence", self.far_confidence)
+            if self.horizon_risk is not None:
+                raise ParameterError(
+                    "MPCConfig.far_confidence cannot be combined with horizon_risk")
+            if self.far_confidence > self.confidence:
+                raise ParameterError(
+                    f"MPCConfig.far_confidence ({self.far_confidence}) must not exceed "
+                    f"confidence ({self.confidence})")
         # fail at construction, not at the first solve, on a level the form cannot use
-        check_levels(step_confidences(
-            self.horizon, confidence=self.confidence, horizon_risk=self.horizon_risk,
-            scheme=self.risk_scheme), self.chance_form,
-            "MPCConfig.confidence / horizon_risk with chance_form " + repr(self.chance_form))
+        check_levels(self.step_levels(), self.chance_form,
+                     "MPCConfig.confidence / far_confidence / horizon_risk with chance_form "
+                     + repr(self.chance_form))
         check_positive("MPCConfig.slack_penalty", self.slack_penalty)
         check_positive("MPCConfig.violation_tolerance", self.violation_tolerance)
         check_positive("MPCConfig.corridor_left", self.corridor_left, allow_zero=True)

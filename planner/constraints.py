@@ -140,12 +140,26 @@ def step_confidences(
     confidence: float = 0.99,
     horizon_risk: float | None = None,
     scheme: str = "uniform",
+    far_confidence: float | None = None,
+    near_steps: int | None = None,
 ) -> np.ndarray:
     """Confidence of the ellipse used at each step ``0..N`` (shape ``(N+1,)``).
 
     A fixed per-step ``confidence`` when ``horizon_risk`` is None, otherwise
-    ``1 - delta_k`` from :func:`risk_allocation` (step 0 repeats step 1).
+    ``1 - delta_k`` from :func:`risk_allocation` (step 0 repeats step 1). With
+    ``far_confidence`` (only with a fixed ``confidence``), the steps after ``near_steps``
+    use that level instead (the nominal plan of :class:`planner.FailSafePlanner`).
     """
+    if far_confidence is not None:
+        if horizon_risk is not None:
+            raise ParameterError("far_confidence cannot be combined with horizon_risk")
+        check_probability("far_confidence", far_confidence)
+        if near_steps is None or not 0 <= int(near_steps):
+            raise ParameterError(f"near_steps must be an integer >= 0 with far_confidence, "
+                                 f"got {near_steps!r}")
+        levels = step_confidences(n_steps, confidence=confidence)
+        levels[int(near_steps) + 1:] = float(far_confidence)
+        return levels
     if horizon_risk is None:
         check_probability("confidence", confidence)
         return np.full(n_steps + 1, float(confidence))

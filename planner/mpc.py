@@ -130,9 +130,7 @@ class MPCPlanner:
         self._vp: VehicleParams = c.vehicle
         self._offsets = c.vehicle.disc_offsets(c.n_discs)
         self._radius = c.vehicle.disc_radius(c.n_discs)
-        self._confidences = step_confidences(
-            c.horizon, confidence=c.confidence, horizon_risk=c.horizon_risk, scheme=c.risk_scheme
-        )
+        self._confidences = c.step_levels()
         self._nu = NU + 2  # inputs, obstacle slack, road slack
         self._nzd = NZ if c.solver in ("ipopt", "fatrop") else NX  # decision state size
         vp = c.vehicle

@@ -45,16 +45,17 @@ def default_planner(horizon: int = 30, **options: Any) -> Any:
     """The planner used by the library scenarios (``MPCConfig`` defaults, RTI solver).
 
     ``options`` override further ``MPCConfig`` fields (e.g. ``confidence=0.95``,
-    ``chance_form="ellipse"``); a bad one raises ``ParameterError`` naming it.
+    ``chance_form="ellipse"``); a bad one raises ``ParameterError`` naming it. With
+    ``far_confidence`` the planner is a :class:`planner.FailSafePlanner` (same interface).
     """
-    from planner import MPCConfig, MPCPlanner
+    from planner import FailSafePlanner, MPCConfig, MPCPlanner
     from prediction.errors import ParameterError
 
     try:
         config = MPCConfig(**{"horizon": horizon, "n_slots": 8, "n_discs": 3, **options})
     except TypeError as exc:  # an unknown field name
         raise ParameterError(f"bad planner option: {exc}") from None
-    return MPCPlanner(config)
+    return FailSafePlanner(config) if config.far_confidence is not None else MPCPlanner(config)
 
 
 def ego_route(scenario: Scenario) -> tuple[Any, float]:
@@ -400,7 +401,7 @@ def run_episode(
         Never raises for solver failures (the planner's fallback is logged) or for pedestrians
         off the map (the predictor's off-map model is used).
     """
-    from planner import braking_plan, step_confidences
+    from planner import braking_plan
     from prediction.baselines.constant_velocity import ConstantVelocityPredictor
     from scenarios.env import make_env
 
@@ -413,9 +414,7 @@ def run_episode(
     # ellipses sized to cover a body (other cars, the "none" predictor's disc) must use the
     # planner's own level (the lowest per-step one under a risk allocation) and form
     pc = planner.config
-    min_level = float(np.min(step_confidences(
-        pc.horizon, confidence=pc.confidence, horizon_risk=pc.horizon_risk,
-        scheme=pc.risk_scheme)[1:]))
+    min_level = float(np.min(pc.step_levels()[1:]))
     dt = scenario.dt
     tracks = episode_tracks(scenario, seed)
     if isinstance(predictor, str):

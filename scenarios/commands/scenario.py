@@ -66,6 +66,12 @@ def register(subparsers: Any) -> None:
                        help="whole-horizon risk bound per obstacle instead of a per-step level")
     s.add_argument("--chance-form", choices=("halfplane", "ellipse"), default=None,
                    help="planner's chance-constraint form (default halfplane)")
+    s.add_argument("--far-confidence", type=float, default=None,
+                   help="fail-safe planner: the nominal plan's level after --near-horizon, "
+                        "accepted only with a full-level braking path (not with "
+                        "--horizon-risk)")
+    s.add_argument("--near-horizon", type=float, default=None,
+                   help="fail-safe planner: seconds at the full level (default 1.5)")
     s.set_defaults(func=run_sweep)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -175,7 +181,9 @@ def run_sweep(args: argparse.Namespace) -> int:
     workers = args.workers or default_workers()
     options = {k: v for k, v in (("confidence", args.confidence),
                                  ("chance_form", args.chance_form),
-                                 ("horizon_risk", args.horizon_risk)) if v is not None}
+                                 ("horizon_risk", args.horizon_risk),
+                                 ("far_confidence", args.far_confidence),
+                                 ("near_horizon", args.near_horizon)) if v is not None}
     t0 = time.perf_counter()
     rows, empty = run_sweep(scenarios, predictors, seeds, workers=workers,
                             progress=not args.no_progress, planner_options=options)
