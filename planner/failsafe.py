@@ -28,7 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from planner.config import MPCConfig
-from planner.constraints import as_obstacle_tracks, step_confidences
+from planner.constraints import as_obstacle_tracks
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.reference import ReferencePath
@@ -59,7 +59,6 @@ class FailSafePlanner:
         self.config = config
         self.nominal = MPCPlanner(config)
         self.safe = MPCPlanner(replace(config, far_confidence=None))
-        self._safe_levels = step_confidences(config.horizon, confidence=config.confidence)
         self.reset()
 
     @property
@@ -100,7 +99,7 @@ class FailSafePlanner:
                                last_controls=controls[1:], steer_prev=float(controls[0, 1]))
         path = np.vstack([states[:1], stop])  # step k of the continuation is at time k dt
         tracks = as_obstacle_tracks(
-            obstacles, dt=c.dt, n_steps=N, confidences=self._safe_levels,
+            obstacles, dt=c.dt, n_steps=N, confidences=self.safe._confidences,
             time_offset=time_offset, radii=obstacle_radii, chance_form=c.chance_form)
         return self.safe._violation(path, tracks)
 

@@ -9,7 +9,7 @@ import pytest
 
 from planner import FailSafePlanner, MPCConfig, MPCPlanner, step, straight_path
 from planner.synthetic import constant_velocity_prediction
-from prediction.errors import ParameterError
+from prediction.errors import InputError, ParameterError
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 TOL = MPCConfig().violation_tolerance
@@ -91,5 +91,5 @@ def test_reset_and_bad_state() -> None:
     planner.n_rejected = 3
     planner.reset()
     assert planner.n_rejected == 0
-    with pytest.raises(Exception, match="x0"):
+    with pytest.raises(InputError, match="x0"):
         planner.solve(np.array([0.0, np.nan, 0.0, 1.0]), None, reference=PATH)
