@@ -2,8 +2,10 @@
 
 For every slot count (1/4/8/16), horizon (20/30/50) and solver, the ego drives 100+ steps along
 a straight lane across two crosswalks with eight pedestrians (two branches each, 16 ellipse
-tracks per step), re-planning every 0.1 s from the planner's own model. Prints a markdown table
-and writes JSON (``benchmarks/results/mpc_solve_time.json``).
+tracks per step), re-planning every 0.1 s from the planner's own model. Besides the solvers,
+``failsafe`` is :class:`planner.FailSafePlanner` (RTI, far level 0.9: its braking check on
+every step, a second, safe solve on a rejected one). Prints a markdown table and writes JSON
+(``benchmarks/results/mpc_solve_time.json``).
 
 Usage::
 
@@ -24,7 +26,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from planner import MPCConfig, MPCPlanner, step, straight_path
+from planner import FailSafePlanner, MPCConfig, MPCPlanner, step, straight_path
 from planner.vehicle import disc_centers
 from prediction.contract import Branch, Prediction
 
@@ -34,6 +36,8 @@ SOLVERS = {
     "fatrop": {"solver": "fatrop"},
     "rti": {"solver": "rti"},
     "rti+fatrop": {"solver": "rti", "rescue_solver": "fatrop"},
+    # the opt-in planner.FailSafePlanner (a second, safe solve on rejected steps)
+    "failsafe": {"solver": "rti", "far_confidence": 0.9},
 }
 # (start x, crosswalk y, velocity x) of the pedestrians: a group walking east over the first
 # crosswalk, one walking west over the second, spaced so that the car can slow, let the first
@@ -65,7 +69,7 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
     """One receding-horizon run; returns timing and safety statistics."""
     cfg = MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, **SOLVERS[solver])
     t0 = time.perf_counter()
-    planner = MPCPlanner(cfg)
+    planner = FailSafePlanner(cfg) if solver == "failsafe" else MPCPlanner(cfg)
     build_s = time.perf_counter() - t0
     path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
     x = np.array([2.0, -80.0, math.pi / 2, 8.0])
@@ -110,6 +114,7 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
         "iter_max": int(np.max(iters[1:])),
         "fallbacks": int(fallbacks),
         "rescues": int(rescues),
+        "rejected": int(getattr(planner, "n_rejected", 0)),
         "max_violation": float(worst),
         "min_clearance_m": float(clearance),
         "final_y_m": float(x[1]),
@@ -121,7 +126,7 @@ def markdown(rows: list[dict]) -> str:
     ipopt = {(r["n_slots"], r["horizon"]): r["median_ms"] for r in rows if r["solver"] == "ipopt"}
     head = (
         "| solver | slots | N | median ms | p95 ms | max ms | CPU median/max ms "
-        "| x faster than ipopt (median) | iters med/max | fallbacks | rescues | max viol. "
+        "| x faster than ipopt (median) | iters med/max | fallbacks | rescues/rejected | max viol. "
         "| min clearance m |\n"
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
@@ -133,7 +138,7 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['solver']} | {r['n_slots']} | {r['horizon']} | {r['median_ms']:.2f} "
             f"| {r['p95_ms']:.2f} | {r['max_ms']:.2f} | {r['cpu_median_ms']:.2f}/"
             f"{r['cpu_max_ms']:.1f} | {ratio} | {r['iter_median']:.0f}/"
-            f"{r['iter_max']} | {r['fallbacks']} | {r['rescues']} | {r['max_violation']:.3f} "
+            f"{r['iter_max']} | {r['fallbacks']} | {r['rescues']}/{r['rejected']} | {r['max_violation']:.3f} "
             f"| {r['min_clearance_m']:.2f} |"
         )
     return head + "\n".join(lines)
@@ -144,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="only 8 slots and N = 30")
     ap.add_argument("--steps", type=int, default=150, help="receding-horizon steps (>= 100)")
-    ap.add_argument("--solvers", default="ipopt,fatrop,rti,rti+fatrop",
+    ap.add_argument("--solvers", default="ipopt,fatrop,rti,rti+fatrop,failsafe",
                     help=f"comma-separated subset of {','.join(SOLVERS)}")
     ap.add_argument("--out", default=None,
                     help="JSON path (default results/mpc_solve_time[_quick].json)")

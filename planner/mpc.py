@@ -55,6 +55,7 @@ from prediction.validation import check_finite, check_positive, check_shape, che
 
 NZ = NX + NU  # augmented state
 N_REF = 5  # per-step reference: x, y, psi, v, s
+STALL_SPEED = 0.5  # [m/s]: a plan ending below it from a standing start is retried cold
 
 
 @dataclass(frozen=True)
@@ -423,6 +424,17 @@ class MPCPlanner:
             if cold[1] and cold[6] and cold[7] <= c.violation_tolerance:
                 w, ok, status, _, states, controls, finite, viol, refs, slots = cold
                 status, bad = f"cold restart: {status}", False
+        elif not bad and c.solver == "rti" and warm and self._stalled(x0, states, reference):
+            # a warm-started RTI iterate that stands still can stay at that KKT point after the
+            # way has cleared: restart cold and keep the plan that moves on, if it is safe
+            cold = self._attempt(
+                self._cold_guess(z0, reference), z0, tracks, reference, s_stop, lbx, ubx
+            )
+            iters += cold[3]
+            if (cold[1] and cold[6] and cold[7] <= c.violation_tolerance
+                    and cold[4][-1, 3] > states[-1, 3] + STALL_SPEED):
+                w, ok, status, _, states, controls, finite, viol, refs, slots = cold
+                status = f"standstill restart: {status}"
         solver_time = time.perf_counter() - t_solver
         used_fallback = False
         if bad and self._rescue is not None:
@@ -475,6 +487,11 @@ class MPCPlanner:
         )
 
     # ------------------------------------------------------------------ helpers
+    def _stalled(self, x0: np.ndarray, states: np.ndarray, reference: ReferencePath) -> bool:
+        """The car stands and its plan keeps it (nearly) standing though the reference moves."""
+        return bool(x0[3] < STALL_SPEED and states[-1, 3] < STALL_SPEED
+                    and reference.speed > 2 * STALL_SPEED)
+
     def _attempt(
         self,
         w0: np.ndarray,

@@ -338,3 +338,16 @@ def test_random_traffic_spawns_highway_env_cars():
     assert ep.vehicles[-1, :, 0].sum() >= 1
     with pytest.raises(ScenarioError, match="random_traffic must be a probability"):
         replace(sc, random_traffic=2.0)
+
+
+def test_failsafe_planner_drives_on_after_a_standstill():
+    """Regression (sweep of session 4): on this seed the fail-safe planner stops mid-swerve
+    before the zebra; once the pedestrian has crossed, the warm-started RTI iterate stayed at
+    its standstill KKT point for the rest of the episode. The standstill restart (a cold
+    solve, adopted when its plan is safe and moves on) must bring the car to its goal."""
+    scenario = load_scenario("crossing_straight")
+    ep = run_episode(scenario, "lqr", default_planner(far_confidence=0.9), seed=104,
+                     log_predictions=False)
+    assert any(s.startswith("fail-safe ok: standstill restart") for s in ep.status)
+    m = ep.metrics
+    assert m.goal_reached and not m.collision
