@@ -110,6 +110,20 @@ def test_crossing_sweep_meets_the_time_target_at_95_percent(tmp_path):
     assert lqr["time_ratio_empty"] <= 1.2
 
 
+@pytest.mark.slow
+def test_crossing_sweep_meets_the_time_target_with_the_fail_safe_planner(tmp_path):
+    """The opt-in fail-safe planner meets the time target at the full 99 % near level
+    (docs/results.md: 1.161 x on these seeds, 1.160 x on 200, every goal reached)."""
+    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
+                 "--predictor", "lqr", "--far-confidence", "0.9", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["meta"]["planner_options"] == {"far_confidence": 0.9}
+    lqr = data["summary"][0]
+    assert lqr["collision_rate"] == 0.0 and lqr["goal_rate"] == 1.0
+    assert lqr["time_ratio_empty"] <= 1.2
+
+
 def test_cli_st_diagram(tmp_path, capsys):
     out = tmp_path / "st.png"
     assert main(["scenario", "st", "crossing_straight", "--predictor", "lqr,oracle",
