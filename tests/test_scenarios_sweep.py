@@ -97,28 +97,19 @@ def test_crossing_sweep_targets(tmp_path):
 
 
 @pytest.mark.slow
-def test_crossing_sweep_meets_the_time_target_at_95_percent(tmp_path):
-    """At a 95 % per-step level the time target is met too (docs/results.md: 1.167 x on
-    these seeds, 1.160 x on 200)."""
+@pytest.mark.parametrize("flag, value, option", [
+    # a 95 % per-step level (docs/results.md: 1.167 x on these seeds, 1.160 x on 200)
+    ("--confidence", "0.95", "confidence"),
+    # the opt-in fail-safe planner, 99 % on the first 1.5 s (1.161 x here, 1.160 x on 200)
+    ("--far-confidence", "0.9", "far_confidence"),
+])
+def test_crossing_sweep_meets_the_time_target(tmp_path, flag, value, option):
+    """The two planner settings that meet the issue's time target on the reduced sweep."""
     assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
-                 "--predictor", "lqr", "--confidence", "0.95", "--out", str(tmp_path),
+                 "--predictor", "lqr", flag, value, "--out", str(tmp_path),
                  "--no-progress"]) == 0
     data = json.loads((tmp_path / "sweep.json").read_text())
-    assert data["meta"]["planner_options"] == {"confidence": 0.95}
-    lqr = data["summary"][0]
-    assert lqr["collision_rate"] == 0.0 and lqr["goal_rate"] == 1.0
-    assert lqr["time_ratio_empty"] <= 1.2
-
-
-@pytest.mark.slow
-def test_crossing_sweep_meets_the_time_target_with_the_fail_safe_planner(tmp_path):
-    """The opt-in fail-safe planner meets the time target at the full 99 % near level
-    (docs/results.md: 1.161 x on these seeds, 1.160 x on 200, every goal reached)."""
-    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
-                 "--predictor", "lqr", "--far-confidence", "0.9", "--out", str(tmp_path),
-                 "--no-progress"]) == 0
-    data = json.loads((tmp_path / "sweep.json").read_text())
-    assert data["meta"]["planner_options"] == {"far_confidence": 0.9}
+    assert data["meta"]["planner_options"] == {option: float(value)}
     lqr = data["summary"][0]
     assert lqr["collision_rate"] == 0.0 and lqr["goal_rate"] == 1.0
     assert lqr["time_ratio_empty"] <= 1.2
