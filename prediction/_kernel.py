@@ -33,8 +33,12 @@ def _wrap(a: float) -> float:
 
 @njit(cache=True, fastmath=False)
 def grow_tree(root_edge, root_ped, root_x0, root_P0, root_w, root_stopped, horizon, d, ts,
-              edata, table_of_edge, powers, noise, succ_ptr, succ_idx, max_seg):
+              edata, table_of_edge, powers, noise, succ_ptr, succ_idx, max_seg,
+              heading_consistent=False):
     """Grow the segment trees of all roots (breadth-first queue).
+
+    With ``heading_consistent`` a child starts from the state handed over by
+    :func:`prediction.lqr.switch_state` (same maths, scalar form).
 
     Returns ``n_seg`` (or -1 when ``max_seg`` is too small) and per-segment arrays: parent,
     edge, k0, end, weight, ped, stopped, means (max_seg, H+1, 4), covs (max_seg, H+1, 16).
@@ -177,8 +181,31 @@ def grow_tree(root_edge, root_ped, root_x0, root_P0, root_w, root_stopped, horiz
                 stopped[n] = child_stopped
                 x_start[n] = means[j, stop]
                 P_start[n] = covs[j, stop]
+                if heading_consistent and not child_stopped:
+                    _switch_state(x_start[n], P_start[n], c, s, hd, vr, edata[edge[n]])
                 n += 1
     return n, parent, edge, k0, end, weight, ped, stopped, means, covs
+
+
+@njit(cache=True, fastmath=False)
+def _switch_state(x, P16, c1, s1, hd1, v1, edata_to):
+    """In place: :func:`prediction.lqr.switch_state` of ``x (4,)`` and ``P16 (16,)``."""
+    c2, s2, hd2, v2 = edata_to[2], edata_to[3], edata_to[5], edata_to[6]
+    eth = _wrap(x[3] - hd1)
+    vx = x[2] * c1 - v1 * eth * s1
+    vy = x[2] * s1 + v1 * eth * c1
+    x[2] = vx * c2 + vy * s2
+    x[3] = hd2 + (-vx * s2 + vy * c2) / v2
+    J = np.eye(4)
+    J[2, 2] = c1 * c2 + s1 * s2
+    J[2, 3] = v1 * (-s1 * c2 + c1 * s2)
+    J[3, 2] = (-c1 * s2 + s1 * c2) / v2
+    J[3, 3] = v1 * (s1 * s2 + c1 * c2) / v2
+    P = P16.reshape(4, 4)
+    Q = J @ P @ J.T
+    for a in range(4):
+        for b in range(4):
+            P16[a * 4 + b] = 0.5 * (Q[a, b] + Q[b, a])
 
 
 @njit(cache=True, fastmath=False)

@@ -8,13 +8,16 @@ a probability ``weight``. :meth:`Prediction.ellipses` gives flat arrays for cons
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from prediction.errors import InputError
 from prediction.gaussian import chi2_quantile, ellipse_axes, shape_matrix_from_axes
+
+BRANCH_MODES = ("", "graph", "free", "stand", "start")
+"""Values of :attr:`Branch.mode`."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +40,11 @@ class Branch:
         Branch probability; the weights of a prediction sum to 1.
     samples : ndarray or None, shape (S, H+1, 2)
         Sampled positions, for sample-based predictors (plots only).
+    mode : str
+        Which behaviour the branch stands for, for predictors that mix modes (see
+        :data:`BRANCH_MODES`): ``"graph"`` (follows ``edges``), ``"free"`` (free walking at the
+        observed velocity, no edges), ``"stand"`` (standing or waiting, no edges), ``"start"``
+        (waits, then starts to walk along ``edges``). ``""``: not labelled.
     """
 
     edges: tuple[str, ...]
@@ -45,6 +53,7 @@ class Branch:
     switch_steps: tuple[int, ...] = ()
     weight: float = 1.0
     samples: np.ndarray | None = field(default=None, repr=False)
+    mode: str = ""
 
     @property
     def positions(self) -> np.ndarray:
@@ -186,9 +195,7 @@ class Prediction:
 
 
 def _reweight(branch: Branch, weight: float) -> Branch:
-    return Branch(
-        branch.edges, branch.means, branch.covs, branch.switch_steps, weight, branch.samples
-    )
+    return replace(branch, weight=weight)
 
 
 @runtime_checkable

@@ -5,6 +5,7 @@ Schema::
     {"schema": "pedmpc-prediction/1", "predictor": str, "ts": float [s], "horizon": int,
      "confidence": float, "state": [x, y, v, theta],
      "branches": [{"edges": [str], "switch_steps": [int], "weight": float,
+                   "mode": "" | "graph" | "free" | "stand" | "start" (optional on input),
                    "means": [[x, y, v, theta]] * (H+1),
                    "covs": [[[4x4]]] * (H+1),
                    "ellipses": {"centers": [[x, y]], "semi_axes": [[a, b]] [m],
@@ -39,6 +40,7 @@ def prediction_to_dict(pred: Prediction, *, confidence: float = 0.99, predictor:
                 "edges": list(b.edges),
                 "switch_steps": [int(k) for k in b.switch_steps],
                 "weight": float(b.weight),
+                "mode": b.mode,
                 "means": b.means.tolist(),
                 "covs": b.covs.tolist(),
                 "ellipses": {
@@ -57,7 +59,7 @@ def prediction_from_dict(data: dict[str, Any]) -> Prediction:
     """Inverse of :func:`prediction_to_dict` (ellipses are recomputed on demand)."""
     branches = tuple(
         Branch(tuple(b["edges"]), np.array(b["means"]), np.array(b["covs"]),
-               tuple(b["switch_steps"]), float(b["weight"]))
+               tuple(b["switch_steps"]), float(b["weight"]), mode=str(b.get("mode", "")))
         for b in data["branches"]
     )
     return Prediction(float(data["ts"]), int(data["horizon"]), branches)

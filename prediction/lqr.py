@@ -90,6 +90,13 @@ class LQRPredictor(Predictor):
         Implementation of the fast reference model: vectorised numpy, or a compiled kernel
         (needs ``numba``: ``pip install 'pedmpc[fast]'``); ``"auto"`` takes numba when it is
         installed. Both give the same result (tested).
+    heading_consistent : bool
+        False (default): the paper's model. True: every segment (the roots given to
+        :meth:`predict_rooted` and every branch after a switch) starts from the state whose
+        linearised along-strip and lateral speeds equal the velocity it arrives with
+        (:func:`heading_consistent_state`), instead of taking the speed state as the along-strip
+        speed and ``v_ref * (theta - theta_ref)`` as the lateral speed, which overshoots at
+        large heading differences (turns). Reference model only.
     """
 
     def __init__(
@@ -102,6 +109,7 @@ class LQRPredictor(Predictor):
         initial_cov: np.ndarray | None = None,
         name: str | None = None,
         backend: Backend = "auto",
+        heading_consistent: bool = False,
     ) -> None:
         if not isinstance(graph, WalkGraph):
             raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
@@ -118,6 +126,9 @@ class LQRPredictor(Predictor):
         self.backend = ("numba" if HAVE_NUMBA else "numpy") if backend == "auto" else backend
         self.graph = graph
         self._stepwise = False  # True: the step-by-step reference implementation (tests)
+        if heading_consistent and model != "reference":
+            raise ParameterError("heading_consistent applies to the reference model only")
+        self.heading_consistent = bool(heading_consistent)
         self.params = params or ModelParams()
         self.model = model
         self.off_map = off_map
@@ -235,6 +246,50 @@ class LQRPredictor(Predictor):
                     roots.append([])
                 else:
                     raise
+        return self._grow(roots, horizon, delegated)
+
+    def predict_rooted(
+        self, states: np.ndarray, roots: list[list[tuple[str, float]]], *, horizon: int,
+        cov0: np.ndarray,
+    ) -> list[Prediction | None]:
+        """Predict from given root edges instead of locating the states (for predictors that
+        choose the edges themselves, e.g. from an observed history).
+
+        Parameters
+        ----------
+        states : ndarray (n, 4)
+            Start states ``[x, y, v, theta]`` (validated by the caller; they need not lie on
+            their root strips: the reference starts at the projection).
+        roots : list of list of (edge id, weight)
+            Per state, the edges to start on and their (unnormalised) weights; an empty list
+            gives ``None`` for that state.
+        horizon : int
+        cov0 : ndarray (n, 4, 4)
+
+        Returns
+        -------
+        list of Prediction or None
+            Branch weights normalised per state (a root's weight split uniformly over the
+            successors at every bifurcation, as in :meth:`predict`).
+        """
+        horizon = _check_horizon(horizon)
+        segs: list[list[_Segment]] = []
+        for i, (x, r) in enumerate(zip(states, roots, strict=True)):
+            row = []
+            for e, w in r:
+                k = self.graph.edge_index(e)
+                xk, Pk = x.copy(), cov0[i].copy()
+                if self.heading_consistent:
+                    xk, Pk = heading_consistent_state(xk, Pk, self._heading[k], float(self._vref[k]))
+                row.append(_Segment(i, k, 0, xk, Pk, w, stopped=self._dead_end_passed(k, x)))
+            segs.append(row)
+        empty = {i: None for i, r in enumerate(segs) if not r}
+        return self._grow(segs, horizon, empty)
+
+    def _grow(self, roots: list[list[_Segment]], horizon: int,
+              delegated: dict[int, Prediction | None]) -> list:
+        """Grow every pedestrian's segment tree (fast, compiled or step-by-step path)."""
+        n = len(roots)
         if self.model == "reference" and not self._stepwise:
             flat = [s for r in roots for s in r]
             by_ped = self._grow_kernel(flat, horizon) if self.backend == "numba" else None
@@ -249,11 +304,8 @@ class LQRPredictor(Predictor):
                     self._grow_stepwise(s, horizon, relinearise=self.model == "relinearised",
                                         n_branches=counts)
             means, covs = _pack_segments(roots, horizon)
-        out = []
-        for i in range(n):
-            out.append(delegated[i] if i in delegated else
-                       self._assemble(roots[i], horizon, means, covs))
-        return out
+        return [delegated[i] if i in delegated else self._assemble(roots[i], horizon, means, covs)
+                for i in range(n)]
 
     # ------------------------------------------------------------------ tree construction
     def _initial_segments(self, ped: int, state: np.ndarray, P0: np.ndarray) -> list[_Segment]:
@@ -299,7 +351,14 @@ class LQRPredictor(Predictor):
         if count + len(succ) - 1 > self.params.max_branches:
             succ = succ[:1]
         n_branches[seg.ped] = count + len(succ) - 1
-        return [_Segment(seg.ped, j, k, x, P, w, False, seg) for j in succ]
+        out = []
+        for j in succ:
+            xj, Pj = x, P
+            if self.heading_consistent:
+                xj, Pj = switch_state(x, P, self._heading[seg.edge], float(self._vref[seg.edge]),
+                                      self._heading[j], float(self._vref[j]))
+            out.append(_Segment(seg.ped, j, k, xj, Pj, w, False, seg))
+        return out
 
     def _frame(self, e: int) -> tuple[float, float]:
         return math.cos(self._heading[e]), math.sin(self._heading[e])
@@ -335,7 +394,7 @@ class LQRPredictor(Predictor):
             n, parent, edge, k0, end, weight, ped, stopped, means, covs = grow_tree(
                 r_edge, r_ped, r_x0, r_P0, r_w, r_stop, horizon, self.params.switch_distance,
                 self.params.ts, self._edata8, self._table_of_edge, tabs[0], tabs[1],
-                self._succ_ptr, self._succ_idx, max_seg)
+                self._succ_ptr, self._succ_idx, max_seg, self.heading_consistent)
             if n >= 0:
                 break
             max_seg *= 4
@@ -659,6 +718,42 @@ def _heading_free_gain(v: float, params: ModelParams) -> tuple[np.ndarray, np.nd
     A, B = discretize_zoh(Ac, Bc, params.ts)
     K, _ = dlqr_gain(A, B, params.Q, params.R)
     return A, B, K
+
+
+def heading_consistent_state(x: np.ndarray, P: np.ndarray, heading: float, v_ref: float
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """The state (and covariance) from which the model linearised about a strip of heading
+    ``heading`` and speed ``v_ref`` starts with the true velocity ``v [cos theta, sin theta]``:
+    ``[x, y, v cos(dth), heading + v sin(dth) / v_ref]``, ``dth = theta - heading``."""
+    v, dth = float(x[2]), float(wrap_angle(x[3] - heading))
+    c, s = math.cos(dth), math.sin(dth)
+    out = np.array([x[0], x[1], v * c, heading + v * s / v_ref])
+    J = np.eye(4)
+    J[2, 2], J[2, 3] = c, -v * s
+    J[3, 2], J[3, 3] = s / v_ref, v * c / v_ref
+    Pn = J @ P @ J.T
+    return out, 0.5 * (Pn + Pn.T)
+
+
+def switch_state(x: np.ndarray, P: np.ndarray, heading_from: float, v_from: float,
+                 heading_to: float, v_to: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hand a heading-consistent state over from one strip's linearisation to the next.
+
+    ``x = [x, y, v, theta]`` in the linearised semantics of the strip left (along-strip speed
+    ``v``, lateral speed ``v_from * (theta - heading_from)``); the result has the same world
+    velocity in the semantics of the strip entered (see :func:`heading_consistent_state`).
+    """
+    u1 = np.array([math.cos(heading_from), math.sin(heading_from)])
+    n1 = np.array([-u1[1], u1[0]])
+    u2 = np.array([math.cos(heading_to), math.sin(heading_to)])
+    n2 = np.array([-u2[1], u2[0]])
+    vel = x[2] * u1 + v_from * float(wrap_angle(x[3] - heading_from)) * n1
+    out = np.array([x[0], x[1], vel @ u2, heading_to + (vel @ n2) / v_to])
+    J = np.eye(4)
+    J[2, 2], J[2, 3] = u1 @ u2, v_from * (n1 @ u2)
+    J[3, 2], J[3, 3] = (u1 @ n2) / v_to, v_from * (n1 @ n2) / v_to
+    Pn = J @ P @ J.T
+    return out, 0.5 * (Pn + Pn.T)
 
 
 def _check_horizon(horizon: int) -> int:

@@ -109,7 +109,8 @@ def test_dut_runner_smoke(dut, dut_graph):
     res = evaluate(tracks, build_predictors(["lqr", "cv"], dut_graph), graph=dut_graph,
                    config=cfg, progress=False)
     subsets = {r["subset"] for r in res.rows}
-    assert subsets == {"all", "road_crossing"}
+    assert {"all", "road_crossing"} <= subsets <= {"all", "road_crossing", "standing", "fast",
+                                                   "off_map"}
     for r in res.select(predictor="lqr"):
         assert 0.0 < r["mean_euclidean"] < 3.0 and 0.5 < r["coverage"] <= 1.0
     assert res.n_off_map == sum(r["n_off_map"] for r in res.select(predictor="cv")[:1])

@@ -32,11 +32,11 @@ Branching predictions are scored in three modes (:data:`MODES`):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from prediction.contract import Branch, Prediction
+from prediction.contract import Prediction
 from prediction.gaussian import chi2_quantile, mahalanobis_sq
 from prediction.graph import WalkGraph
 
@@ -216,8 +216,7 @@ def prune_to_track(prediction: Prediction, future: np.ndarray, graph: WalkGraph 
     w = np.array([b.weight for b in kept], float)
     w = w / w.sum() if w.sum() > 0 else np.full(len(kept), 1.0 / len(kept))
     return Prediction(prediction.ts, prediction.horizon, tuple(
-        Branch(b.edges, b.means, b.covs, b.switch_steps, float(wi), b.samples)
-        for b, wi in zip(kept, w, strict=True)))
+        replace(b, weight=float(wi)) for b, wi in zip(kept, w, strict=True)))
 
 
 # ---------------------------------------------------------------------------- per-horizon score

@@ -25,7 +25,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,7 @@ from prediction.evaluation.metrics import MODES, prune_to_track, score_horizon
 from prediction.graph import WalkGraph
 from prediction.model import ModelParams
 
-PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl")
+PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "imm")
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,8 @@ class EvaluationConfig:
     max_start_points : dict
         Optional per-predictor cap (name -> n): a deterministic, evenly spaced subset of the
         start points is used for slow predictors (e.g. ``lqr-relinearised``).
+    start_subsets : bool
+        Also score the subsets of :func:`start_subsets` (standing, fast, off-map starts).
     """
 
     horizons_s: tuple[float, ...] = tuple(float(h) for h in range(1, 11))
@@ -82,6 +84,7 @@ class EvaluationConfig:
     chunk: int = 512
     history_s: float = 1.0
     max_start_points: dict = field(default_factory=dict)
+    start_subsets: bool = True
 
     def __post_init__(self) -> None:
         if not self.horizons_s:
@@ -170,21 +173,26 @@ def start_points(tracks: Sequence[Track], config: EvaluationConfig,
     return StartPoints(track, step, states, future, off)
 
 
-def _accepts_history(predictor: Predictor) -> bool:
+def _accepts_history(predictor: Predictor, method: str = "predict",
+                     argument: str = "history") -> bool:
+    """Whether ``predictor.<method>`` takes the keyword ``argument``."""
     import inspect
 
     try:
-        return "history" in inspect.signature(predictor.predict).parameters
-    except (TypeError, ValueError):
+        return argument in inspect.signature(getattr(predictor, method)).parameters
+    except (TypeError, ValueError, AttributeError):
         return False
 
 
 def predict_batch(predictor: Predictor, states: np.ndarray, horizon: int,
                   histories: Sequence[np.ndarray] | None = None) -> list[Prediction]:
-    """``predictor.predict_many`` when available, otherwise a loop over ``predict`` (passing
-    each start point's observed past positions as ``history`` when the predictor takes one,
-    e.g. the RL baseline's goal filter)."""
+    """``predictor.predict_many`` when available, otherwise a loop over ``predict``, passing
+    each start point's observed past positions (``history`` / ``histories``) when the predictor
+    takes them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
     if hasattr(predictor, "predict_many"):
+        if histories is not None and _accepts_history(predictor, "predict_many", "histories"):
+            return predictor.predict_many(states, horizon=horizon,  # type: ignore[call-arg]
+                                          histories=histories)
         return predictor.predict_many(states, horizon=horizon)
     if histories is not None and _accepts_history(predictor):
         return [predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
@@ -227,11 +235,7 @@ def _mode_prediction(pred: Prediction, mode: str, future: np.ndarray,
     if mode == "pruned":
         return prune_to_track(pred, future, graph)
     if mode == "most_likely":
-        b = pred.most_likely()
-        from prediction.contract import Branch
-
-        return Prediction(pred.ts, pred.horizon,
-                          (Branch(b.edges, b.means, b.covs, b.switch_steps, 1.0),))
+        return Prediction(pred.ts, pred.horizon, (replace(pred.most_likely(), weight=1.0),))
     return pred
 
 
@@ -408,6 +412,22 @@ def default_subsets(tracks: Sequence[Track]) -> dict[str, Callable[[Track], bool
     return subsets
 
 
+STANDING_SPEED = 0.3
+"""Start points slower than this are "standing" starts [m/s]."""
+FAST_SPEED = 1.6
+"""Start points faster than this are "fast" starts [m/s]."""
+
+
+def start_subsets(sp: StartPoints, has_map: bool) -> dict[str, np.ndarray]:
+    """Subsets of start points by the state at the start: ``standing`` (speed below
+    :data:`STANDING_SPEED`), ``fast`` (above :data:`FAST_SPEED`) and, with a map,
+    ``off_map`` (on no strip with an agreeing heading); masks of shape (m,)."""
+    out = {"standing": sp.states[:, 2] < STANDING_SPEED, "fast": sp.states[:, 2] > FAST_SPEED}
+    if has_map:
+        out["off_map"] = sp.off_map.copy()
+    return out
+
+
 def evaluate(
     tracks: Sequence[Track],
     predictors: dict[str, Predictor],
@@ -449,6 +469,8 @@ def evaluate(
     sub_masks = {name: (np.ones(len(sp), bool) if f is None else
                         np.array([bool(f(tracks[i])) for i in sp.track], bool))
                  for name, f in subsets.items()}
+    if config.start_subsets:
+        sub_masks.update(start_subsets(sp, graph is not None))
     rows: list[dict] = []
     runtime: dict = {}
     fallbacks: dict = {}
@@ -525,8 +547,13 @@ def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
                      params: ModelParams | None = None, cv_accel_noise: float = 0.3,
                      ts: float = 0.1, off_map: str = "nearest",
                      lqr_initial_cov: np.ndarray | None = None,
-                     cv_initial_cov: np.ndarray | None = None) -> dict[str, Predictor]:
-    """Predictors by name: ``lqr``, ``lqr-relinearised``, ``cv``, ``rl``.
+                     cv_initial_cov: np.ndarray | None = None,
+                     imm_set: str = "dut") -> dict[str, Predictor]:
+    """Predictors by name: ``lqr``, ``lqr-relinearised``, ``cv``, ``rl``, ``imm``.
+
+    ``imm`` is :class:`prediction.imm.IMMPredictor` with the shipped parameter set ``imm_set``
+    (:func:`prediction.imm.imm_params`) and its turn probabilities when they were learned on
+    ``graph`` (uniform otherwise).
 
     LQR predictors are built with ``off_map="nearest"`` (start points off the map are snapped
     to the nearest strip whose heading agrees; the runner counts them). ``rl`` is
@@ -551,6 +578,13 @@ def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
         elif name == "cv":
             out[name] = ConstantVelocityPredictor(ts, cv_accel_noise,
                                                   initial_cov=cv_initial_cov)
+        elif name == "imm":
+            if graph is None:
+                raise ParameterError("predictor 'imm' needs a map (graph)")
+            from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
+
+            out[name] = IMMPredictor(graph, imm_params(imm_set),
+                                     turn_priors=imm_turn_priors(imm_set, graph), name="imm")
         elif name == "rl":
             if not rl_available():
                 raise ParameterError("predictor 'rl' needs prediction.baselines.rl, which is not "

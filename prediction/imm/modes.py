@@ -1,0 +1,163 @@
+"""Means and covariances of the map-free modes, start-up timing and the heading-consistent
+start of the graph mode (all vectorised over pedestrians).
+
+* Free walking: constant velocity with white-noise acceleration (the same moments as
+  :class:`~prediction.baselines.constant_velocity.ConstantVelocityPredictor`).
+* Standing: the position stays, its variance grows linearly (``stand_diffusion``).
+* Start-up: a standing pedestrian starts at a random time with rate ``lambda``; start times
+  are binned (``startup_bin``), each bin gives a branch that stands until the bin's middle
+  and then follows a strip from rest.
+* Heading-consistent start: the paper's model is linearised about the strip, so its
+  along-strip speed is the speed state and its lateral speed ``v_ref * (theta - theta_ref)``.
+  Starting it from ``v' = v cos(dtheta)`` and ``theta' = theta_ref + v sin(dtheta) / v_ref``
+  makes both equal to the pedestrian's true velocity components at the start; the heading then
+  converges to the strip's under the LQR feedback.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from prediction.imm.params import IMMParams
+
+
+def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float, ts: float,
+                 horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity means ``(m, H+1, 4)`` and covariances ``(m, H+1, 4, 4)``.
+
+    Parameters
+    ----------
+    states : ndarray (m, 4)
+        ``[x, y, v, theta]`` [m, m, m/s, rad].
+    cov0 : ndarray (m, 4, 4)
+        Covariance of each state.
+    accel_noise : float
+        White-noise acceleration intensity per axis [m^2/s^3].
+    """
+    m = len(states)
+    t = ts * np.arange(horizon + 1)
+    v, th = states[:, 2], states[:, 3]
+    c, s = np.cos(th), np.sin(th)
+    means = np.empty((m, horizon + 1, 4))
+    means[:, :, 0] = states[:, None, 0] + t * (v * c)[:, None]
+    means[:, :, 1] = states[:, None, 1] + t * (v * s)[:, None]
+    means[:, :, 2] = v[:, None]
+    means[:, :, 3] = th[:, None]
+    J = np.stack([np.stack([c, -v * s], -1), np.stack([s, v * c], -1)], -2)  # d vel/d(v, th)
+    Ppp = cov0[:, :2, :2]
+    Ppv = cov0[:, :2, 2:] @ np.swapaxes(J, 1, 2)
+    Pvv = J @ cov0[:, 2:, 2:] @ np.swapaxes(J, 1, 2)
+    tt = t[None, :, None, None]
+    eye = np.eye(2)
+    Cpp = (Ppp[:, None] + tt * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None] + tt**2 * Pvv[:, None]
+           + accel_noise * tt**3 / 3 * eye)
+    Cpv = Ppv[:, None] + tt * Pvv[:, None] + accel_noise * tt**2 / 2 * eye
+    Cvv = Pvv[:, None] + accel_noise * tt * eye
+    speed = np.maximum(np.abs(v), 0.1)  # below 0.1 m/s the heading is undetermined
+    Jinv = np.stack([np.stack([c, s], -1), np.stack([-s / speed, c / speed], -1)], -2)[:, None]
+    covs = np.empty((m, horizon + 1, 4, 4))
+    covs[..., :2, :2] = Cpp
+    covs[..., :2, 2:] = Cpv @ np.swapaxes(Jinv, -1, -2)
+    covs[..., 2:, :2] = np.swapaxes(covs[..., :2, 2:], -1, -2)
+    covs[..., 2:, 2:] = Jinv @ Cvv @ np.swapaxes(Jinv, -1, -2)
+    return means, 0.5 * (covs + np.swapaxes(covs, -1, -2))
+
+
+def stand_moments(states: np.ndarray, params: IMMParams, horizon: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Standing mode: means ``(m, H+1, 4)`` (position held, speed 0, heading held) and
+    covariances ``(m, H+1, 4, 4)`` (position variance ``s0^2 + stand_diffusion * t``)."""
+    m = len(states)
+    t = params.ts * np.arange(horizon + 1)
+    means = np.repeat(states[:, None, :], horizon + 1, axis=1).copy()
+    means[:, :, 2] = 0.0
+    covs = np.zeros((m, horizon + 1, 4, 4))
+    var = params.stand_initial_std**2 + params.stand_diffusion * t
+    covs[:, :, 0, 0] = covs[:, :, 1, 1] = var
+    covs[:, :, 2, 2] = params.stand_velocity_noise**2
+    covs[:, :, 3, 3] = (math.pi / 2) ** 2
+    return means, covs
+
+
+def startup_schedule(params: IMMParams, horizon: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Start-up branches of a standing pedestrian within ``horizon`` steps.
+
+    Returns
+    -------
+    onset_steps : ndarray (j,) int
+        Step at which each start-up branch starts walking (the middle of its bin).
+    probabilities : ndarray (j,)
+        ``P(start in bin j) = exp(-lambda t_j) - exp(-lambda t_{j+1})``.
+    stay : float
+        Probability of standing through the horizon (``1 - sum(probabilities)``): bins whose
+        middle lies beyond the horizon stand within it, so they are merged into it.
+    """
+    lam, b = params.startup_rate, params.startup_bin
+    if lam <= 0 or params.startup_bins == 0:
+        return np.zeros(0, int), np.zeros(0), 1.0
+    edges = b * np.arange(params.startup_bins + 1)
+    prob = np.exp(-lam * edges[:-1]) - np.exp(-lam * edges[1:])
+    onset = np.round((edges[:-1] + 0.5 * b) / params.ts).astype(int)
+    keep = onset < horizon
+    return onset[keep], prob[keep], float(1.0 - prob[keep].sum())
+
+
+def heading_consistent_start(states: np.ndarray, covs: np.ndarray, strip_heading: np.ndarray,
+                             v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """States and covariances in which the linearised model starts with the pedestrian's true
+    velocity components along and across the strip (see module docstring).
+
+    Parameters
+    ----------
+    states : ndarray (r, 4)
+    covs : ndarray (r, 4, 4)
+    strip_heading : ndarray (r,)
+        Heading of each row's strip [rad].
+    v_ref : ndarray (r,)
+        Reference speed of each row [m/s] (> 0).
+
+    Returns
+    -------
+    states, covs : ndarray (r, 4), (r, 4, 4)
+        ``[x, y, v cos(dth), th_ref + v sin(dth) / v_ref]`` and the covariance mapped through
+        the Jacobian of that map.
+    """
+    v = states[:, 2]
+    dth = (states[:, 3] - strip_heading + np.pi) % (2 * np.pi) - np.pi
+    c, s = np.cos(dth), np.sin(dth)
+    out = states.copy()
+    out[:, 2] = v * c
+    out[:, 3] = strip_heading + v * s / v_ref
+    J = np.zeros((len(states), 4, 4))
+    J[:, 0, 0] = J[:, 1, 1] = 1.0
+    J[:, 2, 2], J[:, 2, 3] = c, -v * s
+    J[:, 3, 2], J[:, 3, 3] = s / v_ref, v * c / v_ref
+    P = J @ covs @ np.swapaxes(J, 1, 2)
+    return out, 0.5 * (P + np.swapaxes(P, 1, 2))
+
+
+def delayed_start(stand_means: np.ndarray, stand_covs: np.ndarray, walk_means: np.ndarray,
+                  walk_covs: np.ndarray, onset: int) -> tuple[np.ndarray, np.ndarray]:
+    """A start-up branch: standing for ``onset`` steps, then the walk (computed from rest at
+    step 0) shifted to start there. The position variance gained while standing is added to
+    the walk's covariance (a bound: the walk's feedback would shrink its lateral part).
+
+    Parameters
+    ----------
+    stand_means, stand_covs : ndarray (H+1, 4), (H+1, 4, 4)
+    walk_means, walk_covs : ndarray (H+1, 4), (H+1, 4, 4)
+    onset : int
+        ``0 <= onset <= H``.
+    """
+    S = len(stand_means)
+    means = np.empty_like(stand_means)
+    covs = np.empty_like(stand_covs)
+    means[:onset] = stand_means[:onset]
+    covs[:onset] = stand_covs[:onset]
+    means[onset:] = walk_means[: S - onset]
+    gained = np.zeros((4, 4))
+    gained[:2, :2] = stand_covs[onset, :2, :2] - stand_covs[0, :2, :2]
+    covs[onset:] = walk_covs[: S - onset] + gained
+    return means, covs
