@@ -198,13 +198,17 @@ def learn_walk_graph(
     Returns
     -------
     WalkGraph
-        Connected; of disconnected parts only the one holding the most samples is kept.
+        Connected: parts that do not meet are linked by connector strips (gaps up to
+        ``max_link``) or dropped (only the part covering the most moving samples and the parts
+        linked to it are kept). Nodes ``N01, N02, ...`` sorted by (x, y); edge ids ``"A->B"``;
+        coordinates [m], widths [m] and ``v_ref`` [m/s] rounded to 0.01.
 
     Raises
     ------
     DataError
-        No tracks, or fewer than :data:`MIN_MOVING_SAMPLES` moving samples, or no straight
-        piece of at least ``min_piece`` metres.
+        No tracks, fewer than :data:`MIN_MOVING_SAMPLES` moving samples (the message says how
+        many were found), no straight piece of at least ``min_piece`` metres, or no line
+        explaining ``min_support`` of the samples.
     ParameterError
         A parameter out of range.
     """
@@ -378,7 +382,8 @@ def _find_lines(samples: _Samples, pieces: _Pieces, p: LearnParams) -> np.ndarra
         lines = [_fit_line(_piece_samples(lab == i, samples)) for i in range(len(lines))
                  if pieces.w[lab == i].sum() >= n_min]
     lab = _merge_parallel(_assign(lines, pieces, p), samples, p)
-    lines = [_fit_line(_piece_samples(lab == i, samples)) for i in range(lab.max() + 1)]
+    lines = [_fit_line(_piece_samples(lab == i, samples)) for i in range(lab.max() + 1)
+             if (lab == i).any()]  # a label emptied by the merge has no line
     lab = _assign(lines, pieces, p, 0.5 * p.width_range[1])
     keep = [i for i in range(len(lines)) if pieces.w[lab == i].sum() >= n_min]
     remap = np.full(len(lines) + 1, -1)
@@ -570,12 +575,14 @@ def _junctions(segments: list[_Segment], cell: float, angle_tol: float
             stops[i].append((0.0, i))
         if not ts or max(ts) < length:
             stops[i].append((length, n + i))
-    lab = _snap(np.array(pts), cell)
-    nodes = np.array([np.mean([pts[k] for k in range(len(pts)) if lab[k] == c], axis=0)
-                      for c in range(lab.max() + 1)])
+    used = sorted({k for st in stops for _, k in st})  # dropped ends take no part in snapping
+    cluster = _snap(np.array([pts[k] for k in used]), cell)
+    lab = {k: int(c) for k, c in zip(used, cluster, strict=True)}
+    nodes = np.array([np.mean([pts[k] for k in used if lab[k] == c], axis=0)
+                      for c in range(cluster.max() + 1)])
     best: dict[tuple[int, int], float] = {}
     for i, s in enumerate(segments):
-        seq = [int(lab[k]) for _, k in sorted(stops[i])]
+        seq = [lab[k] for _, k in sorted(stops[i])]
         for u, v in zip(seq[:-1], seq[1:], strict=True):
             if u != v:
                 key = (min(u, v), max(u, v))
@@ -585,6 +592,7 @@ def _junctions(segments: list[_Segment], cell: float, angle_tol: float
 
 
 def _unit(s: _Segment) -> np.ndarray:
+    """Unit vector from ``s.p0`` to ``s.p1``."""
     d = s.p1 - s.p0
     return d / np.hypot(*d)
 

@@ -34,6 +34,7 @@ from scenarios.predictors import (
     PREDICTOR_NAMES,
     OraclePredictor,
     StaticPredictor,
+    TrackingPredictor,
     make_predictor,
     vehicle_prediction,
 )
@@ -54,7 +55,7 @@ __all__ = [
     "ScenarioError",
     "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
     "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",
-    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor",
+    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor", "TrackingPredictor",
     "make_predictor", "vehicle_prediction",
     "EgoSpec", "Expectations", "Scenario", "VehicleSpec", "load_library", "load_scenario",
     "scenario_from_dict", "scenario_names",

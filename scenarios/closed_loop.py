@@ -355,6 +355,11 @@ def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
         return []
     if isinstance(predictor, OraclePredictor):
         return predictor.predict_tracks(ids, time_s, horizon=horizon)
+    if hasattr(predictor, "observe"):  # a tracking predictor: observe, then predict
+        predictor.observe(ids, states, time_s)
+        preds = predictor.predict_ids(ids, horizon=horizon)
+        return [p if p is not None else predictor.predict(s, horizon=horizon)
+                for p, s in zip(preds, states, strict=True)]
     if hasattr(predictor, "predict_many"):
         try:
             return list(predictor.predict_many(states, horizon=horizon))
@@ -421,6 +426,8 @@ def run_episode(
         predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt,
                                    confidence=min_level, chance_form=pc.chance_form)
     cv_fallback = ConstantVelocityPredictor(dt)
+    if callable(getattr(predictor, "reset", None)):
+        predictor.reset()  # a tracking predictor forgets the previous episode
     pred_ts = float(getattr(predictor, "ts", dt))
     pred_h = max(1, int(math.ceil(horizon_s / pred_ts - 1e-9)))
     path, goal_s = ego_route(scenario)

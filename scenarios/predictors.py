@@ -3,6 +3,9 @@
 - ``lqr`` / ``lqr-relinearised``: :class:`prediction.LQRPredictor` on the scenario's walk graph,
   with the constant-velocity predictor as its off-map model (a jaywalker never breaks the loop);
 - ``cv``: :class:`prediction.baselines.constant_velocity.ConstantVelocityPredictor`;
+- ``imm``: :class:`prediction.imm.IMMPredictor` (modes weighted online from each pedestrian's
+  observed past) with the shipped ``"dut"`` parameters, run as a :class:`TrackingPredictor`
+  (one recursive tracker per pedestrian id, fed every step);
 - ``rl``: :class:`prediction.baselines.rl.RLPredictor` (the paper's planning baseline) on the
   scenario's walk graph with its eight arm-end goals, built once per process (the value
   functions are cached on disk: the first build runs value iteration, about 1-2 min);
@@ -19,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +35,7 @@ from prediction.validation import check_state
 from scenarios.errors import ScenarioError
 from scenarios.pedestrians import PedestrianTracks
 
-PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "none", "oracle")
+PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "imm", "none", "oracle")
 
 
 class StaticPredictor:
@@ -112,6 +116,43 @@ class OraclePredictor:
         return self.predict_tracks([int(ped)], float(self.tracks.t[k]), horizon=horizon)[0]
 
 
+class TrackingPredictor:
+    """A predictor that needs each pedestrian's past, run recursively in the closed loop.
+
+    The closed loop calls :meth:`observe` with every visible pedestrian each step, then
+    :meth:`predict_ids`; :meth:`reset` starts a new episode. :meth:`predict` (stateless, no
+    history) serves callers that only have a state.
+
+    Parameters
+    ----------
+    predictor : IMMPredictor
+    """
+
+    def __init__(self, predictor: Any) -> None:
+        from prediction.imm import TrackerBank
+
+        self.predictor = predictor
+        self.bank = TrackerBank(predictor)
+        self.name, self.ts = predictor.name, predictor.ts
+
+    def reset(self) -> None:
+        """Forget every pedestrian (a new episode)."""
+        self.bank.reset()
+
+    def observe(self, ids: Sequence[int], observations: np.ndarray, time_s: float) -> None:
+        """Measured states ``[x, y, v, theta]`` of pedestrians ``ids`` at ``time_s`` [s]."""
+        self.bank.update(list(ids), observations, time_s)
+
+    def predict_ids(self, ids: Sequence[int], *, horizon: int) -> list[Prediction | None]:
+        """Predictions of the observed pedestrians ``ids`` (None: never observed)."""
+        return self.bank.predict(list(ids), horizon)
+
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+                ) -> Prediction:
+        """Stateless prediction from a state alone (no history: prior mode weights)."""
+        return self.predictor.predict(state, horizon=horizon, cov0=cov0)
+
+
 def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
                    ts: float = 0.1, confidence: float = 0.99,
                    chance_form: str = "halfplane") -> object:
@@ -131,6 +172,12 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
                             name="lqr-relinearised")
     if name == "cv":
         return ConstantVelocityPredictor(ts)
+    if name == "imm":
+        from prediction.imm import IMMPredictor, imm_params
+
+        params = imm_params("dut")
+        return TrackingPredictor(IMMPredictor(graph, params if abs(params.ts - ts) < 1e-12
+                                              else params.resampled(ts), name="imm"))
     if name == "rl":
         return _rl_predictor(graph, float(ts))
     if name == "none":

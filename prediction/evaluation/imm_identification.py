@@ -22,7 +22,6 @@ Three parts, each reproducible (no randomness; candidates visited in a fixed ord
 from __future__ import annotations
 
 import datetime as _dt
-import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -32,21 +31,30 @@ import numpy as np
 from prediction.errors import DataError
 from prediction.evaluation.datasets import Track
 from prediction.evaluation.metrics import coverage, gaussian_mixture_nll
-from prediction.evaluation.runner import EvaluationConfig, StartPoints, collect, start_points
+from prediction.evaluation.runner import (
+    Collected,
+    EvaluationConfig,
+    StartPoints,
+    collect,
+    default_subsets,
+    score_rows,
+    start_points,
+    start_subsets,
+)
 from prediction.graph import WalkGraph
 from prediction.imm.params import DEFAULT_FREE_INITIAL_COV, IMMParams
 from prediction.imm.predictor import IMMPredictor
 
 CANDIDATES: dict[str, tuple[float, ...]] = {
-    "graph_noise": (0.25, 0.5, 1.0, 2.0),
-    "free_accel_noise": (0.02, 0.04, 0.08, 0.16, 0.3),
+    "graph_noise": (0.1, 0.15, 0.25, 0.5, 1.0),
+    "free_accel_noise": (0.04, 0.06, 0.08, 0.12, 0.16),
     "free_cov_scale": (0.5, 1.0, 2.0),
-    "stand_diffusion": (0.003, 0.01, 0.03, 0.1),
-    "prior_free": (0.1, 0.2, 0.35, 0.5),
-    "prior_stand": (0.05, 0.1, 0.2),
+    "stand_diffusion": (0.003, 0.01, 0.03),
+    "prior_free": (0.05, 0.1, 0.2, 0.35),
+    "prior_stand": (0.02, 0.05, 0.1, 0.2),
     "switch_prob": (0.005, 0.01, 0.02, 0.05),
-    "heading_concentration": (1.0, 2.0, 4.0, 8.0),
-    "evidence_weight": (0.1, 0.25, 0.5),
+    "heading_concentration": (2.0, 4.0, 8.0, 16.0),
+    "evidence_weight": (0.25, 0.5, 1.0),
 }
 """Candidate values of the likelihood fit (``graph_noise`` and ``free_cov_scale`` multiply the
 default graph-mode ``W`` and free-mode initial covariance)."""
@@ -221,6 +229,7 @@ def score_imm(params: IMMParams, graph: WalkGraph, prep: _Prepared, *,
               turn_priors: dict | None = None) -> dict[str, Any]:
     """Mixture NLL, coverage and mean error per fitting horizon of ``params``."""
     pred = IMMPredictor(graph, params, turn_priors=turn_priors)
+    pred.history_s = prep.cfg.history_s
     col = collect(pred, prep.tracks, prep.sp, prep.cfg, graph, False)[0]["mixture"]
     nll, cov, err = [], [], []
     for h, (z, ok) in enumerate(zip(prep.measured, prep.valid, strict=True)):
@@ -297,6 +306,83 @@ def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig |
     return IMMFit(params, turns, provenance, trace)
 
 
-def rounded(x: float, digits: int = 4) -> float:
-    """``x`` to ``digits`` significant digits (for readable shipped sets)."""
-    return 0.0 if x == 0 else round(x, -int(math.floor(math.log10(abs(x)))) + digits - 1)
+# ---------------------------------------------------------------------------- cross-validation
+def _fit_fold(args: tuple) -> IMMFit:
+    train, graph, config, name = args
+    return fit_imm(train, graph, config=config, name=name, progress=False)
+
+
+def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
+                       config: IMMFitConfig | None = None,
+                       eval_config: EvaluationConfig | None = None,
+                       baselines: dict | None = None, n_jobs: int = 1,
+                       progress: bool = True) -> dict[str, Any]:
+    """Clip-wise cross-validation: fit on the other folds' clips, predict the held-out clips.
+
+    ``baselines`` (name -> predictor, e.g. constant velocity) are scored on the same held-out
+    start points. Returns ``{"rows": [...], "folds": [...]}`` with rows as
+    :func:`~prediction.evaluation.runner.evaluate` gives them (every subset and mode), pooled
+    over the folds.
+    """
+    from prediction.evaluation.identification import clip_folds
+
+    config = config or IMMFitConfig()
+    ecfg = eval_config or EvaluationConfig(horizons_s=tuple(float(h) for h in range(1, 11)),
+                                           history_s=config.history_s)
+    folds = clip_folds(tracks, n_folds)
+    jobs = [([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
+            for i, held in enumerate(folds)]
+    if n_jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+            fits = list(pool.map(_fit_fold, jobs))
+    else:
+        fits = [fit_imm(j[0], graph, config=config, name=j[3], progress=progress) for j in jobs]
+    parts: dict[str, list] = {}
+    sps, trks, fold_info = [], [], []
+    for held, res in zip(folds, fits, strict=True):
+        test = [t for t in tracks if t.clip in held]
+        fold_info.append({"held_out": held, "params": res.params.to_dict(),
+                          "provenance": res.provenance})
+        preds = {"imm": IMMPredictor(graph, res.params,
+                                     turn_priors=res.turn_priors.get("priors", {})),
+                 **(baselines or {})}
+        sp = start_points(test, ecfg, graph)
+        for name, pr in preds.items():
+            parts.setdefault(name, []).append(collect(pr, test, sp, ecfg, graph, progress,
+                                                      name)[0])
+        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps,
+                               sp.off_map))
+        trks += test
+    sp_all = StartPoints(*(np.concatenate([getattr(q, f) for q in sps])
+                           for f in ("track", "step", "states", "future_steps", "off_map")))
+    masks = {name: (np.ones(len(sp_all), bool) if f is None else
+                    np.array([bool(f(trks[j])) for j in sp_all.track]))
+             for name, f in default_subsets(trks).items()}
+    masks.update(start_subsets(sp_all, True))
+    rows = []
+    for name, cols in parts.items():
+        merged = {mode: Collected.concat([c[mode] for c in cols]) for mode in cols[0]}
+        for sub, mask in masks.items():
+            rows += score_rows(name, merged, trks, sp_all, ecfg, subset=sub, mask=mask)
+    return {"rows": rows, "folds": fold_info, "n_start_points": len(sp_all)}
+
+
+def fit_imm_set(dataset: str = "dut", *, map_name: str | None = None, save: bool = False,
+                root: str | None = None, config: IMMFitConfig | None = None,
+                progress: bool = True) -> IMMFit:
+    """Fit the IMM predictor on a whole dataset (``"dut"`` with ``dut_intersection``,
+    ``"vru"`` with ``vru_intersection``) and optionally ship it as the set ``dataset``."""
+    from prediction.evaluation.datasets import load_dataset
+    from prediction.imm.sets import save_imm_set
+    from prediction.maps import get_map
+
+    graph = get_map(map_name or f"{dataset}_intersection")
+    res = fit_imm(load_dataset(dataset, root), graph, config=config, name=dataset,
+                  progress=progress)
+    if save:
+        save_imm_set(dataset, res.params, provenance=res.provenance,
+                     turn_priors={"map": res.turn_priors["map"],
+                                  "priors": res.turn_priors["priors"]})
+    return res

@@ -65,7 +65,9 @@ class EvaluationConfig:
     chunk : int
         Start points per ``predict_many`` call.
     history_s : float
-        Observed past [s] passed as ``history`` to predictors that take one (RL goal filter).
+        Observed past [s] passed as ``history`` to predictors that take one (RL goal filter),
+        unless the predictor says how much it uses (attribute ``history_s``, e.g. the IMM
+        predictor's 2 s).
     max_start_points : dict
         Optional per-predictor cap (name -> n): a deterministic, evenly spaced subset of the
         start points is used for slow predictors (e.g. ``lqr-relinearised``).
@@ -282,7 +284,7 @@ def collect(predictor: Predictor, tracks: Sequence[Track], sp: StartPoints,
 
     hs = config.horizon_steps
     H = int(hs.max())
-    history = max(1, round(config.history_s / config.ts))
+    history = max(1, round(getattr(predictor, "history_s", config.history_s) / config.ts))
     m, nh, B = len(sp), len(hs), config.max_branches
     out = {mode: Collected(np.zeros((m, nh, B, 2)), np.tile(np.eye(2), (m, nh, B, 1, 1)),
                             np.zeros((m, B)), np.full((m, nh), np.nan)) for mode in config.modes}

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import i0e
 
+from prediction.errors import ParameterError
 from prediction.graph import WalkGraph
 from prediction.imm.params import IMMParams
 
@@ -81,9 +82,19 @@ class ModeEvidence:
     ----------
     graph : WalkGraph
     params : IMMParams
+    backend : {"auto", "numpy", "numba"}
+        The compiled filter (numba, when installed) or numpy; both give the same result.
     """
 
-    def __init__(self, graph: WalkGraph, params: IMMParams) -> None:
+    def __init__(self, graph: WalkGraph, params: IMMParams, *, backend: str = "auto") -> None:
+        from prediction.imm import _evidence_kernel as kern
+
+        if backend not in ("auto", "numpy", "numba"):
+            raise ParameterError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
+        if backend == "numba" and not kern.HAVE_NUMBA:
+            raise ParameterError("backend='numba' needs numba: pip install 'pedmpc[fast]'")
+        self.backend = ("numba" if kern.HAVE_NUMBA else "numpy") if backend == "auto" else backend
+        self._kern = kern
         self.graph, self.params = graph, params
         arr = graph.arrays()
         self._p0, self._dir, self._len = arr["p0"], arr["direction"], arr["length"]
@@ -97,6 +108,13 @@ class ModeEvidence:
         stay = 1.0 - p.switch_prob
         self._transition = np.full((3, 3), p.switch_prob / 2.0) + np.eye(3) * (stay - p.switch_prob / 2)
         self._log_prior = np.log([p.prior_stand, p.prior_free, 1.0 - p.prior_stand - p.prior_free])
+        self._consts = np.array([p.evidence_weight, self._log_half_normal, self._var_stand,
+                                 p.map_speed, p.walking_speed_spread, p.moving_speed,
+                                 p.heading_concentration, self._log_vm_norm, p.strip_gate,
+                                 p.edge_mixing, min(1.0, p.ts / SPEED_TIME_CONSTANT)])
+        self._geometry = (np.ascontiguousarray(self._p0), np.ascontiguousarray(self._dir),
+                          np.ascontiguousarray(self._len), np.ascontiguousarray(self._hw),
+                          np.ascontiguousarray(self._heading))
 
     # ------------------------------------------------------------------ geometry
     def strip_distance(self, points: np.ndarray) -> np.ndarray:
@@ -123,12 +141,18 @@ class ModeEvidence:
         m = len(positions)
         q, _ = self._location_prior(self.strip_distance(positions))
         return EvidenceState(np.tile(self._log_prior, (m, 1)), q, np.full(m, np.nan),
-                             np.zeros(m, dtype=int))
+                             np.zeros(m, dtype=np.int64))
 
     def step(self, st: EvidenceState, rows: np.ndarray, positions: np.ndarray,
              velocities: np.ndarray) -> None:
         """One time step, in place, for the pedestrians ``rows`` with positions ``(r, 2)`` and
         velocity observations ``(r, 2)`` (NaN: no observation, prediction only)."""
+        if self.backend == "numba":
+            self._kern.filter_step(st.log_w, st.q, st.mean_speed, st.n_obs,
+                                   np.asarray(rows, np.int64), np.asarray(positions, float),
+                                   np.asarray(velocities, float), self._transition,
+                                   self._consts, *self._geometry)
+            return
         w = np.exp(st.log_w[rows]) @ self._transition
         ok = np.isfinite(velocities).all(axis=1) & np.isfinite(positions).all(axis=1)
         log_w = np.log(w)
@@ -194,6 +218,12 @@ class ModeEvidence:
         states = np.asarray(states, float)
         start_xy = np.array([_first_finite(h) for h in hist]).reshape(m, 2)
         st = self.initial(np.where(np.isfinite(start_xy), start_xy, states[:, :2]))
+        if self.backend == "numba":
+            self._kern.filter_history(st.log_w, st.q, st.mean_speed, st.n_obs, pos,
+                                      first.astype(np.int64), w, self.params.ts,
+                                      self._transition, self._consts, *self._geometry)
+            self.observe_state_if_blind(st, states)
+            return st
         for k in range(1, n):
             rows = np.flatnonzero(first <= k - 1)
             if rows.size == 0:

@@ -46,22 +46,24 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float, ts: f
     means[:, :, 2] = v[:, None]
     means[:, :, 3] = th[:, None]
     J = np.stack([np.stack([c, -v * s], -1), np.stack([s, v * c], -1)], -2)  # d vel/d(v, th)
+    JT = np.swapaxes(J, 1, 2)
     Ppp = cov0[:, :2, :2]
-    Ppv = cov0[:, :2, 2:] @ np.swapaxes(J, 1, 2)
-    Pvv = J @ cov0[:, 2:, 2:] @ np.swapaxes(J, 1, 2)
-    tt = t[None, :, None, None]
-    eye = np.eye(2)
-    Cpp = (Ppp[:, None] + tt * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None] + tt**2 * Pvv[:, None]
-           + accel_noise * tt**3 / 3 * eye)
-    Cpv = Ppv[:, None] + tt * Pvv[:, None] + accel_noise * tt**2 / 2 * eye
-    Cvv = Pvv[:, None] + accel_noise * tt * eye
+    Ppv = cov0[:, :2, 2:] @ JT
+    Pvv = J @ cov0[:, 2:, 2:] @ JT
     speed = np.maximum(np.abs(v), 0.1)  # below 0.1 m/s the heading is undetermined
-    Jinv = np.stack([np.stack([c, s], -1), np.stack([-s / speed, c / speed], -1)], -2)[:, None]
+    Jinv = np.stack([np.stack([c, s], -1), np.stack([-s / speed, c / speed], -1)], -2)
+    JinvT = np.swapaxes(Jinv, 1, 2)
+    # every block is a polynomial in t with per-pedestrian 2x2 coefficients
+    t1, t2, t3 = (t[None, :, None, None] ** k for k in (1, 2, 3))
+    eye = np.eye(2)
+    q = accel_noise
     covs = np.empty((m, horizon + 1, 4, 4))
-    covs[..., :2, :2] = Cpp
-    covs[..., :2, 2:] = Cpv @ np.swapaxes(Jinv, -1, -2)
+    covs[..., :2, :2] = (Ppp[:, None] + t1 * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None]
+                         + t2 * Pvv[:, None] + (q / 3) * t3 * eye)
+    covs[..., :2, 2:] = ((Ppv @ JinvT)[:, None] + t1 * (Pvv @ JinvT)[:, None]
+                         + (q / 2) * t2 * JinvT[:, None])
     covs[..., 2:, :2] = np.swapaxes(covs[..., :2, 2:], -1, -2)
-    covs[..., 2:, 2:] = Jinv @ Cvv @ np.swapaxes(Jinv, -1, -2)
+    covs[..., 2:, 2:] = ((Jinv @ Pvv @ JinvT)[:, None] + q * t1 * (Jinv @ JinvT)[:, None])
     return means, 0.5 * (covs + np.swapaxes(covs, -1, -2))
 
 

@@ -235,6 +235,23 @@ class IMMParams:
         """A copy with some attributes changed (validated)."""
         return replace(self, **changes)
 
+    def resampled(self, ts: float) -> IMMParams:
+        """The same behaviour at another sampling time ``ts`` [s]: per-step probabilities
+        compound (``1 - (1 - p)^(ts'/ts)``), per-step noise ``W`` scales with ``ts'/ts``, the
+        evidence weight with ``ts'/ts`` (at most 1), the velocity window is at least one
+        step; rates, speeds and the LQR weights (only ``q/r`` matters) are unchanged."""
+        ts = check_positive("ts", ts)
+        f = ts / self.ts
+
+        def compound(p: float) -> float:
+            return float(min(0.5, 1.0 - (1.0 - p) ** f))
+
+        graph = replace_model(self.graph, ts=ts, W=self.graph.W * f)
+        return replace(self, ts=ts, graph=graph, switch_prob=compound(self.switch_prob),
+                       edge_mixing=compound(self.edge_mixing),
+                       evidence_weight=min(1.0, self.evidence_weight * f),
+                       velocity_window=max(self.velocity_window, ts))
+
     def key(self) -> tuple:
         """Hashable identity (for caches)."""
         return tuple(sorted((k, repr(v)) for k, v in self.to_dict().items()))

@@ -43,6 +43,10 @@ from prediction.validation import check_finite, check_psd, check_shape, check_st
 if TYPE_CHECKING:
     from prediction.imm.tracker import PedestrianTracker
 
+HISTORY_S = 2.0
+"""Observed past [s] a stateless caller should pass (the evaluation does): the mode weights
+forget older evidence anyway (``switch_prob``)."""
+
 TurnPriors = Mapping[str, Mapping[str, float]]
 """``{edge id: {successor id: probability}}``: how often walkers at the end of an edge take
 each successor (missing entries: uniform over the successors)."""
@@ -86,7 +90,8 @@ class IMMPredictor:
         if not isinstance(self.params, IMMParams):
             raise ParameterError(f"params must be IMMParams, got {type(self.params).__name__}")
         self.name, self.ts, self.backend = name, self.params.ts, backend
-        self.evidence = ModeEvidence(graph, self.params)
+        self.history_s = HISTORY_S
+        self.evidence = ModeEvidence(graph, self.params, backend=backend)
         self._ids = graph.edge_ids
         self._heading = graph.arrays()["heading"]
         self._turn = _turn_table(graph, turn_priors or {})
@@ -96,8 +101,10 @@ class IMMPredictor:
         arr = graph.arrays()
         self._half_width, self._p0 = arr["half_width"], arr["p0"]
         self._dir, self._length = arr["direction"], arr["length"]
-        self._successors = [[graph.edge_index(s.id) for s in graph.successors(e)]
-                            for e in graph.edge_ids]
+        self._succ_matrix = np.zeros((len(self._ids), len(self._ids)))  # [e, s]: s follows e
+        for e in graph.edge_ids:
+            for s in graph.successors(e):
+                self._succ_matrix[graph.edge_index(e), graph.edge_index(s.id)] = 1.0
         self.turn_priors = turn_priors or {}
 
     # ------------------------------------------------------------------ public API
@@ -176,11 +183,8 @@ class IMMPredictor:
         # the pedestrian is already on is left to that successor (its evidence decides)
         d = states[:, None, :2] - self._p0[None]
         remaining = self._length[None] - np.einsum("mej,ej->me", d, self._dir)
-        handing = remaining <= p.graph.switch_distance
-        for e, succ in enumerate(self._successors):
-            if succ:
-                passed = handing[:, e] & (r[:, succ] > 0).any(axis=1)
-                r[passed, e] = 0.0
+        on_successor = (r > 0).astype(float) @ self._succ_matrix.T > 0  # (m, E)
+        r[(remaining <= p.graph.switch_distance) & on_successor] = 0.0
         out = []
         for i in range(len(states)):
             order = np.argsort(-r[i], kind="stable")[: p.max_roots]

@@ -56,8 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="built-in map name or .json/.toml map file (default: dut_intersection "
                         "for --dataset dut; none otherwise)")
     p.add_argument("--predictors", default=None,
-                   help="comma list of lqr, lqr-relinearised, cv, rl (default: all of them that "
-                        "are available; without a map only cv)")
+                   help="comma list of lqr, lqr-relinearised, cv, rl, imm (default: all of them; "
+                        "without a map only cv)")
+    p.add_argument("--imm-set", default="dut",
+                   help="shipped parameter set of the imm predictor (default dut)")
     p.add_argument("--horizons", default="1,2,...,10", help="horizons in seconds")
     p.add_argument("--params", choices=("paper", "identified"), default="paper",
                    help="LQR/CV parameters: the paper's or those identified on DUT")
@@ -107,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
 
         graph = get_map(map_name)
     if args.predictors is None:
-        names = (["lqr", "lqr-relinearised", "cv"] + (["rl"] if runner.rl_available() else [])
-                 if graph is not None else ["cv"])
+        names = (["lqr", "lqr-relinearised", "cv", "imm"]
+                 + (["rl"] if runner.rl_available() else []) if graph is not None else ["cv"])
     else:
         names = [n.strip() for n in args.predictors.split(",") if n.strip()]
     params, cv_noise = None, 0.3
@@ -120,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         params, cv_noise = ident.params, ident.cv_accel_noise
         lqr_cov, cv_cov = ident.lqr_initial_cov, ident.cv_initial_cov
     predictors = runner.build_predictors(names, graph, params=params, cv_accel_noise=cv_noise,
-                                         lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov)
+                                         lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov,
+                                         imm_set=args.imm_set)
     config = runner.EvaluationConfig(horizons_s=horizons, stride_s=args.stride,
                                      off_map=args.off_map,
                                      max_start_points={"lqr-relinearised": args.max_starts_slow,
