@@ -61,7 +61,7 @@ def test_standing_pedestrian_stays_while_startups_grow_at_the_rate(graph):
     w_stand_mode = stand[0].weight + sum(b.weight for b in starts)
     assert w_stand_mode > 0.9
     onset, prob, stay = startup_schedule(params, 80)
-    np.testing.assert_array_equal(onset, [10, 30, 50])
+    np.testing.assert_array_equal(onset, [15, 35, 55])  # bin middles + the 0.5 s lag
     for k_on, p in zip(onset, prob, strict=True):
         w = sum(b.weight for b in starts if b.switch_steps[:0] == () and _onset(b) == k_on)
         assert w / w_stand_mode == pytest.approx(p, rel=1e-3)
@@ -85,8 +85,10 @@ def test_free_mode_reproduces_constant_velocity(graph):
     state = np.array([7.0, 9.0, 1.4, 0.7])  # far from every strip: free and standing only
     pred = IMMPredictor(graph, params).predict(state, horizon=40)
     free = next(b for b in pred.branches if b.mode == "free")
-    cv = ConstantVelocityPredictor(0.1, params.free_accel_noise,
-                                   initial_cov=params.free_initial_cov).predict(state, horizon=40)
+    # its acceleration noise grows with the speed above the map's: (1.4 / 1.25)^2
+    q = params.free_accel_noise * (1.4 / params.map_speed) ** params.noise_speed_exponent
+    cv = ConstantVelocityPredictor(0.1, q, initial_cov=params.free_initial_cov).predict(
+        state, horizon=40)
     np.testing.assert_allclose(free.means, cv.branches[0].means, atol=1e-12)
     np.testing.assert_allclose(free.covs, cv.branches[0].covs, atol=1e-12)
 

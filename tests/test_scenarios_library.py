@@ -59,7 +59,7 @@ def test_empty_intersection_never_brakes(planner):
     assert m.fallback_count == 0
 
 
-@pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "none", "oracle"])
+@pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "imm", "none", "oracle"])
 def test_other_predictors_run_the_default_scenario(predictor, planner):
     m = run_episode(load_scenario("crossing_straight"), predictor, planner, seed=0,
                     log_predictions=False).metrics

@@ -344,6 +344,20 @@ def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConf
     return FitResult(ident, grid)
 
 
+def fit_constant_velocity(tracks: Sequence[Track], *, config: IdentificationConfig | None = None
+                          ) -> ConstantVelocityPredictor:
+    """The constant-velocity baseline with its noise identified on ``tracks`` alone (the same
+    criterion as :func:`fit`: smallest mean NLL with calibrated training coverage)."""
+    config = config or IdentificationConfig()
+    cfg = config.eval_config()
+    sp = start_points(tracks, cfg, None)
+    zs, oks = _measured(tracks, sp, cfg)
+    ca, cb = _cv_parts(tracks, sp, cfg)
+    f = fit_scales(ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage,
+                   confidence=config.confidence)
+    return ConstantVelocityPredictor(cfg.ts, f.b, initial_cov=DEFAULT_CV_INITIAL_COV * f.a)
+
+
 # ---------------------------------------------------------------------------- cross-validation
 def clip_folds(tracks: Sequence[Track], n_folds: int = 4) -> list[list[str]]:
     """Clips split into ``n_folds`` folds, round robin over the sorted clip names."""

@@ -46,6 +46,7 @@ from prediction.imm.params import DEFAULT_FREE_INITIAL_COV, IMMParams
 from prediction.imm.predictor import IMMPredictor
 
 CANDIDATES: dict[str, tuple[float, ...]] = {
+    "startup_rate": (0.03, 0.06, 0.12, 0.25, 0.5),
     "graph_noise": (0.1, 0.15, 0.25, 0.5, 1.0),
     "free_accel_noise": (0.04, 0.06, 0.08, 0.12, 0.16),
     "free_cov_scale": (0.5, 1.0, 2.0),
@@ -73,7 +74,9 @@ class IMMFitConfig:
     history_s : float
         Observed past given to the predictor [s].
     target_coverage, confidence : float
-        Calibration constraint: training ``confidence`` mixture coverage >= ``target_coverage``.
+        Calibration constraint: training ``confidence`` mixture coverage >= ``target_coverage``
+        (0.995: a margin over the 0.99 aimed at, because coverage falls at intersections the
+        set was not fitted on; fitted at 0.99 on DUT, the 99 % coverage on VRU was 0.95-0.97).
     coverage_penalty : float
         NLL units per unit of coverage shortfall.
     passes : int
@@ -85,7 +88,7 @@ class IMMFitConfig:
     horizons_s: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
     stride_s: float = 1.0
     history_s: float = 2.0
-    target_coverage: float = 0.99
+    target_coverage: float = 0.995
     confidence: float = 0.99
     coverage_penalty: float = 50.0
     passes: int = 2

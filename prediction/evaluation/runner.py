@@ -407,10 +407,12 @@ def _fmt(v: float) -> str:
 
 
 def default_subsets(tracks: Sequence[Track]) -> dict[str, Callable[[Track], bool] | None]:
-    """``"all"`` and, when some track carries the label, ``"road_crossing"``."""
+    """``"all"`` and, for every label some track carries, that label's tracks
+    (``"road_crossing"`` on DUT; the motion categories ``"waiting"``, ``"starting"``, ... on
+    VRU)."""
     subsets: dict[str, Callable[[Track], bool] | None] = {"all": None}
-    if any("road_crossing" in t.labels for t in tracks):
-        subsets["road_crossing"] = lambda t: "road_crossing" in t.labels
+    for label in sorted({lab for t in tracks for lab in t.labels}):
+        subsets[label] = lambda t, lab=label: lab in t.labels
     return subsets
 
 

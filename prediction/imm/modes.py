@@ -6,7 +6,8 @@ start of the graph mode (all vectorised over pedestrians).
 * Standing: the position stays, its variance grows linearly (``stand_diffusion``).
 * Start-up: a standing pedestrian starts at a random time with rate ``lambda``; start times
   are binned (``startup_bin``), each bin gives a branch that stands until the bin's middle
-  and then follows a strip from rest.
+  and then walks along a strip at the map's speed (people reach walking speed within about a
+  second), with the along-track variance of a start time spread over the bin.
 * Heading-consistent start: the paper's model is linearised about the strip, so its
   along-strip speed is the speed state and its lateral speed ``v_ref * (theta - theta_ref)``.
   Starting it from ``v' = v cos(dtheta)`` and ``theta' = theta_ref + v sin(dtheta) / v_ref``
@@ -23,7 +24,7 @@ import numpy as np
 from prediction.imm.params import IMMParams
 
 
-def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float, ts: float,
+def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.ndarray, ts: float,
                  horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Constant-velocity means ``(m, H+1, 4)`` and covariances ``(m, H+1, 4, 4)``.
 
@@ -33,8 +34,8 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float, ts: f
         ``[x, y, v, theta]`` [m, m, m/s, rad].
     cov0 : ndarray (m, 4, 4)
         Covariance of each state.
-    accel_noise : float
-        White-noise acceleration intensity per axis [m^2/s^3].
+    accel_noise : float or ndarray (m,)
+        White-noise acceleration intensity per axis [m^2/s^3] (per pedestrian).
     """
     m = len(states)
     t = ts * np.arange(horizon + 1)
@@ -56,7 +57,7 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float, ts: f
     # every block is a polynomial in t with per-pedestrian 2x2 coefficients
     t1, t2, t3 = (t[None, :, None, None] ** k for k in (1, 2, 3))
     eye = np.eye(2)
-    q = accel_noise
+    q = np.broadcast_to(np.asarray(accel_noise, float), (m,))[:, None, None, None]
     covs = np.empty((m, horizon + 1, 4, 4))
     covs[..., :2, :2] = (Ppp[:, None] + t1 * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None]
                          + t2 * Pvv[:, None] + (q / 3) * t3 * eye)
@@ -89,19 +90,21 @@ def startup_schedule(params: IMMParams, horizon: int) -> tuple[np.ndarray, np.nd
     Returns
     -------
     onset_steps : ndarray (j,) int
-        Step at which each start-up branch starts walking (the middle of its bin).
+        Step at which each start-up branch starts walking at the map's speed: the middle of
+        its bin plus ``startup_lag`` (the time a walker needs to reach walking speed, folded
+        into a later start at full speed).
     probabilities : ndarray (j,)
         ``P(start in bin j) = exp(-lambda t_j) - exp(-lambda t_{j+1})``.
     stay : float
         Probability of standing through the horizon (``1 - sum(probabilities)``): bins whose
-        middle lies beyond the horizon stand within it, so they are merged into it.
+        onset lies beyond the horizon stand within it, so they are merged into it.
     """
     lam, b = params.startup_rate, params.startup_bin
     if lam <= 0 or params.startup_bins == 0:
         return np.zeros(0, int), np.zeros(0), 1.0
     edges = b * np.arange(params.startup_bins + 1)
     prob = np.exp(-lam * edges[:-1]) - np.exp(-lam * edges[1:])
-    onset = np.round((edges[:-1] + 0.5 * b) / params.ts).astype(int)
+    onset = np.round((edges[:-1] + 0.5 * b + params.startup_lag) / params.ts).astype(int)
     keep = onset < horizon
     return onset[keep], prob[keep], float(1.0 - prob[keep].sum())
 
@@ -141,10 +144,15 @@ def heading_consistent_start(states: np.ndarray, covs: np.ndarray, strip_heading
 
 
 def delayed_start(stand_means: np.ndarray, stand_covs: np.ndarray, walk_means: np.ndarray,
-                  walk_covs: np.ndarray, onset: int) -> tuple[np.ndarray, np.ndarray]:
-    """A start-up branch: standing for ``onset`` steps, then the walk (computed from rest at
-    step 0) shifted to start there. The position variance gained while standing is added to
-    the walk's covariance (a bound: the walk's feedback would shrink its lateral part).
+                  walk_covs: np.ndarray, onset: int, onset_spread_s: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """A start-up branch: standing for ``onset`` steps, then the walk (computed from the start
+    position at step 0) shifted to start there.
+
+    The position variance gained while standing is added to the walk's covariance (a bound:
+    the walk's feedback would shrink its lateral part), and so is the along-track variance of
+    a start time spread uniformly over ``onset_spread_s`` seconds about the onset,
+    ``(v onset_spread_s)^2 / 12`` along the walking direction.
 
     Parameters
     ----------
@@ -152,14 +160,21 @@ def delayed_start(stand_means: np.ndarray, stand_covs: np.ndarray, walk_means: n
     walk_means, walk_covs : ndarray (H+1, 4), (H+1, 4, 4)
     onset : int
         ``0 <= onset <= H``.
+    onset_spread_s : float
+        Width of the start-time bin [s].
     """
     S = len(stand_means)
     means = np.empty_like(stand_means)
     covs = np.empty_like(stand_covs)
     means[:onset] = stand_means[:onset]
     covs[:onset] = stand_covs[:onset]
-    means[onset:] = walk_means[: S - onset]
+    walk = walk_means[: S - onset]
+    means[onset:] = walk
     gained = np.zeros((4, 4))
     gained[:2, :2] = stand_covs[onset, :2, :2] - stand_covs[0, :2, :2]
     covs[onset:] = walk_covs[: S - onset] + gained
+    if onset_spread_s > 0:
+        u = np.column_stack([np.cos(walk[:, 3]), np.sin(walk[:, 3])])
+        var = (walk[:, 2] * onset_spread_s) ** 2 / 12.0
+        covs[onset:, :2, :2] += var[:, None, None] * u[:, :, None] * u[:, None, :]
     return means, covs

@@ -98,6 +98,10 @@ class IMMParams:
         Reference speeds are rounded to this step (LQR tables are cached per speed) [m/s].
     free_accel_noise : float
         White-noise acceleration intensity of the free mode [m^2/s^3].
+    noise_speed_exponent : float
+        The graph mode's ``W`` and the free mode's acceleration noise grow with the walking
+        speed as ``(max(v, map_speed) / map_speed) ** noise_speed_exponent`` (faster walkers
+        deviate more in absolute terms) [-]; 0 turns it off.
     free_initial_cov : ndarray (4, 4)
         Initial covariance of the free mode.
     stand_diffusion : float
@@ -111,6 +115,9 @@ class IMMParams:
         Width of the start-time bins [s]; a start-up branch starts in the middle of its bin.
     startup_bins : int
         Number of start-time bins (start-ups within ``startup_bins * startup_bin`` seconds).
+    startup_lag : float
+        A start-up branch walks at the map speed from its bin's middle plus this lag: the
+        acceleration from rest folded into a later start at full speed [s].
     weight_floor : float
         Smallest weight of a branch [-] (lowered to ``0.5 / n`` for ``n`` branches).
     max_branches : int
@@ -141,12 +148,14 @@ class IMMParams:
     speed_bounds: tuple[float, float] = (0.4, 2.5)
     speed_quantum: float = 0.1
     free_accel_noise: float = 0.093
+    noise_speed_exponent: float = 2.0
     free_initial_cov: np.ndarray = field(default_factory=lambda: DEFAULT_FREE_INITIAL_COV.copy())
     stand_diffusion: float = 0.01
     stand_initial_std: float = 0.06
     startup_rate: float = 0.1
-    startup_bin: float = 2.0
-    startup_bins: int = 3
+    startup_bin: float = 1.0
+    startup_bins: int = 6
+    startup_lag: float = 0.5
     weight_floor: float = 0.002
     max_branches: int = 24
 
@@ -160,7 +169,8 @@ class IMMParams:
                      "startup_bin", "stand_initial_std"):
             check_positive(name, getattr(self, name))
         for name in ("heading_concentration", "moving_speed", "snap_limit", "free_accel_noise",
-                     "stand_diffusion", "startup_rate", "speed_shrinkage", "min_root_weight"):
+                     "stand_diffusion", "startup_rate", "speed_shrinkage", "min_root_weight", "startup_lag",
+                     "noise_speed_exponent"):
             check_positive(name, getattr(self, name), allow_zero=True)
         for name in ("switch_prob", "edge_mixing"):
             check_probability(name, getattr(self, name))

@@ -163,7 +163,8 @@ class IMMPredictor:
         moving = states[:, 2] >= p.moving_speed
         roots = self._graph_roots(states, st.q, dist, moving)
         cands: list[list[_Candidate]] = [[] for _ in states]
-        free_m, free_c = free_moments(states, cov0, p.free_accel_noise, p.ts, horizon)
+        q_free = p.free_accel_noise * self._noise_factor(states[:, 2])
+        free_m, free_c = free_moments(states, cov0, q_free, p.ts, horizon)
         stand_m, stand_c = stand_moments(states, p, horizon)
         for i in range(len(states)):
             w_free = w[i, FREE] + (w[i, GRAPH] if not roots[i] else 0.0)
@@ -206,11 +207,17 @@ class IMMPredictor:
         v = np.where(moving, p.map_speed + p.speed_shrinkage * (v_obs - p.map_speed), p.map_speed)
         return self._speed_rows(v)
 
+    def _noise_factor(self, speed: np.ndarray) -> np.ndarray:
+        """Noise growth with the walking speed (``noise_speed_exponent``), shape of ``speed``."""
+        p = self.params
+        return (np.maximum(speed, p.map_speed) / p.map_speed) ** p.noise_speed_exponent
+
     def _lqr_for(self, v_ref: float) -> LQRPredictor:
         key = round(float(v_ref), 6)
         lqr = self._lqr.get(key)
         if lqr is None:
-            params = replace_model(self.params.graph, v_ref=key, max_branches=64)
+            W = self.params.graph.W * float(self._noise_factor(np.array(key)))
+            params = replace_model(self.params.graph, v_ref=key, max_branches=64, W=W)
             lqr = LQRPredictor(self._walk_graph, params, backend=self.backend,
                                name=f"{self.name}-graph", heading_consistent=True)
             self._lqr[key] = lqr
@@ -286,11 +293,11 @@ class IMMPredictor:
                       states: np.ndarray, stand_m: np.ndarray, stand_c: np.ndarray,
                       w_stand: np.ndarray, onset: np.ndarray, prob: np.ndarray,
                       horizon: int) -> None:
-        """Start-up branches: a walk from rest along each row's strip, delayed to each onset."""
+        """Start-up branches: a walk along each row's strip, delayed to each onset."""
         p = self.params
         ped = np.array([r[0] for r in rows])
         x0 = states[ped].copy()
-        x0[:, 2] = 0.0
+        x0[:, 2] = p.map_speed  # walking speed from the start (see modes.delayed_start)
         x0[:, 3] = self._heading[[r[1] for r in rows]]
         P0 = np.repeat(p.free_initial_cov[None], len(rows), axis=0)
         P0[:, :2, :2] = stand_c[ped, 0, :2, :2]
@@ -300,7 +307,8 @@ class IMMPredictor:
             tp = tp / tp.sum()
             for b, pb in zip(pred.branches, tp, strict=True):
                 for k_on, pk in zip(onset.tolist(), prob.tolist(), strict=True):
-                    mm, cc = delayed_start(stand_m[i], stand_c[i], b.means, b.covs, k_on)
+                    mm, cc = delayed_start(stand_m[i], stand_c[i], b.means, b.covs, k_on,
+                                           p.startup_bin)
                     cands[i].append(_Candidate("start", b.edges, mm, cc,
                                                tuple(k_on + s for s in b.switch_steps),
                                                float(w_stand[i] * wr * pb * pk)))

@@ -77,6 +77,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="folder for the figures (analogues of the paper's Figs. 8-12)")
     p.add_argument("--benchmark", action="store_true",
                    help="only run the ETH/UCY constant-velocity benchmark check")
+    p.add_argument("--benchmark-imm", action="store_true",
+                   help="only run the ETH/UCY benchmark of the imm predictor on walk graphs "
+                        "learned from a disjoint time span of each test scene (about 1 min)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -92,6 +95,12 @@ def run(args: argparse.Namespace) -> int:
         for k, (a, f) in res.items():
             print(f"| {k} | {a:.3f} | {f:.3f} |")
         print("\npublished (Schoeller et al., after the data-loading fix): mean 0.39 / 0.83 m")
+        return 0
+    if args.benchmark_imm:
+        from prediction.evaluation.eth_ucy_protocol import format_markdown, imm_benchmark
+
+        print(format_markdown(imm_benchmark(args.data_root, imm_set=args.imm_set,
+                                            progress=not args.no_progress)))
         return 0
     horizons = parse_horizons(args.horizons)
     dataset = args.dataset or ("csv" if args.csv else "dut")
