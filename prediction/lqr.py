@@ -273,16 +273,16 @@ class LQRPredictor(Predictor):
             successors at every bifurcation, as in :meth:`predict`).
         """
         horizon = _check_horizon(horizon)
-        segs: list[list[_Segment]] = []
-        for i, (x, r) in enumerate(zip(states, roots, strict=True)):
-            row = []
-            for e, w in r:
-                k = self.graph.edge_index(e)
-                xk, Pk = x.copy(), cov0[i].copy()
-                if self.heading_consistent:
-                    xk, Pk = heading_consistent_state(xk, Pk, self._heading[k], float(self._vref[k]))
-                row.append(_Segment(i, k, 0, xk, Pk, w, stopped=self._dead_end_passed(k, x)))
-            segs.append(row)
+        ped = np.array([i for i, r in enumerate(roots) for _ in r], dtype=np.intp)
+        edge = np.array([self.graph.edge_index(e) for r in roots for e, _ in r], dtype=np.intp)
+        x0, P0 = states[ped].copy(), cov0[ped].copy()
+        if self.heading_consistent and len(ped):
+            x0, P0 = heading_consistent_states(x0, P0, self._heading[edge], self._vref[edge])
+        segs: list[list[_Segment]] = [[] for _ in roots]
+        weights = [w for r in roots for _, w in r]
+        for j, (i, k) in enumerate(zip(ped.tolist(), edge.tolist(), strict=True)):
+            segs[i].append(_Segment(i, k, 0, x0[j], P0[j], weights[j],
+                                    stopped=self._dead_end_passed(k, states[i])))
         empty = {i: None for i, r in enumerate(segs) if not r}
         return self._grow(segs, horizon, empty)
 
@@ -725,14 +725,28 @@ def heading_consistent_state(x: np.ndarray, P: np.ndarray, heading: float, v_ref
     """The state (and covariance) from which the model linearised about a strip of heading
     ``heading`` and speed ``v_ref`` starts with the true velocity ``v [cos theta, sin theta]``:
     ``[x, y, v cos(dth), heading + v sin(dth) / v_ref]``, ``dth = theta - heading``."""
-    v, dth = float(x[2]), float(wrap_angle(x[3] - heading))
-    c, s = math.cos(dth), math.sin(dth)
-    out = np.array([x[0], x[1], v * c, heading + v * s / v_ref])
-    J = np.eye(4)
-    J[2, 2], J[2, 3] = c, -v * s
-    J[3, 2], J[3, 3] = s / v_ref, v * c / v_ref
-    Pn = J @ P @ J.T
-    return out, 0.5 * (Pn + Pn.T)
+    out, Pn = heading_consistent_states(np.asarray(x, float)[None], np.asarray(P, float)[None],
+                                        np.array([heading]), np.array([v_ref]))
+    return out[0], Pn[0]
+
+
+def heading_consistent_states(x: np.ndarray, P: np.ndarray, heading: np.ndarray,
+                              v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`heading_consistent_state` of many rows: ``x (r, 4)``, ``P (r, 4, 4)``,
+    ``heading (r,)`` [rad], ``v_ref (r,)`` [m/s]; the covariance is mapped through the Jacobian
+    of the state map."""
+    v = x[:, 2]
+    dth = wrap_angle(x[:, 3] - heading)
+    c, s = np.cos(dth), np.sin(dth)
+    out = x.copy()
+    out[:, 2] = v * c
+    out[:, 3] = heading + v * s / v_ref
+    J = np.zeros((len(x), 4, 4))
+    J[:, 0, 0] = J[:, 1, 1] = 1.0
+    J[:, 2, 2], J[:, 2, 3] = c, -v * s
+    J[:, 3, 2], J[:, 3, 3] = s / v_ref, v * c / v_ref
+    Pn = J @ P @ np.swapaxes(J, 1, 2)
+    return out, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
 
 def switch_state(x: np.ndarray, P: np.ndarray, heading_from: float, v_from: float,

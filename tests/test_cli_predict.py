@@ -44,3 +44,29 @@ def test_bad_arguments_exit(bad):
     with pytest.raises(SystemExit):
         main(bad)
 
+
+
+def test_predict_imm_with_a_history_file(tmp_path):
+    hist = tmp_path / "past.csv"
+    ys = -12.0 + 0.12 * np.arange(21)  # walked north at 1.2 m/s for 2 s
+    hist.write_text("x,y\n" + "\n".join(f"-3.5,{y:.3f}" for y in ys) + "\n")
+    js = tmp_path / "pred.json"
+    rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--state", "-3.5",
+               f"{ys[-1]:.3f}", "1.2", "1.5708", "--horizon", "40", "--out",
+               str(tmp_path / "p.png"), "--json", str(js)])
+    assert rc == 0
+    pred = prediction_from_dict(json.loads(js.read_text()))
+    modes = {b.mode for b in pred.branches}
+    assert "graph" in modes and "free" in modes
+    assert pred.weights.sum() == pytest.approx(1.0)
+    graph_w = sum(b.weight for b in pred.branches if b.mode == "graph")
+    assert graph_w > 0.5  # a walker along the sidewalk: the graph mode dominates
+
+
+def test_predict_imm_bad_history_row_is_named(tmp_path, capsys):
+    hist = tmp_path / "past.csv"
+    hist.write_text("x,y\n1.0,2.0\n1.0,oops\n")
+    rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--out",
+               str(tmp_path / "p.png")])
+    assert rc == 1
+    assert "row 3" in capsys.readouterr().err

@@ -46,3 +46,22 @@ def test_evaluate_missing_csv_is_a_clear_error(tmp_path, capsys):
                "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 1
     assert "absent.csv" in capsys.readouterr().err
+
+
+def test_evaluate_imm_on_a_generic_csv(tmp_path):
+    csv_path = tmp_path / "tracks.csv"
+    _write_csv(csv_path)
+    map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
+    out = tmp_path / "out"
+    rc = main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
+               "imm,cv", "--horizons", "1,2,3", "--stride", "1.0", "--out", str(out),
+               "--no-progress"])
+    assert rc == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    mix = {(r["predictor"], r["horizon_s"]): r for r in rows
+           if r["mode"] == "mixture" and r["subset"] == "all"}
+    assert {("imm", 1.0), ("imm", 3.0), ("cv", 3.0)} <= set(mix)
+    # straight walkers along a strip: the multi-mode mixture is no worse than cv
+    for h in (1.0, 2.0, 3.0):
+        assert mix[("imm", h)]["mean_euclidean"] <= 1.05 * mix[("cv", h)]["mean_euclidean"]
+        assert mix[("imm", h)]["coverage"] >= 0.9

@@ -169,3 +169,22 @@ def test_shipped_parameter_set_provenance():
     assert len(meta["clips"]) == 17
     path = Path(__file__).resolve().parents[1] / "prediction/evaluation/identified_params.json"
     assert "dut" in json.loads(path.read_text())
+
+
+def test_imm_beats_constant_velocity_on_a_dut_clip(dut, dut_graph):
+    """Regression guard of the shipped ``dut`` set (in-sample on this clip): the mixture is
+    at least as accurate as constant velocity and its 99 % coverage stays in [0.97, 1]."""
+    from prediction.evaluation.identification import identified_set
+    from prediction.evaluation.runner import EvaluationConfig, build_predictors, evaluate
+
+    tracks = [t for t in dut if t.clip in ("intersection_03", "intersection_07")]
+    ident = identified_set("dut")
+    preds = build_predictors(["imm", "cv"], dut_graph, cv_accel_noise=ident.cv_accel_noise,
+                             cv_initial_cov=ident.cv_initial_cov)
+    cfg = EvaluationConfig(horizons_s=(1.0, 3.0, 5.0), stride_s=1.0, modes=("mixture",))
+    res = evaluate(tracks, preds, graph=dut_graph, config=cfg, progress=False)
+    rows = {(r["predictor"], r["horizon_s"]): r for r in res.select(mode="mixture")}
+    for h in (1.0, 3.0, 5.0):
+        assert rows[("imm", h)]["mean_euclidean"] <= rows[("cv", h)]["mean_euclidean"]
+        assert rows[("imm", h)]["nll"] < rows[("cv", h)]["nll"]
+        assert 0.97 <= rows[("imm", h)]["coverage"] <= 1.0

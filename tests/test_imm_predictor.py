@@ -210,3 +210,28 @@ def test_params_validation_and_round_trip():
         IMMParams.from_dict({"prior_fre": 0.2})
     with pytest.raises(ParameterError, match="lateral_keep"):
         IMMParams(lateral_keep=1.5)
+
+
+@pytest.mark.skipif(not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
+                    reason="numba not installed (pedmpc[fast])")
+def test_compiled_filter_equals_numpy(graph):
+    from prediction.imm import ModeEvidence
+
+    rng = np.random.default_rng(5)
+    params = IMMParams()
+    hists, states = [], []
+    for i in range(30):
+        n = int(rng.integers(0, 30))
+        v = rng.uniform(0, 2) * np.array([math.cos(i), math.sin(i)])
+        h = straight_history(rng.uniform(-6, 6, 2), v, n) + rng.normal(0, 0.03, (n, 2))
+        if n > 5:
+            h[rng.integers(0, n)] = np.nan
+        hists.append(h if n else None)
+        states.append([*rng.uniform(-6, 6, 2), np.hypot(*v), math.atan2(v[1], v[0])])
+    states = np.array(states)
+    a = ModeEvidence(graph, params, backend="numpy").run(hists, states)
+    b = ModeEvidence(graph, params, backend="numba").run(hists, states)
+    np.testing.assert_allclose(a.log_w, b.log_w, atol=1e-9)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-9)
+    np.testing.assert_allclose(a.mean_speed, b.mean_speed, atol=1e-12)
+    np.testing.assert_array_equal(a.n_obs, b.n_obs)

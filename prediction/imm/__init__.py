@@ -11,7 +11,7 @@ Public API::
 """
 
 from prediction.imm.evidence import GROUPS, EvidenceState, ModeEvidence
-from prediction.imm.modes import free_moments, heading_consistent_start, startup_schedule
+from prediction.imm.modes import free_moments, startup_schedule
 from prediction.imm.params import IMMParams
 from prediction.imm.predictor import IMMPredictor, TurnPriors
 from prediction.imm.sets import imm_params, imm_set, imm_set_names, imm_turn_priors, save_imm_set
@@ -19,7 +19,7 @@ from prediction.imm.tracker import PedestrianTracker, TrackerBank
 
 __all__ = [
     "GROUPS", "EvidenceState", "ModeEvidence",
-    "free_moments", "heading_consistent_start", "startup_schedule",
+    "free_moments", "startup_schedule",
     "IMMParams", "IMMPredictor", "TurnPriors",
     "imm_params", "imm_set", "imm_set_names", "imm_turn_priors", "save_imm_set",
     "PedestrianTracker", "TrackerBank",

@@ -42,6 +42,7 @@ def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length,
     if ok:
         g, lhn, var_s, v_map, spread, v_move, kappa, lvm, gate, mix, alpha = (
             c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10])
+        gate_cut, q_cut = c[11], c[12]
         speed = math.sqrt(vx * vx + vy * vy)
         ll_stand = lhn - 0.5 * speed * speed / var_s
         z = (speed - v_map) / spread
@@ -53,18 +54,22 @@ def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length,
         tot = 0.0
         for e in range(n_e):
             d = _strip_distance(px, py, p0, dirs, length, hw, e)
-            d_buf[e] = d
-            tot += math.exp(-0.5 * (d / gate) ** 2)
+            z = d / gate
+            d_buf[e] = math.exp(-0.5 * z * z) if z < gate_cut else 0.0  # location weight
+            tot += d_buf[e]
         near = tot > 1e-9
         amax = -np.inf
         for e in range(n_e):
-            d = d_buf[e]
-            ll_dir = kappa * math.cos(phi - heading[e]) - lvm if moving else uni
-            ll_e = ll_walk + ll_dir - 0.5 * (d / gate) ** 2
             qp = q[i, e]
             if near:
-                qp = (1.0 - mix) * qp + mix * math.exp(-0.5 * (d / gate) ** 2) / tot
-            a_buf[e] = math.log(qp) + g * ll_e if qp > 0.0 else -np.inf
+                qp = (1.0 - mix) * qp + mix * d_buf[e] / tot
+            if qp <= 0.0:
+                a_buf[e] = -np.inf
+                continue
+            d = _strip_distance(px, py, p0, dirs, length, hw, e)
+            ll_dir = kappa * math.cos(phi - heading[e]) - lvm if moving else uni
+            ll_e = ll_walk + ll_dir - 0.5 * (d / gate) ** 2
+            a_buf[e] = math.log(qp) + g * ll_e
             if a_buf[e] > amax:
                 amax = a_buf[e]
         s = 0.0
@@ -72,7 +77,8 @@ def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length,
             s += math.exp(a_buf[e] - amax)
         ll_graph = math.log(s) + amax
         for e in range(n_e):
-            q[i, e] = math.exp(a_buf[e] - ll_graph)
+            qn = math.exp(a_buf[e] - ll_graph)
+            q[i, e] = qn if qn >= q_cut else 0.0
         if math.isfinite(ms[i]):
             ms[i] = ms[i] + alpha * (speed - ms[i])
         else:

@@ -39,6 +39,10 @@ from prediction.imm.params import IMMParams
 GROUPS = ("stand", "free", "graph")
 """Column order of the mode-group weights."""
 STAND, FREE, GRAPH = 0, 1, 2
+GATE_CUT = 8.0
+"""A strip farther than ``GATE_CUT * strip_gate`` outside contributes no location prior."""
+Q_CUT = 1e-15
+"""Strip probabilities below this are set to 0 (the filter then skips those strips)."""
 SPEED_TIME_CONSTANT = 1.0
 """Time constant of the exponentially weighted mean speed of a track [s]."""
 
@@ -111,7 +115,8 @@ class ModeEvidence:
         self._consts = np.array([p.evidence_weight, self._log_half_normal, self._var_stand,
                                  p.map_speed, p.walking_speed_spread, p.moving_speed,
                                  p.heading_concentration, self._log_vm_norm, p.strip_gate,
-                                 p.edge_mixing, min(1.0, p.ts / SPEED_TIME_CONSTANT)])
+                                 p.edge_mixing, min(1.0, p.ts / SPEED_TIME_CONSTANT),
+                                 GATE_CUT, Q_CUT])
         self._geometry = (np.ascontiguousarray(self._p0), np.ascontiguousarray(self._dir),
                           np.ascontiguousarray(self._len), np.ascontiguousarray(self._hw),
                           np.ascontiguousarray(self._heading))
@@ -129,7 +134,8 @@ class ModeEvidence:
     def _location_prior(self, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strip distribution of a pedestrian at distances ``dist (m, E)`` and whether any
         strip is near (gate above 1e-9)."""
-        gate = np.exp(-0.5 * (dist / self.params.strip_gate) ** 2)
+        z = dist / self.params.strip_gate
+        gate = np.where(z < GATE_CUT, np.exp(-0.5 * z**2), 0.0)
         tot = gate.sum(axis=1, keepdims=True)
         near = tot[:, 0] > 1e-9
         q = np.where(near[:, None], gate / np.maximum(tot, 1e-300), 1.0 / gate.shape[1])
@@ -184,7 +190,8 @@ class ModeEvidence:
         with np.errstate(divide="ignore"):
             a = np.log(q_pred) + g * ll_edge
         ll_graph = logsumexp(a, axis=1)
-        st.q[rows] = np.exp(a - ll_graph[:, None])
+        q_new = np.exp(a - ll_graph[:, None])
+        st.q[rows] = np.where(q_new < Q_CUT, 0.0, q_new)
         ms = st.mean_speed[rows]
         alpha = min(1.0, p.ts / SPEED_TIME_CONSTANT)
         st.mean_speed[rows] = np.where(np.isfinite(ms), ms + alpha * (speed - ms), speed)

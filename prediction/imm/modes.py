@@ -1,5 +1,4 @@
-"""Means and covariances of the map-free modes, start-up timing and the heading-consistent
-start of the graph mode (all vectorised over pedestrians).
+"""Means and covariances of the map-free modes, start-up timing (all vectorised over pedestrians).
 
 * Free walking: constant velocity with white-noise acceleration (the same moments as
   :class:`~prediction.baselines.constant_velocity.ConstantVelocityPredictor`).
@@ -8,11 +7,8 @@ start of the graph mode (all vectorised over pedestrians).
   are binned (``startup_bin``), each bin gives a branch that stands until the bin's middle
   and then walks along a strip at the map's speed (people reach walking speed within about a
   second), with the along-track variance of a start time spread over the bin.
-* Heading-consistent start: the paper's model is linearised about the strip, so its
-  along-strip speed is the speed state and its lateral speed ``v_ref * (theta - theta_ref)``.
-  Starting it from ``v' = v cos(dtheta)`` and ``theta' = theta_ref + v sin(dtheta) / v_ref``
-  makes both equal to the pedestrian's true velocity components at the start; the heading then
-  converges to the strip's under the LQR feedback.
+(The heading-consistent start of the graph mode is the LQR's own option:
+:func:`prediction.lqr.heading_consistent_states`.)
 """
 
 from __future__ import annotations
@@ -107,40 +103,6 @@ def startup_schedule(params: IMMParams, horizon: int) -> tuple[np.ndarray, np.nd
     onset = np.round((edges[:-1] + 0.5 * b + params.startup_lag) / params.ts).astype(int)
     keep = onset < horizon
     return onset[keep], prob[keep], float(1.0 - prob[keep].sum())
-
-
-def heading_consistent_start(states: np.ndarray, covs: np.ndarray, strip_heading: np.ndarray,
-                             v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """States and covariances in which the linearised model starts with the pedestrian's true
-    velocity components along and across the strip (see module docstring).
-
-    Parameters
-    ----------
-    states : ndarray (r, 4)
-    covs : ndarray (r, 4, 4)
-    strip_heading : ndarray (r,)
-        Heading of each row's strip [rad].
-    v_ref : ndarray (r,)
-        Reference speed of each row [m/s] (> 0).
-
-    Returns
-    -------
-    states, covs : ndarray (r, 4), (r, 4, 4)
-        ``[x, y, v cos(dth), th_ref + v sin(dth) / v_ref]`` and the covariance mapped through
-        the Jacobian of that map.
-    """
-    v = states[:, 2]
-    dth = (states[:, 3] - strip_heading + np.pi) % (2 * np.pi) - np.pi
-    c, s = np.cos(dth), np.sin(dth)
-    out = states.copy()
-    out[:, 2] = v * c
-    out[:, 3] = strip_heading + v * s / v_ref
-    J = np.zeros((len(states), 4, 4))
-    J[:, 0, 0] = J[:, 1, 1] = 1.0
-    J[:, 2, 2], J[:, 2, 3] = c, -v * s
-    J[:, 3, 2], J[:, 3, 3] = s / v_ref, v * c / v_ref
-    P = J @ covs @ np.swapaxes(J, 1, 2)
-    return out, 0.5 * (P + np.swapaxes(P, 1, 2))
 
 
 def delayed_start(stand_means: np.ndarray, stand_covs: np.ndarray, walk_means: np.ndarray,

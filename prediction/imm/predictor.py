@@ -95,6 +95,7 @@ class IMMPredictor:
         self._ids = graph.edge_ids
         self._heading = graph.arrays()["heading"]
         self._turn = _turn_table(graph, turn_priors or {})
+        self._turn_cache: dict[tuple[str, ...], float] = {}
         self._lqr: dict[float, LQRPredictor] = {}
         self._walk_graph = extend_dead_ends(graph, self.params.extend_dead_ends)
         self._normal = np.column_stack([-np.sin(self._heading), np.cos(self._heading)])
@@ -314,9 +315,13 @@ class IMMPredictor:
                                                float(w_stand[i] * wr * pb * pk)))
 
     def _turn_prob(self, edges: tuple[str, ...]) -> float:
-        prob = 1.0
-        for a, b in zip(edges[:-1], edges[1:], strict=False):
-            prob *= self._turn.get((a, b), 1.0)
+        """Product of the turn probabilities along an edge sequence (cached)."""
+        prob = self._turn_cache.get(edges)
+        if prob is None:
+            prob = 1.0
+            for a, b in zip(edges[:-1], edges[1:], strict=False):
+                prob *= self._turn.get((a, b), 1.0)
+            self._turn_cache[edges] = prob
         return prob
 
     def _finish(self, cands: list[_Candidate], horizon: int) -> Prediction:
