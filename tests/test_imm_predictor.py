@@ -235,3 +235,20 @@ def test_compiled_filter_equals_numpy(graph):
     np.testing.assert_allclose(a.q, b.q, atol=1e-9)
     np.testing.assert_allclose(a.mean_speed, b.mean_speed, atol=1e-12)
     np.testing.assert_array_equal(a.n_obs, b.n_obs)
+
+
+@pytest.mark.skipif(not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
+                    reason="numba not installed (pedmpc[fast])")
+def test_compiled_free_moments_equal_numpy():
+    from prediction.imm import free_moments
+
+    rng = np.random.default_rng(2)
+    states = np.column_stack([rng.normal(size=(9, 2)), rng.uniform(0, 2, 9),
+                              rng.uniform(-3, 3, 9)])
+    a = rng.normal(size=(9, 4, 4))
+    cov = 0.01 * a @ a.transpose(0, 2, 1)
+    q = rng.uniform(0, 0.3, 9)
+    ref = free_moments(states, cov, q, 0.1, 60, backend="numpy")
+    fast = free_moments(states, cov, q, 0.1, 60, backend="numba")
+    np.testing.assert_allclose(fast[0], ref[0], atol=1e-12)
+    np.testing.assert_allclose(fast[1], ref[1], atol=1e-12)

@@ -17,11 +17,12 @@ import math
 
 import numpy as np
 
+from prediction._kernel import HAVE_NUMBA, njit
 from prediction.imm.params import IMMParams
 
 
 def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.ndarray, ts: float,
-                 horizon: int) -> tuple[np.ndarray, np.ndarray]:
+                 horizon: int, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Constant-velocity means ``(m, H+1, 4)`` and covariances ``(m, H+1, 4, 4)``.
 
     Parameters
@@ -32,8 +33,15 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.n
         Covariance of each state.
     accel_noise : float or ndarray (m,)
         White-noise acceleration intensity per axis [m^2/s^3] (per pedestrian).
+    backend : {"auto", "numpy", "numba"}
+        The compiled loop (numba, when installed) or numpy; the same result.
     """
     m = len(states)
+    q_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(accel_noise, float), (m,)))
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        return _free_kernel(np.ascontiguousarray(states, dtype=float),
+                            np.ascontiguousarray(cov0, dtype=float), q_rows, float(ts),
+                            int(horizon))
     t = ts * np.arange(horizon + 1)
     v, th = states[:, 2], states[:, 3]
     c, s = np.cos(th), np.sin(th)
@@ -53,7 +61,7 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.n
     # every block is a polynomial in t with per-pedestrian 2x2 coefficients
     t1, t2, t3 = (t[None, :, None, None] ** k for k in (1, 2, 3))
     eye = np.eye(2)
-    q = np.broadcast_to(np.asarray(accel_noise, float), (m,))[:, None, None, None]
+    q = q_rows[:, None, None, None]
     covs = np.empty((m, horizon + 1, 4, 4))
     covs[..., :2, :2] = (Ppp[:, None] + t1 * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None]
                          + t2 * Pvv[:, None] + (q / 3) * t3 * eye)
@@ -62,6 +70,51 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.n
     covs[..., 2:, :2] = np.swapaxes(covs[..., :2, 2:], -1, -2)
     covs[..., 2:, 2:] = ((Jinv @ Pvv @ JinvT)[:, None] + q * t1 * (Jinv @ JinvT)[:, None])
     return means, 0.5 * (covs + np.swapaxes(covs, -1, -2))
+
+
+@njit(cache=True, fastmath=False)
+def _free_kernel(states, cov0, q, ts, horizon):  # pragma: no cover - compiled
+    """:func:`free_moments` as scalar loops (same maths: 2x2 blocks polynomial in t)."""
+    m = states.shape[0]
+    S = horizon + 1
+    means = np.empty((m, S, 4))
+    covs = np.empty((m, S, 4, 4))
+    for i in range(m):
+        v, th = states[i, 2], states[i, 3]
+        c, s = math.cos(th), math.sin(th)
+        J = np.array([[c, -v * s], [s, v * c]])
+        sp = max(abs(v), 0.1)
+        Ji = np.array([[c, s], [-s / sp, c / sp]])
+        JT, JiT = np.ascontiguousarray(J.T), np.ascontiguousarray(Ji.T)
+        Ppp = cov0[i, :2, :2].copy()
+        Ppv = np.ascontiguousarray(cov0[i, :2, 2:]) @ JT
+        Pvv = J @ np.ascontiguousarray(cov0[i, 2:, 2:]) @ JT
+        PpvJ = Ppv @ JiT
+        PvvJ = Pvv @ JiT
+        JPJ = Ji @ Pvv @ JiT
+        JJ = Ji @ JiT
+        for k in range(S):
+            t = ts * k
+            means[i, k, 0] = states[i, 0] + t * v * c
+            means[i, k, 1] = states[i, 1] + t * v * s
+            means[i, k, 2] = v
+            means[i, k, 3] = th
+            for a in range(2):
+                for b in range(2):
+                    eye = 1.0 if a == b else 0.0
+                    covs[i, k, a, b] = (Ppp[a, b] + t * (Ppv[a, b] + Ppv[b, a]) + t * t * Pvv[a, b]
+                                        + q[i] / 3.0 * t ** 3 * eye)
+                    covs[i, k, a, 2 + b] = PpvJ[a, b] + t * PvvJ[a, b] + q[i] / 2.0 * t * t * Ji[b, a]
+                    covs[i, k, 2 + a, 2 + b] = JPJ[a, b] + q[i] * t * JJ[a, b]
+            for a in range(2):
+                for b in range(2):
+                    covs[i, k, 2 + b, a] = covs[i, k, a, 2 + b]
+            for a in range(4):
+                for b in range(a + 1, 4):
+                    sym = 0.5 * (covs[i, k, a, b] + covs[i, k, b, a])
+                    covs[i, k, a, b] = sym
+                    covs[i, k, b, a] = sym
+    return means, covs
 
 
 def stand_moments(states: np.ndarray, params: IMMParams, horizon: int

@@ -165,7 +165,8 @@ class IMMPredictor:
         roots = self._graph_roots(states, st.q, dist, moving)
         cands: list[list[_Candidate]] = [[] for _ in states]
         q_free = p.free_accel_noise * self._noise_factor(states[:, 2])
-        free_m, free_c = free_moments(states, cov0, q_free, p.ts, horizon)
+        free_m, free_c = free_moments(states, cov0, q_free, p.ts, horizon,
+                                      backend=self.evidence.backend)
         stand_m, stand_c = stand_moments(states, p, horizon)
         for i in range(len(states)):
             w_free = w[i, FREE] + (w[i, GRAPH] if not roots[i] else 0.0)
