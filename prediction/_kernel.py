@@ -195,12 +195,14 @@ def _switch_state(x, P16, c1, s1, hd1, v1, edata_to):
     vx = x[2] * c1 - v1 * eth * s1
     vy = x[2] * s1 + v1 * eth * c1
     x[2] = vx * c2 + vy * s2
-    x[3] = hd2 + (-vx * s2 + vy * c2) / v2
+    lat = (-vx * s2 + vy * c2) / v2
+    free = 1.0 if abs(lat) <= 0.5 * math.pi else 0.0  # prediction.lqr.MAX_HEADING_ERROR
+    x[3] = hd2 + min(max(lat, -0.5 * math.pi), 0.5 * math.pi)
     J = np.eye(4)
     J[2, 2] = c1 * c2 + s1 * s2
     J[2, 3] = v1 * (-s1 * c2 + c1 * s2)
-    J[3, 2] = (-c1 * s2 + s1 * c2) / v2
-    J[3, 3] = v1 * (s1 * s2 + c1 * c2) / v2
+    J[3, 2] = free * (-c1 * s2 + s1 * c2) / v2
+    J[3, 3] = free * v1 * (s1 * s2 + c1 * c2) / v2
     P = P16.reshape(4, 4)
     Q = J @ P @ J.T
     for a in range(4):

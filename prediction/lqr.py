@@ -720,11 +720,18 @@ def _heading_free_gain(v: float, params: ModelParams) -> tuple[np.ndarray, np.nd
     return A, B, K
 
 
+MAX_HEADING_ERROR = math.pi / 2
+"""Largest heading error [rad] a heading-consistent segment starts with: its lateral speed
+``v_ref * (theta - theta_ref)`` is capped at ``v_ref * pi / 2`` (the linearisation means little
+beyond, and past ``pi`` the wrapped error would reverse the lateral direction)."""
+
+
 def heading_consistent_state(x: np.ndarray, P: np.ndarray, heading: float, v_ref: float
                              ) -> tuple[np.ndarray, np.ndarray]:
     """The state (and covariance) from which the model linearised about a strip of heading
     ``heading`` and speed ``v_ref`` starts with the true velocity ``v [cos theta, sin theta]``:
-    ``[x, y, v cos(dth), heading + v sin(dth) / v_ref]``, ``dth = theta - heading``."""
+    ``[x, y, v cos(dth), heading + v sin(dth) / v_ref]``, ``dth = theta - heading``, the last
+    term capped at :data:`MAX_HEADING_ERROR` (its derivative then 0)."""
     out, Pn = heading_consistent_states(np.asarray(x, float)[None], np.asarray(P, float)[None],
                                         np.array([heading]), np.array([v_ref]))
     return out[0], Pn[0]
@@ -740,11 +747,13 @@ def heading_consistent_states(x: np.ndarray, P: np.ndarray, heading: np.ndarray,
     c, s = np.cos(dth), np.sin(dth)
     out = x.copy()
     out[:, 2] = v * c
-    out[:, 3] = heading + v * s / v_ref
+    lat = v * s / v_ref
+    free = np.abs(lat) <= MAX_HEADING_ERROR  # beyond it the lateral speed is capped
+    out[:, 3] = heading + np.clip(lat, -MAX_HEADING_ERROR, MAX_HEADING_ERROR)
     J = np.zeros((len(x), 4, 4))
     J[:, 0, 0] = J[:, 1, 1] = 1.0
     J[:, 2, 2], J[:, 2, 3] = c, -v * s
-    J[:, 3, 2], J[:, 3, 3] = s / v_ref, v * c / v_ref
+    J[:, 3, 2], J[:, 3, 3] = free * s / v_ref, free * v * c / v_ref
     Pn = J @ P @ np.swapaxes(J, 1, 2)
     return out, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
@@ -762,10 +771,13 @@ def switch_state(x: np.ndarray, P: np.ndarray, heading_from: float, v_from: floa
     u2 = np.array([math.cos(heading_to), math.sin(heading_to)])
     n2 = np.array([-u2[1], u2[0]])
     vel = x[2] * u1 + v_from * float(wrap_angle(x[3] - heading_from)) * n1
-    out = np.array([x[0], x[1], vel @ u2, heading_to + (vel @ n2) / v_to])
+    lat = (vel @ n2) / v_to
+    free = float(abs(lat) <= MAX_HEADING_ERROR)  # beyond it the lateral speed is capped
+    out = np.array([x[0], x[1], vel @ u2,
+                    heading_to + min(max(lat, -MAX_HEADING_ERROR), MAX_HEADING_ERROR)])
     J = np.eye(4)
     J[2, 2], J[2, 3] = u1 @ u2, v_from * (n1 @ u2)
-    J[3, 2], J[3, 3] = (u1 @ n2) / v_to, v_from * (n1 @ n2) / v_to
+    J[3, 2], J[3, 3] = free * (u1 @ n2) / v_to, free * v_from * (n1 @ n2) / v_to
     Pn = J @ P @ J.T
     return out, 0.5 * (Pn + Pn.T)
 

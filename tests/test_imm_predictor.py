@@ -63,7 +63,7 @@ def test_standing_pedestrian_stays_while_startups_grow_at_the_rate(graph):
     onset, prob, stay = startup_schedule(params, 80)
     np.testing.assert_array_equal(onset, [15, 35, 55])  # bin middles + the 0.5 s lag
     for k_on, p in zip(onset, prob, strict=True):
-        w = sum(b.weight for b in starts if b.switch_steps[:0] == () and _onset(b) == k_on)
+        w = sum(b.weight for b in starts if _onset(b) == k_on)
         assert w / w_stand_mode == pytest.approx(p, rel=1e-3)
     # cumulative start-up probability by the end of the bins: 1 - exp(-rate * 6 s)
     assert sum(b.weight for b in starts) / w_stand_mode == pytest.approx(
@@ -252,3 +252,20 @@ def test_compiled_free_moments_equal_numpy():
     fast = free_moments(states, cov, q, 0.1, 60, backend="numba")
     np.testing.assert_allclose(fast[0], ref[0], atol=1e-12)
     np.testing.assert_allclose(fast[1], ref[1], atol=1e-12)
+
+
+def test_tracker_predicts_through_missing_samples(graph):
+    """Position-only updates with missing samples: the prediction starts at the last finite
+    position with the last complete window's velocity, never NaN."""
+    tr = IMMPredictor(graph).tracker()
+    for k in range(10):
+        tr.update([0.2, -5 + 0.12 * k])
+    for n_missing in (1, 6):  # within and beyond one velocity window
+        for _ in range(n_missing):
+            tr.update([np.nan, np.nan])
+        state = tr.current_state()
+        np.testing.assert_allclose(state, [0.2, -5 + 0.12 * 9, 1.2, math.pi / 2], atol=1e-9)
+        pred = tr.predict(20)
+        assert pred is not None
+        assert all(np.all(np.isfinite(b.means)) and np.all(np.isfinite(b.covs))
+                   for b in pred.branches)

@@ -587,7 +587,8 @@ def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
                 raise ParameterError("predictor 'imm' needs a map (graph)")
             from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
 
-            out[name] = IMMPredictor(graph, imm_params(imm_set),
+            ip = imm_params(imm_set)
+            out[name] = IMMPredictor(graph, ip if abs(ip.ts - ts) < 1e-12 else ip.resampled(ts),
                                      turn_priors=imm_turn_priors(imm_set, graph), name="imm")
         elif name == "rl":
             if not rl_available():

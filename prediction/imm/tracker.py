@@ -48,6 +48,8 @@ class PedestrianTracker:
         self._buf: deque[np.ndarray] = deque(maxlen=w + 1)
         self._state: EvidenceState | None = None
         self._last_obs: np.ndarray | None = None
+        self._last_xy: np.ndarray | None = None
+        self._velocity = np.zeros(2)  # last backward-difference velocity [m/s]
         self._time: float | None = None
         self._heading = 0.0
 
@@ -114,33 +116,37 @@ class PedestrianTracker:
                 return  # nothing seen yet: a missing sample carries no information
             self._state = ev.initial(xy[None])
             self._buf.append(xy)
+            self._last_xy = xy.copy()
             return
         self._buf.append(xy)
         w = self.predictor.params.window_steps
         vel = np.full((1, 2), np.nan)
         if len(self._buf) == w + 1:
             vel[0] = (self._buf[-1] - self._buf[0]) / (w * self.ts)
+        if np.isfinite(vel).all():
+            self._velocity = vel[0].copy()
+        if np.isfinite(xy).all():
+            self._last_xy = xy.copy()
         ev.step(self._state, np.array([0]), xy[None], vel)
 
     def current_state(self) -> np.ndarray | None:
-        """``[x, y, v, theta]`` now: the last full observation if it was a state, else the
-        last position with the backward-difference velocity (None before any position)."""
-        last = next((b for b in reversed(self._buf) if np.isfinite(b).all()), None)
-        if last is None:
+        """``[x, y, v, theta]`` of the last finite observation: the observed state if it was
+        one, else its position with the last backward-difference velocity (the velocity of the
+        last complete window, kept through missing samples; None before any position)."""
+        if self._last_xy is None:
             return None
+        last = self._last_xy
         if self._last_obs is not None and np.allclose(self._last_obs[:2], last):
             return self._last_obs.copy()
-        w = self.predictor.params.window_steps
-        v, th = 0.0, self._heading
-        if len(self._buf) == w + 1 and np.isfinite(self._buf[0]).all():
-            d = (self._buf[-1] - self._buf[0]) / (w * self.ts)
-            v = float(np.hypot(*d))
-            if v >= 0.05:
-                th = self._heading = float(np.arctan2(d[1], d[0]))
-        return np.array([last[0], last[1], v, th])
+        v = float(np.hypot(*self._velocity))
+        if v >= 0.05:
+            self._heading = float(np.arctan2(self._velocity[1], self._velocity[0]))
+        return np.array([last[0], last[1], v, self._heading])
 
     def predict(self, horizon: int, cov0: np.ndarray | None = None) -> Prediction | None:
-        """Predict ``horizon`` steps from now (None before the first finite observation)."""
+        """Predict ``horizon`` steps from the last finite observation (the mode weights are
+        those of now: missing samples only diffuse them). None before the first finite
+        observation."""
         horizon = _check_horizon(horizon)
         x = self.current_state()
         if x is None or self._state is None:
