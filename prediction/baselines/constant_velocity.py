@@ -59,34 +59,10 @@ class ConstantVelocityPredictor:
         P0 = self.initial_cov if cov0 is None else check_psd(
             "cov0", check_finite("cov0", check_shape("cov0", cov0, (4, 4)))
         )
-        t = self.ts * np.arange(horizon + 1)
-        v, th = x[2], x[3]
-        c, s = np.cos(th), np.sin(th)
-        vel = v * np.array([c, s])
-        means = np.empty((horizon + 1, 4))
-        means[:, :2] = x[:2] + t[:, None] * vel
-        means[:, 2] = v
-        means[:, 3] = th
-        # covariance of [p, vel] (cartesian velocity) at t = 0
-        J = np.array([[c, -v * s], [s, v * c]])  # d vel / d (v, theta)
-        Ppp = P0[:2, :2]
-        Ppv = P0[:2, 2:] @ J.T
-        Pvv = J @ P0[2:, 2:] @ J.T
-        q = self.accel_noise
-        I2 = np.eye(2)
-        tt = t[:, None, None]
-        Cpp = Ppp + tt * (Ppv + Ppv.T) + tt**2 * Pvv + q * tt**3 / 3 * I2
-        Cpv = Ppv + tt * Pvv + q * tt**2 / 2 * I2
-        Cvv = Pvv + q * tt * I2
-        # back to (v, theta) with the inverse Jacobian at the (constant) mean velocity
-        speed = max(abs(v), 0.1)  # below 0.1 m/s the heading is undetermined: cap its variance
-        Jinv = np.array([[c, s], [-s / speed, c / speed]])
-        covs = np.empty((horizon + 1, 4, 4))
-        covs[:, :2, :2] = Cpp
-        covs[:, :2, 2:] = Cpv @ Jinv.T
-        covs[:, 2:, :2] = np.swapaxes(covs[:, :2, 2:], 1, 2)
-        covs[:, 2:, 2:] = Jinv @ Cvv @ Jinv.T
-        covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+        from prediction.imm.modes import free_moments  # the one implementation of the maths
+
+        means, covs = free_moments(x[None], P0[None], self.accel_noise, self.ts, horizon)
+        means, covs = means[0], covs[0]
         return Prediction(self.ts, horizon, (Branch((), means, covs, (), 1.0),))
 
     def __repr__(self) -> str:
