@@ -77,7 +77,8 @@ class IMMPredictor:
         See :data:`TurnPriors`.
     name : str
     backend : {"auto", "numpy", "numba"}
-        Of the graph mode's LQR (:class:`~prediction.LQRPredictor`).
+        Compiled kernels (numba, when installed) or numpy for the mode filter, the free mode's
+        moments and the graph mode's LQR (:class:`~prediction.LQRPredictor`); the same result.
     """
 
     def __init__(self, graph: WalkGraph, params: IMMParams | None = None, *,
@@ -92,14 +93,13 @@ class IMMPredictor:
         self.name, self.ts, self.backend = name, self.params.ts, backend
         self.history_s = HISTORY_S
         self.evidence = ModeEvidence(graph, self.params, backend=backend)
-        self._ids = graph.edge_ids
-        self._heading = graph.arrays()["heading"]
+        arr = graph.arrays()
+        self._ids, self._heading = graph.edge_ids, arr["heading"]
         self._turn = _turn_table(graph, turn_priors or {})
         self._turn_cache: dict[tuple[str, ...], float] = {}
         self._lqr: dict[float, LQRPredictor] = {}
         self._walk_graph = extend_dead_ends(graph, self.params.extend_dead_ends)
         self._normal = np.column_stack([-np.sin(self._heading), np.cos(self._heading)])
-        arr = graph.arrays()
         self._half_width, self._p0 = arr["half_width"], arr["p0"]
         self._dir, self._length = arr["direction"], arr["length"]
         self._succ_matrix = np.zeros((len(self._ids), len(self._ids)))  # [e, s]: s follows e
