@@ -25,10 +25,11 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -404,9 +405,21 @@ class CrossValidation:
         return "\n".join(lines)
 
 
-def _fit_fold(args: tuple) -> FitResult:
-    train, graph, config, name = args
-    return fit(train, graph, config=config, name=name, progress=False)
+def fit_folds(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, n_jobs: int = 1,
+              progress: bool = True) -> list:
+    """``fit_fn(train, graph, config=..., name=..., progress=...)`` for every job
+    ``(train, graph, config, name)``, in ``n_jobs`` worker processes when ``n_jobs > 1``
+    (``fit_fn`` must then be a module-level function; workers show no progress)."""
+    if n_jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+            return list(pool.map(_fit_quietly, [fit_fn] * len(jobs), jobs))
+    return [fit_fn(j[0], j[1], config=j[2], name=j[3], progress=progress) for j in jobs]
+
+
+def _fit_quietly(fit_fn: Callable[..., Any], job: tuple) -> Any:
+    return fit_fn(job[0], job[1], config=job[2], name=job[3], progress=False)
 
 
 def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
@@ -425,13 +438,7 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config,
              f"fold {i + 1}/{n_folds}") for i, held in enumerate(folds)]
-    if n_jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            fits = list(pool.map(_fit_fold, jobs))
-    else:
-        fits = [fit(j[0], graph, config=config, name=j[3], progress=progress) for j in jobs]
+    fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress)
     parts: dict[str, list] = {}
     sps, trks, fold_info = [], [], []
     offset = 0

@@ -310,11 +310,6 @@ def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig |
 
 
 # ---------------------------------------------------------------------------- cross-validation
-def _fit_fold(args: tuple) -> IMMFit:
-    train, graph, config, name = args
-    return fit_imm(train, graph, config=config, name=name, progress=False)
-
-
 def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
                        config: IMMFitConfig | None = None,
                        eval_config: EvaluationConfig | None = None,
@@ -327,7 +322,7 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     :func:`~prediction.evaluation.runner.evaluate` gives them (every subset and mode), pooled
     over the folds.
     """
-    from prediction.evaluation.identification import clip_folds
+    from prediction.evaluation.identification import clip_folds, fit_folds
 
     config = config or IMMFitConfig()
     ecfg = eval_config or EvaluationConfig(horizons_s=tuple(float(h) for h in range(1, 11)),
@@ -335,13 +330,7 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
             for i, held in enumerate(folds)]
-    if n_jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            fits = list(pool.map(_fit_fold, jobs))
-    else:
-        fits = [fit_imm(j[0], graph, config=config, name=j[3], progress=progress) for j in jobs]
+    fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress)
     parts: dict[str, list] = {}
     sps, trks, fold_info = [], [], []
     for held, res in zip(folds, fits, strict=True):
