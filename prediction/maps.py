@@ -1,25 +1,32 @@
 """Built-in maps and the plain-text map file format.
 
-Map file schema (``pedmpc-map/1``), JSON or TOML with the same keys::
+Map file format (``pedmpc-map/1``), JSON or TOML with the same keys; the JSON Schema
+``prediction/schemas/pedmpc-map-1.schema.json`` (:func:`map_schema`) is the exact definition and
+every file is checked against it (unknown keys at any level are rejected, with the key named)::
 
     schema = "pedmpc-map/1"          # required
     name = "my_crossing"             # optional, defaults to the file stem
+    description = "source, frame"    # optional free text
     [defaults]                       # optional, applied to strips that omit a key
-    width = 2.0                      # strip width [m]
-    v_ref = 1.3                      # reference walking speed [m/s]
+    width = 2.0                      # strip width [m], 0.1 to 50
+    v_ref = 1.3                      # reference walking speed [m/s], 0.05 to 5
     kind = "sidewalk"                # "sidewalk" | "crosswalk" | any label
+    bidirectional = true             # default of the strips' key
     [nodes]                          # node name -> [x, y] in metres, world frame
     A = [0.0, 0.0]
     B = [10.0, 0.0]
     [[strips]]                       # one walking strip between two nodes
     from = "A"
     to = "B"
+    id = "A->B"                      # optional: id of the from->to edge (default "from->to")
     kind = "crosswalk"               # optional, as in [defaults]
     width = 3.0                      # optional
     v_ref = 1.4                      # optional
     bidirectional = true             # optional (default true): both "A->B" and "B->A"
 
-Every strip becomes the directed edge ``"from->to"`` (and ``"to->from"`` when bidirectional).
+``nodes`` may also be a list of objects, ``nodes = [{name = "A", x = 0.0, y = 0.0}, ...]``
+(JSON: ``"nodes": [{"name": "A", "x": 0, "y": 0}]``). Every strip becomes the directed edge
+``id`` (default ``"from->to"``), and the edge ``"to->from"`` when bidirectional.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from typing import Any
 
 from prediction.errors import DataError, MapError
 from prediction.graph import DEFAULT_V_REF, Edge, Node, WalkGraph
+from prediction.schema_check import check, load_schema
 from prediction.validation import check_positive
 
 SCHEMA = "pedmpc-map/1"
@@ -231,8 +239,11 @@ def map_to_dict(graph: WalkGraph) -> dict[str, Any]:
         done.add(eid)
         if rev is not None:
             done.add(rev.id)
-        strips.append({"from": e.start, "to": e.end, "kind": e.kind, "width": e.width,
-                       "v_ref": e.v_ref, "bidirectional": rev is not None})
+        strip = {"from": e.start, "to": e.end, "kind": e.kind, "width": e.width,
+                 "v_ref": e.v_ref, "bidirectional": rev is not None}
+        if e.id != f"{e.start}->{e.end}":
+            strip["id"] = e.id
+        strips.append(strip)
     return {
         "schema": SCHEMA,
         "name": graph.name,
@@ -241,38 +252,68 @@ def map_to_dict(graph: WalkGraph) -> dict[str, Any]:
     }
 
 
-def map_from_dict(data: dict[str, Any], *, default_name: str = "map") -> WalkGraph:
-    """Build a graph from a map-file dictionary (see the module docstring for the schema)."""
-    if not isinstance(data, dict):
-        raise MapError(f"a map file must hold a table/object, got {type(data).__name__}")
-    if data.get("schema") != SCHEMA:
-        raise MapError(f"map file schema must be '{SCHEMA}', got {data.get('schema')!r}")
+MAP_SCHEMA_FILE = "pedmpc-map-1.schema.json"
+"""The JSON Schema of the map format, shipped in ``prediction/schemas``."""
+
+
+def map_schema() -> dict[str, Any]:
+    """The map format's JSON Schema (draft 2020-12) as a dictionary."""
+    return load_schema(MAP_SCHEMA_FILE)
+
+
+def _node_list(data: dict[str, Any]) -> list[Node]:
+    raw = data["nodes"]
+    if isinstance(raw, dict):
+        return [Node(str(k), float(v[0]), float(v[1])) for k, v in raw.items()]
+    return [Node(n["name"], float(n["x"]), float(n["y"])) for n in raw]
+
+
+def map_from_dict(data: dict[str, Any], *, default_name: str = "map",
+                  source: str | None = None) -> WalkGraph:
+    """Build a graph from a map-file dictionary (see the module docstring for the format).
+
+    The dictionary is first checked against the shipped JSON Schema (:func:`map_schema`):
+    unknown keys at any level, wrong types, non-finite numbers and out-of-range widths and
+    speeds are rejected with the key named; then the graph itself is checked (nodes that
+    exist, no duplicate edges, connected).
+
+    Parameters
+    ----------
+    data : dict
+        Parsed JSON/TOML.
+    default_name : str
+        Map name when ``data`` has none.
+    source : str, optional
+        The file it came from, for messages.
+
+    Raises
+    ------
+    MapError
+        Naming the file, the place (``strips[3].width``), what was expected and what was got.
+    """
+    if source:
+        what = f"map file '{source}'"
+    else:
+        what = f"map '{data.get('name', default_name)}'" if isinstance(data, dict) else "map"
+    check(data, map_schema(), what=what, error=MapError)
     name = str(data.get("name", default_name))
-    defaults = {"width": 2.0, "v_ref": DEFAULT_V_REF, "kind": "sidewalk", **data.get("defaults", {})}
-    raw_nodes = data.get("nodes")
-    if not isinstance(raw_nodes, dict) or not raw_nodes:
-        raise MapError(f"map '{name}': 'nodes' must be a non-empty table name -> [x, y]")
-    nodes = []
-    for k, v in raw_nodes.items():
-        if not (isinstance(v, list | tuple) and len(v) == 2):
-            raise MapError(f"map '{name}': node '{k}' must be [x, y], got {v!r}")
-        nodes.append(Node(str(k), float(v[0]), float(v[1])))
+    defaults = {"width": 2.0, "v_ref": DEFAULT_V_REF, "kind": "sidewalk", "bidirectional": True,
+                **data.get("defaults", {})}
+    nodes = _node_list(data)
     edges = []
-    for i, s in enumerate(data.get("strips", [])):
-        try:
-            a, b = str(s["from"]), str(s["to"])
-        except (KeyError, TypeError):
-            raise MapError(f"map '{name}': strip #{i} needs 'from' and 'to' node names") from None
-        unknown = set(s) - {"from", "to", "kind", "width", "v_ref", "bidirectional", "id"}
-        if unknown:
-            raise MapError(f"map '{name}': strip #{i} has unknown keys {sorted(unknown)}")
-        kw = {k: s.get(k, defaults[k]) for k in ("width", "v_ref", "kind")}
-        edges.append(Edge(str(s.get("id", f"{a}->{b}")), a, b, float(kw["width"]),
-                          float(kw["v_ref"]), str(kw["kind"])))
-        if s.get("bidirectional", True):
-            edges.append(Edge(f"{b}->{a}", b, a, float(kw["width"]), float(kw["v_ref"]),
-                              str(kw["kind"])))
-    return WalkGraph(nodes, edges, name=name)
+    for s in data["strips"]:
+        a, b = s["from"], s["to"]
+        kw = {k: s.get(k, defaults[k]) for k in ("width", "v_ref", "kind", "bidirectional")}
+        width, v_ref, kind = float(kw["width"]), float(kw["v_ref"]), str(kw["kind"])
+        edges.append(Edge(s.get("id", f"{a}->{b}"), a, b, width, v_ref, kind))
+        if kw["bidirectional"]:
+            edges.append(Edge(f"{b}->{a}", b, a, width, v_ref, kind))
+    try:
+        return WalkGraph(nodes, edges, name=name)
+    except MapError as exc:
+        if source is None:
+            raise
+        raise MapError(f"{what}: {exc}") from None
 
 
 def load_map(path: str | Path | Any) -> WalkGraph:
@@ -286,7 +327,7 @@ def load_map(path: str | Path | Any) -> WalkGraph:
         data = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise MapError(f"map file '{p}' is not valid {p.suffix[1:].upper()}: {exc}") from None
-    return map_from_dict(data, default_name=p.stem)
+    return map_from_dict(data, default_name=p.stem, source=str(p))
 
 
 def save_map(graph: WalkGraph, path: str | Path) -> Path:

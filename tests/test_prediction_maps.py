@@ -74,12 +74,15 @@ def test_map_file_defaults_and_one_way(tmp_path):
 @pytest.mark.parametrize(
     "data, match",
     [
-        ({"schema": "other"}, "schema"),
-        ({"schema": "pedmpc-map/1", "nodes": {}}, "non-empty"),
-        ({"schema": "pedmpc-map/1", "nodes": {"A": [0]}}, r"must be \[x, y\]"),
-        ({"schema": "pedmpc-map/1", "nodes": {"A": [0, 0]}, "strips": [{"to": "A"}]}, "needs 'from'"),
+        ({"schema": "other"}, "schema: must be 'pedmpc-map/1'"),
+        ({"schema": "pedmpc-map/1", "nodes": {}, "strips": [{"from": "A", "to": "B"}]},
+         "nodes: must not be empty"),
+        ({"schema": "pedmpc-map/1", "nodes": {"A": [0]}, "strips": [{"from": "A", "to": "A"}]},
+         r"nodes\.A: must have 2 items, got 1"),
+        ({"schema": "pedmpc-map/1", "nodes": {"A": [0, 0]}, "strips": [{"to": "A"}]},
+         r"strips\[0\]: missing required key 'from'"),
         ({"schema": "pedmpc-map/1", "nodes": {"A": [0, 0], "B": [1, 0]},
-          "strips": [{"from": "A", "to": "B", "widht": 2}]}, "unknown keys"),
+          "strips": [{"from": "A", "to": "B", "widht": 2}]}, "strips\\[0\\]: unknown key 'widht'"),
     ],
 )
 def test_malformed_map_files(tmp_path, data, match):
