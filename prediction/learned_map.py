@@ -46,9 +46,8 @@ import numpy as np
 
 from prediction.errors import DataError, MapError, ParameterError
 from prediction.evaluation.datasets import Track
-from prediction.evaluation.metrics import strip_distances
-from prediction.evaluation.runner import off_map_mask
 from prediction.graph import Edge, Node, WalkGraph
+from prediction.map_check import map_check
 
 MIN_MOVING_SAMPLES = 50
 """Fewest moving samples :func:`learn_walk_graph` accepts."""
@@ -246,25 +245,18 @@ def map_fit_report(graph: WalkGraph, tracks: Sequence[Track], *, min_speed: floa
     -------
     dict
         ``n_moving`` (samples counted), ``on_map_share`` (share on a strip whose heading agrees
-        within 90 deg, :func:`~prediction.evaluation.runner.off_map_mask`), ``off_distance_median``
+        within 90 deg, as in :func:`prediction.map_check.map_check`), ``off_distance_median``
         and ``off_distance_p90`` [m] (distance of the other samples to the nearest strip, 0 for
         samples on a strip with the wrong heading; NaN if there are none), ``n_nodes``,
         ``n_edges``.
     """
-    states = [tr.states[tr.speed >= min_speed] for tr in tracks]
-    states = np.concatenate(states) if states else np.zeros((0, 4))
-    if len(states) == 0:
-        raise DataError(f"map_fit_report: no samples at or above min_speed = {min_speed} m/s")
-    off = np.concatenate([off_map_mask(graph, states[i:i + chunk])
-                          for i in range(0, len(states), chunk)])
-    pts = states[off, :2]
-    dist = np.concatenate([strip_distances(graph, pts[i:i + chunk]).min(axis=1)
-                           for i in range(0, len(pts), chunk)]) if len(pts) else np.zeros(0)
+    del chunk  # kept for callers; map_check bounds its memory itself
+    report = map_check(graph, tracks, min_speed=min_speed)
     return {
-        "n_moving": int(len(states)),
-        "on_map_share": float(1.0 - off.mean()),
-        "off_distance_median": float(np.median(dist)) if dist.size else float("nan"),
-        "off_distance_p90": float(np.percentile(dist, 90)) if dist.size else float("nan"),
+        "n_moving": report.n_moving,
+        "on_map_share": report.on_map_share,
+        "off_distance_median": report.off_distance_m["p50"],
+        "off_distance_p90": report.off_distance_m["p90"],
         "n_nodes": len(graph.nodes),
         "n_edges": len(graph.edges),
     }

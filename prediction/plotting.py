@@ -95,3 +95,23 @@ def plot_prediction(pred: Prediction, ax: Any = None, *, confidence: float = 0.9
     ax.plot(x0[0], x0[1], "g*", ms=10, zorder=6)
     ax.set_aspect("equal")
     return ax
+
+
+def plot_tracks(tracks: Any, ax: Any = None, *, max_tracks: int = 3000, color: str = "#1f77b4",
+                lw: float = 0.4, alpha: float = 0.5) -> Any:
+    """Draw pedestrian tracks as thin lines over a map; returns the axes.
+
+    Parameters
+    ----------
+    tracks : sequence of Track
+        Objects with ``xy`` ``(n, 2)`` positions [m] in the map's frame.
+    max_tracks : int
+        Draw at most this many, evenly spaced through the sequence (a large dataset stays
+        readable and fast to draw).
+    """
+    ax = _axes(ax)
+    step = max(1, -(-len(tracks) // max_tracks))
+    for tr in list(tracks)[::step]:
+        ax.plot(tr.xy[:, 0], tr.xy[:, 1], color=color, lw=lw, alpha=alpha, zorder=3)
+    ax.set_aspect("equal")
+    return ax

@@ -131,6 +131,7 @@ def prepare_output_file(given: str | Path | None, command: str, default_name: st
         raise OutputError(f"{option} {path}: is a folder; give a file name")
     if path.exists() and not overwrite:
         raise OutputError(f"{option} {path}: exists; pass --overwrite to replace it")
+    _check_ancestors(path, option)
     _make_writable_dir(path.parent if str(path.parent) else Path("."), option)
     return path
 

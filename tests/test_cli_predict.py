@@ -1,4 +1,4 @@
-"""The ``pedmpc predict`` and ``pedmpc maps`` commands and the prediction JSON schema."""
+"""The ``pedmpc predict`` command (outputs, bad input) and the prediction JSON schema."""
 
 from __future__ import annotations
 
@@ -28,21 +28,45 @@ def test_predict_writes_picture_and_json(tmp_path, paper_predictor):
 
 def test_predict_off_map_is_a_clear_error(tmp_path, capsys):
     rc = main(["predict", "--state", "0", "0", "1", "0", "--out", str(tmp_path / "x.png")])
-    assert rc == 1
+    assert rc == 2
     assert "on no walking strip" in capsys.readouterr().err
-
-def test_maps_lists_builtin_maps(capsys):
-    assert main(["maps"]) == 0
-    out = capsys.readouterr().out
-    assert "paper_intersection" in out and "highway_intersection" in out
 
 def test_no_command_prints_help(capsys):
     assert main([]) == 2
 
-@pytest.mark.parametrize("bad", [["predict", "--horizon", "x"], ["nosuchcommand"]])
-def test_bad_arguments_exit(bad):
-    with pytest.raises(SystemExit):
+@pytest.mark.parametrize("bad, fragment", [
+    (["predict", "--horizon", "x"], "expected an integer"),
+    (["predict", "--horizon", "0"], "must be in 1..1000"),
+    (["predict", "--horizon", "10000"], "must be in 1..1000"),
+    (["predict", "--every", "0"], "must be >= 1"),
+    (["predict", "--confidence", "1"], "in (0, 1)"),
+    (["predict", "--state", "0", "nan", "1", "0"], "must be finite"),
+    (["nosuchcommand"], "invalid choice"),
+])
+def test_bad_arguments_exit_2_while_parsing(bad, fragment, capsys):
+    with pytest.raises(SystemExit) as exc:
         main(bad)
+    assert exc.value.code == 2 and fragment in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("speed", ["-0.5", "100"])
+def test_predict_refuses_impossible_walking_speeds(speed, tmp_path, capsys):
+    out = tmp_path / "p.png"
+    assert main(["predict", "--state", "-3.5", "-10", speed, "1.57", "--out", str(out)]) == 2
+    assert "--state V must be in [0, 6] m/s" in capsys.readouterr().err and not out.exists()
+
+
+def test_predict_default_output_and_no_silent_overwrite(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["predict", "--horizon", "20"]) == 0
+    first = tmp_path / "out" / "predict" / "pred.png"
+    assert first.is_file() and f"wrote {first.relative_to(tmp_path)}" in capsys.readouterr().out
+    assert main(["predict", "--horizon", "20"]) == 0
+    assert (tmp_path / "out" / "predict-2" / "pred.png").is_file()
+    assert main(["predict", "--horizon", "20", "--out", str(first)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert main(["predict", "--horizon", "20", "--out", str(first), "--overwrite"]) == 0
+    assert sorted(p.name for p in first.parent.iterdir()) == ["pred.png"]  # no temporary left
 
 
 
@@ -68,5 +92,5 @@ def test_predict_imm_bad_history_row_is_named(tmp_path, capsys):
     hist.write_text("x,y\n1.0,2.0\n1.0,oops\n")
     rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--out",
                str(tmp_path / "p.png")])
-    assert rc == 1
+    assert rc == 2
     assert "row 3" in capsys.readouterr().err

@@ -44,7 +44,7 @@ def test_evaluate_generic_csv_with_map_file(tmp_path, capsys):
 def test_evaluate_missing_csv_is_a_clear_error(tmp_path, capsys):
     rc = main(["evaluate", "--csv", str(tmp_path / "absent.csv"), "--predictors", "cv",
                "--out", str(tmp_path / "o"), "--no-progress"])
-    assert rc == 1
+    assert rc == 2
     assert "absent.csv" in capsys.readouterr().err
 
 

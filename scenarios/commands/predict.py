@@ -1,4 +1,8 @@
-"""``pedmpc predict``: predict one pedestrian on a map, draw it (like the paper's Fig. 3)."""
+"""``pedmpc predict``: predict one pedestrian on a map, draw it (like the paper's Fig. 3).
+
+Writes ``out/predict/pred.png`` by default (a fresh ``out/predict-N/`` when that one is taken);
+an explicit ``--out``/``--json`` that exists is replaced only with ``--overwrite``.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +12,25 @@ from pathlib import Path
 
 import numpy as np
 
+from scenarios.commands._args import finite_float, float_in, int_in
+
+MAX_HORIZON_STEPS = 1000
+"""Longest prediction the command draws: 100 s at 0.1 s (5x the paper's 200 steps)."""
+MAX_PEDESTRIAN_SPEED = 6.0
+"""Fastest pedestrian state accepted [m/s] (a sprint; walking is about 1.3 m/s)."""
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``predict`` sub-command."""
     p = sub.add_parser("predict", help="predict a pedestrian on a map and draw the branches")
     p.add_argument("--map", default="paper_intersection", help="built-in map name or map file")
-    p.add_argument("--state", nargs=4, type=float, metavar=("X", "Y", "V", "THETA"),
+    p.add_argument("--state", nargs=4, type=finite_float, metavar=("X", "Y", "V", "THETA"),
                    default=[-3.5, -10.0, 1.0, math.pi / 2],
-                   help="pedestrian state [m, m, m/s, rad] (default: the paper's x0)")
-    p.add_argument("--horizon", type=int, default=200, help="steps of 0.1 s (default 200)")
+                   help="pedestrian state [m, m, m/s, rad], 0 <= V <= "
+                        f"{MAX_PEDESTRIAN_SPEED:g} m/s (default: the paper's x0)")
+    p.add_argument("--horizon", type=int_in(1, MAX_HORIZON_STEPS), default=200,
+                   help=f"steps of 0.1 s, 1..{MAX_HORIZON_STEPS} (default 200)")
     p.add_argument("--model", choices=["reference", "relinearised"], default="reference",
                    help="LQR variant of --predictor lqr")
     p.add_argument("--predictor", choices=["lqr", "imm"], default="lqr",
@@ -26,10 +40,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--history", type=Path, default=None,
                    help="CSV of past positions x,y [m] at 0.1 s ending at --state (imm only; "
                         "without it the mode weights are the priors)")
-    p.add_argument("--confidence", type=float, default=0.99)
-    p.add_argument("--every", type=int, default=10, help="draw an ellipse every N steps")
-    p.add_argument("--out", default="pred.png", help="picture file (png/pdf/svg)")
-    p.add_argument("--json", default=None, help="also write the prediction as JSON")
+    p.add_argument("--confidence", type=float_in(0.0, 1.0, open_lo=True, open_hi=True),
+                   default=0.99, help="ellipse confidence level in (0, 1) (default 0.99)")
+    p.add_argument("--every", type=int_in(1), default=10,
+                   help="draw an ellipse every N >= 1 steps (default 10)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="picture file .png/.pdf/.svg (default out/predict/pred.png)")
+    p.add_argument("--json", type=Path, default=None, help="also write the prediction as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace existing --out/--json files")
     p.set_defaults(func=run)
 
 
@@ -40,39 +58,55 @@ def run(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from prediction import InputError, LQRPredictor, get_map
+    from prediction import ParameterError, get_map
     from prediction.io import save_prediction_json
     from prediction.plotting import plot_map, plot_prediction
+    from scenarios.outputs import atomic_path, prepare_output_file
 
+    v = args.state[2]
+    if not 0.0 <= v <= MAX_PEDESTRIAN_SPEED:
+        raise ParameterError(f"--state V must be in [0, {MAX_PEDESTRIAN_SPEED:g}] m/s, got {v:g}")
+    out = prepare_output_file(args.out, "predict", "pred.png", overwrite=args.overwrite,
+                              suffixes=PICTURE_SUFFIXES)
+    if args.json is not None:
+        prepare_output_file(args.json, "predict", "pred.json", overwrite=args.overwrite,
+                            option="--json", suffixes=(".json",))
     graph = get_map(args.map)
-    if args.predictor == "imm":
-        from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
-
-        predictor = IMMPredictor(graph, imm_params(args.imm_set),
-                                 turn_priors=imm_turn_priors(args.imm_set, graph))
-        pred = predictor.predict(args.state, horizon=args.horizon,
-                                 history=None if args.history is None else
-                                 _read_history(args.history))
-        switch = predictor.params.graph.switch_distance
-    else:
-        if args.history is not None:
-            raise InputError("--history is used by --predictor imm only")
-        predictor = LQRPredictor(graph, model=args.model)
-        pred = predictor.predict(args.state, horizon=args.horizon)
-        switch = predictor.params.switch_distance
+    predictor, pred, switch = _predict(args, graph)
     fig, ax = plt.subplots(figsize=(7, 7))
     plot_map(graph, ax, show_switch_distance=switch)
     plot_prediction(pred, ax, confidence=args.confidence, every=args.every)
     ax.set_title(f"{graph.name}: {pred.n_branches} branches, {pred.horizon * pred.ts:.0f} s, "
                  f"{args.confidence:.0%} ellipses")
     fig.tight_layout()
-    fig.savefig(args.out, dpi=130)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=130, format=out.suffix[1:].lower())
     plt.close(fig)
-    print(f"wrote {args.out} ({pred.n_branches} branches)")
+    print(f"wrote {out} ({pred.n_branches} branches)")
     if args.json:
-        save_prediction_json(pred, args.json, confidence=args.confidence, predictor=predictor.name)
+        with atomic_path(args.json) as tmp:
+            save_prediction_json(pred, tmp, confidence=args.confidence, predictor=predictor.name)
         print(f"wrote {args.json}")
     return 0
+
+
+def _predict(args: argparse.Namespace, graph: object) -> tuple[object, object, float]:
+    """The predictor the options name, its prediction and its switch distance [m]."""
+    from prediction import InputError, LQRPredictor
+
+    if args.predictor == "imm":
+        from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
+
+        predictor = IMMPredictor(graph, imm_params(args.imm_set),
+                                 turn_priors=imm_turn_priors(args.imm_set, graph))
+        history = None if args.history is None else _read_history(args.history)
+        pred = predictor.predict(args.state, horizon=args.horizon, history=history)
+        return predictor, pred, predictor.params.graph.switch_distance
+    if args.history is not None:
+        raise InputError("--history is used by --predictor imm only")
+    predictor = LQRPredictor(graph, model=args.model)
+    pred = predictor.predict(args.state, horizon=args.horizon)
+    return predictor, pred, predictor.params.switch_distance
 
 
 def _read_history(path: Path) -> np.ndarray:
