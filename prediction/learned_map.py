@@ -40,7 +40,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -64,9 +65,9 @@ class LearnParams:
     simplify_tol: float = 0.4
     min_piece: float = 1.5
     angle_tol: float = 15.0
-    min_support: float = 0.01
-    max_lines: int = 16
-    width_percentile: float = 90.0
+    min_support: float = 0.005
+    max_lines: int = 24
+    width_percentile: float = 95.0
     width_range: tuple[float, float] = (1.0, 8.0)
     min_direction_share: float = 0.1
     v_ref_range: tuple[float, float] = (0.5, 2.0)
@@ -91,6 +92,16 @@ class LearnParams:
             if not 0 < lo <= hi:
                 raise ParameterError(f"{name} must be (low, high) with 0 < low <= high, got {(lo, hi)}")
         return self
+
+
+def _params(params: LearnParams | None, overrides: dict[str, Any]) -> LearnParams:
+    """``params`` (or the defaults) with ``overrides`` applied, checked."""
+    base = params or LearnParams()
+    unknown = sorted(set(overrides) - {f.name for f in fields(LearnParams)})
+    if unknown:
+        raise ParameterError(f"learn_walk_graph: unknown parameters {unknown}; known: "
+                             f"{[f.name for f in fields(LearnParams)]}")
+    return replace(base, **overrides).check()
 
 
 @dataclass(frozen=True)
@@ -138,19 +149,8 @@ def learn_walk_graph(
     tracks: Sequence[Track],
     *,
     name: str = "learned",
-    cell: float = 1.5,
-    min_speed: float = 0.3,
-    simplify_tol: float = 0.4,
-    min_piece: float = 1.5,
-    angle_tol: float = 15.0,
-    min_support: float = 0.01,
-    max_lines: int = 16,
-    width_percentile: float = 90.0,
-    width_range: tuple[float, float] = (1.0, 8.0),
-    min_direction_share: float = 0.1,
-    v_ref_range: tuple[float, float] = (0.5, 2.0),
-    kind: str = "sidewalk",
-    max_link: float = 8.0,
+    params: LearnParams | None = None,
+    **overrides: Any,
 ) -> WalkGraph:
     """Learn a connected walk graph of straight strips from pedestrian tracks.
 
@@ -162,6 +162,11 @@ def learn_walk_graph(
         Tracks in one metric frame (their ``xy`` [m], ``speed`` [m/s] and ``heading`` [rad]).
     name : str
         Name of the graph.
+    params : LearnParams, optional
+        All parameters at once (default :class:`LearnParams`'s defaults).
+    **overrides
+        Single :class:`LearnParams` fields replacing those of ``params``, e.g. ``cell=2.0``:
+
     cell : float
         Spatial tolerance [m]: a piece supports a line when both its ends lie within ``cell`` of
         it; strips are cut at along-track gaps above ``2 * cell``; junction points closer than
@@ -211,9 +216,7 @@ def learn_walk_graph(
     ParameterError
         A parameter out of range.
     """
-    p = LearnParams(min_speed, cell, simplify_tol, min_piece, angle_tol, min_support, max_lines,
-                    width_percentile, width_range, min_direction_share, v_ref_range, kind,
-                    max_link).check()
+    p = _params(params, overrides)
     samples, pieces = _collect(tracks, p)
     labels = _find_lines(samples, pieces, p)
     n_min = p.min_support * len(samples.speed)

@@ -6,7 +6,10 @@
 - ``learn --csv TRACKS``: a walk graph learned from tracks alone (dominant desire lines);
 - ``draw MAP [--tracks TRACKS]``: the map over the tracks (PNG/PDF/SVG);
 - ``check MAP --tracks TRACKS``: how well the map fits the tracks (share of moving samples on a
-  strip with heading agreement, distance of the rest, per-strip usage): a table and JSON.
+  strip with heading agreement, distance of the rest, per-strip usage): a table and JSON;
+- ``study``: learned maps scored on tracks they were not learned from (DUT clip folds against
+  the hand-made map, with LQR error and coverage at 1-5 s; VRU and ETH/UCY time spans), and the
+  VRU and ETH/UCY maps written as map files with overlay figures (needs the data; about 1 min).
 
 ``TRACKS`` is a tracks CSV (``track_id,t,x,y``, see docs/tracks_csv.md) or a dataset name read
 from the data folder: ``dut``, ``vru`` or ``eth_ucy:<file>`` (e.g. ``eth_ucy:biwi_hotel``).
@@ -48,6 +51,12 @@ def register(subparsers: Any) -> None:
                    help="samples at least this fast are counted [m/s] (default 0.3)")
     _out_options(c, "report JSON file (default out/map/<map>_check.json)")
     c.set_defaults(func=run_check)
+    s = sub.add_parser("study", help="learned maps on held-out tracks (DUT, VRU, ETH/UCY)")
+    s.add_argument("--out", type=Path, default=None,
+                   help="folder for study.json, study.md, the maps and figures "
+                        "(default out/map-study/)")
+    s.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
+    s.set_defaults(func=run_study)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -225,4 +234,22 @@ def run_check(args: argparse.Namespace) -> int:
     print(report.format_table())
     atomic_write_text(out, json.dumps(report.to_dict(), indent=2) + "\n")
     print(f"wrote {out}")
+    return 0
+
+
+def run_study(args: argparse.Namespace) -> int:
+    """Run the learned-map study, write its JSON, markdown, maps and figures."""
+    from prediction.evaluation.learned_map_study import dut_study, format_study, ship_learned_maps
+    from scenarios.outputs import atomic_write_text, prepare_output_dir
+
+    out = prepare_output_dir(args.out, "map-study", ["study.json", "study.md"],
+                             overwrite=args.overwrite)
+    (out / "maps").mkdir(exist_ok=True)
+    (out / "figures").mkdir(exist_ok=True)
+    result = {"scenes": ship_learned_maps(out / "maps", out / "figures"), "dut": dut_study()}
+    text = format_study(result)
+    print(text)
+    atomic_write_text(out / "study.json", json.dumps(result, indent=2, default=float) + "\n")
+    atomic_write_text(out / "study.md", text + "\n")
+    print(f"wrote {out / 'study.json'}, {out / 'study.md'}, {out / 'maps'}, {out / 'figures'}")
     return 0
