@@ -94,3 +94,24 @@ def test_predict_imm_bad_history_row_is_named(tmp_path, capsys):
                str(tmp_path / "p.png")])
     assert rc == 2
     assert "row 3" in capsys.readouterr().err
+
+
+def test_demo_refuses_to_replace_an_earlier_demo_before_running(tmp_path, capsys):
+    (tmp_path / "demo.gif").write_bytes(b"earlier")
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "demo.gif").read_bytes() == b"earlier"
+
+
+def test_compare_defaults_to_out_compare_not_docs(tmp_path, monkeypatch):
+    from scenarios.commands import compare
+
+    args = compare.register.__globals__["argparse"].ArgumentParser()
+    sub = args.add_subparsers()
+    compare.register(sub)
+    assert args.parse_args(["compare"]).out is None
+    monkeypatch.chdir(tmp_path)
+    from scenarios.outputs import prepare_output_dir
+
+    assert prepare_output_dir(None, "compare", ["fig4_rl_vs_lqr.png"]) == tmp_path.joinpath(
+        "out", "compare").relative_to(tmp_path)

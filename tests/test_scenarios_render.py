@@ -58,7 +58,7 @@ def test_mp4_without_imageio_ffmpeg_fails_before_the_episode(tmp_path, monkeypat
     from scenarios.cli import main
 
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import raises ImportError
-    assert main(["demo", "--mp4", "--out", str(tmp_path)]) == 1
+    assert main(["demo", "--mp4", "--out", str(tmp_path)]) == 2
     assert "imageio-ffmpeg" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing was run or written
 

@@ -3,7 +3,9 @@
 Draws the paper's Fig. 4 (goal ``g = [10, 3.5]``, start ``x0 = [-3.5, -10, 1, pi/2]``: RL samples,
 means and 99 % ellipses beside the LQR prediction pruned to the branches reaching ``g``) and
 Fig. 5 (a goal reached by two symmetric shortest paths: the RL's single sample covariance spans
-both, the LQR branches) into ``<out>/fig4_rl_vs_lqr.png`` and ``<out>/fig5_symmetric_goal.png``.
+both, the LQR branches) into ``<out>/fig4_rl_vs_lqr.png`` and ``<out>/fig5_symmetric_goal.png``
+(``<out>`` defaults to ``out/compare/``; the repository's own copies in ``docs/`` are made with
+``--out docs --overwrite``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from scenarios.commands._args import float_in, int_in
 
 FIG4_START = (-3.5, -10.0, 1.0, math.pi / 2)
 FIG4_GOAL = (10.0, 3.5)
@@ -27,15 +31,18 @@ def register(subparsers: Any) -> None:
         "compare", help="draw the paper's Fig. 4 and Fig. 5 (RL baseline vs LQR)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("docs"), help="output folder (default docs/)")
-    p.add_argument("--alpha", type=float, default=100.0,
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default out/compare/)")
+    p.add_argument("--overwrite", action="store_true", help="replace figures already in --out")
+    p.add_argument("--alpha", type=float_in(0.0, 1e6, open_lo=True), default=100.0,
                    help="RL inverse temperature (paper: 20, 50, 100, 1000; default 100)")
-    p.add_argument("--samples", type=int, default=100, help="RL samples (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="RL sampling seed (default 0)")
-    p.add_argument("--horizon", type=int, default=200,
-                   help="Fig. 4 horizon in steps of 0.1 s (default 200)")
-    p.add_argument("--horizon-fig5", type=int, default=100,
-                   help="Fig. 5 horizon in steps of 0.1 s (default 100)")
+    p.add_argument("--samples", type=int_in(1, 100_000), default=100,
+                   help="RL samples (default 100)")
+    p.add_argument("--seed", type=int_in(0), default=0, help="RL sampling seed (default 0)")
+    p.add_argument("--horizon", type=int_in(1, 1000), default=200,
+                   help="Fig. 4 horizon in steps of 0.1 s, 1..1000 (default 200)")
+    p.add_argument("--horizon-fig5", type=int_in(1, 1000), default=100,
+                   help="Fig. 5 horizon in steps of 0.1 s, 1..1000 (default 100)")
     p.add_argument("--no-cache", action="store_true",
                    help="do not read or write cached value functions (~/.cache/pedmpc/rl)")
     p.set_defaults(func=run)
@@ -47,13 +54,16 @@ def run(args: argparse.Namespace) -> int:
 
     params = RLParams(alpha=args.alpha, n_samples=args.samples)
     cache: dict[str, Any] = {"cache_dir": None} if args.no_cache else {}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    f4 = fig4_rl_vs_lqr(out / "fig4_rl_vs_lqr.png", params=params, horizon=args.horizon,
-                        seed=args.seed, **cache)
-    f5 = fig5_symmetric_goal(out / "fig5_symmetric_goal.png", params=params,
-                             horizon=args.horizon_fig5, seed=args.seed, **cache)
-    print(f"wrote {f4}\nwrote {f5}")
+    from scenarios.outputs import atomic_path, prepare_output_dir
+
+    names = ("fig4_rl_vs_lqr.png", "fig5_symmetric_goal.png")
+    out = prepare_output_dir(args.out, "compare", names, overwrite=args.overwrite)
+    with atomic_path(out / names[0]) as tmp:
+        fig4_rl_vs_lqr(tmp, params=params, horizon=args.horizon, seed=args.seed, **cache)
+    with atomic_path(out / names[1]) as tmp:
+        fig5_symmetric_goal(tmp, params=params, horizon=args.horizon_fig5, seed=args.seed,
+                            **cache)
+    print(f"wrote {out / names[0]}\nwrote {out / names[1]}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""``pedmpc evaluate``: score predictors on real pedestrian data (issue 5).
+"""``pedmpc evaluate``: score predictors on real pedestrian data.
 
 Examples::
 
@@ -6,6 +6,10 @@ Examples::
     pedmpc evaluate --dataset dut --params identified --figures docs/figures
     pedmpc evaluate --csv my_tracks.csv --map my_map.json --predictors lqr,cv
     pedmpc evaluate --benchmark          # constant velocity on ETH/UCY (published 0.39 / 0.83 m)
+
+Results go to ``out/evaluate/`` by default (a fresh ``out/evaluate-N/`` when that one already
+holds results); an explicit ``--out`` holding results is replaced only with ``--overwrite``.
+Every output folder is checked before the evaluation starts.
 """
 
 from __future__ import annotations
@@ -13,7 +17,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from scenarios.commands._args import float_in, int_in
+
 DEFAULT_MAPS = {"dut": "dut_intersection"}
+RESULT_FILES = ("results.csv", "results.json")
 
 
 def parse_horizons(text: str) -> tuple[float, ...]:
@@ -63,16 +70,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--horizons", default="1,2,...,10", help="horizons in seconds")
     p.add_argument("--params", choices=("paper", "identified"), default="paper",
                    help="LQR/CV parameters: the paper's or those identified on DUT")
-    p.add_argument("--stride", type=float, default=0.5, help="start-point spacing [s]")
+    p.add_argument("--stride", type=float_in(0.0, 3600.0, open_lo=True), default=0.5,
+                   help="start-point spacing [s], > 0 (default 0.5)")
     p.add_argument("--off-map", choices=("nearest", "skip"), default="nearest",
                    help="start points off the map: snap to the nearest strip or drop them")
-    p.add_argument("--max-starts-slow", type=int, default=400,
+    p.add_argument("--max-starts-slow", type=int_in(1), default=400,
                    help="start points for lqr-relinearised (slow; evenly spaced subset)")
-    p.add_argument("--max-starts-rl", type=int, default=2000,
+    p.add_argument("--max-starts-rl", type=int_in(1), default=2000,
                    help="start points for rl (sampling-based, ~60 ms each)")
     p.add_argument("--clips", default=None, help="comma list of clips (DUT), default all")
-    p.add_argument("--out", type=Path, default=Path("evaluation_results"),
-                   help="folder for results.csv and results.json")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for results.csv and results.json (default out/evaluate/)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace results (and figures) already in --out / --figures")
     p.add_argument("--figures", type=Path, default=None,
                    help="folder for the figures (analogues of the paper's Figs. 8-12)")
     p.add_argument("--benchmark", action="store_true",
@@ -88,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the evaluation; prints markdown tables, writes CSV/JSON (and figures)."""
     from prediction.evaluation import runner
     from prediction.evaluation.datasets import load_dataset, load_generic_csv
+    from scenarios.outputs import atomic_path, prepare_output_dir
 
     if args.benchmark:
         res = runner.constant_velocity_benchmark(args.data_root)
@@ -103,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
                                             progress=not args.no_progress)))
         return 0
     horizons = parse_horizons(args.horizons)
+    out = prepare_output_dir(args.out, "evaluate", RESULT_FILES, overwrite=args.overwrite)
+    if args.figures is not None:
+        prepare_output_dir(args.figures, "evaluate", [], option="--figures")
     dataset = args.dataset or ("csv" if args.csv else "dut")
     if args.csv is not None:
         tracks = load_generic_csv(args.csv)
@@ -150,13 +164,14 @@ def run(args: argparse.Namespace) -> int:
         modes = config.modes if "[" not in subset else ("pruned",)
         for mode in modes:
             print(result.to_markdown(mode=mode, subset=subset) + "\n")
-    args.out.mkdir(parents=True, exist_ok=True)
-    result.write_csv(args.out / "results.csv")
-    result.write_json(args.out / "results.json")
+    with atomic_path(out / "results.csv") as tmp:
+        result.write_csv(tmp)
+    with atomic_path(out / "results.json") as tmp:
+        result.write_json(tmp)
     if result.meta.get("fallback_to_cv"):
         print(f"start points predicted by the constant-velocity fallback (off the RL grid): "
               f"{result.meta['fallback_to_cv']}")
-    print(f"wrote {args.out / 'results.csv'} and {args.out / 'results.json'}")
+    print(f"wrote {out / 'results.csv'} and {out / 'results.json'}")
     if args.figures is not None:
         from prediction.evaluation.report import draw_figures
 
