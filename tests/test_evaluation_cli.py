@@ -6,6 +6,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from prediction import paper_intersection, save_map
 from scenarios.cli import main
@@ -65,3 +66,45 @@ def test_evaluate_imm_on_a_generic_csv(tmp_path):
     for h in (1.0, 2.0, 3.0):
         assert mix[("imm", h)]["mean_euclidean"] <= 1.05 * mix[("cv", h)]["mean_euclidean"]
         assert mix[("imm", h)]["coverage"] >= 0.9
+
+
+def _run(tmp_path, csv_text, *extra):
+    csv_path = tmp_path / "t.csv"
+    csv_path.write_text(csv_text)
+    map_path = save_map(paper_intersection(), tmp_path / "m.json")
+    return main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors", "cv",
+                 "--horizons", "1,2", "--out", str(tmp_path / "res"), "--no-progress", *extra])
+
+
+def test_earlier_results_are_never_replaced_by_a_failed_or_silent_run(tmp_path, capsys):
+    good = tmp_path / "good.csv"
+    _write_csv(good)
+    assert _run(tmp_path, good.read_text()) == 0
+    before = (tmp_path / "res" / "results.json").read_bytes()
+    assert _run(tmp_path, "track_id,t,x,y\n") == 2  # results exist: refused before loading
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert _run(tmp_path, "track_id,t,x,y\n", "--overwrite") == 2  # nothing to score
+    assert "nothing is left" in capsys.readouterr().err
+    assert (tmp_path / "res" / "results.json").read_bytes() == before
+
+
+@pytest.mark.parametrize("csv_text, extra, fragment", [
+    ("track_id,t,x,y\n", (), "no data rows after its header"),
+    ("track_id,t,x,y\n" + "".join(f"a,{100 * k},-3.5,{-18 + 0.1 * k}\n" for k in range(40)), (),
+     "times look like milliseconds"),
+    ("track_id,t,x,y\na,0,-3.5,-18\na,0.1,-3.5,oops\n", (), "line 3 column 'y'"),
+    ("track_id,t,x,y\n" + "".join(f"a,{0.1 * k:.1f},1e7,1e7\n" for k in range(80)), (),
+     "farther than max_off_map_m = 10 m"),
+    ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "0"), "--stride: must be a finite number"),
+    ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "-1"), "--stride: must be a finite number"),
+])
+def test_bad_tracks_and_options_exit_2_naming_the_problem(tmp_path, capsys, csv_text, extra,
+                                                           fragment):
+    try:
+        rc = _run(tmp_path, csv_text, *extra)
+    except SystemExit as exc:  # option values are refused by the parser
+        rc = exc.code
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+    assert not (tmp_path / "res" / "results.json").exists()

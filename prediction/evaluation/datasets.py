@@ -21,7 +21,9 @@ dataset    frame, units, time base
            ``physical_time=True``, the default for resampled tracks). UCY metres are
            approximate (scaled video pixels).
 ``vru``    metres in one fixed intersection frame; 50 Hz; timestamps start at 0 in each file.
-``csv``    the generic format (:func:`load_generic_csv`): header ``track_id,t,x,y`` (s, m).
+``csv``    the generic format (:func:`load_generic_csv`): header ``track_id,t,x,y`` (s, m);
+           :func:`load_generic_csv_with_report` also says which rows and tracks it dropped
+           and why (``docs/tracks_csv.md``).
 =========  ==============================================================================
 """
 
@@ -31,7 +33,7 @@ import json
 import math
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -205,28 +207,43 @@ def estimate_velocity(xy: np.ndarray, ts: float, *, window: float = 0.4,
 
 def split_tracks(ids: np.ndarray, t: np.ndarray, xy: np.ndarray, *, prefix: str, ts: float,
                  velocity_window: float, dataset: str, clip: str, max_gap: float = 1.0,
-                 labels_of: dict | None = None, min_duration: float = 0.0) -> list[Track]:
+                 labels_of: dict | None = None, min_duration: float = 0.0,
+                 lines: np.ndarray | None = None,
+                 dropped: list[tuple[str, str, int]] | None = None) -> list[Track]:
     """Group raw samples by id into tracks; a time gap above ``max_gap`` [s] splits a track
-    (the pieces get ids ``<id>#1``, ``<id>#2``)."""
+    (the pieces get ids ``<id>#1``, ``<id>#2``).
+
+    ``lines`` (optional, shape (m,)): the file line of every sample; with a ``dropped`` list,
+    every piece that yields no track is appended to it as ``(track id, reason, first line)``
+    with reason :data:`TRACK_SINGLE_SAMPLE`, :data:`TRACK_TOO_SHORT` or ``"shorter than
+    min_duration"`` (the first line is -1 without ``lines``).
+    """
     out: list[Track] = []
     order = np.lexsort((t, ids))
     ids, t, xy = ids[order], t[order], xy[order]
+    lines = np.full(len(t), -1) if lines is None else np.asarray(lines)[order]
     bounds = np.flatnonzero(ids[1:] != ids[:-1]) + 1
-    for seg_ids, seg_t, seg_xy in zip(np.split(ids, bounds), np.split(t, bounds),
-                                      np.split(xy, bounds), strict=True):
+    for seg_ids, seg_t, seg_xy, seg_ln in zip(np.split(ids, bounds), np.split(t, bounds),
+                                              np.split(xy, bounds), np.split(lines, bounds),
+                                              strict=True):
         if len(seg_t) == 0:
             continue
         pid = seg_ids[0]
         name = _fmt_id(pid)
         gaps = np.flatnonzero(np.diff(seg_t) > max_gap) + 1
-        pieces = list(zip(np.split(seg_t, gaps), np.split(seg_xy, gaps), strict=True))
-        for j, (pt, pxy) in enumerate(pieces):
+        pieces = list(zip(np.split(seg_t, gaps), np.split(seg_xy, gaps), np.split(seg_ln, gaps),
+                          strict=True))
+        for j, (pt, pxy, pln) in enumerate(pieces):
             tid = f"{prefix}/{name}" + (f"#{j + 1}" if len(pieces) > 1 else "")
             labels = tuple(labels_of.get(pid, ())) if labels_of else ()
             tr = make_track(tid, pt, pxy, ts=ts, velocity_window=velocity_window,
                             dataset=dataset, clip=clip, labels=labels)
             if tr is not None and tr.duration >= min_duration:
                 out.append(tr)
+            elif dropped is not None:
+                reason = (TRACK_SINGLE_SAMPLE if len(np.unique(pt)) < 2 else
+                          TRACK_TOO_SHORT if tr is None else "shorter than min_duration")
+                dropped.append((tid, reason, int(pln.min())))
     return out
 
 
@@ -580,54 +597,465 @@ def load_vru(root: str | Path | None = None, *, categories: Iterable[str] | None
 
 # ---------------------------------------------------------------------------- generic CSV
 GENERIC_COLUMNS = ("track_id", "t", "x", "y")
+"""Required columns of the generic CSV format (any order; an optional ``clip`` column)."""
+ROW_EMPTY_ID = "empty track_id"
+ROW_BAD_TIME = "NaN, inf or empty time"
+ROW_TIME_RANGE = "time out of range"
+ROW_BAD_POSITION = "NaN, inf or empty position"
+ROW_POSITION_RANGE = "position out of range"
+ROW_CONFLICT = "duplicate timestamp with a different position"
+ROW_DUPLICATE = "duplicate identical row"
+ROW_REASONS = (ROW_EMPTY_ID, ROW_BAD_TIME, ROW_TIME_RANGE, ROW_BAD_POSITION, ROW_POSITION_RANGE,
+               ROW_CONFLICT, ROW_DUPLICATE)
+"""Why :func:`load_generic_csv` drops a row (in the order they are tested; a row gets the first
+that applies)."""
+TRACK_SINGLE_SAMPLE = "single sample"
+TRACK_TOO_SHORT = "too short"
+TRACK_REASONS = (TRACK_SINGLE_SAMPLE, TRACK_TOO_SHORT)
+"""Why a track (or a piece of a track split at a gap above ``max_gap``) is dropped: one
+distinct time only, or samples spanning less than one step of the ``ts`` grid."""
+MAX_LISTED = 10
+"""Line numbers (and track ids) listed per drop reason in a :class:`LoadReport`."""
+MAX_ABS_TIME = 1e10
+"""Largest accepted ``|t|`` [s] (about 317 years: Unix times in seconds pass, in ms do not)."""
+MAX_ABS_POSITION = 1e9
+"""Largest accepted ``|x|``, ``|y|`` [m] (beyond any metric map frame on Earth)."""
+SAME_TIME = 1e-9
+"""Samples of one track closer in time than this [s] share a timestamp."""
+SAME_POSITION = 1e-6
+"""Samples sharing a timestamp are identical when their positions agree within this [m]."""
+MS_STEP_FACTOR = 20.0
+"""Whole-number times whose median step exceeds this many ``ts`` look like milliseconds."""
 
 
-def load_generic_csv(path: str | Path, *, ts: float = 0.1, velocity_window: float = 0.4,
-                     max_gap: float = 1.0) -> list[Track]:
-    """User data in the generic CSV format.
+@dataclass(frozen=True)
+class DroppedRows:
+    """Rows of a tracks file dropped for one reason.
+
+    Attributes
+    ----------
+    reason : str
+        One of :data:`ROW_REASONS`.
+    count : int
+        Rows dropped for it.
+    lines : tuple of int
+        The first :data:`MAX_LISTED` of their line numbers (1-based; the header is line 1).
+    """
+
+    reason: str
+    count: int
+    lines: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class DroppedTracks:
+    """Tracks (or pieces of tracks) dropped for one reason.
+
+    Attributes
+    ----------
+    reason : str
+        One of :data:`TRACK_REASONS`.
+    count : int
+        Tracks dropped for it.
+    track_ids : tuple of str
+        The first :data:`MAX_LISTED` of their ids (``csv/<clip>/<track_id>[#piece]``).
+    lines : tuple of int
+        The first line of each listed track in the file.
+    """
+
+    reason: str
+    count: int
+    track_ids: tuple[str, ...]
+    lines: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """What :func:`load_generic_csv_with_report` read, kept and dropped.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    rows_read : int
+        Data rows (non-blank lines after the header).
+    rows_kept : int
+        Rows that entered a track (``rows_read`` minus the dropped rows).
+    row_drops : tuple of DroppedRows
+        Dropped rows per reason (only reasons that occurred, in :data:`ROW_REASONS` order).
+    tracks_kept : int
+        Tracks returned.
+    track_drops : tuple of DroppedTracks
+        Dropped tracks per reason (only reasons that occurred).
+    blank_lines : int
+        Blank lines skipped (not rows).
+    gaps_split : int
+        Time gaps above ``max_gap`` that split a track into pieces.
+    ts, max_gap : float
+        The loader's sampling time and gap limit [s].
+    """
+
+    path: str
+    rows_read: int
+    rows_kept: int
+    row_drops: tuple[DroppedRows, ...]
+    tracks_kept: int
+    track_drops: tuple[DroppedTracks, ...]
+    blank_lines: int = 0
+    gaps_split: int = 0
+    ts: float = 0.1
+    max_gap: float = 1.0
+
+    @property
+    def n_rows_dropped(self) -> int:
+        """Rows dropped for any reason."""
+        return sum(d.count for d in self.row_drops)
+
+    @property
+    def n_tracks_dropped(self) -> int:
+        """Tracks dropped for any reason."""
+        return sum(d.count for d in self.track_drops)
+
+    def rows_dropped(self, reason: str) -> DroppedRows:
+        """The rows dropped for ``reason`` (count 0 when none)."""
+        return next((d for d in self.row_drops if d.reason == reason), DroppedRows(reason, 0, ()))
+
+    def tracks_dropped(self, reason: str) -> DroppedTracks:
+        """The tracks dropped for ``reason`` (count 0 when none)."""
+        return next((d for d in self.track_drops if d.reason == reason),
+                    DroppedTracks(reason, 0, (), ()))
+
+    def summary(self) -> str:
+        """A few lines of text: counts, then one line per drop reason with line numbers."""
+        head = (f"{Path(self.path).name}: {self.rows_read} data rows read, {self.rows_kept} kept, "
+                f"{self.n_rows_dropped} dropped; {self.tracks_kept} tracks kept, "
+                f"{self.n_tracks_dropped} dropped")
+        if self.blank_lines:
+            head += f"; {self.blank_lines} blank lines skipped"
+        if self.gaps_split:
+            head += f"; {self.gaps_split} time gaps above max_gap = {self.max_gap:g} s split tracks"
+        out = [head]
+        for d in self.row_drops:
+            out.append(f"  rows dropped ({d.reason}): {d.count}, {_listed('line', d.lines, d.count)}")
+        for t in self.track_drops:
+            shown = [f"{i} (line {ln})" for i, ln in zip(t.track_ids, t.lines, strict=True)]
+            more = f" and {t.count - len(shown)} more" if t.count > len(shown) else ""
+            out.append(f"  tracks dropped ({t.reason}): {t.count}, {', '.join(shown)}{more}")
+        return "\n".join(out)
+
+    def as_dict(self) -> dict:
+        """JSON-ready fields (for a results file's metadata)."""
+        return asdict(self)
+
+
+def _listed(word: str, items: Sequence[int], count: int) -> str:
+    text = f"{word}{'s' if count > 1 else ''} " + ", ".join(str(i) for i in items)
+    return text + (f" and {count - len(items)} more" if count > len(items) else "")
+
+
+def _error_with_report(message: str, report: LoadReport | None) -> DataError:
+    """A :class:`DataError` carrying the load report as attribute ``report``."""
+    exc = DataError(message)
+    exc.report = report  # type: ignore[attr-defined]
+    return exc
+
+
+@dataclass
+class _GenericRows:
+    """Parsed cells of a generic CSV (one entry per non-blank data row)."""
+
+    ids: np.ndarray
+    clips: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    lines: np.ndarray
+    blank_lines: int
+
+
+def _read_text(path: Path) -> str:
+    """The file as text (UTF-8, an optional byte-order mark removed)."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"data file '{path}' cannot be read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise DataError(f"data file '{path}' line {line}: expected UTF-8 text, got the byte "
+                        f"{raw[exc.start: exc.start + 1]!r} (a binary or spreadsheet file?)") from None
+
+
+def _generic_header(path: Path, header: list[str]) -> dict[str, int]:
+    """Column index of ``track_id, t, x, y`` (and ``clip`` if present) in the header row."""
+    header = [h.strip() for h in header]
+    missing = [c for c in GENERIC_COLUMNS if c not in header]
+    if missing:
+        raise DataError(f"data file '{path}' line 1 (header) lacks the columns {missing}: the "
+                        f"generic format needs a header with {','.join(GENERIC_COLUMNS)}, got "
+                        f"{header}")
+    wanted = (*GENERIC_COLUMNS, "clip")
+    twice = [c for c in wanted if header.count(c) > 1]
+    if twice:
+        raise DataError(f"data file '{path}' line 1 (header) names the columns {twice} more than "
+                        f"once: expected each of {','.join(wanted)} at most once, got {header}")
+    return {c: header.index(c) for c in wanted if c in header}
+
+
+def _number(cell: str) -> float | None:
+    """A cell as a float: empty -> NaN (a missing value), not a number -> None."""
+    s = cell.strip()
+    if not s:
+        return math.nan
+    if "_" in s:  # float() accepts "1_000"; a tracks file does not
+        return None
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+def _read_generic_rows(path: Path) -> _GenericRows:
+    """Header and data rows of a generic CSV; DataError (file, line, column) on cells that are
+    not numbers, rows shorter than the header's columns, or invalid CSV."""
+    import csv
+    import io
+
+    reader = csv.reader(io.StringIO(_read_text(path), newline=""))
+    try:
+        cols = _generic_header(path, next(reader))
+    except StopIteration:
+        raise DataError(f"data file '{path}' is empty (line 1): expected a header "
+                        f"{','.join(GENERIC_COLUMNS)}") from None
+    except csv.Error as exc:
+        raise DataError(f"data file '{path}' line 1 (header) is not valid CSV: {exc}") from None
+    need = max(cols.values()) + 1
+    ids, clips, vals, lines, bad = [], [], [], [], []
+    blank = 0
+    while True:
+        line = reader.line_num + 1
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise DataError(f"data file '{path}' line {line} is not valid CSV: {exc}") from None
+        if not any(c.strip() for c in row):
+            blank += 1
+            continue
+        if len(row) < need:
+            raise DataError(f"data file '{path}' line {line}: expected at least {need} cells "
+                            f"(columns {sorted(cols, key=cols.get)}), got {len(row)}: "
+                            f"{','.join(row)[:80]!r}")
+        v = [_number(row[cols[c]]) for c in ("t", "x", "y")]
+        bad += [(line, c, row[cols[c]]) for c, x in zip("txy", v, strict=True) if x is None]
+        ids.append(row[cols["track_id"]].strip())
+        clips.append(row[cols["clip"]].strip() if "clip" in cols else path.stem)
+        vals.append([math.nan if x is None else x for x in v])
+        lines.append(line)
+    if bad:
+        line, col, cell = bad[0]
+        unit = "time [s]" if col == "t" else "position [m]"
+        more = f"; {len(bad) - 1} more cells are not numbers" if len(bad) > 1 else ""
+        raise DataError(f"data file '{path}' line {line} column '{col}': expected a number "
+                        f"({unit}), got {cell[:40]!r}{more}")
+    a = np.array(vals, float).reshape(-1, 3)
+    return _GenericRows(np.array(ids, dtype=str), np.array(clips, dtype=str), a[:, 0], a[:, 1],
+                        a[:, 2], np.array(lines, dtype=int), blank)
+
+
+def _drop_reasons(r: _GenericRows) -> np.ndarray:
+    """Per row the first of :data:`ROW_REASONS` that applies ("" = kept), shape (n,)."""
+    reason = np.full(len(r.t), "", dtype=object)
+
+    def mark(mask: np.ndarray, why: str) -> None:
+        reason[(reason == "") & mask] = why
+
+    with np.errstate(invalid="ignore"):
+        mark(r.ids == "", ROW_EMPTY_ID)
+        mark(~np.isfinite(r.t), ROW_BAD_TIME)
+        mark(np.abs(r.t) > MAX_ABS_TIME, ROW_TIME_RANGE)
+        mark(~(np.isfinite(r.x) & np.isfinite(r.y)), ROW_BAD_POSITION)
+        mark(np.maximum(np.abs(r.x), np.abs(r.y)) > MAX_ABS_POSITION, ROW_POSITION_RANGE)
+    _mark_duplicates(r, reason)
+    return reason
+
+
+def _mark_duplicates(r: _GenericRows, reason: np.ndarray) -> None:
+    """Among kept rows, samples of one track sharing a timestamp (within :data:`SAME_TIME`):
+    all of them are dropped when their positions differ (which is right is unknown), all but
+    the first (in time, then line order) when they are identical (within
+    :data:`SAME_POSITION`)."""
+    keep = np.flatnonzero(reason == "")
+    if len(keep) < 2:
+        return
+    order = keep[np.lexsort((r.lines[keep], r.t[keep], r.ids[keep], r.clips[keep]))]
+    c, i, t = r.clips[order], r.ids[order], r.t[order]
+    same = np.zeros(len(order), bool)
+    same[1:] = (c[1:] == c[:-1]) & (i[1:] == i[:-1]) & (np.diff(t) <= SAME_TIME)
+    if not same.any():
+        return
+    starts = np.flatnonzero(~same)
+    gid = np.cumsum(~same) - 1
+    first = order[starts][gid]
+    dev = np.maximum(np.abs(r.x[order] - r.x[first]), np.abs(r.y[order] - r.y[first]))
+    conflict = (np.maximum.reduceat(dev, starts) > SAME_POSITION)[gid]
+    size = np.diff(np.append(starts, len(order)))[gid]
+    reason[order[(size > 1) & conflict]] = ROW_CONFLICT
+    reason[order[same & ~conflict]] = ROW_DUPLICATE
+
+
+def _time_steps(r: _GenericRows, kept: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steps [s] between consecutive kept samples of each track, and the file rows (indices)
+    where each step starts and ends, shape (s,) and (s, 2)."""
+    idx = np.flatnonzero(kept)
+    order = idx[np.lexsort((r.t[idx], r.ids[idx], r.clips[idx]))]
+    same = (r.clips[order][1:] == r.clips[order][:-1]) & (r.ids[order][1:] == r.ids[order][:-1])
+    pairs = np.column_stack([order[:-1], order[1:]])[same]
+    return r.t[pairs[:, 1]] - r.t[pairs[:, 0]], pairs
+
+
+def _check_time_units(path: Path, r: _GenericRows, kept: np.ndarray, ts: float,
+                      report: LoadReport) -> None:
+    """DataError when the kept times look like milliseconds: whole numbers whose median step
+    is above ``MS_STEP_FACTOR * ts`` (2 s at ts = 0.1 s; real tracks are sampled at 1-50 Hz)."""
+    steps, pairs = _time_steps(r, kept)
+    if not steps.size:
+        return
+    med = float(np.median(steps))
+    t = r.t[kept]
+    if med <= MS_STEP_FACTOR * ts or not np.all(t == np.round(t)):
+        return
+    a, b = pairs[int(np.argmax(steps > MS_STEP_FACTOR * ts))]
+    raise _error_with_report(
+        f"data file '{path}' lines {r.lines[a]} and {r.lines[b]} (t = {r.t[a]:g} then "
+        f"{r.t[b]:g}): times look like milliseconds (median step {med:.1f}); the t column must "
+        f"be in seconds (divide it by 1000; expected steps of about ts = {ts:g} s)", report)
+
+
+def _generic_tracks(r: _GenericRows, kept: np.ndarray, *, ts: float, velocity_window: float,
+                    max_gap: float) -> tuple[list[Track], list[tuple[str, str, int]]]:
+    """Tracks of the kept rows (clip by clip, sorted) and the pieces that yield none."""
+    out: list[Track] = []
+    dropped: list[tuple[str, str, int]] = []
+    for clip in sorted(set(r.clips[kept].tolist())):
+        m = kept & (r.clips == clip)
+        out += split_tracks(r.ids[m], r.t[m], np.column_stack([r.x[m], r.y[m]]),
+                            prefix=f"csv/{clip}", ts=ts, velocity_window=velocity_window,
+                            dataset="csv", clip=str(clip), max_gap=max_gap, lines=r.lines[m],
+                            dropped=dropped)
+    return out, dropped
+
+
+def _make_report(path: Path, r: _GenericRows, reason: np.ndarray, n_tracks: int,
+                 dropped: list[tuple[str, str, int]], gaps: int, ts: float,
+                 max_gap: float) -> LoadReport:
+    rows = []
+    for why in ROW_REASONS:
+        ln = np.sort(r.lines[reason == why])
+        if ln.size:
+            rows.append(DroppedRows(why, int(ln.size), tuple(int(v) for v in ln[:MAX_LISTED])))
+    tracks = []
+    for why in sorted({d[1] for d in dropped}, key=lambda w: (w not in TRACK_REASONS, w)):
+        ds = sorted((d for d in dropped if d[1] == why), key=lambda d: d[2])
+        tracks.append(DroppedTracks(why, len(ds), tuple(d[0] for d in ds[:MAX_LISTED]),
+                                    tuple(d[2] for d in ds[:MAX_LISTED])))
+    return LoadReport(str(path), len(r.t), int((reason == "").sum()), tuple(rows), n_tracks,
+                      tuple(tracks), r.blank_lines, gaps, ts, max_gap)
+
+
+def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
+                                 velocity_window: float = 0.4,
+                                 max_gap: float = 1.0) -> tuple[list[Track], LoadReport]:
+    """User tracks in the generic CSV format, and a :class:`LoadReport` of what was dropped.
 
     Format: a header row naming at least the columns ``track_id,t,x,y`` (any order; other
-    columns, e.g. ``clip``, are ignored except ``clip``), then one row per sample: ``track_id``
-    any string or number, ``t`` time [s] (any, possibly irregular, sampling), ``x, y``
-    position [m] in the frame of the map file used with it. Rows need not be sorted. An
-    optional ``clip`` column groups tracks into recordings (for clip-wise cross-validation).
+    columns are ignored except ``clip``), then one row per sample: ``track_id`` any string or
+    number, ``t`` time [s] (any, possibly irregular, sampling), ``x, y`` position [m] in the
+    frame of the map file used with it. Rows need not be sorted. An optional ``clip`` column
+    groups tracks into recordings (default: the file name's stem); track ids are
+    ``csv/<clip>/<track_id>`` (``#1``, ``#2``... for pieces split at time gaps above
+    ``max_gap``). See ``docs/tracks_csv.md``.
+
+    Parameters
+    ----------
+    path : path
+        The CSV file (read only, never written).
+    ts : float
+        Sampling time of the returned tracks [s].
+    velocity_window : float
+        Backward-difference window of the speed/heading estimate [s].
+    max_gap : float
+        A time gap above this [s] splits a track.
+
+    Returns
+    -------
+    tracks : list of Track
+        Every array finite.
+    report : LoadReport
+        Rows read, kept and dropped per reason (with line numbers), tracks kept and dropped.
 
     Raises
     ------
     DataError
-        Missing file, missing columns, or non-numeric ``t, x, y``.
-    """
-    path = _need(Path(path))
-    import csv
+        Missing or unreadable file, missing columns, a cell of ``t, x, y`` that is not a number
+        (empty cells are missing values, not errors), a row with fewer cells than the header's
+        columns, times that look like milliseconds, or no track left; the message names the
+        file and the line (and column). Errors after the rows were read carry the report as
+        attribute ``report``.
+    ParameterError
+        ``ts``, ``velocity_window`` or ``max_gap`` not finite and positive.
 
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise DataError(f"data file '{path}' is empty; expected a header "
-                            f"{','.join(GENERIC_COLUMNS)}") from None
-        missing = [c for c in GENERIC_COLUMNS if c not in header]
-        if missing:
-            raise DataError(f"data file '{path}' lacks the columns {missing}: the generic format "
-                            f"needs a header with {','.join(GENERIC_COLUMNS)}, got {header}")
-        ci = {c: header.index(c) for c in header}
-        rows = list(reader)
-    rows = [r for r in rows if r and any(x.strip() for x in r)]
-    try:
-        ids = np.array([r[ci["track_id"]].strip() for r in rows], dtype=object)
-        txy = np.array([[float(r[ci["t"]]), float(r[ci["x"]]), float(r[ci["y"]])] for r in rows])
-    except (ValueError, IndexError) as exc:
-        raise DataError(f"data file '{path}' is malformed: {exc}") from None
-    clips = (np.array([r[ci["clip"]].strip() for r in rows], dtype=object)
-             if "clip" in ci else np.full(len(rows), path.stem, dtype=object))
-    out: list[Track] = []
-    for clip in sorted(set(clips)):
-        m = clips == clip
-        out += split_tracks(ids[m].astype(str), txy[m, 0], txy[m, 1:3], prefix=f"csv/{clip}",
-                            ts=ts, velocity_window=velocity_window, dataset="csv", clip=str(clip),
-                            max_gap=max_gap)
-    return out
+    Notes
+    -----
+    Dropped rows (reported, never an error): empty ``track_id``; NaN, inf or empty ``t``;
+    ``|t| >`` :data:`MAX_ABS_TIME`; NaN, inf or empty ``x`` or ``y``; ``|x|`` or
+    ``|y| >`` :data:`MAX_ABS_POSITION`; samples of one track sharing a timestamp: *all* of them
+    when their positions differ (which one is right is unknown), all but the first when they
+    are identical. Dropped tracks: a single distinct time, or samples spanning less than one
+    ``ts`` step.
+    """
+    ts = check_positive("ts", ts)
+    velocity_window = check_positive("velocity_window", velocity_window)
+    max_gap = check_positive("max_gap", max_gap)
+    path = _need(Path(path))
+    r = _read_generic_rows(path)
+    reason = _drop_reasons(r)
+    kept = reason == ""
+    steps, _ = _time_steps(r, kept)
+    gaps = int((steps > max_gap).sum())
+    report = _make_report(path, r, reason, 0, [], gaps, ts, max_gap)
+    if not len(r.t):
+        raise _error_with_report(f"data file '{path}' has no data rows after its header (line 1): "
+                                 "nothing is left to load", report)
+    _check_time_units(path, r, kept, ts, report)
+    tracks, dropped = _generic_tracks(r, kept, ts=ts, velocity_window=velocity_window,
+                                      max_gap=max_gap)
+    report = _make_report(path, r, reason, len(tracks), dropped, gaps, ts, max_gap)
+    if not tracks:
+        raise _nothing_left(path, report, steps)
+    return tracks, report
+
+
+def _nothing_left(path: Path, report: LoadReport, steps: np.ndarray) -> DataError:
+    """The DataError of a file that yields no track (with the report's summary)."""
+    hint = ""
+    if steps.size and float(np.median(steps)) > report.max_gap:
+        hint = (f"; the median step between samples, {float(np.median(steps)):g} s, is above "
+                f"max_gap = {report.max_gap:g} s (is t in seconds?)")
+    return _error_with_report(
+        f"data file '{path}': nothing is left to load: {report.rows_kept} of {report.rows_read} "
+        f"data rows kept and no track has samples spanning one ts = {report.ts:g} s step "
+        f"without a gap above max_gap = {report.max_gap:g} s{hint}\n{report.summary()}", report)
+
+
+def load_generic_csv(path: str | Path, *, ts: float = 0.1, velocity_window: float = 0.4,
+                     max_gap: float = 1.0) -> list[Track]:
+    """User tracks in the generic CSV format: :func:`load_generic_csv_with_report` without the
+    report (same parameters, format and errors)."""
+    return load_generic_csv_with_report(path, ts=ts, velocity_window=velocity_window,
+                                        max_gap=max_gap)[0]
 
 
 def load_dataset(name: str, root: str | Path | None = None, **kwargs) -> list[Track]:

@@ -7,7 +7,11 @@ estimated state ``[x, y, v, theta]`` at ``k`` and predicts ``max(horizons)`` ahe
 paper's sums over ``t = 1..T - tau``). Off-map start points (on no strip of the map, or on strips
 whose heading disagrees by more than 90 deg) are counted; they are either predicted from the
 nearest strip (``off_map="nearest"``, the default) or dropped for every predictor
-(``off_map="skip"``).
+(``off_map="skip"``). Start points farther than ``max_off_map_m`` (default
+:data:`DEFAULT_MAX_OFF_MAP_M`, 10 m) from every strip are never scored: such positions are in
+another frame than the map (or not in metres), and snapping them onto a strip would score the
+map, not the predictor; they are counted in :class:`StartPointReport`. An evaluation with no
+start point left to score raises :class:`~prediction.errors.DataError`.
 
 Example::
 
@@ -31,13 +35,20 @@ from pathlib import Path
 import numpy as np
 
 from prediction.contract import Prediction, Predictor
-from prediction.errors import ParameterError
-from prediction.evaluation.datasets import Track
+from prediction.errors import DataError, ParameterError
+from prediction.evaluation.datasets import MAX_LISTED, Track
 from prediction.evaluation.metrics import MODES, prune_to_track, score_horizon
 from prediction.graph import WalkGraph
 from prediction.model import ModelParams
+from prediction.validation import check_positive, check_probability
 
 PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "imm")
+DEFAULT_MAX_OFF_MAP_M = 10.0
+"""Default :attr:`EvaluationConfig.max_off_map_m` [m]. Measured on DUT (2026-12-17): the
+farthest start point (stride 0.5 s) lies 6.36 m from the nearest strip of
+``dut_intersection`` (diagonal jaywalkers mid-road; 99th percentile 2.9 m), so 10 m keeps every
+real start point with a margin of 1.6x; 5 m would drop 21 of 9958 and change the published
+numbers. Wrong frames or units put tracks hundreds of metres away or more."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,20 @@ class EvaluationConfig:
         start points is used for slow predictors (e.g. ``lqr-relinearised``).
     start_subsets : bool
         Also score the subsets of :func:`start_subsets` (standing, fast, off-map starts).
+    max_off_map_m : float or None
+        Start points farther than this [m] from every strip of the map are excluded (never
+        scored) and counted in :class:`StartPointReport`; None: no limit (every start point
+        is scored, snapped to the nearest strip with ``off_map="nearest"``). Without a map
+        there is no limit.
+
+    Raises
+    ------
+    ParameterError
+        A value out of range, naming the attribute: ``ts``, ``stride_s`` (at least ``ts``),
+        ``history_s``, ``max_off_map_m`` not finite and positive; a horizon not a finite
+        positive multiple of ``ts``; ``min_history_s`` negative; ``confidence`` outside
+        (0, 1); ``max_branches``, ``chunk`` or a ``max_start_points`` cap not an integer >= 1;
+        unknown ``off_map`` or ``modes``.
     """
 
     horizons_s: tuple[float, ...] = tuple(float(h) for h in range(1, 11))
@@ -87,15 +112,29 @@ class EvaluationConfig:
     history_s: float = 1.0
     max_start_points: dict = field(default_factory=dict)
     start_subsets: bool = True
+    max_off_map_m: float | None = DEFAULT_MAX_OFF_MAP_M
 
     def __post_init__(self) -> None:
+        ts = check_positive("ts", self.ts)
         if not self.horizons_s:
-            raise ParameterError("horizons_s must list at least one horizon [s]")
+            raise ParameterError("horizons_s must list at least one horizon [s], got none")
         for h in self.horizons_s:
-            k = h / self.ts
-            if h <= 0 or abs(k - round(k)) > 1e-6:
+            k = check_positive("horizons_s", h) / ts
+            if abs(k - round(k)) > 1e-6:
                 raise ParameterError(f"horizon {h} s must be a positive multiple of ts = "
                                      f"{self.ts} s")
+        if check_positive("stride_s", self.stride_s) < ts - 1e-9:
+            raise ParameterError(f"stride_s must be at least ts = {ts:g} s (start points are "
+                                 f"samples), got {self.stride_s!r}")
+        check_positive("min_history_s", self.min_history_s, allow_zero=True)
+        check_positive("history_s", self.history_s)
+        check_probability("confidence", self.confidence)
+        _check_count("max_branches", self.max_branches)
+        _check_count("chunk", self.chunk)
+        for name, cap in self.max_start_points.items():
+            _check_count(f"max_start_points[{name!r}]", cap)
+        if self.max_off_map_m is not None:
+            check_positive("max_off_map_m", self.max_off_map_m)
         if self.off_map not in ("nearest", "skip"):
             raise ParameterError(f"off_map must be 'nearest' or 'skip', got {self.off_map!r}")
         bad = set(self.modes) - set(MODES)
@@ -106,6 +145,13 @@ class EvaluationConfig:
     def horizon_steps(self) -> np.ndarray:
         """Horizons in steps, shape (n_h,)."""
         return np.array([round(h / self.ts) for h in self.horizons_s])
+
+
+def _check_count(name: str, value: object) -> int:
+    """An integer option >= 1 (``bool`` is not a count)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -151,6 +197,23 @@ def off_map_mask(graph: WalkGraph, states: np.ndarray) -> np.ndarray:
     on = (np.abs(lateral) <= hw + 1e-9) & (along >= -hw - 1e-9) & (along <= L + hw + 1e-9)
     ok = np.cos(states[:, 3:4] - arr["heading"][None]) >= -1e-9
     return ~(on & ok).any(axis=1)
+
+
+def map_distance(graph: WalkGraph, points: np.ndarray, *, chunk: int = 4096) -> np.ndarray:
+    """Distance [m] of points ``(m, 2)`` to the nearest strip of the map (0 inside one, the
+    strips extended by half a width at both ends as in :func:`off_map_mask`), shape (m,)."""
+    arr = graph.arrays()
+    hw, L = arr["half_width"], arr["length"]
+    pts = np.asarray(points, float).reshape(-1, 2)
+    out = np.empty(len(pts))
+    for c0 in range(0, len(pts), chunk):
+        d = pts[c0: c0 + chunk, None, :] - arr["p0"][None]
+        along = np.einsum("nej,ej->ne", d, arr["direction"])
+        lateral = arr["direction"][:, 0] * d[..., 1] - arr["direction"][:, 1] * d[..., 0]
+        da = np.maximum(0.0, np.maximum(-hw - along, along - L - hw))
+        dl = np.maximum(0.0, np.abs(lateral) - hw)
+        out[c0: c0 + chunk] = np.hypot(da, dl).min(axis=1)
+    return out
 
 
 def start_points(tracks: Sequence[Track], config: EvaluationConfig,
@@ -336,9 +399,13 @@ class EvaluationResult:
         :class:`~prediction.evaluation.metrics.HorizonScore` fields plus ``predictor``,
         ``mode``, ``subset``, ``n_off_map`` (off-map start points among the ``n``).
     n_tracks, n_start_points, n_off_map : int
+        Tracks, all start points of the tracks, off-map start points within
+        ``max_off_map_m`` (the details, and those beyond it, in ``start_report``).
     runtime_s : dict
         Prediction time per predictor [s] and per start point [ms] (``<name>_ms``).
     config : EvaluationConfig
+    start_report : StartPointReport or None
+        Which start points were scored and which excluded, and why.
     """
 
     rows: list[dict]
@@ -348,6 +415,7 @@ class EvaluationResult:
     runtime_s: dict
     config: EvaluationConfig
     meta: dict = field(default_factory=dict)
+    start_report: StartPointReport | None = None
 
     def select(self, *, mode: str = "pruned", subset: str = "all",
                predictor: str | None = None) -> list[dict]:
@@ -385,7 +453,9 @@ class EvaluationResult:
         p = Path(path)
         data = {"n_tracks": self.n_tracks, "n_start_points": self.n_start_points,
                 "n_off_map": self.n_off_map, "runtime_s": self.runtime_s,
-                "config": asdict(self.config), "meta": self.meta, "rows": self.rows}
+                "config": asdict(self.config), "meta": self.meta,
+                "start_points": asdict(self.start_report) if self.start_report else None,
+                "rows": self.rows}
         p.write_text(json.dumps(data, indent=1, default=_json_default) + "\n")
         return p
 
@@ -432,6 +502,159 @@ def start_subsets(sp: StartPoints, has_map: bool) -> dict[str, np.ndarray]:
     return out
 
 
+@dataclass(frozen=True)
+class StartPointReport:
+    """Where the start points of an evaluation went (:func:`evaluate`).
+
+    Attributes
+    ----------
+    n_tracks : int
+        Tracks passed.
+    n_tracks_without_start : int
+        Tracks too short for ``min_history_s`` plus the shortest horizon (no start point).
+    n_start_points : int
+        Start points of all tracks (before any exclusion).
+    max_off_map_m : float or None
+        The distance limit used (None: no limit or no map).
+    n_far_off_map : int
+        Start points farther than ``max_off_map_m`` from every strip: excluded, never scored.
+    n_far_tracks : int
+        Tracks every start point of which is that far (excluded entirely).
+    far_tracks : tuple of str
+        The first :data:`~prediction.evaluation.datasets.MAX_LISTED` of their ids.
+    n_off_map : int
+        Off-map start points within the limit (snapped with ``off_map="nearest"``).
+    n_skipped_off_map : int
+        Of those, dropped by ``off_map="skip"``.
+    n_scored : int
+        Start points predicted and scored (each horizon uses those with a sample at ``t + tau``).
+    unscored_horizons_s : tuple of float
+        Horizons [s] reached by fewer than 2 start points (no result rows).
+    """
+
+    n_tracks: int
+    n_tracks_without_start: int
+    n_start_points: int
+    max_off_map_m: float | None
+    n_far_off_map: int
+    n_far_tracks: int
+    far_tracks: tuple[str, ...]
+    n_off_map: int
+    n_skipped_off_map: int
+    n_scored: int
+    unscored_horizons_s: tuple[float, ...] = ()
+
+    def summary(self) -> str:
+        """One paragraph of counts (what was excluded, and why)."""
+        text = (f"{self.n_tracks} tracks ({self.n_tracks_without_start} too short for a start "
+                f"point), {self.n_start_points} start points, {self.n_scored} scored; "
+                f"{self.n_off_map} off the map within the limit")
+        if self.n_skipped_off_map:
+            text += f" ({self.n_skipped_off_map} skipped)"
+        if self.max_off_map_m is not None:
+            text += (f"; {self.n_far_off_map} farther than max_off_map_m = "
+                     f"{self.max_off_map_m:g} m from every strip excluded")
+        if self.n_far_tracks:
+            more = self.n_far_tracks - len(self.far_tracks)
+            text += (f", among them every start point of {self.n_far_tracks} tracks ("
+                     + ", ".join(self.far_tracks) + (f" and {more} more" if more else "") + ")")
+        if self.unscored_horizons_s:
+            text += ("; horizons reached by fewer than 2 start points (not scored): "
+                     + ", ".join(f"{h:g} s" for h in self.unscored_horizons_s))
+        return text
+
+
+def _check_inputs(tracks: Sequence[Track], predictors: dict[str, Predictor],
+                  config: EvaluationConfig) -> None:
+    """ParameterError for mismatched sampling or no predictor; DataError for no track or a
+    track with non-finite values."""
+    if not predictors:
+        raise ParameterError("predictors must hold at least one predictor, got none")
+    for name, p in predictors.items():
+        if abs(float(p.ts) - config.ts) > 1e-9:
+            raise ParameterError(f"predictor '{name}' has ts = {p.ts} s, the evaluation "
+                                 f"{config.ts} s")
+    if not len(tracks):
+        raise DataError("no track to evaluate: the track list is empty")
+    for tr in tracks:
+        if len(tr) > 1 and abs(tr.ts - config.ts) > 1e-6:
+            raise ParameterError(f"tracks are sampled at {tr.ts} s (track '{tr.id}'), the "
+                                 f"evaluation at {config.ts} s: load them with ts={config.ts}")
+        ok = (np.isfinite(tr.t) & np.isfinite(tr.xy).all(axis=1) & np.isfinite(tr.speed)
+              & np.isfinite(tr.heading))
+        if not ok.all():
+            k = int(np.argmin(ok))
+            raise DataError(f"track '{tr.id}' sample {k} (t = {tr.t[k]:g} s) has a non-finite "
+                            f"time, position, speed or heading: expected finite values (the "
+                            f"loaders drop such samples)")
+
+
+def _no_start_error(tracks: Sequence[Track], config: EvaluationConfig) -> DataError:
+    longest = max(tracks, key=lambda tr: tr.duration if len(tr) else -1.0)
+    h = min(config.horizons_s)
+    return DataError(
+        f"no start point to score: the shortest horizon {h:g} s after min_history_s = "
+        f"{config.min_history_s:g} s of past needs a track lasting at least "
+        f"{h + config.min_history_s:g} s; the longest of the {len(tracks)} tracks, "
+        f"'{longest.id}', lasts {longest.duration if len(longest) else 0.0:.2f} s")
+
+
+def _far_mask(sp: StartPoints, tracks: Sequence[Track], config: EvaluationConfig,
+              graph: WalkGraph | None) -> np.ndarray:
+    """Start points beyond ``max_off_map_m`` of every strip; DataError when all are."""
+    if graph is None or config.max_off_map_m is None:
+        return np.zeros(len(sp), bool)
+    dist = map_distance(graph, sp.states[:, :2])
+    far = dist > config.max_off_map_m
+    if far.all():
+        j = int(np.argmin(dist))
+        raise DataError(
+            f"no start point to score: all {len(sp)} start points of {len(np.unique(sp.track))} "
+            f"tracks lie farther than max_off_map_m = {config.max_off_map_m:g} m from every "
+            f"strip of map '{graph.name}' (nearest: {dist[j]:.4g} m, track "
+            f"'{tracks[sp.track[j]].id}'): expected tracks in the map's frame, in metres")
+    return far
+
+
+def select_start_points(tracks: Sequence[Track], config: EvaluationConfig,
+                        graph: WalkGraph | None = None) -> tuple[StartPoints, StartPointReport]:
+    """The start points :func:`evaluate` scores, and the report of those it excludes.
+
+    Raises
+    ------
+    DataError
+        No start point left: every track too short for ``min_history_s`` plus the shortest
+        horizon (the message names the horizon and the longest track's duration), every start
+        point farther than ``max_off_map_m`` from the map, every one off the map with
+        ``off_map="skip"``, or fewer than 2 start points at every horizon.
+    """
+    sp_all = start_points(tracks, config, graph)
+    if not len(sp_all):
+        raise _no_start_error(tracks, config)
+    far = _far_mask(sp_all, tracks, config, graph)
+    n_start = np.bincount(sp_all.track, minlength=len(tracks))
+    n_far = np.bincount(sp_all.track[far], minlength=len(tracks))
+    far_tracks = [tracks[i].id for i in np.flatnonzero((n_start > 0) & (n_far == n_start))]
+    sp = sp_all.subset(~far)
+    n_off = int(sp.off_map.sum())
+    if config.off_map == "skip":
+        sp = sp.subset(~sp.off_map)
+        if not len(sp):
+            raise DataError(f"no start point to score: all {n_off} start points within "
+                            f"max_off_map_m are off the map and off_map='skip'")
+    reached = [(sp.future_steps >= k).sum() for k in config.horizon_steps]
+    unscored = tuple(float(h) for h, n in zip(config.horizons_s, reached, strict=True) if n < 2)
+    if len(unscored) == len(config.horizons_s):
+        raise DataError(f"no start point to score: fewer than 2 of the {len(sp)} start points "
+                        f"have a sample at any horizon (horizons {list(config.horizons_s)} s, "
+                        f"longest future {sp.future_steps.max() * config.ts:.2f} s)")
+    report = StartPointReport(
+        len(tracks), int((n_start == 0).sum()), len(sp_all),
+        config.max_off_map_m if graph is not None else None, int(far.sum()), len(far_tracks),
+        tuple(far_tracks[:MAX_LISTED]), n_off, n_off - int(sp.off_map.sum()), len(sp), unscored)
+    return sp, report
+
+
 def evaluate(
     tracks: Sequence[Track],
     predictors: dict[str, Predictor],
@@ -446,35 +669,45 @@ def evaluate(
     Parameters
     ----------
     tracks : sequence of Track
-        Sampled at ``config.ts``.
+        Sampled at ``config.ts``, finite values.
     predictors : dict name -> Predictor
         Each with ``ts == config.ts``.
     graph : WalkGraph, optional
-        The map (off-map counting, pruning of graph branches).
+        The map (off-map counting and the ``max_off_map_m`` limit, pruning of graph branches).
     subsets : dict name -> predicate on Track, optional
         Default :func:`default_subsets`.
     progress : bool
         Show tqdm progress bars.
+
+    Raises
+    ------
+    ParameterError
+        Mismatched ``ts``, no predictor.
+    DataError
+        No track, a track with non-finite values, or nothing left to score (see
+        :func:`select_start_points`).
     """
     config = config or EvaluationConfig()
-    for name, p in predictors.items():
-        if abs(float(p.ts) - config.ts) > 1e-9:
-            raise ParameterError(f"predictor '{name}' has ts = {p.ts} s, the evaluation "
-                                 f"{config.ts} s")
-    for tr in tracks[:1]:
-        if len(tr) > 1 and abs(tr.ts - config.ts) > 1e-6:
-            raise ParameterError(f"tracks are sampled at {tr.ts} s, the evaluation at "
-                                 f"{config.ts} s: load them with ts={config.ts}")
-    sp = start_points(tracks, config, graph)
-    n_all, n_off = len(sp), int(sp.off_map.sum())
-    if config.off_map == "skip":
-        sp = sp.subset(~sp.off_map)
+    _check_inputs(tracks, predictors, config)
+    sp, report = select_start_points(tracks, config, graph)
     subsets = subsets if subsets is not None else default_subsets(tracks)
     sub_masks = {name: (np.ones(len(sp), bool) if f is None else
                         np.array([bool(f(tracks[i])) for i in sp.track], bool))
                  for name, f in subsets.items()}
     if config.start_subsets:
         sub_masks.update(start_subsets(sp, graph is not None))
+    rows, runtime, fallbacks = _score_predictors(tracks, predictors, sp, sub_masks, config,
+                                                 graph, progress)
+    return EvaluationResult(rows, len(tracks), report.n_start_points, report.n_off_map, runtime,
+                            config, meta={"fallback_to_cv": fallbacks} if fallbacks else {},
+                            start_report=report)
+
+
+def _score_predictors(tracks: Sequence[Track], predictors: dict[str, Predictor],
+                      sp: StartPoints, sub_masks: dict[str, np.ndarray],
+                      config: EvaluationConfig, graph: WalkGraph | None,
+                      progress: bool) -> tuple[list[dict], dict, dict]:
+    """Rows of every predictor (and the paired rows of capped ones), runtimes, fallbacks."""
     rows: list[dict] = []
     runtime: dict = {}
     fallbacks: dict = {}
@@ -505,8 +738,7 @@ def evaluate(
             for sub, smask in sub_masks.items():
                 rows += score_rows(name, col, tracks, sp_c, config,
                                    subset=f"{sub} [{capped} starts]", mask=smask[idx])
-    return EvaluationResult(rows, len(tracks), n_all, n_off, runtime, config,
-                            meta={"fallback_to_cv": fallbacks} if fallbacks else {})
+    return rows, runtime, fallbacks
 
 
 def measured_at(tracks: Sequence[Track], sp: StartPoints, steps: int) -> np.ndarray:
@@ -569,6 +801,10 @@ def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
     from prediction.baselines.constant_velocity import ConstantVelocityPredictor
     from prediction.lqr import LQRPredictor
 
+    ts = check_positive("ts", ts)
+    check_positive("cv_accel_noise", cv_accel_noise, allow_zero=True)
+    if off_map not in ("nearest", "skip", "error"):
+        raise ParameterError(f"off_map must be 'nearest', 'skip' or 'error', got {off_map!r}")
     params = params or ModelParams(ts=ts)
     out: dict[str, Predictor] = {}
     for name in names:

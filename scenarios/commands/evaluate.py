@@ -74,6 +74,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="start-point spacing [s], > 0 (default 0.5)")
     p.add_argument("--off-map", choices=("nearest", "skip"), default="nearest",
                    help="start points off the map: snap to the nearest strip or drop them")
+    p.add_argument("--max-off-map", type=float_in(0.0, 1e6, open_lo=True), default=10.0,
+                   help="start points farther than this from every strip [m] are never scored "
+                        "(counted and reported; default 10)")
     p.add_argument("--max-starts-slow", type=int_in(1), default=400,
                    help="start points for lqr-relinearised (slow; evenly spaced subset)")
     p.add_argument("--max-starts-rl", type=int_in(1), default=2000,
@@ -97,7 +100,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; prints markdown tables, writes CSV/JSON (and figures)."""
     from prediction.evaluation import runner
-    from prediction.evaluation.datasets import load_dataset, load_generic_csv
     from scenarios.outputs import atomic_path, prepare_output_dir
 
     if args.benchmark:
@@ -113,57 +115,29 @@ def run(args: argparse.Namespace) -> int:
         print(format_markdown(imm_benchmark(args.data_root, imm_set=args.imm_set,
                                             progress=not args.no_progress)))
         return 0
-    horizons = parse_horizons(args.horizons)
+    config = runner.EvaluationConfig(
+        horizons_s=parse_horizons(args.horizons), stride_s=args.stride, off_map=args.off_map,
+        max_off_map_m=args.max_off_map,
+        max_start_points={"lqr-relinearised": args.max_starts_slow, "rl": args.max_starts_rl})
     out = prepare_output_dir(args.out, "evaluate", RESULT_FILES, overwrite=args.overwrite)
     if args.figures is not None:
         prepare_output_dir(args.figures, "evaluate", [], option="--figures")
     dataset = args.dataset or ("csv" if args.csv else "dut")
-    if args.csv is not None:
-        tracks = load_generic_csv(args.csv)
-    else:
-        kw = {}
-        if dataset == "dut" and args.clips:
-            kw["clips"] = [c.strip() for c in args.clips.split(",")]
-        tracks = load_dataset(dataset, args.data_root, **kw)
+    tracks, load_report = _load_tracks(args, dataset, config.ts)
     map_name = args.map or DEFAULT_MAPS.get(dataset)
     graph = None
     if map_name is not None:
         from prediction.maps import get_map
 
         graph = get_map(map_name)
-    if args.predictors is None:
-        names = (["lqr", "lqr-relinearised", "cv", "imm"]
-                 + (["rl"] if runner.rl_available() else []) if graph is not None else ["cv"])
-    else:
-        names = [n.strip() for n in args.predictors.split(",") if n.strip()]
-    params, cv_noise = None, 0.3
-    lqr_cov = cv_cov = None
-    if args.params == "identified":
-        from prediction.evaluation.identification import identified_set
-
-        ident = identified_set("dut")
-        params, cv_noise = ident.params, ident.cv_accel_noise
-        lqr_cov, cv_cov = ident.lqr_initial_cov, ident.cv_initial_cov
-    predictors = runner.build_predictors(names, graph, params=params, cv_accel_noise=cv_noise,
-                                         lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov,
-                                         imm_set=args.imm_set)
-    config = runner.EvaluationConfig(horizons_s=horizons, stride_s=args.stride,
-                                     off_map=args.off_map,
-                                     max_start_points={"lqr-relinearised": args.max_starts_slow,
-                                                       "rl": args.max_starts_rl})
+    predictors = _predictors(args, graph)
     result = runner.evaluate(tracks, predictors, graph=graph, config=config,
                              progress=not args.no_progress)
     result.meta.update({"dataset": dataset, "map": map_name, "params": args.params})
-    print(f"{dataset}: {result.n_tracks} tracks, {result.n_start_points} start points, "
-          f"{result.n_off_map} off the map ({args.off_map}); prediction time per start point: "
-          + ", ".join(f"{n} {result.runtime_s[n + '_ms']:.2f} ms" for n in predictors)
-          + "; capped start points: " + str({k: v for k, v in config.max_start_points.items()
-                                              if k in predictors}) + "\n")
-    subsets = sorted({r["subset"] for r in result.rows}, key=lambda s: (s != "all", s))
-    for subset in subsets:
-        modes = config.modes if "[" not in subset else ("pruned",)
-        for mode in modes:
-            print(result.to_markdown(mode=mode, subset=subset) + "\n")
+    if load_report is not None:
+        result.meta["load_report"] = load_report.as_dict()
+    print(result.start_report.summary())
+    _print_tables(result, config, dataset, list(predictors), args.off_map)
     with atomic_path(out / "results.csv") as tmp:
         result.write_csv(tmp)
     with atomic_path(out / "results.json") as tmp:
@@ -180,3 +154,54 @@ def run(args: argparse.Namespace) -> int:
                              y_down=dataset in ("dut", "citr"))
         print("figures: " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def _load_tracks(args: argparse.Namespace, dataset: str, ts: float) -> tuple[list, object]:
+    """The tracks to score and, for ``--csv``, the load report (printed)."""
+    from prediction.evaluation.datasets import load_dataset, load_generic_csv_with_report
+
+    if args.csv is not None:
+        tracks, report = load_generic_csv_with_report(args.csv, ts=ts)
+        print(report.summary())
+        return tracks, report
+    kw = {}
+    if dataset == "dut" and args.clips:
+        kw["clips"] = [c.strip() for c in args.clips.split(",")]
+    return load_dataset(dataset, args.data_root, **kw), None
+
+
+def _predictors(args: argparse.Namespace, graph: object) -> dict:
+    """The predictors ``--predictors`` and ``--params`` name (all available by default)."""
+    from prediction.evaluation import runner
+
+    if args.predictors is None:
+        names = (["lqr", "lqr-relinearised", "cv", "imm"]
+                 + (["rl"] if runner.rl_available() else []) if graph is not None else ["cv"])
+    else:
+        names = [n.strip() for n in args.predictors.split(",") if n.strip()]
+    params, cv_noise = None, 0.3
+    lqr_cov = cv_cov = None
+    if args.params == "identified":
+        from prediction.evaluation.identification import identified_set
+
+        ident = identified_set("dut")
+        params, cv_noise = ident.params, ident.cv_accel_noise
+        lqr_cov, cv_cov = ident.lqr_initial_cov, ident.cv_initial_cov
+    return runner.build_predictors(names, graph, params=params, cv_accel_noise=cv_noise,
+                                   lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov,
+                                   imm_set=args.imm_set)
+
+
+def _print_tables(result: object, config: object, dataset: str, names: list[str],
+                  off_map: str) -> None:
+    """The bookkeeping line and the markdown tables of every subset and mode."""
+    print(f"{dataset}: {result.n_tracks} tracks, {result.n_start_points} start points, "
+          f"{result.n_off_map} off the map ({off_map}); prediction time per start point: "
+          + ", ".join(f"{n} {result.runtime_s[n + '_ms']:.2f} ms" for n in names)
+          + "; capped start points: " + str({k: v for k, v in config.max_start_points.items()
+                                              if k in names}) + "\n")
+    subsets = sorted({r["subset"] for r in result.rows}, key=lambda s: (s != "all", s))
+    for subset in subsets:
+        modes = config.modes if "[" not in subset else ("pruned",)
+        for mode in modes:
+            print(result.to_markdown(mode=mode, subset=subset) + "\n")
