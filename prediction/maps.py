@@ -7,6 +7,7 @@ every file is checked against it (unknown keys at any level are rejected, with t
     schema = "pedmpc-map/1"          # required
     name = "my_crossing"             # optional, defaults to the file stem
     description = "source, frame"    # optional free text
+    allow_disconnected = false       # optional: accept several unconnected parts
     [defaults]                       # optional, applied to strips that omit a key
     width = 2.0                      # strip width [m], 0.1 to 50
     v_ref = 1.3                      # reference walking speed [m/s], 0.05 to 5
@@ -244,12 +245,12 @@ def map_to_dict(graph: WalkGraph) -> dict[str, Any]:
         if e.id != f"{e.start}->{e.end}":
             strip["id"] = e.id
         strips.append(strip)
-    return {
-        "schema": SCHEMA,
-        "name": graph.name,
-        "nodes": {n.name: [n.x, n.y] for n in graph.nodes.values()},
-        "strips": strips,
-    }
+    out: dict[str, Any] = {"schema": SCHEMA, "name": graph.name}
+    if len(graph.connected_parts()) > 1:
+        out["allow_disconnected"] = True
+    out["nodes"] = {n.name: [n.x, n.y] for n in graph.nodes.values()}
+    out["strips"] = strips
+    return out
 
 
 MAP_SCHEMA_FILE = "pedmpc-map-1.schema.json"
@@ -309,7 +310,8 @@ def map_from_dict(data: dict[str, Any], *, default_name: str = "map",
         if kw["bidirectional"]:
             edges.append(Edge(f"{b}->{a}", b, a, width, v_ref, kind))
     try:
-        return WalkGraph(nodes, edges, name=name)
+        return WalkGraph(nodes, edges, name=name,
+                         allow_disconnected=bool(data.get("allow_disconnected", False)))
     except MapError as exc:
         if source is None:
             raise
@@ -354,8 +356,9 @@ def _toml_value(v: Any) -> str:
 
 
 def _to_toml(data: dict[str, Any]) -> str:
-    lines = [f"schema = {_toml_value(data['schema'])}", f"name = {_toml_value(data['name'])}", "",
-             "[nodes]"]
+    lines = [f"{k} = {_toml_value(data[k])}" for k in ("schema", "name", "description",
+                                                       "allow_disconnected") if k in data]
+    lines += ["", "[nodes]"]
     lines += [f"{json.dumps(k)} = {_toml_value(v)}" for k, v in data["nodes"].items()]
     for s in data["strips"]:
         lines += ["", "[[strips]]"] + [f"{k} = {_toml_value(v)}" for k, v in s.items()]

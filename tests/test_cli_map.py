@@ -109,3 +109,27 @@ def test_bad_option_values_exit_2_while_parsing(argv):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
+
+
+def test_import_osm_writes_a_loadable_map_and_notes_dropped_parts(tmp_path, capsys):
+    from tests.test_map_import_osm import crossing_fixture, osm_text
+
+    osm = tmp_path / "x.osm"
+    osm.write_text(osm_text(*crossing_fixture()))
+    out = tmp_path / "x.json"
+    assert main(["map", "import", str(osm), "--format", "osm", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    graph = load_map(out)
+    assert len(graph.connected_parts()) == 1 and "crosswalk" in {e.kind for e in graph.edges.values()}
+    assert "note: " in text and "dropped" in text
+    everything = tmp_path / "all.json"
+    assert main(["map", "import", str(osm), "--format", "osm", "--keep", "all", "--out",
+                 str(everything)]) == 0
+    assert len(load_map(everything).connected_parts()) == 2
+
+
+def test_import_broken_xml_is_exit_2_naming_the_file(tmp_path, capsys):
+    osm = tmp_path / "broken.osm"
+    osm.write_text("<osm><way")
+    assert main(["map", "import", str(osm), "--format", "osm", "--out", str(tmp_path / "b.json")]) == 2
+    assert "broken.osm" in capsys.readouterr().err and not (tmp_path / "b.json").exists()

@@ -155,3 +155,18 @@ def test_random_mutations_match_jsonschema_and_raise_only_map_errors(mutations):
         map_from_dict(data)
     except MapError:
         pass
+
+
+@pytest.mark.parametrize("suffix", [".json", ".toml"])
+def test_a_disconnected_graph_round_trips_only_when_declared(tmp_path, suffix):
+    from prediction.graph import Edge, Node, WalkGraph
+
+    g = WalkGraph([Node("A", 0, 0), Node("B", 5, 0), Node("C", 50, 0), Node("D", 55, 0)],
+                  [Edge("A->B", "A", "B", 2.0, 1.3), Edge("C->D", "C", "D", 2.0, 1.3)],
+                  name="two", allow_disconnected=True)
+    path = save_map(g, tmp_path / f"two{suffix}")
+    assert len(load_map(path).connected_parts()) == 2
+    data = map_to_dict(g)
+    del data["allow_disconnected"]
+    with pytest.raises(MapError, match="is disconnected"):
+        map_from_dict(data)

@@ -80,6 +80,9 @@ def _register_import(sub: Any) -> None:
                    help="lanelet2 curbstone path: sidewalk strip width [m]")
     i.add_argument("--sidewalk-offset", type=float_in(0.0, 50.0), default=None,
                    help="lanelet2 curbstone path: curb to sidewalk centre line [m]")
+    i.add_argument("--keep", choices=("largest", "all"), default="largest",
+                   help="largest: the largest connected part (default; the dropped parts are "
+                        "listed); all: every part (a disconnected graph)")
     i.add_argument("--name", default=None, help="map name (default: the file stem)")
     _out_options(i, "map file .json/.toml (default out/map/<stem>.json)")
     i.set_defaults(func=run_import)
@@ -135,7 +138,7 @@ def _save_graph(graph: Any, out: Path) -> None:
 
 def _import_options(args: argparse.Namespace, name: str) -> dict[str, Any]:
     """Keyword options of :func:`prediction.map_import.import_map` from the command line."""
-    options: dict[str, Any] = {"name": name}
+    options: dict[str, Any] = {"name": name, "keep": args.keep}
     if args.origin is not None:
         options["origin"] = tuple(args.origin)
     lanelet2_only = {"sidewalk_width": args.sidewalk_width, "sidewalk_offset": args.sidewalk_offset}
@@ -155,9 +158,15 @@ def run_import(args: argparse.Namespace) -> int:
     stem = args.name or args.file.stem
     options = _import_options(args, stem)
     out = _out_file(args, f"{stem}.json", MAP_SUFFIXES)
+    import warnings
+
     from prediction.map_import import import_map
 
-    graph = import_map(args.file, args.format, **options)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        graph = import_map(args.file, args.format, **options)
+    for w in caught:
+        print(f"note: {w.message}")
     _save_graph(graph, out)
     kinds = sorted({e.kind for e in graph.edges.values()})
     print(f"imported {args.file} ({args.format}): {len(graph.nodes)} nodes, {len(graph.edges)} "
