@@ -24,13 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the full traceback of an error instead of one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"scenarios.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"scenarios.commands.{name}":
-                continue  # command not available in this build
-            raise
-        module.register(sub)
+        importlib.import_module(f"scenarios.commands.{name}").register(sub)
     return parser
 
 
@@ -51,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    _headless_plots()
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
@@ -72,6 +67,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pedmpc {args.command}: internal error ({type(exc).__name__}: {_one_line(exc)}); "
               "rerun with --debug for the traceback and please report it", file=sys.stderr)
         return 1
+
+
+def _headless_plots() -> None:
+    """The command line draws to files only: matplotlib's file backend, chosen once here (the
+    library never chooses a backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
 
 
 def _one_line(exc: BaseException) -> str:

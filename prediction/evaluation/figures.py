@@ -32,10 +32,6 @@ def plot_dut_overlay(graph: WalkGraph, tracks: Sequence[Track], path: str | Path
     The background is drawn in the map frame (y down, so the y axis is inverted); road-crossing
     tracks are drawn in red, others in cyan.
     """
-    import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from prediction.evaluation.datasets import dut_background
@@ -69,10 +65,6 @@ def plot_prediction_vs_track(predictions: dict[str, Prediction], track: Track, s
                              every: int = 10, y_down: bool = False, ax: Any = None) -> Any:
     """Analogue of Figs. 8/9: predictions from sample ``start`` of ``track`` against the
     measured track (dotted black); one panel per predictor when ``ax`` is None."""
-    import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from prediction.plotting import plot_map, plot_prediction
@@ -113,10 +105,6 @@ def plot_metric_vs_horizon(table: list[dict], metric: str, path: str | Path | No
                            reference: float | None = None, ax: Any = None) -> Any:
     """Analogue of Figs. 10-12 (and coverage): one line per predictor of ``metric`` against the
     horizon, from the runner's result rows."""
-    import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     if ax is None:

@@ -23,9 +23,6 @@ def plot_horizon_curves(rows: Sequence[dict], path: str | Path, *, subsets: Sequ
     """Mean Euclidean error, NLL and 99 % coverage against the horizon, one column per subset,
     one line per predictor (``rows`` as the evaluation writes them). The coverage panel shades
     the target band [0.97, 1.00]."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     metrics = (("mean_euclidean", "mean Euclidean error [m]"), ("nll", "NLL [nats]"),
@@ -63,9 +60,6 @@ def plot_modes(pred: Prediction, graph: WalkGraph, path: str | Path, *,
     """Every branch of one prediction coloured by its mode, line width by weight, with its
     ``confidence`` ellipses every ``every`` steps; optionally the measured track (past grey,
     future black) around sample ``step``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse
 

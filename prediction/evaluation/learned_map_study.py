@@ -200,9 +200,6 @@ def _provenance(split: Split, row: dict[str, Any], learn_options: dict[str, Any]
 
 def overlay_figure(graph: WalkGraph, split: Split, row: dict[str, Any], path: Path) -> Path:
     """The learned map over the learn-span tracks (grey) and the test-span tracks (blue)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from prediction.plotting import plot_map, plot_tracks

@@ -58,9 +58,6 @@ def draw_figures(result: EvaluationResult, tracks: Sequence[Track],
     * ``<prefix>_fig11_delta_f.png``, ``<prefix>_fig12_delta_lambda.png``: eqs. 9, 10;
     * ``<prefix>_coverage.png``: 99 % ellipse coverage against horizon.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     folder = Path(folder)
@@ -122,9 +119,6 @@ def draw_figures(result: EvaluationResult, tracks: Sequence[Track],
 def draw_cv_figures(rows: list[dict], folder: str | Path, *, prefix: str = "dut_cv") -> list[Path]:
     """Held-out (cross-validated) before/after figures: mean Euclidean error, NLL and 99 %
     coverage against horizon, for all tracks and road-crossing ones (pruned mode)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     folder = Path(folder)
