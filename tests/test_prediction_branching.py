@@ -39,22 +39,30 @@ def test_branches_are_valid_walks_with_product_weights(paper_graph, paper_predic
 def test_every_switch_spawns_all_successors(paper_graph, paper_predictor):
     pred = paper_predictor.predict(X0_PAPER, horizon=200)
     prefixes = {b.edges[: i + 1] for b in pred.branches for i in range(len(b.edges))}
-    for p in prefixes:
-        children = {q[len(p)] for q in prefixes if len(q) == len(p) + 1 and q[: len(p)] == p}
-        if children:
-            assert children == {e.id for e in paper_graph.successors(p[-1])}
+    children = {p: {q[len(p)] for q in prefixes if len(q) == len(p) + 1 and q[: len(p)] == p}
+                for p in prefixes}
+    switched = [p for p, c in children.items() if c]
+    assert len(switched) >= 3  # the paper's x0 branches at least at three nodes in 20 s
+    assert {p: children[p] for p in switched} == {
+        p: {e.id for e in paper_graph.successors(p[-1])} for p in switched}
+    leaves = {p for p, c in children.items() if not c}
+    assert leaves == {b.edges for b in pred.branches}  # a prefix without children is a branch
 
 
 def test_switch_happens_when_mean_is_within_d_of_end_node(paper_graph, paper_predictor):
     d = paper_predictor.params.switch_distance
     pred = paper_predictor.predict(X0_PAPER, horizon=200)
+    n_checked = 0
     for b in pred.branches:
         starts = (0,) + b.switch_steps
-        for edge, k0, k1 in zip(b.edges, starts, b.switch_steps, strict=False):
+        assert len(b.edges) == len(b.switch_steps) + 1
+        for edge, k0, k1 in zip(b.edges[:-1], starts[:-1], b.switch_steps, strict=True):
+            n_checked += 1
             g = paper_graph.geometry(edge)
             remaining = g.length - (b.means[k0 : k1 + 1, :2] - g.p0) @ g.direction
             assert remaining[-1] <= d + 1e-9
             assert np.all(remaining[1:-1] > d)  # not earlier (step k0 itself may be within d)
+    assert n_checked >= 13  # every branch switches at least once in 20 s
 
 
 def test_first_bifurcation_from_paper_x0(paper_predictor):
