@@ -65,8 +65,8 @@ class LearnParams:
     simplify_tol: float = 0.4
     min_piece: float = 1.5
     angle_tol: float = 15.0
-    min_support: float = 0.005
-    max_lines: int = 24
+    min_support: float = 0.01
+    max_lines: int = 16
     width_percentile: float = 95.0
     width_range: tuple[float, float] = (1.0, 8.0)
     min_direction_share: float = 0.1
