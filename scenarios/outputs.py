@@ -149,6 +149,9 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
                                     prefix=f".{target.stem}.pedmpc-tmp-", suffix=target.suffix)
     os.close(fd)
     tmp = Path(tmp_name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file gets the usual mode
     try:
         yield tmp
         os.replace(tmp, target)

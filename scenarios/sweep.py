@@ -2,27 +2,37 @@
 
 :func:`run_sweep` runs every ``(scenario, predictor, seed)`` (optionally on several processes,
 each building its planner once), plus one pedestrian-free reference run per scenario (the same
-ego task on an empty intersection). :func:`summarize` aggregates per predictor (and per
-scenario): collision rate, minimum-clearance percentiles, mean time to goal and its ratio to the
-empty run, the analytic yield and occupancy references of the same seeds, goal rate, fallback
-rate, solve times. :func:`format_table` prints markdown.
+ego task on an empty intersection). The work is a list of tasks
+(:func:`scenarios.sweep_store.sweep_tasks`) run by :func:`run_tasks`, which can stream each
+finished row to ``episodes.jsonl`` (:class:`scenarios.sweep_store.EpisodeStore`), skip the rows
+already done (resume), record a failed episode as a row with ``status="error"`` and stop
+cleanly on Ctrl-C (:class:`SweepInterrupted`). :func:`summarize` aggregates per predictor
+(and per scenario): collision rate, minimum-clearance percentiles, mean time to goal and its
+ratio to the empty run, the analytic yield and occupancy references of the same seeds, goal
+rate, fallback rate, solve times, failed episodes. :func:`format_table` prints markdown.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from prediction.errors import ParameterError
+from scenarios.outputs import atomic_path, atomic_write_text
 from scenarios.spec import Scenario, load_scenario
+from scenarios.sweep_store import EMPTY_SUFFIX, EpisodeStore, Task, empty_scenario, plain, sweep_tasks
 
 _WORKER_PLANNERS: dict[tuple, Any] = {}
 
@@ -32,8 +42,6 @@ def _planner(options: tuple[tuple[str, Any], ...] = ()) -> Any:
     try:
         hash(options)
     except TypeError:
-        from prediction.errors import ParameterError
-
         raise ParameterError(
             f"planner options must have hashable values, got {dict(options)}") from None
     if options not in _WORKER_PLANNERS:
@@ -69,14 +77,228 @@ def run_one(scenario: Scenario | str, predictor: str, seed: int,
     return row
 
 
-def _run_packed(args: tuple[Scenario, str, int, dict[str, Any] | None]) -> dict[str, Any]:
-    return run_one(*args)
+def check_planner_options(planner_options: Mapping[str, Any] | None) -> None:
+    """Fail now (not in a worker) on a bad ``MPCConfig`` override: builds this process's planner.
+
+    Raises
+    ------
+    ParameterError
+        An unknown option, an unhashable value or a value out of range.
+    """
+    _planner(tuple(sorted(dict(planner_options or {}).items())))
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """The stored row of one task: its key, ``status`` and either the metrics or the error.
+
+    Any exception of :func:`run_one` becomes a row with ``status="error"`` and
+    ``error="Type: message"``; an interrupt (``KeyboardInterrupt``, or an error raised while
+    this process is stopping on Ctrl-C) is raised, not recorded.
+    """
+    try:
+        row = run_one(task.scenario, task.predictor, task.seed, dict(task.planner_options))
+    except Exception as exc:
+        if _STOP.is_set():
+            raise KeyboardInterrupt from exc
+        return _error_row(task, exc)
+    return plain({**_task_fields(task), "status": "ok", "error": "", **row})
+
+
+def _task_fields(task: Task) -> dict[str, Any]:
+    """The leading fields of a task's row: ``key``, ``scenario``, ``predictor``, ``seed``,
+    ``planner_options``."""
+    return {"key": task.key, "scenario": task.scenario.name, "predictor": task.predictor,
+            "seed": int(task.seed), "planner_options": dict(task.planner_options)}
+
+
+def _error_row(task: Task, exc: BaseException) -> dict[str, Any]:
+    """The row of a failed task (an exception in :func:`run_one`, or a crashed worker)."""
+    return plain({**_task_fields(task), "status": "error", "error": f"{type(exc).__name__}: {exc}"})
 
 
 def empty_reference(scenario: Scenario) -> float:
     """Time to goal [s] of the scenario's ego task without pedestrians (seed 0)."""
-    row = run_one(replace(scenario, name=f"{scenario.name}[empty]", pedestrians=()), "none", 0)
-    return float(row["time_to_goal"])
+    return float(run_one(empty_scenario(scenario), "none", 0)["time_to_goal"])
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by Ctrl-C (SIGINT); the rows finished so far are kept.
+
+    Attributes
+    ----------
+    rows : list of dict
+        The finished rows (including those passed as ``done``), in task order.
+    total : int
+        Number of tasks of the sweep.
+    """
+
+    def __init__(self, rows: list[dict[str, Any]], total: int) -> None:
+        super().__init__(f"interrupted: {len(rows)} of {total} episodes done")
+        self.rows, self.total = rows, total
+
+
+_STOP = threading.Event()
+
+
+@contextlib.contextmanager
+def _stop_on_sigint(message: str) -> Iterator[threading.Event]:
+    """Turn the first Ctrl-C into a stop request (printing ``message``); the second raises.
+
+    Outside the main thread signals cannot be caught: Ctrl-C then raises as usual.
+    """
+    _STOP.clear()
+    if threading.current_thread() is not threading.main_thread():
+        yield _STOP
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if _STOP.is_set():
+            raise KeyboardInterrupt
+        _STOP.set()
+        if message:
+            sys.stderr.write(f"\n{message}\n")
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield _STOP
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _STOP.clear()
+
+
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C is the parent's to handle (it terminates the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_serial(tasks: Sequence[Task], record: Callable[[dict[str, Any]], None],
+                stop: threading.Event) -> None:
+    """Run ``tasks`` in this process, checking for a stop request between episodes."""
+    for task in tasks:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        record(run_task(task))
+
+
+def _run_pool(tasks: Sequence[Task], workers: int, record: Callable[[dict[str, Any]], None],
+              stop: threading.Event) -> None:
+    """Run ``tasks`` on ``workers`` processes, recording rows as they come back.
+
+    On a stop request the pending tasks are cancelled and the workers terminated at once
+    (their running episodes are lost, the recorded ones kept).
+    """
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    finished = False
+    try:
+        futures = {pool.submit(run_task, t): t for t in tasks}
+        waiting = set(futures)
+        while waiting:
+            if stop.is_set():
+                raise KeyboardInterrupt
+            ready, waiting = wait(waiting, timeout=0.2, return_when=FIRST_COMPLETED)
+            for fut in ready:
+                exc = fut.exception()
+                if isinstance(exc, KeyboardInterrupt):
+                    raise KeyboardInterrupt
+                record(_error_row(futures[fut], exc) if exc is not None else fut.result())
+        finished = True
+    finally:
+        _close_pool(pool, terminate=not finished)
+
+
+def _close_pool(pool: ProcessPoolExecutor, *, terminate: bool) -> None:
+    """Shut ``pool`` down; with ``terminate`` cancel what is queued and kill the workers."""
+    if not terminate:
+        pool.shutdown(wait=True)
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=2.0)
+
+
+def run_tasks(
+    tasks: Sequence[Task],
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+    stream_to: str | Path | None = None,
+    done: Mapping[str, dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """Run the tasks not in ``done``; every task's row, in task order.
+
+    Parameters
+    ----------
+    tasks : sequence of Task
+        From :func:`scenarios.sweep_store.sweep_tasks` (keys must be unique).
+    workers : int
+        Processes (1: run in this process).
+    progress : bool
+        Show a tqdm progress bar (on stderr), starting at the number of ``done`` tasks.
+    on_row : callable, optional
+        Called with each new row as it arrives.
+    stream_to : str or Path, optional
+        ``episodes.jsonl`` to append each new row to as it arrives (flushed and fsync'd);
+        its folder is created.
+    done : mapping of str to dict, optional
+        Rows already finished by task key (:meth:`EpisodeStore.finished`): not run again,
+        returned with the others.
+
+    Raises
+    ------
+    SweepInterrupted
+        Ctrl-C: the first one stops (the serial path after its running episode, the pool at
+        once), a second one during a serial episode stops at once.
+    """
+    from tqdm import tqdm
+
+    keys = [t.key for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise ParameterError("sweep tasks must be unique: a scenario, predictor or seed is listed twice")
+    rows = {k: plain(done[k]) for k in keys if done and k in done}
+    pending = [t for t in tasks if t.key not in rows]
+    store = EpisodeStore(stream_to).open() if stream_to is not None else None  # fails before work
+    bar = tqdm(total=len(tasks), initial=len(rows), desc="episodes", disable=not progress, unit="ep")
+
+    def record(row: dict[str, Any]) -> None:
+        if store is not None:
+            store.append(row)
+        rows[row["key"]] = row
+        if on_row:
+            on_row(row)
+        bar.update()
+
+    serial = workers <= 1 or len(pending) <= 1
+    try:
+        with _stop_on_sigint(_SERIAL_STOP_NOTE if serial else "") as stop:
+            if serial:
+                _run_serial(pending, record, stop)
+            else:
+                _run_pool(pending, min(workers, len(pending)), record, stop)
+    except KeyboardInterrupt:
+        raise SweepInterrupted([rows[k] for k in keys if k in rows], len(tasks)) from None
+    finally:
+        bar.close()
+        if store is not None:
+            store.close()
+    return [rows[k] for k in keys]
+
+
+_SERIAL_STOP_NOTE = "Ctrl-C: stopping after the running episode (press again to stop at once)"
+
+
+def split_references(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[str, float]]:
+    """The episode rows without the reference runs, and the references' time to goal [s].
+
+    Failed reference runs are left out of both.
+    """
+    empty = {r["scenario"][: -len(EMPTY_SUFFIX)]: float(r["time_to_goal"]) for r in rows
+             if r["scenario"].endswith(EMPTY_SUFFIX) and r.get("status", "ok") == "ok"}
+    return [r for r in rows if not r["scenario"].endswith(EMPTY_SUFFIX)], empty
 
 
 def run_sweep(
@@ -88,6 +310,8 @@ def run_sweep(
     progress: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     planner_options: dict[str, Any] | None = None,
+    stream_to: str | Path | None = None,
+    done: Mapping[str, dict[str, Any]] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
     """Run the sweep; returns the result rows and the empty-run time to goal per scenario [s].
 
@@ -98,50 +322,40 @@ def run_sweep(
         Names from :data:`scenarios.predictors.PREDICTOR_NAMES`.
     seeds : sequence of int
         Every scenario and predictor runs on the same seeds (paired comparison).
-    workers : int
-        Processes (1: run in this process).
-    progress : bool
-        Show a tqdm progress bar (on stderr).
-    on_row : callable, optional
-        Called with each result row as it arrives.
+    workers, progress, on_row, stream_to, done
+        As in :func:`run_tasks`.
     planner_options : dict, optional
         ``MPCConfig`` overrides for every episode (e.g. ``{"confidence": 0.95}``), checked
         here before any episode runs.
-    """
-    from tqdm import tqdm
 
+    Returns
+    -------
+    rows : list of dict
+        One row per scenario x predictor x seed in task order (:func:`sweep_tasks`); a failed
+        episode's row has ``status="error"`` and its ``error`` text instead of the metrics.
+    empty : dict of str to float
+        Time to goal [s] of each scenario's pedestrian-free reference run.
+
+    Raises
+    ------
+    SweepInterrupted
+        On Ctrl-C, with the rows finished so far.
+    """
     opts = dict(planner_options or {})
-    _planner(tuple(sorted(opts.items())))  # fail now on a bad option, not in a worker
-    jobs = [(sc, p, int(s), opts) for sc in scenarios for p in predictors for s in seeds]
-    jobs += [(replace(sc, name=f"{sc.name}[empty]", pedestrians=()), "none", 0, opts)
-             for sc in scenarios]
-    rows: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, unit="ep")
-    if workers <= 1:
-        for job in jobs:
-            rows.append(_run_packed(job))
-            if on_row:
-                on_row(rows[-1])
-            bar.update()
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for row in pool.map(_run_packed, jobs, chunksize=4):
-                rows.append(row)
-                if on_row:
-                    on_row(row)
-                bar.update()
-    bar.close()
-    empty = {r["scenario"][: -len("[empty]")]: float(r["time_to_goal"])
-             for r in rows if r["scenario"].endswith("[empty]")}
-    return [r for r in rows if not r["scenario"].endswith("[empty]")], empty
+    check_planner_options(opts)
+    tasks = sweep_tasks(scenarios, predictors, seeds, opts)
+    rows = run_tasks(tasks, workers=workers, progress=progress, on_row=on_row,
+                     stream_to=stream_to, done=done)
+    return split_references(rows)
 
 
 def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
               by_scenario: bool = False) -> list[dict[str, Any]]:
     """Aggregate rows per predictor (and scenario): one summary dict each.
 
-    Keys: ``predictor``, ``scenario`` (``"all"`` unless ``by_scenario``), ``episodes``,
-    ``collision_rate``, ``clearance_p5/p50/min`` [m] (per-episode minimum clearance),
+    Keys: ``predictor``, ``scenario`` (``"all"`` unless ``by_scenario``), ``episodes`` (that
+    ran, failed ones excluded), ``errors`` (rows with ``status="error"``, left out of every
+    metric), ``collision_rate``, ``clearance_p5/p50/min`` [m] (per-episode minimum clearance),
     ``time_to_goal_mean`` [s] (over episodes reaching the goal), ``time_ratio_empty`` (mean of
     each episode's time to goal over its scenario's empty run), ``yield_ratio_empty`` and
     ``occupancy_ratio_empty`` (the same ratio for the analytic references of
@@ -151,6 +365,8 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
     episodes whose reference is infinite, counted in ``yield_infeasible``), ``goal_rate``,
     ``fallback_rate`` (fraction of steps), ``episodes_with_fallback``, ``solve_ms_median``,
     ``solve_ms_p95``, ``max_decel_mean`` [m/s^2], ``real_time_factor_median``.
+    Groups are sorted by scenario, then by the predictors' order of first appearance in ``rows``
+    (give rows in task order for a deterministic table). Rows without ``status`` count as ok.
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
@@ -158,49 +374,64 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
         groups.setdefault(key, []).append(r)
     out = []
     for (pred, scen), rs in groups.items():
-        clear = np.array([r["min_clearance"] for r in rs], float)
-        clear = np.where(np.isfinite(clear), clear, np.nan)
-        seen = bool(np.isfinite(clear).any())
-        reached = [r for r in rs if r["goal_reached"]]
-        ratios = [r["time_to_goal"] / empty[r["scenario"]] for r in reached
-                  if r["scenario"] in empty and empty[r["scenario"]] > 0]
-        steps = sum(r["n_steps"] for r in rs)
-
-        def bound_ratio(key: str, rs: list[dict[str, Any]] = rs) -> float:
-            vals = [r[key] / empty[r["scenario"]] for r in rs
-                    if math.isfinite(r.get(key, math.nan)) and empty.get(r["scenario"], 0) > 0]
-            return float(np.mean(vals)) if vals else math.nan
-
-        over_yield = [r["time_to_goal"] / r["yield_time"] for r in reached
-                      if math.isfinite(r.get("yield_time", math.nan)) and r["yield_time"] > 0]
-        out.append({
-            "predictor": pred, "scenario": scen, "episodes": len(rs),
-            "collision_rate": float(np.mean([r["collision"] for r in rs])),
-            "clearance_min": float(np.nanmin(clear)) if seen else math.nan,
-            "clearance_p5": float(np.nanpercentile(clear, 5)) if seen else math.nan,
-            "clearance_p50": float(np.nanpercentile(clear, 50)) if seen else math.nan,
-            "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached]))
-                                  if reached else math.nan),
-            "time_ratio_empty": float(np.mean(ratios)) if ratios else math.nan,
-            "yield_ratio_empty": bound_ratio("yield_time"),
-            "occupancy_ratio_empty": bound_ratio("occupancy_time"),
-            "time_ratio_yield": float(np.mean(over_yield)) if over_yield else math.nan,
-            "yield_infeasible": sum(not math.isfinite(r.get("yield_time", 0.0)) for r in rs),
-            "goal_rate": len(reached) / len(rs),
-            "fallback_rate": sum(r["fallback_count"] for r in rs) / max(1, steps),
-            "episodes_with_fallback": float(np.mean([r["fallback_count"] > 0 for r in rs])),
-            "solve_ms_median": float(np.median([r["solve_ms_median"] for r in rs])),
-            "solve_ms_p95": float(np.median([r["solve_ms_p95"] for r in rs])),
-            "max_decel_mean": float(np.mean([r["max_decel"] for r in rs])),
-            "real_time_factor_median": float(np.median([r["real_time_factor"] for r in rs])),
-        })
+        ok = [r for r in rs if r.get("status", "ok") == "ok"]
+        metrics = _aggregate(ok, empty) if ok else dict.fromkeys(_METRICS, math.nan)
+        out.append({"predictor": pred, "scenario": scen, "episodes": len(ok),
+                    "errors": len(rs) - len(ok), **metrics})
     order = {p: i for i, p in enumerate(dict.fromkeys(r["predictor"] for r in rows))}
     out.sort(key=lambda d: (d["scenario"], order[d["predictor"]]))
     return out
 
 
+_METRICS = ("collision_rate", "clearance_min", "clearance_p5", "clearance_p50",
+            "time_to_goal_mean", "time_ratio_empty", "yield_ratio_empty", "occupancy_ratio_empty",
+            "time_ratio_yield", "yield_infeasible", "goal_rate", "fallback_rate",
+            "episodes_with_fallback", "solve_ms_median", "solve_ms_p95", "max_decel_mean",
+            "real_time_factor_median")
+
+
+def _aggregate(rs: list[dict[str, Any]], empty: dict[str, float]) -> dict[str, Any]:
+    """The metrics of :func:`summarize` over the (non-empty) successful rows ``rs``."""
+    clear = np.array([r["min_clearance"] for r in rs], float)
+    clear = np.where(np.isfinite(clear), clear, np.nan)
+    seen = bool(np.isfinite(clear).any())
+    reached = [r for r in rs if r["goal_reached"]]
+    ratios = [r["time_to_goal"] / empty[r["scenario"]] for r in reached
+              if r["scenario"] in empty and empty[r["scenario"]] > 0]
+    steps = sum(r["n_steps"] for r in rs)
+
+    def bound_ratio(key: str) -> float:
+        vals = [r[key] / empty[r["scenario"]] for r in rs
+                if math.isfinite(r.get(key, math.nan)) and empty.get(r["scenario"], 0) > 0]
+        return float(np.mean(vals)) if vals else math.nan
+
+    over_yield = [r["time_to_goal"] / r["yield_time"] for r in reached
+                  if math.isfinite(r.get("yield_time", math.nan)) and r["yield_time"] > 0]
+    return {
+        "collision_rate": float(np.mean([r["collision"] for r in rs])),
+        "clearance_min": float(np.nanmin(clear)) if seen else math.nan,
+        "clearance_p5": float(np.nanpercentile(clear, 5)) if seen else math.nan,
+        "clearance_p50": float(np.nanpercentile(clear, 50)) if seen else math.nan,
+        "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached]))
+                              if reached else math.nan),
+        "time_ratio_empty": float(np.mean(ratios)) if ratios else math.nan,
+        "yield_ratio_empty": bound_ratio("yield_time"),
+        "occupancy_ratio_empty": bound_ratio("occupancy_time"),
+        "time_ratio_yield": float(np.mean(over_yield)) if over_yield else math.nan,
+        "yield_infeasible": sum(not math.isfinite(r.get("yield_time", 0.0)) for r in rs),
+        "goal_rate": len(reached) / len(rs),
+        "fallback_rate": sum(r["fallback_count"] for r in rs) / max(1, steps),
+        "episodes_with_fallback": float(np.mean([r["fallback_count"] > 0 for r in rs])),
+        "solve_ms_median": float(np.median([r["solve_ms_median"] for r in rs])),
+        "solve_ms_p95": float(np.median([r["solve_ms_p95"] for r in rs])),
+        "max_decel_mean": float(np.mean([r["max_decel"] for r in rs])),
+        "real_time_factor_median": float(np.median([r["real_time_factor"] for r in rs])),
+    }
+
+
 COLUMNS = (
     ("scenario", "scenario", "{}"), ("predictor", "predictor", "{}"), ("episodes", "n", "{}"),
+    ("errors", "errors", "{}"),
     ("collision_rate", "collision rate", "{:.3f}"), ("clearance_min", "min clr [m]", "{:.2f}"),
     ("clearance_p5", "clr p5 [m]", "{:.2f}"), ("clearance_p50", "clr p50 [m]", "{:.2f}"),
     ("time_to_goal_mean", "T goal [s]", "{:.2f}"), ("time_ratio_empty", "T / T_empty", "{:.3f}"),
@@ -221,34 +452,48 @@ def format_table(summary: Sequence[dict[str, Any]]) -> str:
     for s in summary:
         cells = []
         for key, _, fmt in COLUMNS:
-            v = s[key]
+            v = s.get(key, 0 if key == "errors" else math.nan)
             cells.append("nan" if isinstance(v, float) and math.isnan(v) else fmt.format(v))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+RESULT_FILES = ("episodes.csv", "summary.csv", "sweep.json")
+"""The files :func:`write_results` writes into its folder."""
+
+
 def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]],
                   per_scenario: Sequence[dict[str, Any]], empty: dict[str, float],
                   meta: dict[str, Any]) -> list[Path]:
-    """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``
-    (in the JSON, NaN and infinite values are written as null)."""
+    """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``.
+
+    Each file is written to a temporary name and renamed when complete. The CSV columns are
+    the union of the rows' keys (a failed episode's row has no metrics: empty cells); mapping
+    values (``planner_options``) are written as JSON text. In the JSON, NaN and infinite
+    values are written as null.
+    """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, data in (("episodes.csv", rows), ("summary.csv", list(summary) + list(per_scenario))):
-        p = folder / name
-        with p.open("w", newline="") as fh:
-            if data:
-                w = csv.DictWriter(fh, fieldnames=list(data[0]))
-                w.writeheader()
-                w.writerows(data)
-        paths.append(p)
-    p = folder / "sweep.json"
+        paths.append(_write_csv(folder / name, data))
     doc = _json_safe({"meta": meta, "empty_time_to_goal": empty, "summary": summary,
                       "per_scenario": per_scenario, "episodes": rows})
-    p.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
-    paths.append(p)
+    paths.append(atomic_write_text(folder / "sweep.json",
+                                   json.dumps(doc, indent=1, allow_nan=False) + "\n"))
     return paths
+
+
+def _write_csv(path: Path, data: Sequence[dict[str, Any]]) -> Path:
+    """``data`` as CSV at ``path`` (atomically; columns: the union of the keys, in order)."""
+    fields = list(dict.fromkeys(k for d in data for k in d))
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
+        if data:
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            w.writerows({k: json.dumps(v) if isinstance(v, (dict, list)) else v
+                         for k, v in d.items()} for d in data)
+    return path
 
 
 def _json_safe(obj: Any) -> Any:

@@ -64,15 +64,15 @@ def test_sweep_planner_options_reach_the_planner():
                   planner_options={"confidence": 0.3})
     with pytest.raises(ParameterError, match="bad planner option"):
         run_sweep(sc, ["lqr"], [0], workers=1, progress=False, planner_options={"colour": 1})
-    assert main(["scenario", "sweep", "--seeds", "1", "--confidence", "0.2"]) == 1
+    assert main(["scenario", "sweep", "--seeds", "1", "--confidence", "0.2"]) == 2
 
 
 def test_cli_list_and_bad_input(capsys):
     assert main(["scenario", "list"]) == 0
     assert "crossing_straight" in capsys.readouterr().out
-    assert main(["scenario", "run", "no_such_scenario"]) == 1
+    assert main(["scenario", "run", "no_such_scenario"]) == 2
     assert "library scenarios are" in capsys.readouterr().err
-    assert main(["scenario", "sweep", "--predictor", "magic", "--seeds", "1"]) == 1
+    assert main(["scenario", "sweep", "--predictor", "magic", "--seeds", "1"]) == 2
 
 
 def test_cli_demo_writes_pictures(tmp_path, capsys):
@@ -84,7 +84,7 @@ def test_cli_demo_writes_pictures(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_crossing_sweep_targets(tmp_path):
-    """The issue's target on a reduced sweep: no LQR collision on the crossing scenarios."""
+    """The target on a reduced sweep: no LQR collision on the crossing scenarios."""
     assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
                  "--predictor", "lqr,cv,none,oracle", "--out", str(tmp_path),
                  "--no-progress"]) == 0
@@ -104,7 +104,7 @@ def test_crossing_sweep_targets(tmp_path):
     ("--far-confidence", "0.9", "far_confidence"),
 ])
 def test_crossing_sweep_meets_the_time_target(tmp_path, flag, value, option):
-    """The two planner settings that meet the issue's time target on the reduced sweep."""
+    """The two planner settings that meet the time target (<= 1.2x the empty run), reduced sweep."""
     assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
                  "--predictor", "lqr", flag, value, "--out", str(tmp_path),
                  "--no-progress"]) == 0
@@ -121,7 +121,12 @@ def test_cli_st_diagram(tmp_path, capsys):
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert out.stat().st_size > 10_000 and "yield reference: goal at" in text
-    assert main(["scenario", "st", "crossing_straight", "--predictor", "magic"]) == 1
+    assert main(["scenario", "st", "crossing_straight", "--predictor", "magic"]) == 2
+    before = out.read_bytes()  # outputs are checked before the episodes run
+    assert main(["scenario", "st", "crossing_straight", "--out", str(out)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err and out.read_bytes() == before
+    assert main(["scenario", "run", "empty", "--out", str(out)]) == 2
+    assert "is a file" in capsys.readouterr().err and out.read_bytes() == before
 
 
 def test_infinite_references_are_counted_and_written_as_null(tmp_path):

@@ -1,23 +1,45 @@
-"""``pedmpc scenario list|run|sweep``: the closed-loop scenario library.
+"""``pedmpc scenario list|run|st|sweep``: the closed-loop scenario library.
 
 - ``list``: library scenarios with their tags and descriptions;
 - ``run NAME``: one episode; prints the metrics and the expectation check; with ``--out`` writes
-  the log (``.npz``), and with ``--gif`` the animation and the summary plot;
+  the log (``.npz``), and with ``--gif``/``--mp4`` the animation and the summary plot (default
+  folder ``out/scenario-run/``);
 - ``st NAME``: one seed run with several predictors, drawn as arc length over time against the
-  zebras' blocked times and the yield reference (:mod:`scenarios.yield_reference`);
+  zebras' blocked times and the yield reference (:mod:`scenarios.yield_reference`); default
+  ``out/scenario-st/st_<name>_<seed>.png``;
 - ``sweep``: seeded episodes of several scenarios x predictors (same seeds for every
   predictor), a progress bar, a comparison table (collision rate, min-clearance percentiles,
   mean time to goal and its ratio to the empty-intersection run and to the yield reference,
-  fallback rate) and
-  ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md`` in ``--out``.
+  fallback rate, failed episodes). Into ``--out`` (default ``out/sweep/``): ``manifest.json``
+  before the first episode, each episode appended to ``episodes.jsonl`` as it finishes, and at
+  the end ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md``. Ctrl-C keeps the
+  finished episodes and prints the command that continues the sweep (``--resume``).
+
+Outputs are checked before any work; an existing explicit ``--out`` is replaced only with
+``--overwrite``, a taken default folder moves on to ``out/<command>-2/`` ... (scenarios.outputs).
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from scenarios.commands._args import int_in
+
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
+SWEEP_FILES = ("manifest.json", "episodes.jsonl", "episodes.csv", "summary.csv", "sweep.json",
+               "table.md")
+"""Every file a sweep writes into its folder (scenarios.sweep_store, scenarios.sweep)."""
+PLANNER_FLAGS = (("--confidence", "confidence"), ("--chance-form", "chance_form"),
+                 ("--horizon-risk", "horizon_risk"), ("--far-confidence", "far_confidence"),
+                 ("--near-horizon", "near_horizon"))
+"""Sweep options that override an ``MPCConfig`` field (flag, field)."""
+MAX_LISTED_FAILURES = 20
+EXIT_INTERRUPTED = 130
 
 
 def register(subparsers: Any) -> None:
@@ -31,13 +53,16 @@ def register(subparsers: Any) -> None:
     r = sub.add_parser("run", help="run one episode")
     r.add_argument("name", help="library scenario name or .toml path")
     r.add_argument("--predictor", default="lqr",
-                   help="lqr, lqr-relinearised, cv, rl, none or oracle (default lqr)")
+                   help="lqr, lqr-relinearised, cv, rl, imm, none or oracle (default lqr)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", type=Path, default=None,
-                   help="folder for the log and pictures (default out/runs with --gif/--mp4)")
+                   help="folder for the log and pictures (default out/scenario-run with "
+                        "--gif/--mp4; without any of the three nothing is written)")
     r.add_argument("--gif", action="store_true", help="also write the GIF and summary plot")
     r.add_argument("--mp4", action="store_true",
                    help="also write an MP4 and the summary plot (needs pedmpc[video])")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace this run's files in an existing --out")
     r.set_defaults(func=run_one)
     st = sub.add_parser("st", help="arc length over time of one seed's runs against the zebras' "
                         "blocked times and the yield reference (PNG)")
@@ -46,18 +71,34 @@ def register(subparsers: Any) -> None:
     st.add_argument("--predictor", default="lqr,cv,oracle",
                     help="comma-separated predictors (default lqr,cv,oracle)")
     st.add_argument("--out", type=Path, default=None,
-                    help="PNG path (default out/st_<name>_<seed>.png)")
+                    help="picture file .png/.pdf/.svg (default out/scenario-st/st_<name>_<seed>.png)")
+    st.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     st.set_defaults(func=run_st)
-    s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors")
+    _register_sweep(sub)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _register_sweep(sub: Any) -> None:
+    """Add ``scenario sweep``."""
+    s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors (resumable)")
     s.add_argument("--scenarios", default="tag:crossing",
                    help="comma-separated names, or tag:TAG (default tag:crossing)")
-    s.add_argument("--seeds", type=int, default=200, help="seeds per scenario (default 200)")
+    s.add_argument("--seeds", type=int_in(1), default=200,
+                   help="seeds per scenario, >= 1 (default 200)")
     s.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     s.add_argument("--predictor", default="lqr,cv,none,oracle",
                    help="comma-separated predictors (default lqr,cv,none,oracle)")
-    s.add_argument("--workers", type=int, default=None, help="processes (default: CPUs, <= 4)")
-    s.add_argument("--out", type=Path, default=Path("out/sweep"),
-                   help="output folder (default out/sweep)")
+    s.add_argument("--workers", type=int_in(1), default=None,
+                   help="processes (default: CPUs, <= 4)")
+    s.add_argument("--out", type=Path, default=None,
+                   help="output folder (default out/sweep, or a fresh out/sweep-N when it holds "
+                        "a sweep)")
+    again = s.add_mutually_exclusive_group()
+    again.add_argument("--overwrite", action="store_true",
+                       help="start again in an --out that holds a sweep (its files are replaced)")
+    again.add_argument("--resume", action="store_true",
+                       help="continue the sweep in --out: same options, only the episodes not "
+                            "yet done (and the failed ones) run")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     level = s.add_mutually_exclusive_group()
     level.add_argument("--confidence", type=float, default=None,
@@ -73,7 +114,6 @@ def register(subparsers: Any) -> None:
     s.add_argument("--near-horizon", type=float, default=None,
                    help="fail-safe planner: seconds at the full level (default 1.5)")
     s.set_defaults(func=run_sweep)
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
 def run_list(args: argparse.Namespace) -> int:
@@ -89,49 +129,62 @@ def run_list(args: argparse.Namespace) -> int:
 
 
 def run_one(args: argparse.Namespace) -> int:
-    """Run one episode and report."""
+    """Run one episode and report; with ``--out``, ``--gif`` or ``--mp4`` write its files."""
     from scenarios.closed_loop import check_expectations, run_episode
+    from scenarios.errors import ScenarioError
+    from scenarios.outputs import atomic_path, prepare_output_dir
     from scenarios.spec import load_scenario
 
     sc = load_scenario(args.name)
+    predictors = parse_predictors(args.predictor)
+    if len(predictors) != 1:
+        raise ScenarioError(f"--predictor: 'scenario run' takes one predictor, got {args.predictor!r}")
     if args.mp4:
         from scenarios.render import check_animation_path
 
         check_animation_path(Path("x.mp4"))  # fail before the episode, not after it
-    if (args.gif or args.mp4) and args.out is None:
-        args.out = Path("out") / "runs"
-    ep = run_episode(sc, args.predictor, seed=args.seed, log_predictions=bool(args.gif or args.mp4))
+    stem = f"{sc.name}_{predictors[0]}_{args.seed}"
+    pictures = [f"{stem}{suffix}" for suffix in [".gif"] * args.gif + [".mp4"] * args.mp4]
+    summary_png = f"{stem}_summary.png"
+    folder = None
+    if args.out is not None or pictures:  # checked before the episode runs
+        names = [f"{stem}.npz", *pictures] + [summary_png] * bool(pictures)
+        folder = prepare_output_dir(args.out, "scenario-run", names, overwrite=args.overwrite)
+    ep = run_episode(sc, predictors[0], seed=args.seed, log_predictions=bool(pictures))
     m = ep.metrics
     for key, val in m.to_dict().items():
         print(f"  {key:30s} {val}")
     fails = check_expectations(m, sc.expect)
     print("expectations: " + ("met" if not fails else "FAILED: " + "; ".join(fails)))
-    if args.out is not None:
-        stem = Path(args.out) / f"{sc.name}_{ep.predictor}_{args.seed}"
-        print(f"wrote {ep.save(stem.with_suffix('.npz'))}")
-        if args.gif or args.mp4:
+    if folder is not None:
+        with atomic_path(folder / f"{stem}.npz") as tmp:
+            ep.save(tmp)
+        print(f"wrote {folder / f'{stem}.npz'}")
+        if pictures:
             from scenarios.render import summary_plot, write_animation
 
-            for suffix in [".gif"] * args.gif + [".mp4"] * args.mp4:
-                print(f"wrote {write_animation(ep, stem.with_suffix(suffix))}")
-            png = stem.parent / (stem.name + "_summary.png")
-            summary_plot(ep, png)
-            print(f"wrote {png}")
+            for name in [*pictures, summary_png]:
+                with atomic_path(folder / name) as tmp:
+                    (summary_plot if name == summary_png else write_animation)(ep, tmp)
+                print(f"wrote {folder / name}")
     return 0 if not fails else 1
 
 
 def run_st(args: argparse.Namespace) -> int:
     """Run one seed with each predictor and draw the s-t diagram."""
     from scenarios.closed_loop import run_episode
+    from scenarios.outputs import atomic_path, prepare_output_file
     from scenarios.render import st_diagram
     from scenarios.spec import load_scenario
     from scenarios.yield_reference import yield_reference
 
     sc = load_scenario(args.name)
     names = parse_predictors(args.predictor)
+    out = prepare_output_file(args.out, "scenario-st", f"st_{sc.name}_{args.seed}.png",
+                              overwrite=args.overwrite, suffixes=PICTURE_SUFFIXES)
     episodes = [run_episode(sc, p, seed=args.seed, log_predictions=False) for p in names]
-    out = args.out or Path("out") / f"st_{sc.name}_{args.seed}.png"
-    st_diagram(sc, args.seed, episodes, out)
+    with atomic_path(out) as tmp:
+        st_diagram(sc, args.seed, episodes, tmp)
     ref = yield_reference(sc, args.seed)
     print(f"yield reference: goal at {ref.time_to_goal:.2f} s ({ref.ratio:.3f}x the free "
           f"{ref.free_time:.2f} s); waits " + ", ".join(f"{n} {w:.2f} s" for n, w in ref.waits))
@@ -168,40 +221,155 @@ def select_scenarios(spec: str) -> list[Any]:
     return [load_scenario(n.strip()) for n in spec.split(",") if n.strip()]
 
 
-def run_sweep(args: argparse.Namespace) -> int:
-    """Run the sweep, print the tables, write the files."""
-    from scenarios.errors import ScenarioError
-    from scenarios.sweep import default_workers, format_table, run_sweep, summarize, write_results
+def _sweep_request(args: argparse.Namespace) -> tuple[list[Any], list[str], list[int], dict[str, Any]]:
+    """The scenarios, predictors, seeds and planner options the options ask for, all checked."""
+    from scenarios.sweep import check_planner_options
 
     scenarios = select_scenarios(args.scenarios)
     predictors = parse_predictors(args.predictor)
-    if args.seeds < 1:
-        raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    options = {attr: getattr(args, attr) for _, attr in PLANNER_FLAGS
+               if getattr(args, attr) is not None}
+    check_planner_options(options)
+    return scenarios, predictors, seeds, options
+
+
+def sweep_command(args: argparse.Namespace, folder: Path, *, resume: bool) -> str:
+    """The ``pedmpc scenario sweep`` command line of ``args`` writing into ``folder``."""
+    parts = ["pedmpc", "scenario", "sweep", "--scenarios", args.scenarios, "--seeds",
+             str(args.seeds), "--seed0", str(args.seed0), "--predictor", args.predictor]
+    if args.workers:
+        parts += ["--workers", str(args.workers)]
+    for flag, attr in PLANNER_FLAGS:
+        if getattr(args, attr) is not None:
+            parts += [flag, str(getattr(args, attr))]
+    if args.no_progress:
+        parts.append("--no-progress")
+    parts += ["--out", str(folder)] + ["--resume"] * resume
+    return shlex.join(parts)
+
+
+def _open_sweep_folder(args: argparse.Namespace, request: tuple, tasks: list[Any]
+                       ) -> tuple[Path, dict[str, Any], dict[str, dict[str, Any]]]:
+    """The sweep's folder (checked), its manifest (written) and the rows already done.
+
+    Raises
+    ------
+    OutputError
+        ``--out`` unusable or (without ``--resume``/``--overwrite``) already holding a sweep;
+        ``--resume`` without ``--out``, without a manifest there, or asking for another sweep.
+    """
+    from scenarios.outputs import OutputError, prepare_output_dir
+    from scenarios.sweep_store import (
+        EPISODES,
+        EpisodeStore,
+        check_resume,
+        new_manifest,
+        read_manifest,
+        resumed_manifest,
+        write_manifest,
+    )
+
+    if args.resume and args.out is None:
+        raise OutputError("--resume needs --out: the folder of the sweep to continue (the "
+                          "interrupted run printed its resume command)")
+    if args.resume and not Path(args.out).exists():
+        raise OutputError(f"--resume: --out {args.out} does not exist; give the folder of the "
+                          "sweep to continue, or run without --resume")
+    folder = prepare_output_dir(args.out, "sweep", () if args.resume else SWEEP_FILES,
+                                overwrite=args.overwrite)
+    command = sweep_command(args, folder, resume=args.resume)
+    manifest = new_manifest(command, *request, n_tasks=len(tasks))
+    done: dict[str, dict[str, Any]] = {}
+    if args.resume:
+        old = read_manifest(folder)
+        for note in check_resume(old, manifest, folder=folder):
+            print(note, file=sys.stderr)
+        manifest = resumed_manifest(old, command)
+        done = EpisodeStore(folder / EPISODES).finished(t.key for t in tasks)
+    else:
+        for name in SWEEP_FILES:  # only with --overwrite can any of them exist here
+            (folder / name).unlink(missing_ok=True)
+    write_manifest(folder, manifest)
+    return folder, manifest, done
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """Run (or resume) the sweep, streaming each episode; print the tables, write the files.
+
+    Returns 0, 1 when an episode failed (after writing everything), or 130 on Ctrl-C (the
+    finished episodes kept, the resume command printed).
+    """
+    from scenarios.sweep import SweepInterrupted, default_workers, run_tasks
+    from scenarios.sweep_store import EPISODES, finish_manifest, sweep_tasks, write_manifest
+
+    request = _sweep_request(args)
+    tasks = sweep_tasks(*request)
+    folder, manifest, done = _open_sweep_folder(args, request, tasks)
     workers = args.workers or default_workers()
-    options = {k: v for k, v in (("confidence", args.confidence),
-                                 ("chance_form", args.chance_form),
-                                 ("horizon_risk", args.horizon_risk),
-                                 ("far_confidence", args.far_confidence),
-                                 ("near_horizon", args.near_horizon)) if v is not None}
+    print(f"sweep: {len(tasks)} episodes ({len(done)} already done) on {workers} worker(s); "
+          f"writing {folder}", file=sys.stderr)
     t0 = time.perf_counter()
-    rows, empty = run_sweep(scenarios, predictors, seeds, workers=workers,
-                            progress=not args.no_progress, planner_options=options)
-    wall = time.perf_counter() - t0
-    summary = summarize(rows, empty)
-    per = summarize(rows, empty, by_scenario=True)
-    table = format_table(summary)
-    per_table = format_table(per)
+    try:
+        rows = run_tasks(tasks, workers=workers, progress=not args.no_progress,
+                         stream_to=folder / EPISODES, done=done)
+    except SweepInterrupted as stop:
+        write_manifest(folder, finish_manifest(manifest, "interrupted", time.perf_counter() - t0,
+                                               stop.rows))
+        n_ok = sum(r["status"] == "ok" for r in stop.rows)
+        failed = len(stop.rows) - n_ok
+        print(f"interrupted: {n_ok} of {stop.total} episodes done"
+              f"{f' ({failed} failed)' if failed else ''}; resume with: "
+              f"{sweep_command(args, folder, resume=True)}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    manifest = finish_manifest(manifest, "complete", time.perf_counter() - t0, rows)
+    _write_sweep_outputs(folder, rows, manifest, workers)
+    write_manifest(folder, manifest)
+    return _report_failures(rows, folder, sweep_command(args, folder, resume=True))
+
+
+def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dict[str, Any],
+                         workers: int) -> None:
+    """Print the tables; write ``episodes.csv``, ``summary.csv``, ``sweep.json``, ``table.md``."""
+    from scenarios.outputs import atomic_write_text
+    from scenarios.sweep import format_table, split_references, summarize, write_results
+
+    episodes, empty = split_references(rows)
+    summary = summarize(episodes, empty)
+    per = summarize(episodes, empty, by_scenario=True)
+    table, per_table = format_table(summary), format_table(per)
     print(table + "\n\nper scenario:\n" + per_table)
-    meta = {"scenarios": [s.name for s in scenarios], "predictors": predictors,
-            "seeds": [seeds[0], seeds[-1]], "workers": workers, "wall_time_s": wall,
-            "planner_options": options}
-    paths = write_results(args.out, rows, summary, per, empty, meta)
-    md = Path(args.out) / "table.md"
-    opt_note = f"; planner options {options}" if options else ""
-    md.write_text(f"{len(rows)} episodes ({len(scenarios)} scenarios x {len(predictors)} "
-                  f"predictors x {len(seeds)} seeds), {wall:.0f} s on {workers} workers"
-                  f"{opt_note}\n\n"
-                  f"{table}\n\nPer scenario:\n\n{per_table}\n")
+    seeds, options, wall = manifest["seeds"], manifest["planner_options"], manifest["wall_time_s"]
+    versions = sorted({r.get("version", "unknown") for r in manifest["runs"]})
+    meta = {"scenarios": [s["name"] for s in manifest["scenarios"]],
+            "predictors": manifest["predictors"], "seeds": [seeds[0], seeds[-1]],
+            "workers": workers, "wall_time_s": wall, "planner_options": options,
+            "versions": versions, "runs": len(manifest["runs"]), "errors": manifest["errors"]}
+    paths = write_results(folder, episodes, summary, per, empty, meta)
+    notes = (f"; planner options {options}" if options else "") + (
+        f"; {manifest['errors']} failed" if manifest["errors"] else "") + (
+        f"; {len(manifest['runs'])} runs (resumed)" if len(manifest["runs"]) > 1 else "")
+    md = atomic_write_text(
+        folder / "table.md",
+        f"{len(episodes)} episodes ({len(manifest['scenarios'])} scenarios x "
+        f"{len(manifest['predictors'])} predictors x {len(seeds)} seeds), {wall:.0f} s, last run "
+        f"on {workers} workers, pedmpc {', '.join(versions)}{notes}\n\n"
+        f"{table}\n\nPer scenario:\n\n{per_table}\n")
     print("\n".join(f"wrote {p}" for p in [*paths, md]) + f"\n({wall:.0f} s)")
-    return 0
+
+
+def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str) -> int:
+    """Print the failed episodes (if any) on stderr; the exit code (1 when some failed)."""
+    from scenarios.sweep_store import EPISODES
+
+    failed = [r for r in rows if r["status"] == "error"]
+    if not failed:
+        return 0
+    print(f"{len(failed)} of {len(rows)} episodes failed (status 'error' in "
+          f"{folder / EPISODES}):", file=sys.stderr)
+    for r in failed[:MAX_LISTED_FAILURES]:
+        print(f"  {r['scenario']} {r['predictor']} seed {r['seed']}: {r['error']}", file=sys.stderr)
+    if len(failed) > MAX_LISTED_FAILURES:
+        print(f"  ... and {len(failed) - MAX_LISTED_FAILURES} more", file=sys.stderr)
+    print(f"rerun the failed ones with: {resume}", file=sys.stderr)
+    return 1
