@@ -2,17 +2,46 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from numbers import Integral, Real
 
 import numpy as np
 
 from planner.constraints import CHANCE_FORMS, check_levels, step_confidences
 from planner.vehicle import VehicleParams
 from prediction.errors import ParameterError
-from prediction.validation import check_positive, check_probability
+from prediction.validation import check_probability
 
 SOLVERS = ("rti", "sqp", "fatrop", "ipopt")
 RISK_SCHEMES = ("uniform", "linear")
+
+
+def check_real(name: str, value: object, *, lo: float = 0.0, hi: float = math.inf,
+               allow_lo: bool = False) -> float:
+    """A finite real configuration value (not a bool, not a string) in ``lo < value <= hi``
+    (``lo <= value`` with ``allow_lo``).
+
+    Raises
+    ------
+    ParameterError
+        Naming the field, the admissible range and the value got.
+    """
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ParameterError(f"{name} must be a real number, got {value!r} "
+                             f"({type(value).__name__})")
+    x = float(value)
+    if not (math.isfinite(x) and (x >= lo if allow_lo else x > lo) and x <= hi):
+        rng = f"{'[' if allow_lo else '('}{lo:g}, {hi:g}]"
+        raise ParameterError(f"{name} must be finite and in {rng}, got {value!r}")
+    return x
+
+
+def check_int(name: str, value: object, lo: int, hi: int) -> int:
+    """An integer configuration value (not a bool, not a float) in ``[lo, hi]``."""
+    if isinstance(value, bool) or not isinstance(value, Integral) or not lo <= int(value) <= hi:
+        raise ParameterError(f"{name} must be an integer >= {lo} (at most {hi}), got {value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -50,7 +79,7 @@ class CostWeights:
             "lateral", "heading", "speed", "accel", "steer", "accel_rate", "steer_rate",
             "terminal",
         ):
-            check_positive(f"CostWeights.{name}", getattr(self, name), allow_zero=True)
+            check_real(f"CostWeights.{name}", getattr(self, name), allow_lo=True)
 
 
 @dataclass(frozen=True)
@@ -108,8 +137,26 @@ class MPCConfig:
     slack_penalty : float
         L1 (exact) penalty on each constraint slack; a small quadratic term is added.
     violation_tolerance : float
-        Largest accepted violation ``1 - (p - c)^T E (p - c)`` (dimensionless) or corridor /
-        stop-line violation [m] before the fallback is used.
+        Largest accepted entry ``1 - (p - c)^T E (p - c)`` (dimensionless) of the checked
+        plan into an obstacle ellipse before the fallback is used.
+    corridor_tolerance : float
+        Largest accepted exit [m] of the checked plan from the road corridor. The corridor is
+        a soft constraint traded against the ellipses, and the RTI plans of valid closed-loop
+        runs do leave it while swerving (library scenarios, MPC and fail-safe planners, seeds
+        0-9: in about 0.5 % of the solves by more than 0.05 m, at most 6.2 m); the default
+        (two 4 m lanes: the centre would be beyond the sidewalks) keeps those runs as they
+        were and rejects the plan of a car that is off its road. Lower it for a stricter
+        check.
+    stop_tolerance : float
+        Largest accepted violation [m] of the stop condition ``v^2 / (2 b) <= s_stop - s`` by
+        the checked plan (soft, like the corridor; valid stop-line approaches reach 0.3 m).
+    bound_tolerance : float
+        Largest accepted excess of the checked plan over a hard bound: speed [m/s], steering
+        rate [rad/s].
+    max_heading_error : float
+        Largest heading difference [rad] between the current state and the reference path's
+        direction; beyond it (a car facing against its path) the tracking problem is not
+        meaningful and the fallback is used.
     corridor_left, corridor_right : float
         Allowed lateral offset of the ego centre to the left / right of the path [m].
     terminal_brake : float
@@ -137,6 +184,10 @@ class MPCConfig:
     near_horizon: float = 1.5
     slack_penalty: float = 1000.0
     violation_tolerance: float = 0.05
+    corridor_tolerance: float = 8.0
+    stop_tolerance: float = 0.5
+    bound_tolerance: float = 1e-3
+    max_heading_error: float = math.pi / 2
     corridor_left: float = 5.0
     corridor_right: float = 1.0
     terminal_brake: float = 4.0
@@ -158,14 +209,36 @@ class MPCConfig:
             near_steps=self.near_steps)
 
     def __post_init__(self) -> None:
-        for name, lo in (("horizon", 2), ("n_slots", 1), ("n_discs", 1), ("max_iter", 1),
-                        ("rti_max_iter", 1)):
-            val = getattr(self, name)
-            if not isinstance(val, int) or val < lo:
-                raise ParameterError(f"MPCConfig.{name} must be an integer >= {lo}, got {val!r}")
-        check_positive("MPCConfig.dt", self.dt)
+        for name, lo, hi in (("horizon", 2, 1000), ("n_slots", 1, 256), ("n_discs", 1, 16),
+                             ("max_iter", 1, 100_000), ("rti_max_iter", 1, 1000)):
+            check_int(f"MPCConfig.{name}", getattr(self, name), lo, hi)
+        check_real("MPCConfig.dt", self.dt, hi=10.0)
+        self._check_choices()
+        self._check_levels()
+        for name, hi in (("slack_penalty", 1e9), ("violation_tolerance", 1.0),
+                         ("corridor_tolerance", 1e3), ("stop_tolerance", 1e3),
+                         ("bound_tolerance", 1.0), ("max_heading_error", math.pi)):
+            check_real(f"MPCConfig.{name}", getattr(self, name), hi=hi)
+        for name in ("corridor_left", "corridor_right"):
+            check_real(f"MPCConfig.{name}", getattr(self, name), hi=1e3, allow_lo=True)
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ParameterError(f"MPCConfig.vehicle must be VehicleParams, got {self.vehicle!r}")
+        if not isinstance(self.weights, CostWeights):
+            raise ParameterError(f"MPCConfig.weights must be CostWeights, got {self.weights!r}")
+        check_real("MPCConfig.terminal_brake", self.terminal_brake, hi=1e3)
+        if self.terminal_brake > self.vehicle.brake_max:
+            raise ParameterError(
+                f"MPCConfig.terminal_brake ({self.terminal_brake} m/s^2) must not exceed "
+                f"vehicle.brake_max ({self.vehicle.brake_max} m/s^2)"
+            )
+
+    def _check_choices(self) -> None:
+        """The string and flag fields."""
         if self.solver not in SOLVERS:
             raise ParameterError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if not isinstance(self.qp_solver, str) or not self.qp_solver:
+            raise ParameterError(f"MPCConfig.qp_solver must be a CasADi conic plugin name, got "
+                                 f"{self.qp_solver!r}")
         if self.rescue_solver not in (None, "fatrop", "ipopt"):
             raise ParameterError(
                 f"MPCConfig.rescue_solver must be None, 'fatrop' or 'ipopt', got {self.rescue_solver!r}"
@@ -174,16 +247,22 @@ class MPCConfig:
             raise ParameterError(
                 f"MPCConfig.risk_scheme must be one of {RISK_SCHEMES}, got {self.risk_scheme!r}"
             )
-        check_probability("MPCConfig.confidence", self.confidence)
-        if self.horizon_risk is not None:
-            check_probability("MPCConfig.horizon_risk", self.horizon_risk)
         if self.chance_form not in CHANCE_FORMS:
             raise ParameterError(
                 f"MPCConfig.chance_form must be one of {CHANCE_FORMS}, got {self.chance_form!r}"
             )
-        check_positive("MPCConfig.near_horizon", self.near_horizon, allow_zero=True)
+        if not isinstance(self.verbose, bool):
+            raise ParameterError(f"MPCConfig.verbose must be True or False, got {self.verbose!r}")
+
+    def _check_levels(self) -> None:
+        """The chance-constraint levels, checked against the chance form."""
+        for name in ("confidence", "horizon_risk", "far_confidence"):
+            value = getattr(self, name)
+            if value is not None or name == "confidence":
+                check_real(f"MPCConfig.{name}", value, hi=1.0)
+                check_probability(f"MPCConfig.{name}", value)
+        check_real("MPCConfig.near_horizon", self.near_horizon, hi=1e3, allow_lo=True)
         if self.far_confidence is not None:
-            check_probability("MPCConfig.far_confidence", self.far_confidence)
             if self.horizon_risk is not None:
                 raise ParameterError(
                     "MPCConfig.far_confidence cannot be combined with horizon_risk")
@@ -195,17 +274,3 @@ class MPCConfig:
         check_levels(self.step_levels(), self.chance_form,
                      "MPCConfig.confidence / far_confidence / horizon_risk with chance_form "
                      + repr(self.chance_form))
-        check_positive("MPCConfig.slack_penalty", self.slack_penalty)
-        check_positive("MPCConfig.violation_tolerance", self.violation_tolerance)
-        check_positive("MPCConfig.corridor_left", self.corridor_left, allow_zero=True)
-        check_positive("MPCConfig.corridor_right", self.corridor_right, allow_zero=True)
-        check_positive("MPCConfig.terminal_brake", self.terminal_brake)
-        if self.terminal_brake > self.vehicle.brake_max:
-            raise ParameterError(
-                f"MPCConfig.terminal_brake ({self.terminal_brake} m/s^2) must not exceed "
-                f"vehicle.brake_max ({self.vehicle.brake_max} m/s^2)"
-            )
-        if not isinstance(self.vehicle, VehicleParams):
-            raise ParameterError(f"MPCConfig.vehicle must be VehicleParams, got {self.vehicle!r}")
-        if not isinstance(self.weights, CostWeights):
-            raise ParameterError(f"MPCConfig.weights must be CostWeights, got {self.weights!r}")

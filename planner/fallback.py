@@ -1,8 +1,12 @@
 """Safe-stop fallback: brake hard along the last feasible path.
 
-Used when the MPC fails or its plan violates an obstacle ellipse by more than the tolerance.
-The steering follows the last feasible plan *by distance travelled* (the car is slower than
-planned, so it must steer where the plan steered, not when), within the steering limits.
+Used by :meth:`planner.MPCPlanner.solve` whenever it cannot return a plan that satisfies its
+constraints: the solver fails, the plan enters an obstacle ellipse, leaves the corridor, cannot
+stop before the stop line or exceeds a bound by more than the config's tolerances, the car
+faces against its path, or an input is not finite (the result is flagged ``used_fallback``
+and its ``status`` says which). The steering follows the last feasible plan *by distance
+travelled* (the car is slower than planned, so it must steer where the plan steered, not
+when), within the steering limits.
 """
 
 from __future__ import annotations

@@ -34,13 +34,16 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from numbers import Real
 
 import casadi as ca
 import numpy as np
 
 from planner.config import MPCConfig
 from planner.constraints import (
+    ObstacleArrays,
     ObstacleTracks,
+    SlotArrays,
     as_obstacle_tracks,
     assign_slots,
     check_levels,
@@ -50,8 +53,9 @@ from planner.constraints import (
 from planner.fallback import braking_plan
 from planner.reference import ReferencePath
 from planner.vehicle import _CA, NU, NX, VehicleParams, _rk4, casadi_step, disc_centers
+from prediction.contract import Prediction
 from prediction.errors import InputError, ParameterError
-from prediction.validation import check_finite, check_positive, check_shape, check_state
+from prediction.validation import check_positive, check_shape
 
 NZ = NX + NU  # augmented state
 N_REF = 5  # per-step reference: x, y, psi, v, s
@@ -65,10 +69,16 @@ class PlanResult:
     Attributes
     ----------
     success : bool
-        The solver converged (or the RTI QP was solved) *and* the plan violates no ellipse by
-        more than the tolerance. False whenever ``used_fallback``.
+        The solver converged (or the RTI QP was solved), every input was finite, the car faced
+        along its path, and the plan satisfies its constraints within the config's tolerances:
+        no ellipse entered by more than ``violation_tolerance``, the corridor and the stop
+        condition within ``corridor_tolerance`` and ``stop_tolerance`` [m], the speed and
+        steering-rate bounds within ``bound_tolerance``. False whenever ``used_fallback``.
     status : str
-        Solver status, or ``"fallback: <reason>"``.
+        Solver status, or ``"fallback: <reason>"``: the solver's status, ``"violation v >
+        tolerance t"`` (an ellipse), ``"infeasible: ..."`` (the other constraints exceeded,
+        with their values and tolerances, or a car facing against its path) or
+        ``"input: ..."`` (the first non-finite input, e.g. ``"input: stop_s is nan"``).
     states : ndarray, shape (N+1, 4)
         Planned states ``[px, py, psi, v]`` (the nonlinear model's rollout of ``controls``).
     controls : ndarray, shape (N, 2)
@@ -82,7 +92,8 @@ class PlanResult:
         Solver iterations (SQP iterations or interior-point iterations).
     max_violation : float
         Largest ``1 - (p - c)^T E (p - c)`` over every given ellipse (not only the slotted
-        ones), disc and step ``1..N`` of ``states``; 0 when none is entered.
+        ones), disc and step ``1..N`` of ``states``; 0 when none is entered, NaN when an input
+        was not finite (not evaluated).
     used_fallback : bool
         The returned plan is the braking fallback.
     n_obstacles : int
@@ -90,7 +101,8 @@ class PlanResult:
     n_dropped : int
         Most tracks left out of the slots at one step (nearest first); 0 when all fit.
     corridor_violation : float
-        Largest exit from the road corridor [m].
+        Largest exit of ``states`` from the road corridor [m] (NaN when an input was not
+        finite).
     confidences : ndarray, shape (N+1,)
         Chance-constraint level used per step (see ``MPCConfig.chance_form``).
     solver : str
@@ -115,6 +127,117 @@ class PlanResult:
     def control(self) -> np.ndarray:
         """The input to apply now, ``controls[0]`` ``[a, delta]``."""
         return self.controls[0]
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    """One solver run from a guess and the check of its plan (internal).
+
+    Attributes
+    ----------
+    w : ndarray
+        Decision variables of the solution.
+    ok : bool
+        The solver reported success.
+    status : str
+    iterations : int
+    states, controls : ndarray
+        The checked plan (the model's rollout of the clipped inputs).
+    finite : bool
+        The plan has no NaN or inf.
+    violation : float
+        Largest entry into an ellipse (see :attr:`PlanResult.max_violation`).
+    faults : tuple of str
+        Other constraints exceeded beyond their tolerances (see ``MPCPlanner._plan_faults``).
+    refs : ndarray, shape (N+1, 5)
+        Reference parameters used.
+    slots : SlotArrays
+    """
+
+    w: np.ndarray
+    ok: bool
+    status: str
+    iterations: int
+    states: np.ndarray
+    controls: np.ndarray
+    finite: bool
+    violation: float
+    faults: tuple[str, ...]
+    refs: np.ndarray
+    slots: SlotArrays
+
+    def accepted(self, tolerance: float) -> bool:
+        """The plan may be used: solved, finite and within every tolerance."""
+        return self.ok and self.finite and self.violation <= tolerance and not self.faults
+
+    def reason(self, tolerance: float) -> str:
+        """Why the plan is not accepted (for the fallback's status)."""
+        if not self.ok:
+            return self.status
+        if not self.finite:
+            return "non-finite plan"
+        parts = []
+        if self.violation > tolerance:
+            parts.append(f"violation {self.violation:.3g} > tolerance {tolerance:.3g}")
+        if self.faults:
+            parts.append("infeasible: " + "; ".join(self.faults))
+        return "; ".join(parts)
+
+
+def _nonfinite(value: object) -> bool:
+    """``value`` is a number that is NaN or infinite (False for anything else)."""
+    return isinstance(value, Real) and not isinstance(value, bool) and not math.isfinite(value)
+
+
+def _obstacle_fault(obstacles: object) -> str | None:
+    """The first obstacle holding a non-finite value (None: all finite, or not obstacles at
+    all, which :func:`planner.constraints.as_obstacle_tracks` reports)."""
+    if isinstance(obstacles, ObstacleArrays):
+        arrays = (obstacles.centers, obstacles.shape_matrices)
+        return None if all(np.all(np.isfinite(a)) for a in arrays) else \
+            "obstacles (ObstacleArrays) hold non-finite values"
+    preds = [obstacles] if isinstance(obstacles, Prediction) else obstacles
+    if not isinstance(preds, Sequence) or isinstance(preds, str | bytes):
+        return None
+    for i, pred in enumerate(preds):
+        if not isinstance(pred, Prediction):
+            continue
+        if _nonfinite(pred.ts):
+            return f"obstacles[{i}].ts is {pred.ts}"
+        for b, branch in enumerate(pred.branches):
+            means, covs = np.asarray(branch.means), np.asarray(branch.covs)
+            if not (np.all(np.isfinite(means[:, :2])) and np.all(np.isfinite(covs[:, :2, :2]))):
+                return f"obstacles[{i}] branch {b} has non-finite means or covariances"
+    return None
+
+
+def _input_fault(
+    x0: np.ndarray,
+    u_last: np.ndarray,
+    obstacles: object,
+    stop_s: float | None,
+    time_offset: float,
+    speed_limit: float | None,
+    radii: object,
+) -> str | None:
+    """The first non-finite input of :meth:`MPCPlanner.solve`, described for the fallback's
+    status (None: every input is finite)."""
+    for name, arr in (("x0", x0), ("u_prev", u_last)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            return f"{name}[{bad[0]}] is {arr[bad[0]]}"
+    for name, value in (("stop_s", stop_s), ("time_offset", time_offset),
+                        ("speed_limit", speed_limit)):
+        if _nonfinite(value):
+            return f"{name} is {value}"
+    if radii is not None and not isinstance(radii, str):
+        try:
+            r = np.asarray(radii, dtype=float)
+        except (TypeError, ValueError):
+            r = np.zeros(0)  # not numbers: as_obstacle_tracks raises for it
+        if not np.all(np.isfinite(r)):
+            return f"obstacle_radii hold non-finite values: {r.tolist()}"
+    return _obstacle_fault(obstacles)
 
 
 class MPCPlanner:
@@ -373,118 +496,190 @@ class MPCPlanner:
         Returns
         -------
         PlanResult
-            Never raises for solver trouble: the fallback is returned and flagged instead.
+            ``success`` only for a plan that satisfies its constraints within the config's
+            tolerances (ellipses, corridor, stop condition, speed and steering-rate bounds)
+            from a state facing along the reference. Never raises for solver trouble, an
+            infeasible plan or a non-finite value in ``x0``, ``u_prev``, ``stop_s``,
+            ``time_offset``, ``speed_limit``, ``obstacle_radii`` or the obstacles: the braking
+            fallback is returned, flagged (``used_fallback``), with a ``status`` saying why
+            (``"fallback: input: stop_s is nan"``, ``"fallback: infeasible: corridor violation
+            691.7 m > tol 4 m"``, ...).
 
         Raises
         ------
         InputError
-            If ``x0`` is not a finite ``(4,)`` array or an obstacle array has the wrong shape.
+            If ``x0`` or ``u_prev`` has the wrong shape, ``stop_s`` is not a number or an
+            obstacle array has the wrong shape (programming errors, not data faults).
+        ParameterError
+            Both ``confidence`` and ``horizon_risk``, or a negative ``speed_limit``.
         """
         t_start = time.perf_counter()
         c = self.config
-        N = c.horizon
-        x0 = check_state("x0", x0, NX)
-        if not isinstance(reference, ReferencePath):
-            raise InputError(f"reference must be a ReferencePath, got {type(reference).__name__}")
-        if u_prev is None:
-            u_last = self._last_u
-        else:
-            u_last = check_finite("u_prev", check_shape("u_prev", u_prev, (NU,)))
-        if confidence is not None and horizon_risk is not None:
-            raise ParameterError("pass at most one of confidence and horizon_risk")
-        if speed_limit is not None:
-            check_positive("speed_limit", speed_limit)
-        if confidence is None and horizon_risk is None:
-            confidences = self._confidences
-        else:
-            confidences = step_confidences(
-                N, confidence=c.confidence if confidence is None else confidence,
-                horizon_risk=horizon_risk, scheme=c.risk_scheme,
-            )
-            check_levels(confidences, c.chance_form, "solve(confidence=/horizon_risk=)")
+        x0, u_last, confidences = self._check_call(x0, reference, u_prev, stop_s, confidence,
+                                                   horizon_risk, speed_limit)
+        fault = _input_fault(x0, u_last, obstacles, stop_s, time_offset, speed_limit,
+                             obstacle_radii)
+        if fault is not None:
+            return self._input_fallback(x0, u_last, fault, confidences, t_start)
         tracks = as_obstacle_tracks(
-            obstacles, dt=c.dt, n_steps=N, confidences=confidences, time_offset=time_offset,
-            radii=obstacle_radii, chance_form=c.chance_form,
+            obstacles, dt=c.dt, n_steps=c.horizon, confidences=confidences,
+            time_offset=time_offset, radii=obstacle_radii, chance_form=c.chance_form,
         )
         z0 = np.concatenate([x0, u_last])
         s_stop = reference.length if stop_s is None else float(stop_s)
         lbx, ubx = self._bounds(x0, speed_limit)
         t_solver = time.perf_counter()
+        heading, s_now = self._heading_error(x0, reference)
+        iters, n_dropped = 0, 0
+        if heading > c.max_heading_error:
+            best, reason = None, (f"infeasible: x0 faces against the reference (heading error "
+                                  f"{heading:.2f} rad > max_heading_error "
+                                  f"{c.max_heading_error:.2f} rad)")
+        else:
+            best, iters = self._solve_attempts(z0, tracks, reference, s_stop, lbx, ubx)
+            s_now, n_dropped = float(best.refs[0, 4]), best.slots.n_dropped
+            if not best.accepted(c.violation_tolerance) and self._rescue is not None:
+                best, n = self._rescued(best, x0, obstacles, reference, u_last, {
+                    "stop_s": stop_s, "time_offset": time_offset, "confidence": confidence,
+                    "horizon_risk": horizon_risk, "speed_limit": speed_limit,
+                    "obstacle_radii": obstacle_radii})
+                iters += n
+            reason = best.reason(c.violation_tolerance)
+        solver_time = time.perf_counter() - t_solver
+        used_fallback = best is None or not best.accepted(c.violation_tolerance)
+        if used_fallback:
+            states, controls = self._fallback(x0, float(u_last[1]))
+            viol, status = self._violation(states, tracks), f"fallback: {reason}"
+        else:
+            states, controls, viol, status = best.states, best.controls, best.violation, best.status
+            self._w = best.w
+            self._last_states, self._last_controls = states, controls
+            self._last_u = controls[0].copy()
+        self._s_hint = s_now
+        return PlanResult(
+            success=not used_fallback, status=status, states=states, controls=controls,
+            solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time,
+            iterations=int(iters), max_violation=float(viol), used_fallback=used_fallback,
+            n_obstacles=tracks.n_tracks, n_dropped=n_dropped,
+            corridor_violation=self._corridor_violation(states, reference),
+            confidences=confidences.copy(), solver=c.solver,
+        )
+
+    # ------------------------------------------------------------------ solve steps
+    def _check_call(
+        self,
+        x0: object,
+        reference: object,
+        u_prev: object,
+        stop_s: object,
+        confidence: float | None,
+        horizon_risk: float | None,
+        speed_limit: float | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Shapes and types of the arguments (programming errors raise; non-finite values are
+        left to :func:`_input_fault`). Returns ``x0``, the previous input and the levels."""
+        c = self.config
+        x0 = check_shape("x0", x0, (NX,))
+        if not isinstance(reference, ReferencePath):
+            raise InputError(f"reference must be a ReferencePath, got {type(reference).__name__}")
+        u_last = self._last_u if u_prev is None else check_shape("u_prev", u_prev, (NU,))
+        if stop_s is not None and (isinstance(stop_s, bool) or not isinstance(stop_s, Real)):
+            raise InputError(f"stop_s must be a number [m] or None, got {stop_s!r}")
+        if confidence is not None and horizon_risk is not None:
+            raise ParameterError("pass at most one of confidence and horizon_risk")
+        if speed_limit is not None and not _nonfinite(speed_limit):
+            check_positive("speed_limit", speed_limit)
+        if confidence is None and horizon_risk is None:
+            return x0, u_last, self._confidences
+        confidences = step_confidences(
+            c.horizon, confidence=c.confidence if confidence is None else confidence,
+            horizon_risk=horizon_risk, scheme=c.risk_scheme,
+        )
+        check_levels(confidences, c.chance_form, "solve(confidence=/horizon_risk=)")
+        return x0, u_last, confidences
+
+    def _input_fallback(self, x0: np.ndarray, u_last: np.ndarray, fault: str,
+                        confidences: np.ndarray, t_start: float) -> PlanResult:
+        """The flagged braking fallback for a non-finite input (nothing is solved or checked:
+        ``max_violation`` and ``corridor_violation`` are NaN). Non-finite entries of ``x0`` are
+        taken from the last plan's prediction of the current state; without one, the speed is
+        taken as ``v_max`` (so the fallback brakes as hard as allowed)."""
+        c, vp = self.config, self._vp
+        last = self._last_states
+        guess = last[1] if last is not None else np.array([0.0, 0.0, 0.0, vp.v_max])
+        start = np.where(np.isfinite(x0), x0, guess)
+        steer = float(u_last[1]) if np.isfinite(u_last[1]) else float(self._last_u[1])
+        states, controls = self._fallback(start, steer)
+        return PlanResult(
+            success=False, status=f"fallback: input: {fault}", states=states, controls=controls,
+            solve_time_s=time.perf_counter() - t_start, solver_time_s=0.0, iterations=0,
+            max_violation=math.nan, used_fallback=True, n_obstacles=0, n_dropped=0,
+            corridor_violation=math.nan, confidences=confidences.copy(), solver=c.solver,
+        )
+
+    def _fallback(self, x0: np.ndarray, steer_prev: float) -> tuple[np.ndarray, np.ndarray]:
+        """The braking plan (:func:`planner.fallback.braking_plan` along the last plan) from
+        ``x0``; the next call warm-starts from it."""
+        c = self.config
+        states, controls = braking_plan(
+            x0, c.horizon, c.dt, self._vp, last_states=self._last_states_shifted(),
+            last_controls=self._last_controls_shifted(), steer_prev=steer_prev,
+        )
+        self._w = None  # restart the warm start from the braking plan next time
+        self._warm_states, self._warm_controls = states, controls
+        self._last_states, self._last_controls = states, controls
+        self._last_u = controls[0].copy()
+        return states, controls
+
+    def _solve_attempts(
+        self,
+        z0: np.ndarray,
+        tracks: ObstacleTracks,
+        reference: ReferencePath,
+        s_stop: float,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+    ) -> tuple[_Attempt, int]:
+        """The solver from the warm start and, for RTI, a cold restart when that plan is not
+        accepted or stands still; returns the plan to use and the iterations of all runs."""
+        c = self.config
+        tol = c.violation_tolerance
         warm = self._w is not None or self._warm_states is not None
-        w0 = self._initial_guess(z0, reference)
-        attempt = self._attempt(w0, z0, tracks, reference, s_stop, lbx, ubx)
-        w, ok, status, iters, states, controls, finite, viol, refs, slots = attempt
-        bad = not ok or not finite or viol > c.violation_tolerance
-        if bad and c.solver == "rti" and warm:
+        args = (z0, tracks, reference, s_stop, lbx, ubx)
+        best = self._attempt(self._initial_guess(z0, reference), *args)
+        iters = best.iterations
+        if c.solver != "rti" or not warm:
+            return best, iters
+        if not best.accepted(tol):
             # the warm start may hold the iterate in a bad local minimum: restart cold
-            cold = self._attempt(
-                self._cold_guess(z0, reference), z0, tracks, reference, s_stop, lbx, ubx
-            )
-            iters += cold[3]
-            if cold[1] and cold[6] and cold[7] <= c.violation_tolerance:
-                w, ok, status, _, states, controls, finite, viol, refs, slots = cold
-                status, bad = f"cold restart: {status}", False
-        elif not bad and c.solver == "rti" and warm and self._stalled(x0, states, reference):
+            cold = self._attempt(self._cold_guess(z0, reference), *args)
+            iters += cold.iterations
+            if cold.accepted(tol):
+                best = replace(cold, status=f"cold restart: {cold.status}")
+        elif self._stalled(z0[:NX], best.states, reference):
             # a warm-started RTI iterate that stands still can stay at that KKT point after the
             # way has cleared: restart cold and keep the plan that moves on, if it is safe
-            cold = self._attempt(
-                self._cold_guess(z0, reference), z0, tracks, reference, s_stop, lbx, ubx
-            )
-            iters += cold[3]
-            if (cold[1] and cold[6] and cold[7] <= c.violation_tolerance
-                    and cold[4][-1, 3] > states[-1, 3] + STALL_SPEED):
-                w, ok, status, _, states, controls, finite, viol, refs, slots = cold
-                status = f"standstill restart: {status}"
-        solver_time = time.perf_counter() - t_solver
-        used_fallback = False
-        if bad and self._rescue is not None:
-            rescue = self._rescue
-            rescue.reset()  # cold start: a fresh guess along the path, not the stuck iterate
-            rescue._s_hint = self._s_hint
-            r = rescue.solve(x0, obstacles, reference=reference, u_prev=u_last, stop_s=stop_s,
-                             time_offset=time_offset, confidence=confidence,
-                             horizon_risk=horizon_risk, speed_limit=speed_limit,
-                             obstacle_radii=obstacle_radii)
-            iters += r.iterations
-            if not r.used_fallback:
-                w, states, controls, viol = self._adopt(rescue), r.states, r.controls, r.max_violation
-                status, ok, finite, bad = f"rescued by {rescue.config.solver}: {r.status}", True, True, False
-            solver_time = time.perf_counter() - t_solver
-        if bad:
-            reason = status if not ok else ("non-finite plan" if not finite else
-                                            f"violation {viol:.3g} > tolerance {c.violation_tolerance:.3g}")
-            states, controls = braking_plan(
-                x0, N, c.dt, self._vp, last_states=self._last_states_shifted(),
-                last_controls=self._last_controls_shifted(), steer_prev=float(u_last[1]),
-            )
-            viol = self._violation(states, tracks)
-            status = f"fallback: {reason}"
-            used_fallback = True
-            self._w = None  # restart the warm start from the braking plan next time
-            self._warm_states, self._warm_controls = states, controls
-            self._last_states, self._last_controls = states, controls
-        else:
-            self._w = w
-            self._last_states, self._last_controls = states, controls
-        self._last_u = controls[0].copy()
-        self._s_hint = float(refs[0, 4])
-        corridor = self._corridor_violation(states, reference)
-        return PlanResult(
-            success=not used_fallback,
-            status=status,
-            states=states,
-            controls=controls,
-            solve_time_s=time.perf_counter() - t_start,
-            solver_time_s=solver_time,
-            iterations=int(iters),
-            max_violation=float(viol),
-            used_fallback=used_fallback,
-            n_obstacles=tracks.n_tracks,
-            n_dropped=slots.n_dropped,
-            corridor_violation=corridor,
-            confidences=confidences.copy(),
-            solver=c.solver,
-        )
+            cold = self._attempt(self._cold_guess(z0, reference), *args)
+            iters += cold.iterations
+            if cold.accepted(tol) and cold.states[-1, 3] > best.states[-1, 3] + STALL_SPEED:
+                best = replace(cold, status=f"standstill restart: {cold.status}")
+        return best, iters
+
+    def _rescued(self, best: _Attempt, x0: np.ndarray, obstacles: object,
+                 reference: ReferencePath, u_last: np.ndarray, kw: dict) -> tuple[_Attempt, int]:
+        """The rescue solver's plan from a cold start (``best`` if it falls back too) and its
+        iterations; ``kw`` are the remaining :meth:`solve` arguments."""
+        rescue = self._rescue
+        if rescue is None:
+            return best, 0
+        rescue.reset()  # cold start: a fresh guess along the path, not the stuck iterate
+        rescue._s_hint = self._s_hint
+        r = rescue.solve(x0, obstacles, reference=reference, u_prev=u_last, **kw)
+        if r.used_fallback:
+            return best, r.iterations
+        return replace(best, w=self._adopt(rescue), states=r.states, controls=r.controls,
+                       violation=r.max_violation, ok=True, finite=True, faults=(),
+                       status=f"rescued by {rescue.config.solver}: {r.status}"), r.iterations
 
     # ------------------------------------------------------------------ helpers
     def _stalled(self, x0: np.ndarray, states: np.ndarray, reference: ReferencePath) -> bool:
@@ -501,12 +696,8 @@ class MPCPlanner:
         s_stop: float,
         lbx: np.ndarray,
         ubx: np.ndarray,
-    ) -> tuple:
-        """Parameters from the guess ``w0``, one solver run, and the check of its plan.
-
-        Returns ``(w, ok, status, iterations, states, controls, finite, violation, refs,
-        slots)``.
-        """
+    ) -> _Attempt:
+        """Parameters from the guess ``w0``, one solver run, and the check of its plan."""
         c = self.config
         x0 = z0[:NX]
         guess_states = w0[self._z_idx][:, :NX]
@@ -520,7 +711,7 @@ class MPCPlanner:
         w0 = np.clip(w0, lbx, ubx)
         memo: list = [None, None]  # the last evaluated iterate and its result
 
-        def evaluate(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, float]:
+        def evaluate(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, float, tuple[str, ...]]:
             if memo[0] is w:
                 return memo[1]
             controls = np.clip(w[self._u_idx][:, :NU], self._u_lo, self._u_hi)
@@ -529,19 +720,63 @@ class MPCPlanner:
                 states[1:, 3] = np.maximum(states[1:, 3], 0.0)
             else:
                 states = self._rollout(x0, controls)
-            finite = bool(np.all(np.isfinite(states)))
+            finite = bool(np.all(np.isfinite(states)) and np.all(np.isfinite(controls)))
             viol = self._violation(states, tracks) if finite else math.inf
-            memo[:] = [w, (states, controls, finite, viol)]
+            faults = self._plan_faults(states, controls, z0, reference, s_stop, ubx) if finite else ()
+            memo[:] = [w, (states, controls, finite, viol, faults)]
             return memo[1]
 
+        def acceptable(w: np.ndarray) -> bool:
+            _, _, _, viol, faults = evaluate(w)
+            return viol <= c.violation_tolerance and not faults
+
         try:
-            w, ok, status, iters = self._run_solver(
-                w0, p, lbx, ubx, lambda w: evaluate(w)[3] <= c.violation_tolerance
-            )
+            w, ok, status, iters = self._run_solver(w0, p, lbx, ubx, acceptable)
         except RuntimeError as exc:  # CasADi numerical errors: never break the control loop
             w, ok, status, iters = w0, False, f"solver error: {exc}".splitlines()[0], 0
-        states, controls, finite, viol = evaluate(w)
-        return w, ok, status, iters, states, controls, finite, viol, refs, slots
+        states, controls, finite, viol, faults = evaluate(w)
+        return _Attempt(w, ok, status, iters, states, controls, finite, viol, faults, refs, slots)
+
+    def _plan_faults(self, states: np.ndarray, controls: np.ndarray, z0: np.ndarray,
+                     reference: ReferencePath, s_stop: float, ubx: np.ndarray
+                     ) -> tuple[str, ...]:
+        """The constraints besides the ellipses that a (finite) plan exceeds by more than their
+        tolerances: corridor and stop condition [m], speed bounds [m/s], steering rate
+        [rad/s] (the inputs are clipped to their bounds, so they hold by construction)."""
+        c = self.config
+        faults = []
+        corridor = self._corridor_violation(states, reference)
+        if corridor > c.corridor_tolerance:
+            faults.append(f"corridor violation {corridor:.1f} m > tol {c.corridor_tolerance:g} m")
+        stop = self._stop_violation(states, reference, s_stop)
+        if stop > c.stop_tolerance:
+            faults.append(f"stop-line violation {stop:.2f} m > tol {c.stop_tolerance:g} m")
+        v = states[1:, 3]
+        speed = float(max(0.0, np.max(v - ubx[self._z_idx[1:, 3]]), np.max(-v)))
+        if speed > c.bound_tolerance:
+            faults.append(f"speed bound exceeded by {speed:.3g} m/s > tol {c.bound_tolerance:g} m/s")
+        steer = np.concatenate([[z0[NX + 1]], controls[:, 1]])
+        rate = (np.max(np.abs(np.diff(steer))) - self._vp.steer_rate_max * c.dt) / c.dt
+        if rate > c.bound_tolerance:
+            faults.append(f"steering rate bound exceeded by {rate:.3g} rad/s > tol "
+                          f"{c.bound_tolerance:g} rad/s")
+        return tuple(faults)
+
+    def _stop_violation(self, states: np.ndarray, reference: ReferencePath, s_stop: float) -> float:
+        """Largest ``s + v^2 / (2 b) - s_stop`` [m] over steps ``1..N`` (0 when the car can
+        always stop before ``s_stop`` at ``terminal_brake``)."""
+        c = self.config
+        s0 = float(reference.project(states[0, :2], s_hint=self._s_hint))
+        reach = self._vp.v_max * c.horizon * c.dt + 10.0
+        s = reference.project(states[1:, :2], s_hint=s0 + 0.5 * reach, window=0.5 * reach + 10.0)
+        return float(max(0.0, np.max(s + states[1:, 3] ** 2 / (2 * c.terminal_brake) - s_stop)))
+
+    def _heading_error(self, x0: np.ndarray, reference: ReferencePath) -> tuple[float, float]:
+        """Heading difference [rad] in ``[0, pi]`` of ``x0`` to the path direction at its
+        projection, and that projection's arc length [m]."""
+        s0 = float(reference.project(x0[:2], s_hint=self._s_hint))
+        psi = float(reference.pose_at(s0)[2])
+        return abs((float(x0[2]) - psi + math.pi) % (2 * math.pi) - math.pi), s0
 
     def _run_solver(
         self,

@@ -17,19 +17,47 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from prediction.graph import WalkGraph
-from scenarios.errors import ScenarioError
+from scenarios.errors import (
+    Choice,
+    Flag,
+    Integer,
+    Interval,
+    Number,
+    NumberList,
+    PointList,
+    ScenarioError,
+    Text,
+    TextList,
+    check_fields,
+    field_error,
+)
+from scenarios.replays import CROSSWALKS, DATASETS
 
 BEHAVIOURS = ("nominal", "stop_on_crosswalk", "turn_back", "jaywalk", "late_start", "replay")
+WALK_SPEED_RANGE = (0.4, 2.5)
+"""Walking speeds [m/s] a walker's speed is drawn in (``speed`` must lie in it)."""
+WORLD_BOUND = 1000.0
+"""Largest coordinate magnitude [m] of a waypoint or replayed position."""
+PATH_BOUND = 1000.0
+"""Largest distance along a polyline [m] (``start_s``, ``stop_at``, ``turn_back_at``); each is
+also checked against its own polyline (:func:`check_path_positions`)."""
+MAX_GROUP = 16
+"""Largest ``count`` of a group."""
 
 
 @dataclass(frozen=True)
 class PedestrianSpec:
     """How one pedestrian (or a group) walks.
+
+    Every field's type, finiteness and range are checked on construction
+    (``_PEDESTRIAN_FIELDS``), and so are the keys that only apply to walkers or to dataset
+    replays; distances along the path are checked against the path by
+    :func:`check_path_positions` (at load time and at spawn time).
 
     Attributes
     ----------
@@ -38,10 +66,12 @@ class PedestrianSpec:
     waypoints : tuple of (float, float)
         Explicit polyline [m] instead of ``route`` (e.g. a jaywalker crossing mid-block).
     start_s, start_s_std : float
-        Initial distance along the polyline [m] and its random spread (std) [m].
+        Initial distance along the polyline [m] (before its end) and its random spread (std)
+        [m].
     speed, speed_std : float
-        Mean walking speed [m/s] and the std of the per-person speed [m/s] (normal truncated
-        at two standard deviations, clipped to [0.4, 2.5] m/s).
+        Mean walking speed [m/s], in :data:`WALK_SPEED_RANGE`, and the std of the per-person
+        speed [m/s] (normal truncated at two standard deviations, clipped to
+        :data:`WALK_SPEED_RANGE`).
     speed_noise : float
         Std of the Ornstein-Uhlenbeck speed fluctuation [m/s] (time constant 2 s).
     lateral_std : float
@@ -127,87 +157,102 @@ class PedestrianSpec:
     flip: bool = False
 
     def __post_init__(self) -> None:
-        from scenarios.replays import CROSSWALKS, DATASETS
+        check_fields(self, "pedestrian", _PEDESTRIAN_FIELDS)
+        self._check_source()
+        self._check_kind_keys()
+        if self.route and len(self.route) < 2:
+            raise ScenarioError(f"a route needs at least 2 nodes, got {list(self.route)}")
+        if self.waypoints and (len(self.waypoints) < 2 or any(
+                a == b for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True))):
+            raise ScenarioError("waypoints need at least 2 points [[x, y], ...], consecutive "
+                                f"points distinct, got {list(self.waypoints)}")
+        if self.track_t and (len(self.track_t) < 2 or np.any(np.diff(self.track_t) <= 0)):
+            raise ScenarioError("replay track_t needs >= 2 strictly increasing times [s]")
+        if self.delay_max is not None:
+            if self.delay_max < self.delay:
+                raise ScenarioError(
+                    f"pedestrian delay_max must be >= delay ({self.delay} s), got "
+                    f"{self.delay_max!r}"
+                )
+            if self.delay_std > 0:
+                raise ScenarioError("pedestrian delay_max (uniform delay) and delay_std (normal "
+                                    "delay) exclude each other: set one")
 
-        if self.behaviour not in BEHAVIOURS:
-            raise ScenarioError(
-                f"pedestrian behaviour must be one of {BEHAVIOURS}, got {self.behaviour!r}"
-            )
-        is_replay = bool(self.track_t)
-        n_sources = sum([bool(self.route), bool(self.waypoints), is_replay, bool(self.dataset)])
+    def _check_source(self) -> None:
+        """Exactly one source of motion, and a known dataset."""
+        n_sources = sum([bool(self.route), bool(self.waypoints), bool(self.track_t),
+                         bool(self.dataset)])
         if n_sources != 1:
             raise ScenarioError(
                 "a pedestrian needs exactly one of 'route' (node names), 'waypoints' ([x, y] "
                 f"list), 'track_t' + 'track_xy' (replay) or 'dataset' (replay of a recorded "
                 f"crossing), got {n_sources}"
             )
-        if not isinstance(self.flip, bool):
-            raise ScenarioError(f"pedestrian flip must be true or false, got {self.flip!r}")
-        replay_only = {"crosswalk": self.crosswalk != "S", "cross_time": self.cross_time != 5.0,
-                       "cross_time_std": self.cross_time_std != 0.0,
-                       "track_index": self.track_index is not None, "flip": self.flip}
-        set_keys = [k for k, v in replay_only.items() if v]
-        if set_keys and not self.dataset:
-            raise ScenarioError(f"pedestrian keys {set_keys} only apply to a dataset replay "
-                                "(set 'dataset')")
-        if (is_replay or self.dataset) and self.count != 1:
-            raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got "
-                                f"{self.count!r}")
         if self.dataset and self.dataset not in DATASETS:
-            raise ScenarioError(f"pedestrian dataset must be one of {DATASETS}, got {self.dataset!r}")
-        if self.crosswalk not in CROSSWALKS:
-            raise ScenarioError(
-                f"pedestrian crosswalk must be one of {CROSSWALKS}, got {self.crosswalk!r}"
-            )
-        if not (math.isfinite(self.cross_time) and math.isfinite(self.cross_time_std)
-                and self.cross_time_std >= 0):
-            raise ScenarioError(
-                f"pedestrian cross_time must be finite and cross_time_std finite and >= 0, got "
-                f"{self.cross_time!r} and {self.cross_time_std!r}"
-            )
-        if self.track_index is not None and (isinstance(self.track_index, bool) or not (
-                isinstance(self.track_index, int) and self.track_index >= 0)):
-            raise ScenarioError(
-                f"pedestrian track_index must be an integer >= 0 or absent, got {self.track_index!r}"
-            )
-        if is_replay and len(self.track_t) != len(self.track_xy):
+            raise field_error("pedestrian", "dataset", f"one of {list(DATASETS)}", self.dataset)
+        if len(self.track_t) != len(self.track_xy):
             raise ScenarioError(
                 f"replay track_t has {len(self.track_t)} samples but track_xy has "
                 f"{len(self.track_xy)}: they must match"
             )
-        if is_replay and (len(self.track_t) < 2 or np.any(np.diff(self.track_t) <= 0)):
-            raise ScenarioError("replay track_t needs >= 2 strictly increasing times [s]")
-        if self.route and len(self.route) < 2:
-            raise ScenarioError(f"a route needs at least 2 nodes, got {list(self.route)}")
-        if self.waypoints and len(self.waypoints) < 2:
-            raise ScenarioError("waypoints need at least 2 points [[x, y], ...]")
-        for name in ("speed", "radius"):
-            if not getattr(self, name) > 0:
-                raise ScenarioError(f"pedestrian {name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("start_s_std", "speed_std", "speed_noise", "lateral_std", "delay",
-                     "delay_std", "pause_rate", "stop_duration", "spacing", "lateral_spacing"):
-            if getattr(self, name) < 0:
+
+    def _check_kind_keys(self) -> None:
+        """Keys of one kind of pedestrian (walker, dataset replay) are not set on another:
+        a key that would be ignored is an error."""
+        defaults = _PEDESTRIAN_DEFAULTS
+        replay_only = [k for k in _DATASET_KEYS if getattr(self, k) != defaults[k]]
+        if replay_only and not self.dataset:
+            raise ScenarioError(f"pedestrian keys {replay_only} only apply to a dataset replay "
+                                "(set 'dataset')")
+        if self.track_t or self.dataset:
+            if self.count != 1:
+                raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got "
+                                    f"{self.count!r}")
+            walker_only = [k for k in _WALKER_KEYS if getattr(self, k) != defaults[k]]
+            if walker_only:
                 raise ScenarioError(
-                    f"pedestrian {name} must be >= 0, got {getattr(self, name)!r}"
-                )
-        if self.delay_max is not None:
-            if is_replay or self.dataset:
-                raise ScenarioError("pedestrian delay_max applies to walkers (route or "
-                                    "waypoints), not to replays (use cross_time for those)")
-            if not (math.isfinite(self.delay_max) and self.delay_max >= self.delay):
-                raise ScenarioError(
-                    f"pedestrian delay_max must be finite and >= delay ({self.delay}), got "
-                    f"{self.delay_max!r}"
-                )
-            if self.delay_std > 0:
-                raise ScenarioError("pedestrian delay_max (uniform delay) and delay_std (normal "
-                                    "delay) exclude each other: set one")
-        lo, hi = self.pause_duration
-        if not 0 <= lo <= hi:
-            raise ScenarioError(f"pause_duration must be [lo, hi] with 0 <= lo <= hi, got "
-                                f"{list(self.pause_duration)}")
-        if not (isinstance(self.count, int) and self.count >= 1):
-            raise ScenarioError(f"pedestrian count must be an integer >= 1, got {self.count!r}")
+                    f"pedestrian keys {walker_only} apply to walkers (route or waypoints), not "
+                    "to replays (use cross_time for those)")
+
+
+_PEDESTRIAN_FIELDS = {
+    "route": TextList(),
+    "waypoints": PointList(WORLD_BOUND),
+    "start_s": Number(0.0, PATH_BOUND, unit="m"),
+    "start_s_std": Number(0.0, 100.0, unit="m"),
+    "speed": Number(*WALK_SPEED_RANGE, unit="m/s"),
+    "speed_std": Number(0.0, 1.0, unit="m/s"),
+    "speed_noise": Number(0.0, 1.0, unit="m/s"),
+    "lateral_std": Number(0.0, 2.0, unit="m"),
+    "delay": Number(0.0, 120.0, unit="s"),
+    "delay_std": Number(0.0, 60.0, unit="s"),
+    "delay_max": Number(0.0, 120.0, unit="s", optional=True),
+    "pause_rate": Number(0.0, 10.0, unit="1/s"),
+    "pause_duration": Interval(0.0, 120.0, unit="s"),
+    "stop_at": Number(0.0, PATH_BOUND, unit="m", optional=True),
+    "stop_duration": Number(0.0, 120.0, unit="s"),
+    "turn_back_at": Number(0.0, PATH_BOUND, lo_open=True, unit="m", optional=True),
+    "count": Integer(1, MAX_GROUP),
+    "spacing": Number(0.0, 10.0, unit="m"),
+    "lateral_spacing": Number(0.0, 5.0, unit="m"),
+    "radius": Number(0.0, 1.0, lo_open=True, unit="m"),
+    "behaviour": Choice(*BEHAVIOURS),
+    "track_t": NumberList(1e4, "s"),
+    "track_xy": PointList(WORLD_BOUND),
+    "dataset": Text(),
+    "crosswalk": Choice(*CROSSWALKS),
+    "cross_time": Number(-120.0, 240.0, unit="s"),
+    "cross_time_std": Number(0.0, 60.0, unit="s"),
+    "track_index": Integer(0, 10**6, optional=True),
+    "flip": Flag(),
+}
+"""Type, finiteness and range of every :class:`PedestrianSpec` field (one checker each)."""
+
+_PEDESTRIAN_DEFAULTS = {f.name: f.default for f in fields(PedestrianSpec)}
+_DATASET_KEYS = ("crosswalk", "cross_time", "cross_time_std", "track_index", "flip")
+_WALKER_KEYS = ("start_s", "start_s_std", "speed", "speed_std", "speed_noise", "lateral_std",
+                "delay", "delay_std", "delay_max", "pause_rate", "pause_duration", "stop_at",
+                "stop_duration", "turn_back_at", "spacing", "lateral_spacing")
 
 
 @dataclass(frozen=True)
@@ -274,6 +319,33 @@ def empty_tracks(duration: float, dt: float) -> PedestrianTracks:
                             np.zeros(0), ())
 
 
+def _route_points(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+    """The walker's polyline ``(K, 2)`` [m] from its route or waypoints (no turning back).
+
+    Raises
+    ------
+    ScenarioError
+        Unknown node, or consecutive route nodes not joined by a walk-graph edge.
+    """
+    if not spec.route:
+        return np.array(spec.waypoints, dtype=float)
+    nodes = graph.nodes
+    edges = graph.edges
+    for name in spec.route:
+        if name not in nodes:
+            raise ScenarioError(
+                f"route node '{name}' is not in map '{graph.name}' (known: {sorted(nodes)})"
+            )
+    for a, b in zip(spec.route[:-1], spec.route[1:], strict=True):
+        if f"{a}->{b}" not in edges:
+            raise ScenarioError(
+                f"route {list(spec.route)}: no walking strip from '{a}' to '{b}' on map "
+                f"'{graph.name}'; consecutive nodes must be joined by an edge (use "
+                "'waypoints' for off-map paths)"
+            )
+    return np.array([nodes[n].xy for n in spec.route], dtype=float)
+
+
 def route_polyline(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
     """The polyline ``(K, 2)`` [m] a walker follows (``turn_back_at`` folded in).
 
@@ -282,30 +354,46 @@ def route_polyline(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
     ScenarioError
         Unknown node, or consecutive route nodes not joined by a walk-graph edge.
     """
-    if spec.route:
-        nodes = graph.nodes
-        edges = graph.edges
-        for name in spec.route:
-            if name not in nodes:
-                raise ScenarioError(
-                    f"route node '{name}' is not in map '{graph.name}' (known: {sorted(nodes)})"
-                )
-        for a, b in zip(spec.route[:-1], spec.route[1:], strict=True):
-            if f"{a}->{b}" not in edges:
-                raise ScenarioError(
-                    f"route {list(spec.route)}: no walking strip from '{a}' to '{b}' on map "
-                    f"'{graph.name}'; consecutive nodes must be joined by an edge (use "
-                    "'waypoints' for off-map paths)"
-                )
-        pts = np.array([nodes[n].xy for n in spec.route], dtype=float)
-    else:
-        pts = np.array(spec.waypoints, dtype=float)
+    pts = _route_points(spec, graph)
     if spec.turn_back_at is not None:
         s = _arclength(pts)
         s_tb = float(np.clip(spec.turn_back_at, 1e-3, s[-1]))
         keep = pts[s < s_tb]
         turn = _interp_polyline(pts, s, s_tb)
         pts = np.vstack([keep, turn[None], keep[::-1]])
+    return pts
+
+
+def check_path_positions(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+    """Check a walker's distances along its polyline against the polyline's length.
+
+    ``turn_back_at`` must lie on the route (``(0, L]``, ``L`` its length [m]); ``start_s``
+    before the end of the walked polyline (``[0, L_w)``, turning back folded in: a walker
+    starting at the end never walks) and ``stop_at`` on it (``[0, L_w]``).
+
+    Returns
+    -------
+    ndarray, shape (K, 2)
+        The walked polyline [m] (:func:`route_polyline`).
+
+    Raises
+    ------
+    ScenarioFieldError
+        A distance beyond its polyline (the message names the key and the length).
+    ScenarioError
+        The route itself is invalid (:func:`route_polyline`).
+    """
+    length = float(_arclength(_route_points(spec, graph))[-1])
+    pts = route_polyline(spec, graph)
+    walked = float(_arclength(pts)[-1])
+    path = "along its path" + (" walked to turn_back_at and back" if spec.turn_back_at else "")
+    checks = (("turn_back_at", spec.turn_back_at, Number(0.0, length, lo_open=True, unit="m"),
+               "along its path"),
+              ("start_s", spec.start_s, Number(0.0, walked, hi_open=True, unit="m"), path),
+              ("stop_at", spec.stop_at, Number(0.0, walked, unit="m"), path))
+    for key, value, check, where in checks:
+        if value is not None and not check.accepts(value):
+            raise field_error("pedestrian", key, f"{check.expected} ({where})", value)
     return pts
 
 
@@ -474,6 +562,13 @@ def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | N
 
 
 
+def _source_label(spec: PedestrianSpec) -> str:
+    """Short description of a walker's polyline for messages."""
+    if spec.route:
+        return f"route {list(spec.route)}"
+    return f"waypoints from {list(spec.waypoints[0])} to {list(spec.waypoints[-1])}"
+
+
 def spawn_pedestrians(
     specs: Sequence[PedestrianSpec],
     graph: WalkGraph,
@@ -504,14 +599,22 @@ def spawn_pedestrians(
     Returns
     -------
     PedestrianTracks
+
+    Raises
+    ------
+    ScenarioError
+        A walker whose route is not on ``graph`` or whose ``start_s``, ``stop_at`` or
+        ``turn_back_at`` lies beyond its polyline (named ``pedestrian #i``, counting the specs
+        from 1); a non-finite or non-positive ``dt``, or a ``duration`` below it.
     """
-    if not dt > 0 or not duration > 0:
-        raise ScenarioError(f"duration and dt must be > 0 s, got {duration!r} and {dt!r}")
+    if not (math.isfinite(dt) and dt > 0 and math.isfinite(duration) and duration >= dt):
+        raise ScenarioError(f"dt must be finite and > 0 s and duration finite and >= dt, got "
+                            f"duration {duration!r} and dt {dt!r}")
     n = int(round(duration / dt)) + 1
     t = dt * np.arange(n)
     states, active, radius, labels, sources = [], [], [], [], []
     n_dataset = 0
-    for spec in specs:
+    for i, spec in enumerate(specs):
         if spec.track_t or spec.dataset:
             if spec.dataset:
                 track_t, track_xy, source = _dataset_track(spec, rng, seed, n_dataset)
@@ -525,14 +628,17 @@ def spawn_pedestrians(
             labels.append("replay")
             sources.append(source)
             continue
-        pts = route_polyline(spec, graph)
+        try:
+            pts = check_path_positions(spec, graph)
+        except ScenarioError as exc:
+            raise exc.located(f"pedestrian #{i + 1} ({_source_label(spec)})") from None
         seg0 = pts[1] - pts[0]
         heading0 = math.atan2(seg0[1], seg0[0])
         group_speed = spec.speed
         if spec.speed_std > 0:  # normal truncated at two standard deviations
             z = float(np.clip(rng.normal(), -2.0, 2.0))
             group_speed = spec.speed + spec.speed_std * z
-        group_speed = float(np.clip(group_speed, 0.4, 2.5))
+        group_speed = float(np.clip(group_speed, *WALK_SPEED_RANGE))
         for member in range(spec.count):
             pos, act = _walker(spec, pts, member, group_speed, rng, t)
             states.append(_states_from_positions(pos, dt, heading0))

@@ -6,9 +6,11 @@ Scenario file schema (``pedmpc-scenario/1``)::
     name = "crossing_straight"       # optional, defaults to the file stem
     description = "..."
     tags = ["crossing"]              # used to select scenarios for sweeps
-    duration = 20.0                  # episode length [s]
-    measurement_noise = 0.05         # std of the observed pedestrian position [m]
+    duration = 20.0                  # episode length [1, 120] [s]
+    measurement_noise = 0.05         # std of the observed pedestrian position [0, 2] [m]
     random_traffic = 0.0             # optional: highway-env's random IDM cars, spawn prob./step
+    sensor_range = 40.0              # optional: pedestrians seen within it [m] (see below)
+    simulation_frequency = 20        # optional: highway-env rate [Hz], a multiple of 10
 
     [ego]
     route = "straight"               # "straight" | "left" | "right"
@@ -43,7 +45,15 @@ Scenario file schema (``pedmpc-scenario/1``)::
     min_speed = 6.0                  # [m/s], optional: never slower (no needless stop)
     max_decel = 5.0                  # [m/s^2], optional
 
-Unknown keys are errors (a typo must not pass silently).
+Unknown keys are errors (a typo must not pass silently), and so is every value of the wrong
+type (a bool is not a number, a string is not a list), not finite or out of range: each
+dataclass declares its fields' checkers (:mod:`scenarios.errors`) and checks them on
+construction, so a spec built in Python is held to the file's rules. The message names the
+file, the table (``[ego]``, ``[[pedestrians]] #2`` counting from 1, ``[expect]``, ``(top
+level)``) and the key, with what was expected and what was got. Cross-field rules: a
+pedestrian's ``start_s``, ``stop_at`` and ``turn_back_at`` lie on its path and (in a file) its
+delay ends within the episode, and ``sensor_range`` is at least :func:`min_sensor_range` of
+the ego's top speed (a blind ego would make a met expectation meaningless).
 """
 
 from __future__ import annotations
@@ -55,18 +65,44 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from scenarios.errors import ScenarioError
+from scenarios.errors import (
+    Choice,
+    Flag,
+    Integer,
+    Number,
+    ScenarioError,
+    Text,
+    TextList,
+    check_fields,
+    describe,
+    field_error,
+)
 from scenarios.geometry import ACCESS_LENGTH, walk_graph
-from scenarios.pedestrians import PedestrianSpec, route_polyline
+from scenarios.pedestrians import PedestrianSpec, check_path_positions
 
 SCHEMA = "pedmpc-scenario/1"
 ROUTES = ("straight", "left", "right")
 ARMS = ("south", "west", "north", "east")
+MAX_SPEED = 15.0
+"""Largest speed [m/s] of the ego and of cross-traffic cars (highway-env's ego ``v_max``)."""
+SENSING_DECEL = 4.0
+"""Deceleration [m/s^2] the sensing range must leave room for: a pedestrian seen at the range's
+edge can be stopped for with it (the planner's default stop-line deceleration)."""
+SENSING_MARGIN = 5.0
+"""Range [m] beyond that stopping distance (one car length)."""
+
+
+def min_sensor_range(top_speed: float) -> float:
+    """Smallest meaningful sensor range [m] for an ego driving at up to ``top_speed`` [m/s]:
+    its stopping distance at :data:`SENSING_DECEL` plus :data:`SENSING_MARGIN`."""
+    return top_speed**2 / (2 * SENSING_DECEL) + SENSING_MARGIN
 
 
 @dataclass(frozen=True)
 class EgoSpec:
     """The ego car's task.
+
+    Every field's type, finiteness and range are checked on construction (``_EGO_FIELDS``).
 
     Attributes
     ----------
@@ -89,24 +125,24 @@ class EgoSpec:
     goal_distance: float = 20.0
 
     def __post_init__(self) -> None:
-        if self.route not in ROUTES:
-            raise ScenarioError(f"ego route must be one of {ROUTES}, got {self.route!r}")
-        if not 0 < self.start_distance < ACCESS_LENGTH:
-            raise ScenarioError(
-                f"ego start_distance must be in (0, {ACCESS_LENGTH}) m, got {self.start_distance!r}"
-            )
-        for name in ("speed", "ref_speed"):
-            if not 0 <= getattr(self, name) <= 15:
-                raise ScenarioError(f"ego {name} must be in [0, 15] m/s, got {getattr(self, name)!r}")
-        if not 0 < self.goal_distance < ACCESS_LENGTH - 10:
-            raise ScenarioError(
-                f"ego goal_distance must be in (0, {ACCESS_LENGTH - 10}) m, got {self.goal_distance!r}"
-            )
+        check_fields(self, "ego", _EGO_FIELDS)
+
+
+_EGO_FIELDS = {
+    "route": Choice(*ROUTES),
+    "start_distance": Number(0.0, ACCESS_LENGTH, lo_open=True, hi_open=True, unit="m"),
+    "speed": Number(0.0, MAX_SPEED, unit="m/s"),
+    "ref_speed": Number(0.0, MAX_SPEED, lo_open=True, unit="m/s"),
+    "goal_distance": Number(0.0, ACCESS_LENGTH - 10, lo_open=True, hi_open=True, unit="m"),
+}
+"""Type, finiteness and range of every :class:`EgoSpec` field."""
 
 
 @dataclass(frozen=True)
 class VehicleSpec:
     """A highway-env IDM car of the cross traffic.
+
+    Every field's type, finiteness and range are checked on construction (``_VEHICLE_FIELDS``).
 
     Attributes
     ----------
@@ -124,21 +160,28 @@ class VehicleSpec:
     speed: float = 8.0
 
     def __post_init__(self) -> None:
-        for name in ("origin", "destination"):
-            if getattr(self, name) not in ARMS:
-                raise ScenarioError(f"vehicle {name} must be one of {ARMS}, got {getattr(self, name)!r}")
+        check_fields(self, "vehicle", _VEHICLE_FIELDS)
         if self.origin == self.destination:
             raise ScenarioError(f"vehicle origin and destination are both {self.origin!r}")
         if self.origin == "south":
-            raise ScenarioError("vehicles from the south would share the ego's lane; use "
+            raise ScenarioError("vehicle origin 'south' would share the ego's lane; use "
                                 "'west', 'east' or 'north'")
-        if not 0 <= self.longitudinal <= ACCESS_LENGTH:
-            raise ScenarioError(f"vehicle longitudinal must be in [0, 100] m, got {self.longitudinal!r}")
+
+
+_VEHICLE_FIELDS = {
+    "origin": Choice(*ARMS),
+    "destination": Choice(*ARMS),
+    "longitudinal": Number(0.0, ACCESS_LENGTH, unit="m"),
+    "speed": Number(0.0, MAX_SPEED, unit="m/s"),
+}
+"""Type, finiteness and range of every :class:`VehicleSpec` field."""
 
 
 @dataclass(frozen=True)
 class Expectations:
     """Regression expectations of a scenario's closed-loop outcome.
+
+    Every field's type, finiteness and range are checked on construction (``_EXPECT_FIELDS``).
 
     Attributes
     ----------
@@ -160,10 +203,26 @@ class Expectations:
     min_speed: float | None = None
     max_decel: float | None = None
 
+    def __post_init__(self) -> None:
+        check_fields(self, "expect", _EXPECT_FIELDS)
+
+
+_EXPECT_FIELDS = {
+    "collision": Flag(),
+    "min_clearance": Number(0.0, 10.0, unit="m"),
+    "goal_within": Number(0.0, 120.0, lo_open=True, unit="s", optional=True),
+    "min_speed": Number(0.0, MAX_SPEED, unit="m/s", optional=True),
+    "max_decel": Number(0.0, 20.0, lo_open=True, unit="m/s^2", optional=True),
+}
+"""Type, finiteness and range of every :class:`Expectations` field."""
+
 
 @dataclass(frozen=True)
 class Scenario:
     """A closed-loop scenario (see the module docstring for the file format).
+
+    Every field's type, finiteness and range are checked on construction
+    (``_SCENARIO_FIELDS``; the nested specs check their own).
 
     Attributes
     ----------
@@ -178,7 +237,8 @@ class Scenario:
     vehicles : tuple of VehicleSpec
     expect : Expectations
     sensor_range : float
-        Pedestrians farther than this from the ego are not observed [m].
+        Pedestrians farther than this from the ego are not observed [m]; at least
+        :func:`min_sensor_range` of the ego's top speed (``speed`` or ``ref_speed``).
     simulation_frequency : int
         highway-env frames per second [Hz]; a multiple of the 10 Hz policy.
     random_traffic : float
@@ -202,19 +262,32 @@ class Scenario:
     POLICY_FREQUENCY = 10  # [Hz], the MPC rate (class constant, not a field)
 
     def __post_init__(self) -> None:
-        if not 0 < self.duration <= 120:
-            raise ScenarioError(f"scenario '{self.name}': duration must be in (0, 120] s, got "
-                                f"{self.duration!r}")
-        if self.measurement_noise < 0:
-            raise ScenarioError(f"scenario '{self.name}': measurement_noise must be >= 0 m")
-        if not 0.0 <= self.random_traffic <= 1.0:
-            raise ScenarioError(f"scenario '{self.name}': random_traffic must be a probability "
-                                f"in [0, 1], got {self.random_traffic!r}")
+        check_fields(self, "scenario", _SCENARIO_FIELDS)
+        for key, cls in (("ego", EgoSpec), ("expect", Expectations)):
+            if not isinstance(getattr(self, key), cls):
+                raise field_error("scenario", key, f"an {cls.__name__}", getattr(self, key))
+        for key, cls in (("pedestrians", PedestrianSpec), ("vehicles", VehicleSpec)):
+            items = getattr(self, key)
+            if not (isinstance(items, tuple | list) and all(isinstance(x, cls) for x in items)):
+                raise field_error("scenario", key, f"a tuple of {cls.__name__}", items)
+            object.__setattr__(self, key, tuple(items))
         if self.simulation_frequency % self.POLICY_FREQUENCY:
             raise ScenarioError(
                 f"scenario '{self.name}': simulation_frequency {self.simulation_frequency} Hz must "
                 f"be a multiple of the {self.POLICY_FREQUENCY} Hz policy (e.g. 10, 20, 30)"
             )
+        self._check_sensing()
+
+    def _check_sensing(self) -> None:
+        """The sensor range must let the ego stop for a pedestrian it has just seen (else a
+        met expectation would say nothing about the planner)."""
+        top = max(self.ego.speed, self.ego.ref_speed)
+        need = min_sensor_range(top)
+        if self.sensor_range < need:
+            raise field_error(
+                "scenario", "sensor_range",
+                f"at least {need:.1f} m (stopping distance from the ego's {top:g} m/s at "
+                f"{SENSING_DECEL:g} m/s^2 plus {SENSING_MARGIN:g} m)", self.sensor_range)
 
     @property
     def dt(self) -> float:
@@ -258,90 +331,121 @@ class Scenario:
         }
 
 
+_SCENARIO_FIELDS = {
+    "name": Text(non_empty=True),
+    "description": Text(),
+    "tags": TextList(),
+    "duration": Number(1.0, 120.0, unit="s"),
+    "measurement_noise": Number(0.0, 2.0, unit="m"),
+    "sensor_range": Number(0.0, 1000.0, lo_open=True, unit="m"),
+    "simulation_frequency": Integer(Scenario.POLICY_FREQUENCY, 200, unit="Hz"),
+    "random_traffic": Number(0.0, 1.0, what="a probability"),
+}
+"""Type, finiteness and range of every top-level :class:`Scenario` field (the nested tables
+are checked by their own dataclasses)."""
+
+
 # --------------------------------------------------------------------------- file format
+_TOP_KEYS = {"schema", "name", "description", "tags", "duration", "measurement_noise", "ego",
+             "pedestrians", "vehicles", "expect", "sensor_range", "simulation_frequency",
+             "random_traffic"}
+
+
 def _check_keys(where: str, data: dict[str, Any], allowed: set[str]) -> None:
     unknown = set(data) - allowed
     if unknown:
         raise ScenarioError(
-            f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}"
+            f"{where}: unknown keys {sorted(map(str, unknown))}; allowed: {sorted(allowed)}"
         )
 
 
-def _build(cls: type, where: str, data: Any, converters: dict[str, Any] | None = None) -> Any:
+def _build(cls: type, where: str, data: Any) -> Any:
+    """``cls(**data)`` for the table ``data`` at ``where``; its errors carry ``where``."""
     if not isinstance(data, dict):
-        raise ScenarioError(f"{where} must be a table, got {type(data).__name__}")
-    names = {f.name for f in fields(cls)}
-    _check_keys(where, data, names)
-    kwargs = dict(data)
-    for key, conv in (converters or {}).items():
-        if key in kwargs:
-            kwargs[key] = conv(kwargs[key])
+        raise ScenarioError(f"{where} must be a table, got {describe(data)}")
+    _check_keys(where, data, {f.name for f in fields(cls)})
     try:
-        return cls(**kwargs)
+        return cls(**data)
     except ScenarioError as exc:
-        raise ScenarioError(f"{where}: {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{where}: {exc}") from None
+        raise exc.located(where) from None
 
 
-def _tuple_of_pairs(v: Any) -> tuple[tuple[float, float], ...]:
-    try:
-        out = tuple((float(p[0]), float(p[1])) for p in v)
-    except (TypeError, IndexError, ValueError):
-        raise ScenarioError(f"expected a list of [x, y] pairs, got {v!r}") from None
-    return out
+def _tables(where: str, data: dict[str, Any], key: str) -> list[Any]:
+    """The array of tables ``[[key]]`` (empty when absent)."""
+    items = data.get(key, [])
+    if not isinstance(items, list):
+        raise ScenarioError(f"{where}: '{key}' must be an array of tables [[{key}]], got "
+                            f"{describe(items)}")
+    return items
 
 
-_PED_CONVERTERS = {
-    "route": lambda v: tuple(str(x) for x in v),
-    "waypoints": _tuple_of_pairs,
-    "track_xy": _tuple_of_pairs,
-    "track_t": lambda v: tuple(float(x) for x in v),
-    "pause_duration": lambda v: (float(v[0]), float(v[1])),
-}
+def _pedestrian(where: str, data: Any, graph: Any) -> PedestrianSpec:
+    """One ``[[pedestrians]]`` table, its route and its distances along it checked."""
+    spec = _build(PedestrianSpec, where, data)
+    if spec.route or spec.waypoints:
+        try:
+            check_path_positions(spec, graph)
+        except ScenarioError as exc:
+            raise exc.located(where) from None
+    return spec
 
 
-def scenario_from_dict(data: dict[str, Any], *, default_name: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from a scenario-file dictionary (schema in the module doc)."""
+def scenario_from_dict(data: dict[str, Any], *, default_name: str = "scenario",
+                       source: str | None = None) -> Scenario:
+    """Build a :class:`Scenario` from a scenario-file dictionary (schema in the module doc).
+
+    Parameters
+    ----------
+    data : dict
+        The parsed file.
+    default_name : str
+        Name when the file sets none (the file stem).
+    source : str, optional
+        The file, named in error messages.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file (or scenario), the table (``[ego]``, ``[[pedestrians]] #2`` counting
+        from 1, ``[expect]``, top level) and the key, with what was expected and what was got
+        (:class:`scenarios.errors.ScenarioFieldError` for a field's type or value).
+    """
     if not isinstance(data, dict):
-        raise ScenarioError(f"a scenario file must hold a table, got {type(data).__name__}")
-    name = str(data.get("name", default_name))
-    where = f"scenario '{name}'"
+        raise ScenarioError(f"a scenario file must hold a table, got {describe(data)}")
+    name = data.get("name", default_name)
+    where = f"scenario file '{source}'" if source else f"scenario '{name}'"
     if data.get("schema") != SCHEMA:
         raise ScenarioError(f"{where}: 'schema' must be '{SCHEMA}', got {data.get('schema')!r}")
-    allowed = {"schema", "name", "description", "tags", "duration", "measurement_noise", "ego",
-               "pedestrians", "vehicles", "expect", "sensor_range", "simulation_frequency",
-               "random_traffic"}
-    _check_keys(where, data, allowed)
+    _check_keys(where, data, _TOP_KEYS)
     ego = _build(EgoSpec, f"{where} [ego]", data.get("ego", {}))
-    peds = data.get("pedestrians", [])
-    if not isinstance(peds, list):
-        raise ScenarioError(f"{where}: 'pedestrians' must be an array of tables [[pedestrians]]")
-    ped_specs = tuple(
-        _build(PedestrianSpec, f"{where} [[pedestrians]] #{i}", p, _PED_CONVERTERS)
-        for i, p in enumerate(peds)
-    )
-    vehicles = tuple(
-        _build(VehicleSpec, f"{where} [[vehicles]] #{i}", v)
-        for i, v in enumerate(data.get("vehicles", []))
-    )
-    expect = _build(Expectations, f"{where} [expect]", data.get("expect", {}))
     graph = walk_graph()
-    for i, spec in enumerate(ped_specs):
-        if spec.route or spec.waypoints:
-            try:
-                route_polyline(spec, graph)
-            except ScenarioError as exc:
-                raise ScenarioError(f"{where} [[pedestrians]] #{i}: {exc}") from None
-    top = {k: data[k] for k in ("description", "duration", "measurement_noise", "sensor_range",
-                                "simulation_frequency", "random_traffic") if k in data}
-    if "tags" in data:
-        top["tags"] = tuple(str(t) for t in data["tags"])
+    peds = tuple(_pedestrian(f"{where} [[pedestrians]] #{i + 1}", p, graph)
+                 for i, p in enumerate(_tables(where, data, "pedestrians")))
+    vehicles = tuple(_build(VehicleSpec, f"{where} [[vehicles]] #{i + 1}", v)
+                     for i, v in enumerate(_tables(where, data, "vehicles")))
+    expect = _build(Expectations, f"{where} [expect]", data.get("expect", {}))
+    top = {k: v for k, v in data.items() if k in _TOP_KEYS - {"schema", "ego", "pedestrians",
+                                                              "vehicles", "expect"}}
+    top.setdefault("name", default_name)
     try:
-        return Scenario(name=name, ego=ego, pedestrians=ped_specs, vehicles=vehicles,
-                        expect=expect, **top)
-    except TypeError as exc:
-        raise ScenarioError(f"{where}: {exc}") from None
+        scenario = Scenario(ego=ego, pedestrians=peds, vehicles=vehicles, expect=expect, **top)
+    except ScenarioError as exc:
+        raise exc.located(f"{where} (top level)") from None
+    _check_delays(where, scenario)
+    return scenario
+
+
+def _check_delays(where: str, scenario: Scenario) -> None:
+    """Every walker of a scenario file starts within the episode (a pedestrian that never
+    walks would let the expectations pass without testing anything). Checked on files only:
+    a shortened copy (``dataclasses.replace(sc, duration=...)``) may cut pedestrians off."""
+    for i, p in enumerate(scenario.pedestrians):
+        key = "delay" if p.delay_max is None else "delay_max"
+        latest = getattr(p, key)
+        if (p.route or p.waypoints) and latest >= scenario.duration:
+            raise field_error("pedestrian", key, f"below the duration ({scenario.duration:g} s; "
+                              "the pedestrian would never start)", latest
+                              ).located(f"{where} [[pedestrians]] #{i + 1}")
 
 
 def library_dir() -> Path:
@@ -375,7 +479,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file '{path}' is not valid TOML: {exc}") from None
-    return scenario_from_dict(data, default_name=path.stem)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"scenario file '{path}' cannot be read: {exc}") from None
+    return scenario_from_dict(data, default_name=path.stem, source=str(path))
 
 
 def load_library(tag: str | None = None) -> list[Scenario]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -138,7 +139,7 @@ def test_failed_warm_started_rti_is_restarted_cold(rti, monkeypatch) -> None:
     def failing_first(w0, *args):
         out = real_attempt(w0, *args)
         calls.append(w0.copy())
-        return (out[0], False, "forced failure", *out[3:]) if len(calls) == 1 else out
+        return replace(out, ok=False, status="forced failure") if len(calls) == 1 else out
 
     monkeypatch.setattr(rti, "_attempt", failing_first)
     r = rti.solve(step(x, np.zeros(2), 0.1), None, reference=PATH)
@@ -183,8 +184,10 @@ def test_more_ellipses_than_slots_are_reported(rti) -> None:
 
 
 def test_bad_inputs_raise_clear_errors_at_the_call(rti) -> None:
-    with pytest.raises(InputError, match="x0 contains non-finite"):
-        rti.solve(np.array([np.nan, 0.0, 0.0, 1.0]), None, reference=PATH)
+    # a non-finite state is a data fault, not a programming error: flagged fallback, no raise
+    r = rti.solve(np.array([np.nan, 0.0, 0.0, 1.0]), None, reference=PATH)
+    assert r.used_fallback and not r.success and r.status == "fallback: input: x0[0] is nan"
+    assert np.all(np.isfinite(r.controls))
     with pytest.raises(InputError, match=r"x0 must have shape \(4\)"):
         rti.solve(np.zeros(5), None, reference=PATH)
     wrong = ObstacleArrays(np.zeros((1, 5, 2)), np.tile(np.eye(2), (1, 5, 1, 1)))
@@ -273,8 +276,8 @@ def test_speed_limit_caps_the_plan_below_the_reference_speed(rti) -> None:
 def test_rescue_solve_gets_the_obstacle_radii(monkeypatch) -> None:
     planner = MPCPlanner(MPCConfig(horizon=10, n_slots=1, rescue_solver="ipopt"))
     real_attempt = planner._attempt
-    monkeypatch.setattr(planner, "_attempt", lambda *a: (lambda o: (o[0], False, "forced",
-                                                                    *o[3:]))(real_attempt(*a)))
+    monkeypatch.setattr(planner, "_attempt",
+                        lambda *a: replace(real_attempt(*a), ok=False, status="forced"))
     seen = {}
     real_rescue = planner._rescue.solve
 

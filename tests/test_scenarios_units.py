@@ -131,7 +131,7 @@ def test_replay_interpolates_track():
 @pytest.mark.parametrize("kwargs, match", [
     ({}, "exactly one of"),
     ({"route": ("S_w",)}, "at least 2 nodes"),
-    ({"route": ("S_w", "X_S_w"), "speed": -1.0}, "speed must be > 0"),
+    ({"route": ("S_w", "X_S_w"), "speed": -1.0}, r"speed must be a finite number in \[0.4, 2.5\] m/s"),
     ({"route": ("S_w", "X_S_w"), "behaviour": "dance"}, "behaviour must be one of"),
     ({"track_t": (0.0, 1.0), "track_xy": ((0, 0),)}, "must match"),
 ])
