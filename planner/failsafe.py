@@ -33,7 +33,7 @@ from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.reference import ReferencePath
 from prediction.errors import ParameterError
-from prediction.validation import check_finite, check_shape, check_state
+from prediction.validation import check_shape
 
 
 class FailSafePlanner:
@@ -119,9 +119,11 @@ class FailSafePlanner:
         per-call level overrides). ``status`` says which plan was used:
         ``"fail-safe ok: ..."`` (the nominal plan passed the check) or
         ``"fail-safe rejected (braking violation v): ..."`` (the safe planner's plan)."""
-        x0 = check_state("x0", x0, 4)
-        u_last = self._last_u if u_prev is None else check_finite(
-            "u_prev", check_shape("u_prev", u_prev, (2,)))
+        # shapes are programming errors; non-finite values give the nominal planner's flagged
+        # braking fallback (a closed loop is never crashed by one bad measurement)
+        x0 = check_shape("x0", np.asarray(x0, dtype=float), (4,))
+        u_last = self._last_u if u_prev is None else check_shape(
+            "u_prev", np.asarray(u_prev, dtype=float), (2,))
         kw = {"reference": reference, "u_prev": u_last, "stop_s": stop_s,
               "time_offset": time_offset, "speed_limit": speed_limit,
               "obstacle_radii": obstacle_radii}

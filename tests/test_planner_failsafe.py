@@ -91,5 +91,8 @@ def test_reset_and_bad_state() -> None:
     planner.n_rejected = 3
     planner.reset()
     assert planner.n_rejected == 0
+    plan = planner.solve(np.array([0.0, np.nan, 0.0, 1.0]), None, reference=PATH)
+    assert plan.used_fallback and not plan.success and "input: x0[1] is nan" in plan.status
+    assert np.isfinite(plan.controls).all()
     with pytest.raises(InputError, match="x0"):
-        planner.solve(np.array([0.0, np.nan, 0.0, 1.0]), None, reference=PATH)
+        planner.solve(np.zeros(3), None, reference=PATH)
