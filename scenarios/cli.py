@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pedmpc", description="Pedestrian-aware motion planning: prediction and MPC."
     )
+    parser.add_argument("--version", action="version", version=f"pedmpc {_version()}")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of an error instead of one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -67,6 +68,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pedmpc {args.command}: internal error ({type(exc).__name__}: {_one_line(exc)}); "
               "rerun with --debug for the traceback and please report it", file=sys.stderr)
         return 1
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pedmpc")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
 
 
 def _headless_plots() -> None:

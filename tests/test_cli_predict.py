@@ -115,3 +115,11 @@ def test_compare_defaults_to_out_compare_not_docs(tmp_path, monkeypatch):
 
     assert prepare_output_dir(None, "compare", ["fig4_rl_vs_lqr.png"]) == tmp_path.joinpath(
         "out", "compare").relative_to(tmp_path)
+
+
+def test_version_prints_the_installed_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"pedmpc {version('pedmpc')}"
