@@ -3,29 +3,40 @@
 A thin subclass of highway-env's ``IntersectionEnv``: its road network, IDM traffic, collision
 checks and renderer are reused; this class adds
 
+- a whole episode in the config: ``config={"scenario": name, .toml path, scenario-file dict or
+  Scenario}`` sets highway-env's keys from ``Scenario.to_env_config()`` (explicit keys win), and
+  ``reset(seed=s)`` spawns the pedestrians :func:`~scenarios.closed_loop.run_episode` would spawn
+  for seed ``s``;
 - a kinematic ego (highway-env's ``Vehicle``, ``ContinuousAction``) placed by the scenario;
 - pedestrians: :class:`Pedestrian` obstacles moved along precomputed
   :class:`~scenarios.pedestrians.PedestrianTracks` every simulation frame (so they collide with
   the ego and IDM cars brake for them); the walk graph is *not* part of ``road.network``;
-- only the traffic the scenario asks for (no random spawning, no "challenger" car);
-- a cheap observation in the y-up world frame of :mod:`scenarios.geometry`:
+- only the traffic the scenario asks for (no "challenger" car);
+- a cheap, bounded observation in the y-up world frame of :mod:`scenarios.geometry`:
   ``{"ego": [x, y, psi, v], "pedestrians": (16, 5) rows [present, x, y, v, theta],
-  "vehicles": (8, 5) rows [present, x, y, psi, v]}``;
+  "vehicles": (8, 5) rows [present, x, y, psi, v]}`` (see :class:`PedestrianObservation`);
+- a reward of progress along the ego's route, comfort, collision and goal terms
+  (:data:`REWARD_WEIGHTS`), termination on collision, goal or leaving the map, truncation at the
+  scenario's duration;
 - rendering (``render_mode="rgb_array"``, headless with ``SDL_VIDEODRIVER=offscreen``) with the
   sidewalks, zebra crossings and pedestrians drawn between the road and the vehicles.
 
 highway-env works in a y-down frame: positions are mirrored at this boundary
 (``y_hw = -y``, ``psi_hw = -psi``, ``delta_hw = -delta``).
 
-Pass the episode's pedestrians through ``env.reset(seed=..., options={"pedestrians": tracks})``.
-Importing this module imports highway-env (and pygame); nothing else in the package does so at
-import time.
+Given tracks replace the seeded ones: ``env.reset(seed=..., options={"pedestrians": tracks})``
+(what the closed loop does). Importing this module imports highway-env (and pygame) and
+registers :data:`ENV_ID`; nothing else in the package imports highway-env at import time. See
+``docs/env.md``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,19 +48,41 @@ from highway_env.envs.common.graphics import EnvViewer  # noqa: E402
 from highway_env.envs.common.observation import ObservationType  # noqa: E402
 from highway_env.envs.intersection_env import IntersectionEnv  # noqa: E402
 from highway_env.road.graphics import RoadGraphics  # noqa: E402
+from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from highway_env.vehicle.objects import Obstacle  # noqa: E402
 
-from scenarios.geometry import walk_graph  # noqa: E402
+from prediction.errors import ParameterError  # noqa: E402
+from scenarios.closed_loop import ego_clearance, ego_route, episode_tracks  # noqa: E402
+from scenarios.geometry import ACCESS_LENGTH, BOX_HALF, walk_graph  # noqa: E402
 from scenarios.pedestrians import PedestrianTracks  # noqa: E402
+from scenarios.spec import SCHEMA, EgoSpec, Scenario, load_scenario, scenario_from_dict  # noqa: E402
 
 ENV_ID = "pedmpc-intersection-v0"
 ARM_INDEX = {"south": 0, "west": 1, "north": 2, "east": 3}
+ROUTE_OF_DESTINATION = {"o2": "straight", "o1": "left", "o3": "right"}
+"""The ego's route for highway-env's ``destination`` exit (``Scenario.to_env_config``)."""
 MAX_VEHICLES = 8
 PARKED = np.array([1.0e4, 1.0e4])
+MAP_EXTENT = ACCESS_LENGTH + BOX_HALF
+"""Half size [m] of the square holding the road network (111 m): observed positions are clipped
+to ``[-MAP_EXTENT, MAP_EXTENT]`` and an ego beyond it ends the episode."""
+SPEED_BOUND = float(Vehicle.MAX_SPEED)
+"""Largest observed car speed magnitude [m/s] (highway-env's ``Vehicle.MAX_SPEED``, 40 m/s)."""
+PEDESTRIAN_SPEED_BOUND = 10.0
+"""Largest observed pedestrian speed [m/s] (walkers stay below 3 m/s; replays are clipped)."""
+REWARD_WEIGHTS = {"progress": 1.0, "goal": 10.0, "collision": -100.0, "jerk": -0.01,
+                  "steering_rate": -0.1}
+"""Default ``config["pedmpc"]["reward"]``: the reward is ``sum(weight * term)`` over the terms
+of :meth:`PedestrianIntersectionEnv._rewards` (``progress`` [-] in [-1, 1], ``goal`` and
+``collision`` in {0, 1}, ``jerk`` [m/s^3], ``steering_rate`` [rad/s]); weights per unit."""
+PEDMPC_DEFAULTS = {"ego_start_distance": 35.0, "ego_speed": 8.0, "ego_ref_speed": 8.0,
+                   "ego_goal_distance": 20.0, "vehicles": [], "max_pedestrians": 16,
+                   "continuous_heading": False}
+"""Default ``config["pedmpc"]`` (besides ``reward``), see :class:`PedestrianIntersectionEnv`."""
 
 
 def register_env() -> str:
-    """Register :data:`ENV_ID` with gymnasium (idempotent); returns the id."""
+    """Register :data:`ENV_ID` with gymnasium (idempotent, done on import); returns the id."""
     import gymnasium as gym
 
     if ENV_ID not in gym.registry:
@@ -58,11 +91,17 @@ def register_env() -> str:
 
 
 def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> Any:
-    """``gymnasium.make`` of :data:`ENV_ID` with a config from ``Scenario.to_env_config()``."""
+    """``gymnasium.make`` of :data:`ENV_ID` for a planner in the loop (``run_episode``).
+
+    ``config`` is typically ``Scenario.to_env_config()``; unless it says otherwise, headings are
+    observed continuous (``config["pedmpc"]["continuous_heading"]``: no 2 pi jump when a left
+    turn passes west, as a planner tracking its reference needs).
+    """
     import gymnasium as gym
 
     if render_mode == "rgb_array":
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    config = {**config, "pedmpc": {"continuous_heading": True, **config.get("pedmpc", {})}}
     return gym.make(register_env(), config=config, render_mode=render_mode,
                     disable_env_checker=True)
 
@@ -70,6 +109,101 @@ def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> Any:
 def to_hw(xy: np.ndarray) -> np.ndarray:
     """World (y-up) positions ``(..., 2)`` to highway-env's y-down frame."""
     return np.asarray(xy, float) * np.array([1.0, -1.0])
+
+
+def resolve_scenario(value: Any) -> Scenario | None:
+    """The :class:`Scenario` of ``config["scenario"]``.
+
+    Parameters
+    ----------
+    value : None, str, Path, dict or Scenario
+        A library name or ``.toml`` path (:func:`~scenarios.spec.load_scenario`), a scenario-file
+        dictionary (``schema`` optional) or a scenario; None: no scenario.
+
+    Raises
+    ------
+    ScenarioError
+        An unknown name or an invalid scenario.
+    ParameterError
+        Any other type.
+    """
+    if value is None or isinstance(value, Scenario):
+        return value
+    if isinstance(value, str | Path):
+        return load_scenario(value)
+    if isinstance(value, dict):
+        return scenario_from_dict({"schema": SCHEMA, **value},
+                                  default_name=str(value.get("name", "scenario")))
+    raise ParameterError(f"config['scenario'] must be a library name, a .toml path, a scenario dict "
+                         f"or a Scenario, got {type(value).__name__}")
+
+
+def scenario_env_config(scenario: Scenario) -> dict[str, Any]:
+    """``scenario.to_env_config()`` plus the ego's reference speed and goal distance."""
+    config = scenario.to_env_config()
+    config["pedmpc"].update(ego_ref_speed=scenario.ego.ref_speed,
+                            ego_goal_distance=scenario.ego.goal_distance)
+    return config
+
+
+def merge_pedmpc(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """``config["pedmpc"]`` ``base`` updated by ``update`` (``reward`` merged key by key).
+
+    Raises
+    ------
+    ParameterError
+        An unknown key or a non-finite reward weight (a typo must not pass silently).
+    """
+    unknown = set(update) - set(PEDMPC_DEFAULTS) - {"reward"}
+    if unknown:
+        raise ParameterError(f"unknown config['pedmpc'] keys {sorted(unknown)}; allowed: "
+                             f"{sorted([*PEDMPC_DEFAULTS, 'reward'])}")
+    reward = {**base.get("reward", REWARD_WEIGHTS), **update.get("reward", {})}
+    bad = {k: v for k, v in reward.items() if k not in REWARD_WEIGHTS
+           or isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)}
+    if bad:
+        raise ParameterError(f"config['pedmpc']['reward'] takes finite weights for "
+                             f"{sorted(REWARD_WEIGHTS)}, got {bad}")
+    return {**base, **update, "reward": {k: float(v) for k, v in reward.items()}}
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles [rad] wrapped to ``[-pi, pi]``; those already in it are returned unchanged."""
+    a = np.asarray(angle, float)
+    return np.where(np.abs(a) > math.pi, (a + math.pi) % (2 * math.pi) - math.pi, a)
+
+
+@dataclasses.dataclass
+class EgoProgress:
+    """The ego's state along its route at the last policy step (reward bookkeeping).
+
+    Attributes
+    ----------
+    s : float
+        Arc length along the route [m].
+    speed : float
+        [m/s].
+    accel : float
+        Speed change over the last policy step / dt [m/s^2] (0 at reset).
+    steering : float
+        Applied world-frame steering angle [rad].
+    terms : dict of str to float
+        The last step's reward terms (:meth:`PedestrianIntersectionEnv._rewards`).
+    collision, goal, off_map : bool
+    min_clearance : float
+        Smallest ego-pedestrian body clearance [m] (inf without an active pedestrian).
+    """
+
+    s: float
+    speed: float
+    accel: float = 0.0
+    steering: float = 0.0
+    terms: dict[str, float] = dataclasses.field(
+        default_factory=lambda: dict.fromkeys(REWARD_WEIGHTS, 0.0))
+    collision: bool = False
+    goal: bool = False
+    off_map: bool = False
+    min_clearance: float = math.inf
 
 
 class Pedestrian(Obstacle):
@@ -105,20 +239,47 @@ class Pedestrian(Obstacle):
 
 
 class PedestrianObservation(ObservationType):
-    """Ego, pedestrian and vehicle states in the world (y-up) frame (no pandas, ~20 us)."""
+    """Ego, pedestrian and vehicle states in the world (y-up) frame (no pandas, ~20 us).
 
-    def __init__(self, env: Any, max_pedestrians: int = 16, **kwargs: Any) -> None:
+    Bounds of the ``Dict`` space (every observation lies in it):
+
+    - ``ego (4,)``: ``[x, y, psi, v]``, positions in ``[-MAP_EXTENT, MAP_EXTENT]`` [m], ``psi``
+      in ``[-pi, pi]`` [rad], ``v`` in ``[-SPEED_BOUND, SPEED_BOUND]`` [m/s] (never negative:
+      a brake does not reverse the car);
+    - ``pedestrians (P, 5)``: ``[present, x, y, v, theta]``, ``present`` in {0, 1}, ``v`` in
+      ``[0, PEDESTRIAN_SPEED_BOUND]``, ``theta`` in ``[-pi, pi]`` (rows beyond the active
+      pedestrians are zero);
+    - ``vehicles (8, 5)``: ``[present, x, y, psi, v]`` of the other cars, same bounds.
+
+    Angles outside ``[-pi, pi]`` are wrapped (those inside are returned bit for bit), positions
+    and speeds are clipped to the bounds (only an ego off the map, which ends the episode, or a
+    recorded pedestrian outside it is ever clipped). With ``continuous_heading`` the angles are
+    highway-env's integrated headings, neither wrapped nor bounded (``[-inf, inf]``): a left
+    turn's heading goes past ``pi`` without a jump (what :func:`make_env` gives a planner).
+    """
+
+    def __init__(self, env: Any, max_pedestrians: int = 16, continuous_heading: bool = False,
+                 **kwargs: Any) -> None:
         super().__init__(env)
         self.max_pedestrians = int(max_pedestrians)
+        self.continuous_heading = bool(continuous_heading)
+        e, v, vp = MAP_EXTENT, SPEED_BOUND, PEDESTRIAN_SPEED_BOUND
+        pi = math.inf if self.continuous_heading else math.pi
+        self._bounds = {
+            "ego": (np.array([-e, -e, -pi, -v]), np.array([e, e, pi, v])),
+            "pedestrians": (np.tile([0.0, -e, -e, 0.0, -pi], (self.max_pedestrians, 1)),
+                            np.tile([1.0, e, e, vp, pi], (self.max_pedestrians, 1))),
+            "vehicles": (np.tile([0.0, -e, -e, -pi, -v], (MAX_VEHICLES, 1)),
+                         np.tile([1.0, e, e, pi, v], (MAX_VEHICLES, 1))),
+        }
 
     def space(self) -> spaces.Space:
         """Dict space with ``ego (4,)``, ``pedestrians (P, 5)`` and ``vehicles (8, 5)``."""
-        box = lambda *shape: spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float64)  # noqa: E731
-        return spaces.Dict({"ego": box(4), "pedestrians": box(self.max_pedestrians, 5),
-                            "vehicles": box(MAX_VEHICLES, 5)})
+        return spaces.Dict({k: spaces.Box(lo, hi, dtype=np.float64)
+                            for k, (lo, hi) in self._bounds.items()})
 
     def observe(self) -> dict[str, np.ndarray]:
-        """The current observation (see the module docstring)."""
+        """The current observation (see the class docstring)."""
         env = self.env
         ego = env.vehicle
         peds = np.zeros((self.max_pedestrians, 5))
@@ -131,70 +292,230 @@ class PedestrianObservation(ObservationType):
             cars[i] = [1.0, v.position[0], -v.position[1], -v.heading, v.speed]
         ego_state = np.zeros(4) if ego is None else np.array(
             [ego.position[0], -ego.position[1], -ego.heading, ego.speed])
-        return {"ego": ego_state, "pedestrians": peds, "vehicles": cars}
+        if not self.continuous_heading:
+            ego_state[2] = wrap_angle(ego_state[2])
+            peds[:, 4] = wrap_angle(peds[:, 4])
+            cars[:, 3] = wrap_angle(cars[:, 3])
+        obs = {"ego": ego_state, "pedestrians": peds, "vehicles": cars}
+        return {k: np.clip(x, *self._bounds[k]) for k, x in obs.items()}
 
 
 class PedestrianIntersectionEnv(IntersectionEnv):
-    """highway-env intersection with pedestrians (see the module docstring).
+    """highway-env intersection with pedestrians (see the module docstring and ``docs/env.md``).
 
-    The extra configuration lives under ``config["pedmpc"]``: ``ego_start_distance`` [m] before
-    the turning box, ``ego_speed`` [m/s], ``vehicles`` (list of ``[origin, destination,
-    longitudinal, speed]``), ``max_pedestrians``.
+    ``config["scenario"]`` (see :func:`resolve_scenario`) sets the other keys from the scenario;
+    the extra configuration lives under ``config["pedmpc"]``: ``ego_start_distance`` [m] before
+    the turning box, ``ego_speed`` [m/s], ``ego_ref_speed`` [m/s] (normalises the progress),
+    ``ego_goal_distance`` [m] beyond the box, ``vehicles`` (list of ``[origin, destination,
+    longitudinal, speed]``), ``max_pedestrians``, ``continuous_heading`` (see
+    :class:`PedestrianObservation`) and ``reward`` (weights, :data:`REWARD_WEIGHTS`).
+
+    Attributes
+    ----------
+    scenario : Scenario or None
+        The episode's scenario (``duration`` and ``simulation_frequency`` from the config).
+    tracks : PedestrianTracks or None
+        The episode's pedestrians.
+    episode_seed : int or None
+        The seed the tracks were spawned from (None for given tracks or without a scenario).
     """
 
     @classmethod
     def default_config(cls) -> dict:
+        """highway-env's intersection config with this env's defaults (``docs/env.md``)."""
         config = super().default_config()
         config.update({
             "simulation_frequency": 20,
             "policy_frequency": 10,
             "initial_vehicle_count": 0,
             "spawn_probability": 0.0,
+            "destination": "o2",
             "action": {"type": "ContinuousAction"},
-            "pedmpc": {"ego_start_distance": 35.0, "ego_speed": 8.0, "vehicles": [],
-                       "max_pedestrians": 16},
+            "scenario": None,
+            "pedmpc": {**PEDMPC_DEFAULTS, "vehicles": [], "reward": dict(REWARD_WEIGHTS)},
         })
         return config
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         self.pedestrians: list[Pedestrian] = []
-        self._tracks: PedestrianTracks | None = None
+        self.tracks: PedestrianTracks | None = None
+        self.episode_seed: int | None = None
+        self.scenario: Scenario | None = None
+        self._base_scenario: Scenario | None = None
+        self._route_cache: dict[tuple, tuple[Any, float]] = {}
+        self._progress = EgoProgress(0.0, 0.0)
+        self._k = 0
         super().__init__(config=config, render_mode=render_mode)
+
+    def configure(self, config: dict | None) -> None:
+        """Update the config; ``config["scenario"]`` first sets every key from the scenario
+        (:func:`scenario_env_config`), the other given keys then override it (``pedmpc`` and its
+        ``reward`` key by key)."""
+        update = dict(config or {})
+        if "scenario" in update:
+            self._base_scenario = resolve_scenario(update["scenario"])
+            if self._base_scenario is not None:
+                base = scenario_env_config(self._base_scenario)
+                update = {**base, **update,
+                          "pedmpc": {**base["pedmpc"], **update.get("pedmpc", {})}}
+        if "pedmpc" in update:
+            update["pedmpc"] = merge_pedmpc(self.config["pedmpc"], update["pedmpc"])
+        super().configure(update)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple:
-        """Reset; ``options["pedestrians"]`` is the episode's :class:`PedestrianTracks`."""
+        """Reset.
+
+        ``options["pedestrians"]`` (:class:`PedestrianTracks`) are the episode's pedestrians;
+        without them and with a scenario, those of :func:`scenarios.closed_loop.episode_tracks`
+        for ``seed`` (the ones ``run_episode(scenario, seed=seed)`` simulates) or, for
+        ``seed=None``, for a seed drawn from the env's generator. ``options["config"]`` is
+        applied first (:meth:`configure`).
+        """
         options = dict(options or {})
+        if "config" in options:
+            self.configure(options.pop("config"))
         tracks = options.pop("pedestrians", None)
         if tracks is not None and not isinstance(tracks, PedestrianTracks):
             raise TypeError(f"options['pedestrians'] must be PedestrianTracks, got {type(tracks).__name__}")
-        self._tracks = tracks
+        self.scenario = self._episode_scenario()
+        self.episode_seed = None
+        if tracks is None and self.scenario is not None:
+            self.episode_seed = int(seed) if seed is not None else \
+                int(self.np_random.integers(2**31 - 1))
+            tracks = episode_tracks(self.scenario, self.episode_seed)
+        self.tracks = tracks
         return super().reset(seed=seed, options=options or None)
+
+    def _episode_scenario(self) -> Scenario | None:
+        """The configured scenario with the config's ``duration`` and ``simulation_frequency``."""
+        sc = self._base_scenario
+        if sc is None:
+            return None
+        changes = {"duration": float(self.config["duration"]),
+                   "simulation_frequency": int(self.config["simulation_frequency"])}
+        changes = {k: v for k, v in changes.items() if v != getattr(sc, k)}
+        return dataclasses.replace(sc, **changes) if changes else sc
 
     def define_spaces(self) -> None:
         super().define_spaces()
+        cfg = self.config["pedmpc"]
         self.observation_type = PedestrianObservation(
-            self, self.config["pedmpc"].get("max_pedestrians", 16))
+            self, cfg.get("max_pedestrians", 16), bool(cfg.get("continuous_heading", False)))
         self.observation_space = self.observation_type.space()
 
-    def step(self, action: Any) -> tuple:
-        """One 10 Hz policy step (``simulation_frequency / policy_frequency`` frames)."""
-        obs, reward, terminated, truncated, info = super().step(action)
-        info["pedestrian_hit"] = any(p.crashed for p in self.pedestrians)
-        return obs, reward, terminated, truncated, info
+    @property
+    def dt(self) -> float:
+        """Policy step [s]."""
+        return 1.0 / self.config["policy_frequency"]
+
+    @property
+    def max_steps(self) -> int:
+        """Policy steps of an episode: ``round(duration / dt)`` (as ``run_episode``)."""
+        return int(round(float(self.config["duration"]) / self.dt))
 
     def _is_terminated(self) -> bool:
-        return bool(self.vehicle is not None and self.vehicle.crashed)
+        """A collision, the goal reached or the ego off the map."""
+        p = self._progress
+        return bool(p.collision or p.goal or p.off_map)
 
-    def _info(self, obs: Any, action: Any) -> dict:
-        ego = self.vehicle
-        return {"time": self.time, "crashed": bool(ego is not None and ego.crashed)}
+    def _is_truncated(self) -> bool:
+        """The episode's duration is over (after :attr:`max_steps` policy steps)."""
+        return self._k >= self.max_steps
+
+    # ------------------------------------------------------------------ reward
+    def _rewards(self, action: Any) -> dict[str, float]:
+        """The last step's reward terms (unweighted).
+
+        - ``progress``: arc length gained along the ego's route [m] over ``ego_ref_speed * dt``
+          [m], clipped to [-1, 1] (1 per step at the reference speed, nothing for speeding);
+        - ``goal``: 1 on the step the route's goal is reached (then the episode terminates);
+        - ``collision``: 1 if highway-env reports a crash or the ego body touches a pedestrian
+          body (clearance <= 0, as :class:`~scenarios.closed_loop.EpisodeMetrics`);
+        - ``jerk``: ``|a_k - a_{k-1}| / dt`` [m/s^3], ``a`` the speed change per step / dt;
+        - ``steering_rate``: ``|delta_k - delta_{k-1}| / dt`` [rad/s] of the applied steering.
+        """
+        return dict(self._progress.terms)
 
     def _reward(self, action: Any) -> float:
-        return 0.0
+        """``sum(config["pedmpc"]["reward"][k] * term_k)`` over :meth:`_rewards`."""
+        return float(sum(self._reward_components().values()))
+
+    def _reward_components(self) -> dict[str, float]:
+        """The weighted terms of the last step (their sum is the reward)."""
+        weights = self.config["pedmpc"]["reward"]
+        return {k: float(weights[k] * v) + 0.0 for k, v in self._progress.terms.items()}  # no -0.0
+
+    def _ego_route(self) -> tuple[Any, float]:
+        """The ego's :class:`planner.ReferencePath` and goal arc length [m] (cached)."""
+        cfg = self.config["pedmpc"]
+        dest = self.config["destination"]
+        if dest not in ROUTE_OF_DESTINATION:
+            raise ParameterError(f"config['destination'] must be one of "
+                                 f"{sorted(ROUTE_OF_DESTINATION)} (the ego's exit), got {dest!r}")
+        key = (ROUTE_OF_DESTINATION[dest], float(cfg["ego_start_distance"]),
+               float(cfg["ego_ref_speed"]), float(cfg["ego_goal_distance"]))
+        if key not in self._route_cache:
+            ego = EgoSpec(route=key[0], start_distance=key[1], ref_speed=key[2],
+                          goal_distance=key[3])
+            self._route_cache[key] = ego_route(Scenario(ego=ego))
+        return self._route_cache[key]
+
+    def _start_progress(self) -> None:
+        """Reward bookkeeping at the episode's start (no step terms yet)."""
+        self._k = 0
+        path, _ = self._ego_route()
+        xy = to_hw(self.vehicle.position)  # the mirror is its own inverse: world frame
+        self._progress = EgoProgress(s=float(path.project(xy)), speed=float(self.vehicle.speed))
+
+    def _measure_step(self) -> None:
+        """The ego's progress, comfort, collision, goal and map terms after a policy step."""
+        ego, prev, dt = self.vehicle, self._progress, self.dt
+        path, goal_s = self._ego_route()
+        xy = to_hw(ego.position)
+        s = float(path.project(xy, s_hint=prev.s))
+        speed = float(ego.speed)
+        accel = (speed - prev.speed) / dt
+        steering = -float((ego.action or {}).get("steering", 0.0))  # world frame
+        clearance = self._min_clearance(np.array([xy[0], xy[1], -ego.heading]))
+        collision = bool(ego.crashed) or clearance <= 0.0
+        goal = s >= goal_s
+        ref_step = float(self.config["pedmpc"]["ego_ref_speed"]) * dt
+        terms = {"progress": float(np.clip((s - prev.s) / ref_step, -1.0, 1.0)),
+                 "goal": float(goal and not prev.goal), "collision": float(collision),
+                 "jerk": abs(accel - prev.accel) / dt,
+                 "steering_rate": abs(steering - prev.steering) / dt}
+        self._progress = EgoProgress(s=s, speed=speed, accel=accel, steering=steering,
+                                     terms=terms, collision=collision, goal=goal,
+                                     off_map=bool(np.any(np.abs(xy) > MAP_EXTENT)),
+                                     min_clearance=clearance)
+
+    def _min_clearance(self, pose: np.ndarray) -> float:
+        """Smallest clearance [m] between the ego body at ``pose`` ``[x, y, psi]`` and the
+        active pedestrians' bodies now (inf without one)."""
+        if self.tracks is None or not self.tracks.n:
+            return math.inf
+        states, active = self.tracks.at(self._k * self.dt)
+        if not active.any():
+            return math.inf
+        return float(ego_clearance(pose, states[active, :2], self.tracks.radius[active]).min())
+
+    def _info(self, obs: Any, action: Any) -> dict:
+        """Step information (see ``docs/env.md``); new objects on every call."""
+        ego, p = self.vehicle, self._progress
+        return {
+            "time": self._k / self.config["policy_frequency"],
+            "crashed": bool(ego is not None and ego.crashed),
+            "collision": p.collision, "pedestrian_hit": any(q.crashed for q in self.pedestrians),
+            "goal_reached": p.goal, "off_map": p.off_map, "route_s": p.s,
+            "goal_s": float(self._ego_route()[1]), "min_clearance": p.min_clearance,
+            "rewards": dict(p.terms), "reward_components": self._reward_components(),
+            "episode_seed": self.episode_seed,
+        }
 
     # ------------------------------------------------------------------ simulation
     def _simulate(self, action: Any = None) -> None:
+        """One policy step: the action held over its frames, then the step's reward terms."""
         frames = int(self.config["simulation_frequency"] // self.config["policy_frequency"])
         if action is not None:
             self.action_type.act(action)
@@ -208,17 +529,21 @@ class PedestrianIntersectionEnv(IntersectionEnv):
             self.road.step(1 / self.config["simulation_frequency"])
             self.steps += 1
         self.enable_auto_render = False
+        self._k += 1
+        self._measure_step()
 
     def _place_pedestrians(self, time: float) -> None:
-        if self._tracks is None or not self.pedestrians:
+        if self.tracks is None or not self.pedestrians:
             return
-        states, active = self._tracks.at(time)
+        states, active = self.tracks.at(time)
         for p, s, a in zip(self.pedestrians, states, active, strict=True):
             p.place(s, a)
 
     def _reset(self) -> None:
+        """Road, the scenario's cars, the ego and the pedestrians; reward bookkeeping."""
         self._make_road()
         self._make_vehicles(0)
+        self._start_progress()
 
     def _make_vehicles(self, n_vehicles: int = 0) -> None:
         cfg = self.config["pedmpc"]
@@ -243,9 +568,9 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self.road.vehicles.append(ego)
         self.controlled_vehicles = [ego]
         self.pedestrians = []
-        if self._tracks is not None:
-            states, active = self._tracks.at(0.0)
-            for s, a, r in zip(states, active, self._tracks.radius, strict=True):
+        if self.tracks is not None:
+            states, active = self.tracks.at(0.0)
+            for s, a, r in zip(states, active, self.tracks.radius, strict=True):
                 ped = Pedestrian(self.road, to_hw(s[:2]), radius=float(r))
                 ped.place(s, a)
                 self.pedestrians.append(ped)
@@ -331,5 +656,9 @@ def _draw_pedestrians(pedestrians: list[Pedestrian], surface: Any) -> None:
                                max(2, surface.pix(p.radius)))
 
 
-__all__ = ["ENV_ID", "Pedestrian", "PedestrianIntersectionEnv", "PedestrianObservation",
-           "make_env", "register_env", "to_hw"]
+register_env()
+
+__all__ = ["ENV_ID", "MAP_EXTENT", "PEDESTRIAN_SPEED_BOUND", "REWARD_WEIGHTS", "SPEED_BOUND",
+           "EgoProgress", "Pedestrian", "PedestrianIntersectionEnv", "PedestrianObservation",
+           "make_env", "merge_pedmpc", "register_env", "resolve_scenario", "scenario_env_config",
+           "to_hw", "wrap_angle"]
