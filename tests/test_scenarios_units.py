@@ -341,10 +341,11 @@ def test_random_traffic_spawns_highway_env_cars():
 
 
 def test_failsafe_planner_drives_on_after_a_standstill():
-    """Regression (sweep of session 4): on this seed the fail-safe planner stops mid-swerve
-    before the zebra; once the pedestrian has crossed, the warm-started RTI iterate stayed at
-    its standstill KKT point for the rest of the episode. The standstill restart (a cold
-    solve, adopted when its plan is safe and moves on) must bring the car to its goal."""
+    """Regression (found in the 200-seed sweep of 2026-12-14): on this seed the fail-safe
+    planner stops mid-swerve before the zebra; once the pedestrian has crossed, the
+    warm-started RTI iterate stayed at its standstill KKT point for the rest of the episode.
+    The standstill restart (a cold solve, adopted when its plan is safe and moves on) must
+    bring the car to its goal."""
     scenario = load_scenario("crossing_straight")
     ep = run_episode(scenario, "lqr", default_planner(far_confidence=0.9), seed=104,
                      log_predictions=False)
