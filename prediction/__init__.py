@@ -6,10 +6,12 @@ Public API::
     graph = get_map("paper_intersection")
     pred = LQRPredictor(graph).predict([-3.5, -10, 1, 1.5708], horizon=50)
     ell = pred.ellipses(0.99)          # centers, semi_axes, angles, shape_matrices per branch/step
+    make_predictor("imm", graph)       # any predictor by name: predictor_names(), PREDICTORS
 """
 
 from prediction.contract import Branch, EllipseArrays, Prediction, Predictor
 from prediction.errors import DataError, InputError, MapError, ParameterError, PedmpcError
+from prediction.fallback import FallbackPredictor, with_cv_fallback
 from prediction.gaussian import (
     chi2_quantile,
     ellipse_axes,
@@ -33,6 +35,14 @@ from prediction.maps import (
     save_map,
 )
 from prediction.model import ModelParams, discretize_zoh, dlqr_gain
+from prediction.registry import (
+    PREDICTORS,
+    PredictorOptions,
+    PredictorRegistry,
+    PredictorSpec,
+    make_predictor,
+    predictor_names,
+)
 
 __all__ = [
     "Branch", "EllipseArrays", "Prediction", "Predictor",
@@ -45,4 +55,7 @@ __all__ = [
     "four_way_intersection", "get_map", "highway_intersection", "load_map", "paper_intersection",
     "save_map",
     "ModelParams", "discretize_zoh", "dlqr_gain",
+    "FallbackPredictor", "with_cv_fallback",
+    "PREDICTORS", "PredictorOptions", "PredictorRegistry", "PredictorSpec", "make_predictor",
+    "predictor_names",
 ]

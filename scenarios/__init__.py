@@ -7,6 +7,7 @@ Public API::
     episode = run_episode(scenario, "lqr", seed=0)      # observe -> predict -> MPC -> act
     episode.metrics                                     # collision, clearance, time to goal, ...
     episode_tracks(scenario, seed)                      # the episode's true pedestrian tracks
+    CLOSED_LOOP_PREDICTORS.describe()                   # the predictor names run_episode takes
     episode.save("out/ep.npz"); load_episode("out/ep.npz")
 
     from scenarios.render import write_animation, summary_plot  # GIF/MP4 (matplotlib, headless)
@@ -31,7 +32,9 @@ from scenarios.errors import ScenarioError
 from scenarios.geometry import SCENARIO_GEOMETRY, road_layout, walk_graph
 from scenarios.pedestrians import PedestrianSpec, PedestrianTracks, spawn_pedestrians
 from scenarios.predictors import (
+    CLOSED_LOOP_PREDICTORS,
     PREDICTOR_NAMES,
+    ClosedLoopOptions,
     OraclePredictor,
     StaticPredictor,
     TrackingPredictor,
@@ -55,8 +58,8 @@ __all__ = [
     "ScenarioError",
     "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
     "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",
-    "PREDICTOR_NAMES", "OraclePredictor", "StaticPredictor", "TrackingPredictor",
-    "make_predictor", "vehicle_prediction",
+    "CLOSED_LOOP_PREDICTORS", "PREDICTOR_NAMES", "ClosedLoopOptions", "OraclePredictor",
+    "StaticPredictor", "TrackingPredictor", "make_predictor", "vehicle_prediction",
     "EgoSpec", "Expectations", "Scenario", "VehicleSpec", "load_library", "load_scenario",
     "scenario_from_dict", "scenario_names",
 ]

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from prediction.contract import Prediction
-from prediction.errors import MapError
 from scenarios.geometry import BOX_HALF, LANE_WIDTH, LEFT_TURN_RADIUS, RIGHT_TURN_RADIUS, walk_graph
 from scenarios.pedestrians import PedestrianTracks, spawn_pedestrians
 from scenarios.predictors import (
@@ -349,8 +348,44 @@ def episode_tracks(scenario: Scenario, seed: int) -> PedestrianTracks:
     )
 
 
+def closed_loop_predictor(predictor: Any, tracks: PedestrianTracks, dt: float, *,
+                          confidence: float, chance_form: str) -> Any:
+    """The predictor an episode runs, reset when it has ``reset`` (a tracking predictor
+    forgets the previous episode).
+
+    A name is built by :func:`scenarios.predictors.make_predictor` (off the map: the
+    registry's constant-velocity fallback). An object is used as given, wrapped in
+    :class:`~prediction.fallback.FallbackPredictor` to constant velocity unless it tracks
+    pedestrians itself (``observe``), is the oracle or is a fallback already: a pedestrian it
+    cannot place on its map never ends the episode.
+
+    Parameters
+    ----------
+    predictor : str or Predictor
+    tracks : PedestrianTracks
+        The episode's true tracks (``oracle``).
+    dt : float
+        Policy step [s].
+    confidence, chance_form
+        The planner's lowest per-step level and its chance-constraint form.
+    """
+    from prediction.fallback import FallbackPredictor, with_cv_fallback
+
+    wrap = False
+    if isinstance(predictor, str):
+        predictor = make_predictor(predictor, walk_graph(), tracks=tracks, ts=dt,
+                                   confidence=confidence, chance_form=chance_form)
+    else:
+        wrap = not (hasattr(predictor, "observe")
+                    or isinstance(predictor, OraclePredictor | FallbackPredictor))
+    if callable(getattr(predictor, "reset", None)):
+        predictor.reset()
+    return with_cv_fallback(predictor, ts=float(getattr(predictor, "ts", dt))) if wrap \
+        else predictor
+
+
 def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
-             horizon: int, fallback: Any) -> list[Prediction]:
+             horizon: int) -> list[Prediction]:
     if not ids:
         return []
     if isinstance(predictor, OraclePredictor):
@@ -361,17 +396,8 @@ def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
         return [p if p is not None else predictor.predict(s, horizon=horizon)
                 for p, s in zip(preds, states, strict=True)]
     if hasattr(predictor, "predict_many"):
-        try:
-            return list(predictor.predict_many(states, horizon=horizon))
-        except MapError:
-            pass  # one pedestrian off the map with off_map="error": predict one by one
-    out = []
-    for s in states:
-        try:
-            out.append(predictor.predict(s, horizon=horizon))
-        except MapError:
-            out.append(fallback.predict(s, horizon=horizon))
-    return out
+        return list(predictor.predict_many(states, horizon=horizon))
+    return [predictor.predict(s, horizon=horizon) for s in states]
 
 
 def run_episode(
@@ -404,15 +430,13 @@ def run_episode(
     -------
     Episode
         Never raises for solver failures (the planner's fallback is logged) or for pedestrians
-        off the map (the predictor's off-map model is used).
+        off the map (constant velocity predicts them, see :func:`closed_loop_predictor`).
     """
     from planner import braking_plan
-    from prediction.baselines.constant_velocity import ConstantVelocityPredictor
     from scenarios.env import make_env
 
     wall0 = time.perf_counter()
     noise_rng = _episode_rngs(seed)[1]
-    graph = walk_graph()
     planner = planner or default_planner()
     planner.reset()
     horizon_s = planner.config.horizon * planner.config.dt
@@ -422,12 +446,8 @@ def run_episode(
     min_level = float(np.min(pc.step_levels()[1:]))
     dt = scenario.dt
     tracks = episode_tracks(scenario, seed)
-    if isinstance(predictor, str):
-        predictor = make_predictor(predictor, graph, tracks=tracks, ts=dt,
-                                   confidence=min_level, chance_form=pc.chance_form)
-    cv_fallback = ConstantVelocityPredictor(dt)
-    if callable(getattr(predictor, "reset", None)):
-        predictor.reset()  # a tracking predictor forgets the previous episode
+    predictor = closed_loop_predictor(predictor, tracks, dt, confidence=min_level,
+                                      chance_form=pc.chance_form)
     pred_ts = float(getattr(predictor, "ts", dt))
     pred_h = max(1, int(math.ceil(horizon_s / pred_ts - 1e-9)))
     path, goal_s = ego_route(scenario)
@@ -482,7 +502,7 @@ def run_episode(
                 observed[ids] = meas
             log["ped_obs"].append(observed)
             # predict
-            preds = _predict(predictor, observed[ids], ids, t_now, pred_h, cv_fallback)
+            preds = _predict(predictor, observed[ids], ids, t_now, pred_h)
             if log_predictions:
                 for i, pr in zip(ids, preds, strict=True):
                     ell = pr.ellipses(0.99)

@@ -1,14 +1,16 @@
 """Predictors for the closed loop, all obeying the prediction contract.
 
-- ``lqr`` / ``lqr-relinearised``: :class:`prediction.LQRPredictor` on the scenario's walk graph,
-  with the constant-velocity predictor as its off-map model (a jaywalker never breaks the loop);
-- ``cv``: :class:`prediction.baselines.constant_velocity.ConstantVelocityPredictor`;
-- ``imm``: :class:`prediction.imm.IMMPredictor` (modes weighted online from each pedestrian's
-  observed past) with the shipped ``"dut"`` parameters, run as a :class:`TrackingPredictor`
-  (one recursive tracker per pedestrian id, fed every step);
-- ``rl``: :class:`prediction.baselines.rl.RLPredictor` (the paper's planning baseline) on the
-  scenario's walk graph with its eight arm-end goals, built once per process (the value
-  functions are cached on disk: the first build runs value iteration, about 1-2 min);
+The closed loop's table :data:`CLOSED_LOOP_PREDICTORS` is the prediction registry
+(:data:`prediction.registry.PREDICTORS`, one set of names, descriptions and defaults) extended
+with what only a closed loop has; :func:`make_predictor` builds from it with the registry's
+default ``off_map="fallback"`` (a pedestrian the predictor cannot place on the map, a jaywalker
+or a heading against every strip, is predicted by constant velocity and never breaks the loop):
+
+- ``lqr`` / ``lqr-relinearised``, ``cv``, ``rl``: as registered (``rl``: the paper's planning
+  baseline on the scenario's walk graph with its eight arm-end goals, built once per process; its
+  value functions are cached on disk, the first build runs value iteration, about 1-2 min);
+- ``imm``: the registry's :class:`prediction.imm.IMMPredictor` (shipped ``"dut"`` set) run as a
+  :class:`TrackingPredictor` (one recursive tracker per pedestrian id, fed every step);
 - ``none``: :class:`StaticPredictor`, each pedestrian a static disc at its observed position;
 - ``oracle``: :class:`OraclePredictor`, the true future positions from the simulation.
 
@@ -21,21 +23,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from functools import lru_cache
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from planner.constraints import mahalanobis_radius
-from prediction.baselines.constant_velocity import ConstantVelocityPredictor
 from prediction.contract import Branch, Prediction
 from prediction.graph import WalkGraph
-from prediction.lqr import LQRPredictor
+from prediction.registry import PREDICTORS, PredictorOptions, PredictorSpec
 from prediction.validation import check_state
 from scenarios.errors import ScenarioError
 from scenarios.pedestrians import PedestrianTracks
-
-PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "imm", "none", "oracle")
 
 
 class StaticPredictor:
@@ -153,48 +152,81 @@ class TrackingPredictor:
         return self.predictor.predict(state, horizon=horizon, cov0=cov0)
 
 
+@dataclass(frozen=True, eq=False)
+class ClosedLoopOptions(PredictorOptions):
+    """:class:`~prediction.registry.PredictorOptions` plus what only the closed loop knows.
+
+    Attributes
+    ----------
+    tracks : PedestrianTracks or None
+        The episode's true pedestrian tracks (``oracle`` needs them).
+    confidence : float
+        The planner's confidence level (sizes the ``none`` disc).
+    chance_form : str
+        The planner's chance-constraint form (``MPCConfig.chance_form``).
+    """
+
+    tracks: PedestrianTracks | None = field(default=None, repr=False)
+    confidence: float = 0.99
+    chance_form: str = "halfplane"
+
+
+def _tracking_imm(graph: WalkGraph, o: ClosedLoopOptions) -> TrackingPredictor:
+    return TrackingPredictor(PREDICTORS.make("imm", graph, options=o))
+
+
+def _static(graph: WalkGraph | None, o: ClosedLoopOptions) -> StaticPredictor:
+    return StaticPredictor(o.ts, confidence=o.confidence, chance_form=o.chance_form)
+
+
+def _oracle(graph: WalkGraph | None, o: ClosedLoopOptions) -> OraclePredictor:
+    if o.tracks is None:
+        raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks "
+                            "(tracks=)")
+    return OraclePredictor(o.tracks, o.ts)
+
+
+CLOSED_LOOP_PREDICTORS = PREDICTORS.extended((
+    PredictorSpec("imm", "multi-mode predictor (shipped parameter set imm_set) run as one "
+                  "recursive tracker per pedestrian, fed every step", True, _tracking_imm),
+    PredictorSpec("none", "no prediction: a static 0.3 m disc at the observed position", False,
+                  _static),
+    PredictorSpec("oracle", "the true future positions from the simulation (a reference, "
+                  "needs the episode's tracks)", False, _oracle),
+), options_type=ClosedLoopOptions, error=ScenarioError)
+"""The closed loop's predictors: :data:`prediction.registry.PREDICTORS` with ``imm`` run as a
+tracker, plus ``none`` and ``oracle``."""
+
+PREDICTOR_NAMES = CLOSED_LOOP_PREDICTORS.names()
+"""The names of :data:`CLOSED_LOOP_PREDICTORS`, in table order."""
+
+
 def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
                    ts: float = 0.1, confidence: float = 0.99,
                    chance_form: str = "halfplane") -> object:
-    """A predictor by name (one of :data:`PREDICTOR_NAMES`).
+    """A closed-loop predictor by name (one of :data:`PREDICTOR_NAMES`), with the registry's
+    defaults (``off_map="fallback"``).
 
-    ``confidence`` and ``chance_form`` are the planner's (they size the ``"none"`` disc).
+    Parameters
+    ----------
+    name : str
+    graph : WalkGraph
+        The scenario's walk graph.
+    tracks : PedestrianTracks, optional
+        The episode's true tracks (``oracle``).
+    ts : float
+        Sampling time [s].
+    confidence, chance_form
+        The planner's (they size the ``none`` disc).
 
     Raises
     ------
     ScenarioError
-        Unknown name, or ``"oracle"`` without ``tracks``.
+        Unknown name (listing the known ones), or ``"oracle"`` without ``tracks``.
     """
-    if name == "lqr":
-        return LQRPredictor(graph, off_map=ConstantVelocityPredictor(ts), name="lqr")
-    if name == "lqr-relinearised":
-        return LQRPredictor(graph, model="relinearised", off_map=ConstantVelocityPredictor(ts),
-                            name="lqr-relinearised")
-    if name == "cv":
-        return ConstantVelocityPredictor(ts)
-    if name == "imm":
-        from prediction.imm import IMMPredictor, imm_params
-
-        params = imm_params("dut")
-        return TrackingPredictor(IMMPredictor(graph, params if abs(params.ts - ts) < 1e-12
-                                              else params.resampled(ts), name="imm"))
-    if name == "rl":
-        return _rl_predictor(graph, float(ts))
-    if name == "none":
-        return StaticPredictor(ts, confidence=confidence, chance_form=chance_form)
-    if name == "oracle":
-        if tracks is None:
-            raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks")
-        return OraclePredictor(tracks, ts)
-    raise ScenarioError(f"unknown predictor {name!r}: choose from {PREDICTOR_NAMES}")
-
-
-@lru_cache(maxsize=2)
-def _rl_predictor(graph: WalkGraph, ts: float) -> object:
-    """The RL baseline on ``graph`` (pure ``predict``: safe to share between episodes)."""
-    from prediction.baselines.rl import RLPredictor
-
-    return RLPredictor(graph, ts=ts, name="rl")
+    options = ClosedLoopOptions(ts=ts, tracks=tracks, confidence=confidence,
+                                chance_form=chance_form)
+    return CLOSED_LOOP_PREDICTORS.make(name, graph, options=options)
 
 
 def vehicle_prediction(state: np.ndarray, *, horizon: int, ts: float = 0.1,

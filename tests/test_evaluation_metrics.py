@@ -262,7 +262,8 @@ def test_identified_sets():
 
 def test_off_grid_fallback_and_history_passing():
     from prediction.errors import MapError
-    from prediction.evaluation.runner import OffGridFallback, predict_batch
+    from prediction.evaluation.runner import predict_batch
+    from prediction.fallback import FallbackPredictor
 
     cv = ConstantVelocityPredictor(0.1)
 
@@ -276,7 +277,7 @@ def test_off_grid_fallback_and_history_passing():
             self.seen.append(None if history is None else len(history))
             return cv.predict(state, horizon=horizon)
 
-    p = OffGridFallback(Picky(), cv)
+    p = FallbackPredictor(Picky(), cv)
     states = np.array([[1.0, 0, 1, 0], [-1.0, 0, 1, 0]])
     out = predict_batch(p, states, 5, [np.zeros((3, 2)), np.zeros((4, 2))])
     assert len(out) == 2 and p.n_fallback == 1

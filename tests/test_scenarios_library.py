@@ -87,8 +87,9 @@ def test_rl_baseline_plugs_into_the_closed_loop(planner):
 
 def test_rl_by_name_is_built_once_per_process(monkeypatch):
     import prediction.baselines.rl as rl_module
+    from prediction.registry import rl_baseline
     from scenarios.geometry import walk_graph
-    from scenarios.predictors import _rl_predictor, make_predictor
+    from scenarios.predictors import make_predictor
 
     built = []
 
@@ -97,10 +98,11 @@ def test_rl_by_name_is_built_once_per_process(monkeypatch):
             built.append((graph, ts, name))
 
     monkeypatch.setattr(rl_module, "RLPredictor", FakeRL)
-    _rl_predictor.cache_clear()
+    rl_baseline.cache_clear()
     try:
         a = make_predictor("rl", walk_graph(), ts=0.1)
         b = make_predictor("rl", walk_graph(), ts=0.1)
-        assert a is b and built == [(walk_graph(), 0.1, "rl")]
+        assert a.primary is b.primary and built == [(walk_graph(), 0.1, "rl")]
+        assert a.name == b.name == "rl"  # each episode its own constant-velocity fallback
     finally:
-        _rl_predictor.cache_clear()
+        rl_baseline.cache_clear()

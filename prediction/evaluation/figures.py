@@ -17,7 +17,8 @@ from prediction.evaluation.datasets import Track
 from prediction.graph import WalkGraph
 
 COLOURS = {"lqr": "tab:blue", "lqr-relinearised": "tab:purple", "cv": "tab:orange",
-           "rl": "tab:green", "lqr-identified": "tab:red", "cv-identified": "tab:brown"}
+           "rl": "tab:green"}
+"""Line colours of registry predictors (:mod:`prediction.registry`); others take ``C<i>``."""
 
 
 def _colour(name: str, i: int) -> str:
@@ -30,7 +31,13 @@ def plot_dut_overlay(graph: WalkGraph, tracks: Sequence[Track], path: str | Path
     """Map (strips, centre lines, nodes) and aligned tracks over a DUT background image.
 
     The background is drawn in the map frame (y down, so the y axis is inverted); road-crossing
-    tracks are drawn in red, others in cyan.
+    tracks are drawn in red, others in cyan. ``docs/figures/dut_map_overlay.png`` is::
+
+        python -c "from prediction.evaluation import load_dut; \\
+          from prediction.evaluation.figures import plot_dut_overlay; \\
+          from prediction.maps import get_map; \\
+          plot_dut_overlay(get_map('dut_intersection'), load_dut(), \\
+                           'docs/figures/dut_map_overlay.png')"
     """
     import matplotlib.pyplot as plt
 

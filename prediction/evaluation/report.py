@@ -118,7 +118,17 @@ def draw_figures(result: EvaluationResult, tracks: Sequence[Track],
 
 def draw_cv_figures(rows: list[dict], folder: str | Path, *, prefix: str = "dut_cv") -> list[Path]:
     """Held-out (cross-validated) before/after figures: mean Euclidean error, NLL and 99 %
-    coverage against horizon, for all tracks and road-crossing ones (pruned mode)."""
+    coverage against horizon, for all tracks and road-crossing ones (pruned mode).
+
+    ``rows`` are :attr:`~prediction.evaluation.identification.CrossValidation.rows`;
+    ``docs/figures/dut_cv_before_after.png`` is::
+
+        python -c "from prediction.evaluation.identification import cross_validate; \\
+          from prediction.evaluation import load_dut; from prediction.maps import get_map; \\
+          from prediction.evaluation.report import draw_cv_figures; \\
+          cv = cross_validate(load_dut(), get_map('dut_intersection'), n_jobs=2); \\
+          draw_cv_figures(cv.rows, 'docs/figures')"
+    """
     import matplotlib.pyplot as plt
 
     folder = Path(folder)

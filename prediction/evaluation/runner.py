@@ -6,8 +6,9 @@ estimated state ``[x, y, v, theta]`` at ``k`` and predicts ``max(horizons)`` ahe
 ``tau`` is scored on the start points whose track still has a sample at ``t + tau`` (the
 paper's sums over ``t = 1..T - tau``). Off-map start points (on no strip of the map, or on strips
 whose heading disagrees by more than 90 deg) are counted; they are either predicted from the
-nearest strip (``off_map="nearest"``, the default) or dropped for every predictor
-(``off_map="skip"``). Start points farther than ``max_off_map_m`` (default
+nearest strip (``off_map="nearest"``, the default; :func:`build_predictors` builds the LQR
+predictors with the registry option ``off_map=``:data:`PROTOCOL_OFF_MAP` for this) or dropped
+for every predictor (``off_map="skip"``). Start points farther than ``max_off_map_m`` (default
 :data:`DEFAULT_MAX_OFF_MAP_M`, 10 m) from every strip are never scored: such positions are in
 another frame than the map (or not in metres), and snapping them onto a strip would score the
 map, not the predictor; they are counted in :class:`StartPointReport`. An evaluation with no
@@ -29,8 +30,9 @@ import json
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,11 +40,11 @@ from prediction.contract import Prediction, Predictor
 from prediction.errors import DataError, ParameterError
 from prediction.evaluation.datasets import MAX_LISTED, Track
 from prediction.evaluation.metrics import MODES, prune_to_track, score_horizon
+from prediction.fallback import accepts_keyword
 from prediction.graph import WalkGraph
-from prediction.model import ModelParams
+from prediction.registry import PredictorOptions, make_predictor
 from prediction.validation import check_positive, check_probability
 
-PREDICTOR_NAMES = ("lqr", "lqr-relinearised", "cv", "rl", "imm")
 DEFAULT_MAX_OFF_MAP_M = 10.0
 """Default :attr:`EvaluationConfig.max_off_map_m` [m]. Measured on DUT (2026-12-17): the
 farthest start point (stride 0.5 s) lies 6.36 m from the nearest strip of
@@ -238,61 +240,20 @@ def start_points(tracks: Sequence[Track], config: EvaluationConfig,
     return StartPoints(track, step, states, future, off)
 
 
-def _accepts_history(predictor: Predictor, method: str = "predict",
-                     argument: str = "history") -> bool:
-    """Whether ``predictor.<method>`` takes the keyword ``argument``."""
-    import inspect
-
-    try:
-        return argument in inspect.signature(getattr(predictor, method)).parameters
-    except (TypeError, ValueError, AttributeError):
-        return False
-
-
 def predict_batch(predictor: Predictor, states: np.ndarray, horizon: int,
                   histories: Sequence[np.ndarray] | None = None) -> list[Prediction]:
     """``predictor.predict_many`` when available, otherwise a loop over ``predict``, passing
     each start point's observed past positions (``history`` / ``histories``) when the predictor
     takes them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
     if hasattr(predictor, "predict_many"):
-        if histories is not None and _accepts_history(predictor, "predict_many", "histories"):
+        if histories is not None and accepts_keyword(predictor, "predict_many", "histories"):
             return predictor.predict_many(states, horizon=horizon,  # type: ignore[call-arg]
                                           histories=histories)
         return predictor.predict_many(states, horizon=horizon)
-    if histories is not None and _accepts_history(predictor):
+    if histories is not None and accepts_keyword(predictor, "predict", "history"):
         return [predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
                 for s, h in zip(states, histories, strict=True)]
     return [predictor.predict(s, horizon=horizon) for s in states]
-
-
-class OffGridFallback:
-    """A predictor that delegates states it rejects with :class:`MapError` (e.g. off the RL
-    baseline's grid) to a fallback predictor, counting them in ``n_fallback``.
-
-    Parameters
-    ----------
-    primary, fallback : Predictor
-        Same ``ts``.
-    """
-
-    def __init__(self, primary: Predictor, fallback: Predictor) -> None:
-        self.primary, self.fallback = primary, fallback
-        self.name, self.ts = primary.name, primary.ts
-        self.n_fallback = 0
-
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-                history: np.ndarray | None = None) -> Prediction:
-        """``primary.predict`` (with ``history`` if it takes one), else ``fallback.predict``."""
-        from prediction.errors import MapError
-
-        try:
-            if history is not None and _accepts_history(self.primary):
-                return self.primary.predict(state, horizon=horizon, cov0=cov0,  # type: ignore
-                                            history=history)
-            return self.primary.predict(state, horizon=horizon, cov0=cov0)
-        except MapError:
-            self.n_fallback += 1
-            return self.fallback.predict(state, horizon=horizon, cov0=cov0)
 
 
 def _mode_prediction(pred: Prediction, mode: str, future: np.ndarray,
@@ -772,75 +733,46 @@ def score_rows(name: str, collected: dict[str, Collected], tracks: Sequence[Trac
 
 
 # ---------------------------------------------------------------------------- predictors
-def rl_available() -> bool:
-    """True when the RL baseline module ``prediction.baselines.rl`` can be imported."""
-    import importlib.util
-
-    return importlib.util.find_spec("prediction.baselines.rl") is not None
+PROTOCOL_OFF_MAP = "nearest"
+"""The evaluation protocol's :attr:`~prediction.registry.PredictorOptions.off_map`: as in the
+paper, an off-map start point is predicted by the LQR predictors from the nearest strip whose
+heading agrees (and counted, :attr:`StartPointReport.n_off_map`) rather than handed to another
+model, so the LQR rows score the LQR model at every start point; ``rl`` falls back to constant
+velocity off its grid (counted in ``EvaluationResult.meta["fallback_to_cv"]``)."""
 
 
 def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
-                     params: ModelParams | None = None, cv_accel_noise: float = 0.3,
-                     ts: float = 0.1, off_map: str = "nearest",
-                     lqr_initial_cov: np.ndarray | None = None,
-                     cv_initial_cov: np.ndarray | None = None,
-                     imm_set: str = "dut") -> dict[str, Predictor]:
-    """Predictors by name: ``lqr``, ``lqr-relinearised``, ``cv``, ``rl``, ``imm``.
+                     options: PredictorOptions | None = None,
+                     **overrides: Any) -> dict[str, Predictor]:
+    """Predictors by name from :data:`prediction.registry.PREDICTORS` (``lqr``,
+    ``lqr-relinearised``, ``cv``, ``imm``, ``rl``) with the evaluation protocol's options.
 
-    ``imm`` is :class:`prediction.imm.IMMPredictor` with the shipped parameter set ``imm_set``
-    (:func:`prediction.imm.imm_params`) and its turn probabilities when they were learned on
-    ``graph`` (uniform otherwise).
+    Parameters
+    ----------
+    names : iterable of str
+        Registry names.
+    graph : WalkGraph or None
+        The map (every predictor but ``cv`` needs one).
+    options : PredictorOptions, optional
+        Default: the registry's defaults with ``off_map=``:data:`PROTOCOL_OFF_MAP` (the
+        registry's own default, ``"fallback"``, is the closed loop's).
+    **overrides
+        Fields of :class:`~prediction.registry.PredictorOptions` replacing those of
+        ``options``, e.g. ``params=``, ``cv_accel_noise=`` [m^2/s^3], ``imm_set=``.
 
-    LQR predictors are built with ``off_map="nearest"`` (start points off the map are snapped
-    to the nearest strip whose heading agrees; the runner counts them). ``rl`` is
-    :class:`prediction.baselines.rl.RLPredictor` with its defaults (the paper's grid rewards,
-    goals at the map's arm ends, 100 samples per goal; goal posterior from the past
-    ``history_s`` of the track), wrapped in :class:`OffGridFallback` to constant velocity for
-    states off its grid; it raises :class:`ParameterError` when the module is missing.
+    Raises
+    ------
+    ParameterError
+        Unknown name (listing the known ones), a predictor needing a map given none, an
+        unknown or bad option.
     """
-    from prediction.baselines.constant_velocity import ConstantVelocityPredictor
-    from prediction.lqr import LQRPredictor
-
-    ts = check_positive("ts", ts)
-    check_positive("cv_accel_noise", cv_accel_noise, allow_zero=True)
-    if off_map not in ("nearest", "skip", "error"):
-        raise ParameterError(f"off_map must be 'nearest', 'skip' or 'error', got {off_map!r}")
-    params = params or ModelParams(ts=ts)
-    out: dict[str, Predictor] = {}
-    for name in names:
-        if name in ("lqr", "lqr-relinearised"):
-            if graph is None:
-                raise ParameterError(f"predictor '{name}' needs a map (graph)")
-            out[name] = LQRPredictor(graph, params,
-                                     model="reference" if name == "lqr" else "relinearised",
-                                     off_map="nearest" if off_map == "nearest" else "error",
-                                     initial_cov=lqr_initial_cov, name=name)
-        elif name == "cv":
-            out[name] = ConstantVelocityPredictor(ts, cv_accel_noise,
-                                                  initial_cov=cv_initial_cov)
-        elif name == "imm":
-            if graph is None:
-                raise ParameterError("predictor 'imm' needs a map (graph)")
-            from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
-
-            ip = imm_params(imm_set)
-            out[name] = IMMPredictor(graph, ip if abs(ip.ts - ts) < 1e-12 else ip.resampled(ts),
-                                     turn_priors=imm_turn_priors(imm_set, graph), name="imm")
-        elif name == "rl":
-            if not rl_available():
-                raise ParameterError("predictor 'rl' needs prediction.baselines.rl, which is not "
-                                     "available in this build")
-            from prediction.baselines.rl import RLParams, RLPredictor
-
-            if graph is None:
-                raise ParameterError("predictor 'rl' needs a map (graph)")
-            out[name] = OffGridFallback(RLPredictor(graph, params=RLParams(ts=ts)),
-                                        ConstantVelocityPredictor(ts, cv_accel_noise,
-                                                                  initial_cov=cv_initial_cov))
-        else:
-            raise ParameterError(f"unknown predictor '{name}': expected one of "
-                                 f"{PREDICTOR_NAMES}")
-    return out
+    base = options or PredictorOptions(off_map=PROTOCOL_OFF_MAP)
+    known = [f.name for f in fields(PredictorOptions)]
+    bad = sorted(set(overrides) - set(known))
+    if bad:
+        raise ParameterError(f"unknown predictor options {bad}: expected some of {known}")
+    opts = replace(base, **overrides)
+    return {name: make_predictor(name, graph, options=opts) for name in names}
 
 
 # ---------------------------------------------------------------------------- ETH/UCY check

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from scenarios.commands._args import int_in
+from scenarios.predictors import CLOSED_LOOP_PREDICTORS
 
 DEFAULT_SCENARIO = "crossing_straight"
 
@@ -33,7 +34,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                    help=f"library scenario name or .toml path (default {DEFAULT_SCENARIO})")
     p.add_argument("--predictor", default="lqr",
-                   help="lqr, lqr-relinearised, cv, rl, none or oracle (default lqr)")
+                   help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
     p.add_argument("--seed", type=int_in(0), default=0, help="episode seed >= 0 (default 0)")
     p.add_argument("--every", type=int_in(1), default=2,
                    help="GIF frame stride in 0.1 s policy steps, >= 1 (default 2)")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from prediction.registry import PREDICTORS
 from scenarios.commands._args import float_in, int_in
 
 DEFAULT_MAPS = {"dut": "dut_intersection"}
@@ -63,8 +64,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="built-in map name or .json/.toml map file (default: dut_intersection "
                         "for --dataset dut; none otherwise)")
     p.add_argument("--predictors", default=None,
-                   help="comma list of lqr, lqr-relinearised, cv, rl, imm (default: all of them; "
-                        "without a map only cv)")
+                   help=f"comma list of {', '.join(PREDICTORS.names())} (default: all of them; "
+                        "without a map those that need none: "
+                        f"{', '.join(s.name for s in PREDICTORS.specs if not s.needs_map)})")
     p.add_argument("--imm-set", default="dut",
                    help="shipped parameter set of the imm predictor (default dut)")
     p.add_argument("--horizons", default="1,2,...,10", help="horizons in seconds")
@@ -143,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     with atomic_path(out / "results.json") as tmp:
         result.write_json(tmp)
     if result.meta.get("fallback_to_cv"):
-        print(f"start points predicted by the constant-velocity fallback (off the RL grid): "
+        print(f"start points predicted by the constant-velocity fallback (off the map or grid): "
               f"{result.meta['fallback_to_cv']}")
     print(f"wrote {out / 'results.csv'} and {out / 'results.json'}")
     if args.figures is not None:
@@ -175,21 +177,18 @@ def _predictors(args: argparse.Namespace, graph: object) -> dict:
     from prediction.evaluation import runner
 
     if args.predictors is None:
-        names = (["lqr", "lqr-relinearised", "cv", "imm"]
-                 + (["rl"] if runner.rl_available() else []) if graph is not None else ["cv"])
+        names = [s.name for s in PREDICTORS.specs if graph is not None or not s.needs_map]
     else:
         names = [n.strip() for n in args.predictors.split(",") if n.strip()]
-    params, cv_noise = None, 0.3
-    lqr_cov = cv_cov = None
+    options: dict = {"imm_set": args.imm_set}
     if args.params == "identified":
         from prediction.evaluation.identification import identified_set
 
         ident = identified_set("dut")
-        params, cv_noise = ident.params, ident.cv_accel_noise
-        lqr_cov, cv_cov = ident.lqr_initial_cov, ident.cv_initial_cov
-    return runner.build_predictors(names, graph, params=params, cv_accel_noise=cv_noise,
-                                   lqr_initial_cov=lqr_cov, cv_initial_cov=cv_cov,
-                                   imm_set=args.imm_set)
+        options.update(params=ident.params, cv_accel_noise=ident.cv_accel_noise,
+                       lqr_initial_cov=ident.lqr_initial_cov, cv_initial_cov=ident.cv_initial_cov)
+    # the protocol's off-map policy (nearest strip, counted), not the registry's default
+    return runner.build_predictors(names, graph, off_map=runner.PROTOCOL_OFF_MAP, **options)
 
 
 def _print_tables(result: object, config: object, dataset: str, names: list[str],

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prediction.registry import PREDICTORS
 from scenarios.commands._args import finite_float, float_in, int_in
 
 MAX_HORIZON_STEPS = 1000
@@ -32,14 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--horizon", type=int_in(1, MAX_HORIZON_STEPS), default=200,
                    help=f"steps of 0.1 s, 1..{MAX_HORIZON_STEPS} (default 200)")
     p.add_argument("--model", choices=["reference", "relinearised"], default="reference",
-                   help="LQR variant of --predictor lqr")
-    p.add_argument("--predictor", choices=["lqr", "imm"], default="lqr",
-                   help="lqr: the paper's model (default); imm: the multi-mode predictor with "
-                        "online mode weights (shipped set --imm-set)")
+                   help="LQR variant of --predictor lqr (relinearised: lqr-relinearised)")
+    p.add_argument("--predictor", choices=PREDICTORS.names(), default="lqr",
+                   help="; ".join(f"{s.name}: {s.description}" for s in PREDICTORS.specs)
+                   + " (default lqr)")
     p.add_argument("--imm-set", default="dut", help="parameter set of --predictor imm")
     p.add_argument("--history", type=Path, default=None,
-                   help="CSV of past positions x,y [m] at 0.1 s ending at --state (imm only; "
-                        "without it the mode weights are the priors)")
+                   help="CSV of past positions x,y [m] at 0.1 s ending at --state, for a "
+                        "predictor that uses the observed past (see --predictor; without it "
+                        "the priors)")
     p.add_argument("--confidence", type=float_in(0.0, 1.0, open_lo=True, open_hi=True),
                    default=0.99, help="ellipse confidence level in (0, 1) (default 0.99)")
     p.add_argument("--every", type=int_in(1), default=10,
@@ -87,23 +89,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _predict(args: argparse.Namespace, graph: object) -> tuple[object, object, float]:
-    """The predictor the options name, its prediction and its switch distance [m]."""
-    from prediction import InputError, LQRPredictor
+def _predict(args: argparse.Namespace, graph: object) -> tuple[object, object, float | None]:
+    """The registry predictor the options name, its prediction and its switch distance [m]
+    (None: it has none)."""
+    from prediction import InputError, PredictorOptions, make_predictor
+    from prediction.fallback import accepts_keyword
 
-    if args.predictor == "imm":
-        from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
-
-        predictor = IMMPredictor(graph, imm_params(args.imm_set),
-                                 turn_priors=imm_turn_priors(args.imm_set, graph))
-        history = None if args.history is None else _read_history(args.history)
-        pred = predictor.predict(args.state, horizon=args.horizon, history=history)
-        return predictor, pred, predictor.params.graph.switch_distance
+    name = "lqr-relinearised" if args.predictor == "lqr" and args.model == "relinearised" \
+        else args.predictor
+    # a state off the map is reported (exit 2), not snapped nor handed to another model
+    predictor = make_predictor(name, graph, options=PredictorOptions(off_map="error",
+                                                                     imm_set=args.imm_set))
+    kw = {}
     if args.history is not None:
-        raise InputError("--history is used by --predictor imm only")
-    predictor = LQRPredictor(graph, model=args.model)
-    pred = predictor.predict(args.state, horizon=args.horizon)
-    return predictor, pred, predictor.params.switch_distance
+        if not accepts_keyword(predictor, "predict", "history"):
+            raise InputError(f"--history is used by the predictors that take the observed "
+                             f"past, not by --predictor {name}")
+        kw["history"] = _read_history(args.history)
+    pred = predictor.predict(args.state, horizon=args.horizon, **kw)
+    params = getattr(predictor, "params", None)
+    switch = getattr(getattr(params, "graph", params), "switch_distance", None)
+    return predictor, pred, switch
 
 
 def _read_history(path: Path) -> np.ndarray:
