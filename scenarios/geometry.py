@@ -21,11 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numpy as np
-
 from prediction.graph import WalkGraph
 from prediction.maps import HIGHWAY_GEOMETRY, IntersectionGeometry, four_way_intersection
-from scenarios.errors import ScenarioError
 
 LANE_WIDTH = 4.0
 """highway-env's lane width [m]."""
@@ -88,12 +85,3 @@ def road_layout(geometry: IntersectionGeometry = SCENARIO_GEOMETRY) -> RoadLayou
 def walk_graph(geometry: IntersectionGeometry = SCENARIO_GEOMETRY) -> WalkGraph:
     """The walk graph of the simulated intersection (cached; graphs are immutable)."""
     return four_way_intersection(geometry, name="pedmpc_intersection")
-
-
-def node_xy(name: str, graph: WalkGraph | None = None) -> np.ndarray:
-    """Position ``(2,)`` [m] of a walk-graph node, with a clear error for unknown names."""
-    g = graph or walk_graph()
-    nodes = g.nodes
-    if name not in nodes:
-        raise ScenarioError(f"unknown walk-graph node '{name}' (known: {sorted(nodes)})")
-    return nodes[name].xy
