@@ -49,6 +49,7 @@ from prediction.errors import DataError, MapError, ParameterError
 from prediction.evaluation.datasets import Track
 from prediction.graph import Edge, Node, WalkGraph
 from prediction.map_check import map_check
+from prediction.map_import.geometry import douglas_peucker_indices
 
 MIN_MOVING_SAMPLES = 50
 """Fewest moving samples :func:`learn_walk_graph` accepts."""
@@ -266,30 +267,6 @@ def map_fit_report(graph: WalkGraph, tracks: Sequence[Track], *, min_speed: floa
 
 
 # ---------------------------------------------------------------------------- pieces
-def _douglas_peucker(xy: np.ndarray, tol: float) -> np.ndarray:
-    """Indices of the vertices kept by Douglas-Peucker simplification (distance to the chord
-    segment, tolerance ``tol`` [m]), sorted."""
-    n = len(xy)
-    keep = np.zeros(n, bool)
-    keep[[0, n - 1]] = True
-    stack = [(0, n - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j <= i + 1:
-            continue
-        chord = xy[j] - xy[i]
-        d = xy[i + 1:j] - xy[i]
-        c2 = float(chord @ chord)
-        t = np.clip(d @ chord / c2, 0.0, 1.0) if c2 > 1e-12 else np.zeros(len(d))
-        dist = np.hypot(*(d - t[:, None] * chord).T)
-        k = int(np.argmax(dist))
-        if dist[k] > tol:
-            m = i + 1 + k
-            keep[m] = True
-            stack += [(i, m), (m, j)]
-    return np.flatnonzero(keep)
-
-
 def _moving_runs(track: Track, min_speed: float) -> list[slice]:
     """Slices of the runs of at least two consecutive finite samples with speed >= ``min_speed``
     [m/s]."""
@@ -310,7 +287,7 @@ def _collect(tracks: Sequence[Track], p: LearnParams) -> tuple[_Samples, _Pieces
         for run in _moving_runs(tr, p.min_speed):
             pts = np.asarray(tr.xy, float)[run]
             lab = np.full(len(pts), -1)
-            verts = _douglas_peucker(pts, p.simplify_tol)
+            verts = douglas_peucker_indices(pts, p.simplify_tol)
             for i, j in zip(verts[:-1], verts[1:], strict=True):
                 if math.hypot(*(pts[j] - pts[i])) >= p.min_piece:
                     lab[i:j + 1] = len(a)

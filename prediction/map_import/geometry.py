@@ -27,9 +27,12 @@ def douglas_peucker(xy: np.ndarray, tol: float) -> np.ndarray:
         The kept vertices (first and last always kept), ``M <= N``.
     """
     xy = np.asarray(xy, float)
+    return xy[douglas_peucker_indices(xy, tol)] if len(xy) > 2 else xy.copy()
+
+
+def douglas_peucker_indices(xy: np.ndarray, tol: float) -> np.ndarray:
+    """Indices (sorted) of the vertices :func:`douglas_peucker` keeps; first and last always."""
     n = len(xy)
-    if n <= 2:
-        return xy.copy()
     keep = np.zeros(n, bool)
     keep[[0, n - 1]] = True
     stack = [(0, n - 1)]
@@ -43,7 +46,7 @@ def douglas_peucker(xy: np.ndarray, tol: float) -> np.ndarray:
             m = i + 1 + k
             keep[m] = True
             stack += [(i, m), (m, j)]
-    return xy[keep]
+    return np.flatnonzero(keep)
 
 
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
