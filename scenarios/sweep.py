@@ -6,10 +6,12 @@ ego task on an empty intersection). The work is a list of tasks
 (:func:`scenarios.sweep_store.sweep_tasks`) run by :func:`run_tasks`, which can stream each
 finished row to ``episodes.jsonl`` (:class:`scenarios.sweep_store.EpisodeStore`), skip the rows
 already done (resume), record a failed episode as a row with ``status="error"`` and stop
-cleanly on Ctrl-C (:class:`SweepInterrupted`). :func:`summarize` aggregates per predictor
-(and per scenario): collision rate, minimum-clearance percentiles, mean time to goal and its
-ratio to the empty run, the analytic yield and occupancy references of the same seeds, goal
-rate, fallback rate, solve times, failed episodes. :func:`format_table` prints markdown.
+cleanly on Ctrl-C (:class:`SweepInterrupted`), on this machine's processes or on a Ray cluster
+(``backend="ray"``, :mod:`scenarios.backends`; the same rows and table). :func:`summarize`
+aggregates per predictor (and per scenario): collision rate, minimum-clearance percentiles,
+mean time to goal and its ratio to the empty run, the analytic yield and occupancy references
+of the same seeds, goal rate, fallback rate, solve times, failed episodes. :func:`format_table`
+prints markdown.
 """
 
 from __future__ import annotations
@@ -22,14 +24,14 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from prediction.errors import ParameterError
+from scenarios.backends import Executor, make_executor, shared_data, stderr_line
 from scenarios.outputs import atomic_path, atomic_write_text
 from scenarios.spec import Scenario, load_scenario
 from scenarios.sweep_store import EMPTY_SUFFIX, EpisodeStore, Task, empty_scenario, plain, sweep_tasks
@@ -111,9 +113,11 @@ def _task_fields(task: Task) -> dict[str, Any]:
             "seed": int(task.seed), "planner_options": dict(task.planner_options)}
 
 
-def _error_row(task: Task, exc: BaseException) -> dict[str, Any]:
-    """The row of a failed task (an exception in :func:`run_one`, or a crashed worker)."""
-    return plain({**_task_fields(task), "status": "error", "error": f"{type(exc).__name__}: {exc}"})
+def _error_row(task: Task, exc: BaseException | str) -> dict[str, Any]:
+    """The row of a failed task (an exception in :func:`run_one`, or a crashed worker; a text is
+    the ``"Type: message"`` itself)."""
+    text = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+    return plain({**_task_fields(task), "status": "error", "error": text})
 
 
 def empty_reference(scenario: Scenario) -> float:
@@ -166,58 +170,42 @@ def _stop_on_sigint(message: str) -> Iterator[threading.Event]:
         _STOP.clear()
 
 
-def _ignore_sigint() -> None:
-    """Pool worker initializer: Ctrl-C is the parent's to handle (it terminates the workers)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def execute(executor: Executor, tasks: Iterable[Task], record: Callable[[dict[str, Any]], None], *,
+            total: int, initial: int = 0, progress: bool = True) -> None:
+    """Run ``tasks`` on ``executor`` with a progress bar fed by the recorded rows.
 
+    Parameters
+    ----------
+    executor : Executor
+        From :func:`scenarios.backends.make_executor`.
+    tasks : iterable of Task
+        The tasks to run (read lazily).
+    record : callable
+        Called with each finished row in this process (the bar counts its calls).
+    total, initial : int
+        The bar's length and starting count (tasks already done).
+    progress : bool
+        Show the tqdm bar (on stderr).
 
-def _run_serial(tasks: Sequence[Task], record: Callable[[dict[str, Any]], None],
-                stop: threading.Event) -> None:
-    """Run ``tasks`` in this process, checking for a stop request between episodes."""
-    for task in tasks:
-        if stop.is_set():
-            raise KeyboardInterrupt
-        record(run_task(task))
-
-
-def _run_pool(tasks: Sequence[Task], workers: int, record: Callable[[dict[str, Any]], None],
-              stop: threading.Event) -> None:
-    """Run ``tasks`` on ``workers`` processes, recording rows as they come back.
-
-    On a stop request the pending tasks are cancelled and the workers terminated at once
-    (their running episodes are lost, the recorded ones kept).
+    Raises
+    ------
+    KeyboardInterrupt
+        Ctrl-C: the first one stops (a serial executor after its running episode, a pool or
+        Ray at once), a second one during a serial episode stops at once.
     """
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
-    finished = False
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=initial, desc="episodes", disable=not progress, unit="ep")
+
+    def counted(row: dict[str, Any]) -> None:
+        record(row)
+        bar.update()
+
     try:
-        futures = {pool.submit(run_task, t): t for t in tasks}
-        waiting = set(futures)
-        while waiting:
-            if stop.is_set():
-                raise KeyboardInterrupt
-            ready, waiting = wait(waiting, timeout=0.2, return_when=FIRST_COMPLETED)
-            for fut in ready:
-                exc = fut.exception()
-                if isinstance(exc, KeyboardInterrupt):
-                    raise KeyboardInterrupt
-                record(_error_row(futures[fut], exc) if exc is not None else fut.result())
-        finished = True
+        with _stop_on_sigint(_SERIAL_STOP_NOTE if executor.serial else "") as stop:
+            executor.run(tasks, counted, stop)
     finally:
-        _close_pool(pool, terminate=not finished)
-
-
-def _close_pool(pool: ProcessPoolExecutor, *, terminate: bool) -> None:
-    """Shut ``pool`` down; with ``terminate`` cancel what is queued and kill the workers."""
-    if not terminate:
-        pool.shutdown(wait=True)
-        return
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in processes:
-        proc.join(timeout=2.0)
+        bar.close()
 
 
 def run_tasks(
@@ -228,6 +216,8 @@ def run_tasks(
     on_row: Callable[[dict[str, Any]], None] | None = None,
     stream_to: str | Path | None = None,
     done: Mapping[str, dict[str, Any]] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run the tasks not in ``done``; every task's row, in task order.
 
@@ -236,7 +226,8 @@ def run_tasks(
     tasks : sequence of Task
         From :func:`scenarios.sweep_store.sweep_tasks` (keys must be unique).
     workers : int
-        Processes (1: run in this process).
+        Processes (1: run in this process); with ``backend="ray"`` and no ``address``, the
+        CPUs of the local Ray started for the run.
     progress : bool
         Show a tqdm progress bar (on stderr), starting at the number of ``done`` tasks.
     on_row : callable, optional
@@ -247,45 +238,58 @@ def run_tasks(
     done : mapping of str to dict, optional
         Rows already finished by task key (:meth:`EpisodeStore.finished`): not run again,
         returned with the others.
+    backend : str
+        ``"local"`` (this machine's processes) or ``"ray"`` (:mod:`scenarios.backends`).
+    address : str, optional
+        The Ray cluster (``"auto"``, ``"host:6379"``, ``"ray://host:10001"``); None starts a
+        local Ray with ``workers`` CPUs for the run (``backend="ray"`` only).
 
     Raises
     ------
     SweepInterrupted
-        Ctrl-C: the first one stops (the serial path after its running episode, the pool at
-        once), a second one during a serial episode stops at once.
+        Ctrl-C: the first one stops (the serial path after its running episode, the pool and
+        Ray at once), a second one during a serial episode stops at once.
+    BackendError
+        An unknown backend, ``address`` without Ray, Ray not installed or not reachable.
     """
-    from tqdm import tqdm
-
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
         raise ParameterError("sweep tasks must be unique: a scenario, predictor or seed is listed twice")
     rows = {k: plain(done[k]) for k in keys if done and k in done}
     pending = [t for t in tasks if t.key not in rows]
+    executor = _executor(backend, pending, workers, address)
     store = EpisodeStore(stream_to).open() if stream_to is not None else None  # fails before work
-    bar = tqdm(total=len(tasks), initial=len(rows), desc="episodes", disable=not progress, unit="ep")
 
     def record(row: dict[str, Any]) -> None:
+        if row["key"] in rows:  # a row already recorded (e.g. a retried task): kept once
+            return
         if store is not None:
             store.append(row)
         rows[row["key"]] = row
         if on_row:
             on_row(row)
-        bar.update()
 
-    serial = workers <= 1 or len(pending) <= 1
     try:
-        with _stop_on_sigint(_SERIAL_STOP_NOTE if serial else "") as stop:
-            if serial:
-                _run_serial(pending, record, stop)
-            else:
-                _run_pool(pending, min(workers, len(pending)), record, stop)
+        if pending:  # nothing to run: no pool, no Ray started
+            execute(executor, pending, record, total=len(tasks), initial=len(rows),
+                    progress=progress)
     except KeyboardInterrupt:
         raise SweepInterrupted([rows[k] for k in keys if k in rows], len(tasks)) from None
     finally:
-        bar.close()
         if store is not None:
             store.close()
     return [rows[k] for k in keys]
+
+
+def _executor(backend: str, pending: Sequence[Task], workers: int, address: str | None
+              ) -> Executor:
+    """The executor of ``backend`` for ``pending`` (a local pool no larger than the work)."""
+    if backend == "ray":
+        shared = shared_data({t.scenario.name: t.scenario for t in pending}.values(),
+                             {t.predictor for t in pending})
+        return make_executor("ray", workers=workers, address=address, shared=shared,
+                             announce=stderr_line)
+    return make_executor(backend, workers=min(workers, max(1, len(pending))), address=address)
 
 
 _SERIAL_STOP_NOTE = "Ctrl-C: stopping after the running episode (press again to stop at once)"
@@ -312,6 +316,8 @@ def run_sweep(
     planner_options: dict[str, Any] | None = None,
     stream_to: str | Path | None = None,
     done: Mapping[str, dict[str, Any]] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
     """Run the sweep; returns the result rows and the empty-run time to goal per scenario [s].
 
@@ -322,8 +328,8 @@ def run_sweep(
         Names from :data:`scenarios.predictors.PREDICTOR_NAMES`.
     seeds : sequence of int
         Every scenario and predictor runs on the same seeds (paired comparison).
-    workers, progress, on_row, stream_to, done
-        As in :func:`run_tasks`.
+    workers, progress, on_row, stream_to, done, backend, address
+        As in :func:`run_tasks` (``backend="ray"``: on a Ray cluster, same rows).
     planner_options : dict, optional
         ``MPCConfig`` overrides for every episode (e.g. ``{"confidence": 0.95}``), checked
         here before any episode runs.
@@ -345,7 +351,7 @@ def run_sweep(
     check_planner_options(opts)
     tasks = sweep_tasks(scenarios, predictors, seeds, opts)
     rows = run_tasks(tasks, workers=workers, progress=progress, on_row=on_row,
-                     stream_to=stream_to, done=done)
+                     stream_to=stream_to, done=done, backend=backend, address=address)
     return split_references(rows)
 
 
@@ -509,6 +515,10 @@ def _json_safe(obj: Any) -> Any:
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
     return obj
+
+
+write_csv = _write_csv
+json_safe = _json_safe
 
 
 def default_workers() -> int:

@@ -3,17 +3,20 @@
 A sweep is a list of :class:`Task` (scenario, predictor, seed, planner options), each with a
 stable string key (:func:`task_key`); the order of :func:`sweep_tasks` is the deterministic
 order every result is sorted by. Nothing here knows how tasks are executed: any backend (this
-process, a process pool, a cluster) runs tasks, hands each finished row to
-:meth:`EpisodeStore.append` in one process, and reads :meth:`EpisodeStore.finished` to skip
-the tasks already done.
+process, a process pool, a Ray cluster: :mod:`scenarios.backends`) runs tasks, hands each
+finished row to :meth:`EpisodeStore.append` in one process, and reads
+:meth:`EpisodeStore.finished` (or :meth:`EpisodeStore.finished_keys`) to skip the tasks
+already done.
 
 A sweep folder holds
 
 - ``manifest.json`` (:data:`MANIFEST`, written atomically before the first episode and at the
   end): format ``pedmpc-sweep/1``, the command, the package version, the scenarios (name and
   content hash), predictors, seeds, planner options, the number of tasks, the start time, the
-  status (``running``, ``interrupted``, ``complete``), the episodes done and failed, the wall
-  time and one entry per invocation in ``runs``;
+  status (``running``, ``interrupted``, ``complete``; a study run on some of its shards:
+  ``partial``), the episodes done and failed, the wall time and one entry per invocation in
+  ``runs`` (with the ``backend`` it ran on: not part of the sweep's identity, so a sweep started
+  on one backend resumes on another);
 - ``episodes.jsonl`` (:data:`EPISODES`): one JSON object per finished task and line, appended,
   flushed and fsync'd as it finishes: ``key``, ``scenario``, ``predictor``, ``seed``,
   ``planner_options``, ``status`` (``ok`` or ``error``), ``error`` (``"Type: message"`` or
@@ -29,7 +32,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from pathlib import Path
@@ -159,22 +162,29 @@ class EpisodeStore:
         self.path = Path(path)
         self._fh: IO[str] | None = None
 
+    def iter_rows(self) -> Iterator[dict[str, Any]]:
+        """Every stored line that is a row, in file order, read one line at a time.
+
+        Lines that are not a JSON object with a ``key`` (a half-written last line) are skipped;
+        a key may come more than once (a failed task run again): the last line is its row.
+        """
+        if not self.path.is_file():
+            return
+        with self.path.open(encoding="utf-8") as fh:
+            for line in fh:
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if isinstance(row, dict) and isinstance(row.get("key"), str):
+                    yield row
+
     def rows(self) -> dict[str, dict[str, Any]]:
         """Every stored row by task key (a later line of a key replaces an earlier one).
 
         Lines that are not a JSON object with a ``key`` (a half-written last line) are skipped.
         """
-        out: dict[str, dict[str, Any]] = {}
-        if not self.path.is_file():
-            return out
-        for line in self.path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(row, dict) and isinstance(row.get("key"), str):
-                out[row["key"]] = row
-        return out
+        return {row["key"]: row for row in self.iter_rows()}
 
     def finished(self, keys: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
         """Rows with status ``ok`` by key (only ``keys`` when given): the tasks not to rerun.
@@ -184,6 +194,16 @@ class EpisodeStore:
         wanted = None if keys is None else set(keys)
         return {k: r for k, r in self.rows().items()
                 if r.get("status") == "ok" and (wanted is None or k in wanted)}
+
+    def finished_keys(self) -> set[str]:
+        """Keys whose last row has status ``ok``, without keeping the rows (big sweeps)."""
+        done: set[str] = set()
+        for row in self.iter_rows():
+            if row.get("status") == "ok":
+                done.add(row["key"])
+            else:
+                done.discard(row["key"])
+        return done
 
     def clear(self) -> None:
         """Start an empty file (``--overwrite``)."""
@@ -225,8 +245,12 @@ class EpisodeStore:
 
 def new_manifest(command: str, scenarios: Sequence[Scenario], predictors: Sequence[str],
                  seeds: Sequence[int], planner_options: Mapping[str, Any] | None,
-                 n_tasks: int) -> dict[str, Any]:
-    """The manifest of a sweep about to start (status ``running``, one entry in ``runs``)."""
+                 n_tasks: int, *, backend: str = "local") -> dict[str, Any]:
+    """The manifest of a sweep about to start (status ``running``, one entry in ``runs``).
+
+    ``backend`` (``local`` or ``ray``) is recorded in the run's entry only: it is not part of
+    the sweep's identity, so a sweep started on one backend resumes on the other.
+    """
     started = _now()
     return {
         "format": MANIFEST_FORMAT, "command": command, "version": package_version(),
@@ -236,7 +260,7 @@ def new_manifest(command: str, scenarios: Sequence[Scenario], predictors: Sequen
         "tasks": int(n_tasks), "started": started, "status": "running",
         "episodes_done": 0, "errors": 0, "wall_time_s": 0.0,
         "runs": [{"command": command, "version": package_version(), "started": started,
-                  "status": "running", "wall_time_s": 0.0}],
+                  "backend": backend, "status": "running", "wall_time_s": 0.0}],
     }
 
 
@@ -314,26 +338,36 @@ def check_resume(manifest: Mapping[str, Any], requested: Mapping[str, Any], *,
     return notes
 
 
-def resumed_manifest(manifest: Mapping[str, Any], command: str) -> dict[str, Any]:
+def resumed_manifest(manifest: Mapping[str, Any], command: str, *,
+                     backend: str = "local") -> dict[str, Any]:
     """``manifest`` set running again, with a new entry in ``runs`` for this invocation."""
     out = dict(manifest)
     out["status"] = "running"
     out["runs"] = [*manifest.get("runs", []), {"command": command, "version": package_version(),
-                                               "started": _now(), "status": "running",
-                                               "wall_time_s": 0.0}]
+                                               "started": _now(), "backend": backend,
+                                               "status": "running", "wall_time_s": 0.0}]
     return out
 
 
 def finish_manifest(manifest: Mapping[str, Any], status: str, wall_time_s: float,
-                    rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """``manifest`` with its final ``status``, counts of ``rows`` and this run's wall time [s]."""
-    rows = list(rows)
+                    rows: Iterable[Mapping[str, Any]] = (), *,
+                    counts: tuple[int, int] | None = None) -> dict[str, Any]:
+    """``manifest`` with its final ``status``, the episodes done and failed, and this run's
+    wall time [s].
+
+    The counts come from ``rows`` (read once, not kept), or are given as ``counts`` =
+    ``(episodes_done, errors)`` (a big study counts them from its ``episodes.jsonl``).
+    """
+    if counts is None:
+        ok = errors = 0
+        for r in rows:
+            ok += r.get("status") == "ok"
+            errors += r.get("status") == "error"
+        counts = (ok, errors)
     out = dict(manifest)
     runs = [dict(r) for r in manifest.get("runs", [])] or [{}]
     runs[-1].update(status=status, wall_time_s=float(wall_time_s))
-    out.update(status=status, runs=runs,
-               episodes_done=sum(r.get("status") == "ok" for r in rows),
-               errors=sum(r.get("status") == "error" for r in rows),
+    out.update(status=status, runs=runs, episodes_done=int(counts[0]), errors=int(counts[1]),
                wall_time_s=float(sum(r.get("wall_time_s", 0.0) for r in runs)))
     return out
 

@@ -406,10 +406,44 @@ class CrossValidation:
 
 
 def fit_folds(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, n_jobs: int = 1,
-              progress: bool = True) -> list:
+              progress: bool = True, backend: str = "local", address: str | None = None) -> list:
     """``fit_fn(train, graph, config=..., name=..., progress=...)`` for every job
-    ``(train, graph, config, name)``, in ``n_jobs`` worker processes when ``n_jobs > 1``
-    (``fit_fn`` must then be a module-level function; workers show no progress)."""
+    ``(train, graph, config, name)``, in job order.
+
+    Parameters
+    ----------
+    fit_fn : callable
+        A module-level function when the fits run elsewhere (``n_jobs > 1`` or Ray).
+    jobs : sequence of tuple
+        ``(train tracks, walk graph, config, name)``.
+    n_jobs : int
+        Worker processes (``backend="local"``: 1 fits here with progress bars), or the CPUs of
+        the local Ray started for the fits (``backend="ray"`` without ``address``).
+    progress : bool
+        Progress bars (only when fitting in this process).
+    backend : str
+        ``"local"`` or ``"ray"`` (needs ``pip install 'pedmpc[cluster]'``): one Ray task per
+        job; the tracks and graphs of all jobs are put in Ray's object store once (the folds'
+        training sets overlap) and each task receives the indices of its own.
+    address : str, optional
+        The Ray cluster (``"auto"``, ``"host:6379"``, ``"ray://host:10001"``); None starts a
+        local Ray for the fits and shuts it down after them.
+
+    Raises
+    ------
+    ParameterError
+        An unknown backend, or ``address`` with the local backend.
+    """
+    if backend not in ("local", "ray"):
+        raise ParameterError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if backend == "ray":
+        from scenarios.backends import ray_map
+
+        shared, items = _shared_jobs(fit_fn, jobs)
+        return ray_map(_fit_shared, items, shared=shared, address=address,
+                       workers=max(1, n_jobs), option="address")
+    if address is not None:
+        raise ParameterError(f"address={address!r} is only used with backend='ray'")
     if n_jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
 
@@ -422,14 +456,46 @@ def _fit_quietly(fit_fn: Callable[..., Any], job: tuple) -> Any:
     return fit_fn(job[0], job[1], config=job[2], name=job[3], progress=False)
 
 
+def _shared_jobs(fit_fn: Callable[..., Any], jobs: Sequence[tuple]
+                 ) -> tuple[dict[str, list], list[tuple]]:
+    """The distinct tracks and graphs of ``jobs`` (shared once) and one small item per job:
+    ``(fit_fn, track indices, graph index, config, name)``."""
+    tracks: dict[int, int] = {}
+    graphs: dict[int, int] = {}
+    shared: dict[str, list] = {"tracks": [], "graphs": []}
+    items = []
+    for train, graph, config, name in jobs:
+        idx = []
+        for t in train:
+            if id(t) not in tracks:
+                tracks[id(t)] = len(shared["tracks"])
+                shared["tracks"].append(t)
+            idx.append(tracks[id(t)])
+        if id(graph) not in graphs:
+            graphs[id(graph)] = len(shared["graphs"])
+            shared["graphs"].append(graph)
+        items.append((fit_fn, idx, graphs[id(graph)], config, name))
+    return shared, items
+
+
+def _fit_shared(item: tuple, shared: dict[str, list]) -> Any:
+    """Ray task body of :func:`fit_folds`: one job's fit on the shared tracks and graphs."""
+    fit_fn, idx, g, config, name = item
+    train = [shared["tracks"][i] for i in idx]
+    return fit_fn(train, shared["graphs"][g], config=config, name=name, progress=False)
+
+
 def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
                    config: IdentificationConfig | None = None,
                    eval_config: EvaluationConfig | None = None,
-                   progress: bool = True, n_jobs: int = 1) -> CrossValidation:
+                   progress: bool = True, n_jobs: int = 1, backend: str = "local",
+                   address: str | None = None) -> CrossValidation:
     """Clip-wise ``n_folds`` cross-validation: fit on the other folds' clips, score the
     held-out clips with the paper's / default and the identified parameters.
 
-    ``n_jobs > 1`` fits the folds in that many worker processes.
+    ``n_jobs > 1`` fits the folds in that many worker processes; ``backend="ray"`` fits them
+    as Ray tasks (on the cluster at ``address``, or a local Ray with ``n_jobs`` CPUs), see
+    :func:`fit_folds`. The scores do not depend on where the folds were fitted.
     """
     from prediction.evaluation.runner import default_subsets
 
@@ -438,7 +504,8 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config,
              f"fold {i + 1}/{n_folds}") for i, held in enumerate(folds)]
-    fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress)
+    fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress, backend=backend,
+                     address=address)
     parts: dict[str, list] = {}
     sps, trks, fold_info = [], [], []
     offset = 0

@@ -314,8 +314,13 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
                        config: IMMFitConfig | None = None,
                        eval_config: EvaluationConfig | None = None,
                        baselines: dict | None = None, n_jobs: int = 1,
-                       progress: bool = True) -> dict[str, Any]:
+                       progress: bool = True, backend: str = "local",
+                       address: str | None = None) -> dict[str, Any]:
     """Clip-wise cross-validation: fit on the other folds' clips, predict the held-out clips.
+
+    The folds are fitted by :func:`~prediction.evaluation.identification.fit_folds`: in this
+    process, on ``n_jobs`` processes, or as Ray tasks (``backend="ray"``, on the cluster at
+    ``address`` or a local Ray with ``n_jobs`` CPUs; the same fits).
 
     ``baselines`` (name -> predictor, e.g. constant velocity) are scored on the same held-out
     start points. Returns ``{"rows": [...], "folds": [...]}`` with rows as
@@ -330,7 +335,8 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
             for i, held in enumerate(folds)]
-    fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress)
+    fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress, backend=backend,
+                     address=address)
     parts: dict[str, list] = {}
     sps, trks, fold_info = [], [], []
     for held, res in zip(folds, fits, strict=True):

@@ -13,7 +13,13 @@
   fallback rate, failed episodes). Into ``--out`` (default ``out/sweep/``): ``manifest.json``
   before the first episode, each episode appended to ``episodes.jsonl`` as it finishes, and at
   the end ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md``. Ctrl-C keeps the
-  finished episodes and prints the command that continues the sweep (``--resume``).
+  finished episodes and prints the command that continues the sweep (``--resume``). With
+  ``--study FILE`` the grid comes from a study file (scenarios, predictors, seeds, planner
+  option grids, shard size; ``--shards A:B`` runs some shards) and the end writes
+  ``summary.csv``, ``study.json`` and ``table.md`` (the episodes stay in ``episodes.jsonl``).
+  ``--backend ray`` runs the episodes on a Ray cluster (``--address``, or a local Ray with
+  ``--workers`` CPUs; ``pip install 'pedmpc[cluster]'``; docs/cluster.md); a sweep started on
+  one backend resumes on the other.
 
 Outputs are checked before any work; an existing explicit ``--out`` is replaced only with
 ``--overwrite``, a taken default folder moves on to ``out/<command>-2/`` ... (scenarios.outputs).
@@ -22,6 +28,7 @@ Outputs are checked before any work; an existing explicit ``--out`` is replaced 
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 import time
@@ -32,8 +39,9 @@ from scenarios.commands._args import int_in
 
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
 SWEEP_FILES = ("manifest.json", "episodes.jsonl", "episodes.csv", "summary.csv", "sweep.json",
-               "table.md")
-"""Every file a sweep writes into its folder (scenarios.sweep_store, scenarios.sweep)."""
+               "table.md", "study.json")
+"""Every file a sweep writes into its folder (scenarios.sweep_store, scenarios.sweep); a study
+(``--study``) writes ``study.json`` instead of ``episodes.csv`` and ``sweep.json``."""
 PLANNER_FLAGS = (("--confidence", "confidence"), ("--chance-form", "chance_form"),
                  ("--horizon-risk", "horizon_risk"), ("--far-confidence", "far_confidence"),
                  ("--near-horizon", "near_horizon"))
@@ -52,8 +60,10 @@ def register(subparsers: Any) -> None:
     sub.add_parser("list", help="list the library scenarios").set_defaults(func=run_list)
     r = sub.add_parser("run", help="run one episode")
     r.add_argument("name", help="library scenario name or .toml path")
+    from scenarios.predictors import CLOSED_LOOP_PREDICTORS
+
     r.add_argument("--predictor", default="lqr",
-                   help="lqr, lqr-relinearised, cv, rl, imm, none or oracle (default lqr)")
+                   help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", type=Path, default=None,
                    help="folder for the log and pictures (default out/scenario-run with "
@@ -78,18 +88,37 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
+SWEEP_DEFAULTS = {"scenarios": "tag:crossing", "seeds": 200, "seed0": 0,
+                  "predictor": "lqr,cv,none,oracle"}
+"""Defaults of the grid options of a sweep (not allowed with --study, which declares its own)."""
+
+
 def _register_sweep(sub: Any) -> None:
     """Add ``scenario sweep``."""
-    s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors (resumable)")
-    s.add_argument("--scenarios", default="tag:crossing",
+    s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors, or a declared "
+                       "study (resumable, local or on a Ray cluster)")
+    s.add_argument("--scenarios", default=None,
                    help="comma-separated names, or tag:TAG (default tag:crossing)")
-    s.add_argument("--seeds", type=int_in(1), default=200,
+    s.add_argument("--seeds", type=int_in(1), default=None,
                    help="seeds per scenario, >= 1 (default 200)")
-    s.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
-    s.add_argument("--predictor", default="lqr,cv,none,oracle",
+    s.add_argument("--seed0", type=int, default=None, help="first seed (default 0)")
+    s.add_argument("--predictor", default=None,
                    help="comma-separated predictors (default lqr,cv,none,oracle)")
+    s.add_argument("--study", type=Path, default=None,
+                   help="a study file (TOML, pedmpc-study/1: grids over scenarios, predictors, "
+                        "seeds and planner options, and a shard size; docs/cluster.md) instead "
+                        "of --scenarios/--seeds/--seed0/--predictor and the planner options")
+    s.add_argument("--shards", default=None, metavar="A:B",
+                   help="with --study: run only shards A to B-1 (also A, A: or :B; default all)")
+    s.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: this machine's processes (default); ray: a Ray cluster (needs "
+                        "pip install 'pedmpc[cluster]')")
+    s.add_argument("--address", default=None,
+                   help="with --backend ray: the cluster (auto, HOST:6379 or ray://HOST:10001); "
+                        "default a local Ray with --workers CPUs, shut down after the run")
     s.add_argument("--workers", type=int_in(1), default=None,
-                   help="processes (default: CPUs, <= 4)")
+                   help="processes, or the local Ray's CPUs with --backend ray (default: "
+                        "CPUs, <= 4)")
     s.add_argument("--out", type=Path, default=None,
                    help="output folder (default out/sweep, or a fresh out/sweep-N when it holds "
                         "a sweep)")
@@ -98,7 +127,7 @@ def _register_sweep(sub: Any) -> None:
                        help="start again in an --out that holds a sweep (its files are replaced)")
     again.add_argument("--resume", action="store_true",
                        help="continue the sweep in --out: same options, only the episodes not "
-                            "yet done (and the failed ones) run")
+                            "yet done (and the failed ones) run; any backend")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     level = s.add_mutually_exclusive_group()
     level.add_argument("--confidence", type=float, default=None,
@@ -221,6 +250,33 @@ def select_scenarios(spec: str) -> list[Any]:
     return [load_scenario(n.strip()) for n in spec.split(",") if n.strip()]
 
 
+def _check_sweep_args(args: argparse.Namespace) -> None:
+    """The backend (Ray installed?) and the options that go together, before any work.
+
+    Raises
+    ------
+    BackendError
+        ``--address`` without ``--backend ray``, or Ray not installed (the extra is named).
+    ScenarioError
+        Grid options with ``--study``, or ``--shards`` without it.
+    """
+    from scenarios.backends import check_backend
+    from scenarios.errors import ScenarioError
+
+    check_backend(args.backend, args.address)
+    grid = [f"--{k}" for k in SWEEP_DEFAULTS if getattr(args, k) is not None] + [
+        flag for flag, attr in PLANNER_FLAGS if getattr(args, attr) is not None]
+    if args.study is not None and grid:
+        raise ScenarioError(f"--study {args.study}: the study file declares the grid; drop "
+                            f"{', '.join(grid)}")
+    if args.study is None and args.shards is not None:
+        raise ScenarioError("--shards needs --study (a plain sweep is not sharded)")
+    if args.study is None:
+        for key, value in SWEEP_DEFAULTS.items():
+            if getattr(args, key) is None:
+                setattr(args, key, value)
+
+
 def _sweep_request(args: argparse.Namespace) -> tuple[list[Any], list[str], list[int], dict[str, Any]]:
     """The scenarios, predictors, seeds and planner options the options ask for, all checked."""
     from scenarios.sweep import check_planner_options
@@ -236,8 +292,14 @@ def _sweep_request(args: argparse.Namespace) -> tuple[list[Any], list[str], list
 
 def sweep_command(args: argparse.Namespace, folder: Path, *, resume: bool) -> str:
     """The ``pedmpc scenario sweep`` command line of ``args`` writing into ``folder``."""
-    parts = ["pedmpc", "scenario", "sweep", "--scenarios", args.scenarios, "--seeds",
-             str(args.seeds), "--seed0", str(args.seed0), "--predictor", args.predictor]
+    parts = ["pedmpc", "scenario", "sweep"]
+    if args.study is not None:
+        parts += ["--study", str(args.study)] + ["--shards", args.shards] * (args.shards is not None)
+    else:
+        parts += ["--scenarios", args.scenarios, "--seeds", str(args.seeds), "--seed0",
+                  str(args.seed0), "--predictor", args.predictor]
+    if args.backend != "local":
+        parts += ["--backend", args.backend] + ["--address", args.address] * bool(args.address)
     if args.workers:
         parts += ["--workers", str(args.workers)]
     for flag, attr in PLANNER_FLAGS:
@@ -249,9 +311,9 @@ def sweep_command(args: argparse.Namespace, folder: Path, *, resume: bool) -> st
     return shlex.join(parts)
 
 
-def _open_sweep_folder(args: argparse.Namespace, request: tuple, tasks: list[Any]
-                       ) -> tuple[Path, dict[str, Any], dict[str, dict[str, Any]]]:
-    """The sweep's folder (checked), its manifest (written) and the rows already done.
+def _open_sweep_folder(args: argparse.Namespace, make_manifest: Any) -> tuple[Path, dict[str, Any]]:
+    """The sweep's folder (checked) and its manifest (``make_manifest(command)``, or the
+    folder's own one continued with ``--resume``), written.
 
     Raises
     ------
@@ -260,15 +322,7 @@ def _open_sweep_folder(args: argparse.Namespace, request: tuple, tasks: list[Any
         ``--resume`` without ``--out``, without a manifest there, or asking for another sweep.
     """
     from scenarios.outputs import OutputError, prepare_output_dir
-    from scenarios.sweep_store import (
-        EPISODES,
-        EpisodeStore,
-        check_resume,
-        new_manifest,
-        read_manifest,
-        resumed_manifest,
-        write_manifest,
-    )
+    from scenarios.sweep_store import check_resume, read_manifest, resumed_manifest, write_manifest
 
     if args.resume and args.out is None:
         raise OutputError("--resume needs --out: the folder of the sweep to continue (the "
@@ -279,53 +333,197 @@ def _open_sweep_folder(args: argparse.Namespace, request: tuple, tasks: list[Any
     folder = prepare_output_dir(args.out, "sweep", () if args.resume else SWEEP_FILES,
                                 overwrite=args.overwrite)
     command = sweep_command(args, folder, resume=args.resume)
-    manifest = new_manifest(command, *request, n_tasks=len(tasks))
-    done: dict[str, dict[str, Any]] = {}
+    manifest = make_manifest(command)
     if args.resume:
         old = read_manifest(folder)
         for note in check_resume(old, manifest, folder=folder):
             print(note, file=sys.stderr)
-        manifest = resumed_manifest(old, command)
-        done = EpisodeStore(folder / EPISODES).finished(t.key for t in tasks)
+        manifest = resumed_manifest(old, command, backend=args.backend)
     else:
         for name in SWEEP_FILES:  # only with --overwrite can any of them exist here
             (folder / name).unlink(missing_ok=True)
     write_manifest(folder, manifest)
-    return folder, manifest, done
+    return folder, manifest
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    """Run (or resume) the sweep, streaming each episode; print the tables, write the files.
+    """Run (or resume) the sweep or study, streaming each episode; print the tables, write
+    the files.
 
     Returns 0, 1 when an episode failed (after writing everything), or 130 on Ctrl-C (the
     finished episodes kept, the resume command printed).
     """
     from scenarios.sweep import SweepInterrupted, default_workers, run_tasks
-    from scenarios.sweep_store import EPISODES, finish_manifest, sweep_tasks, write_manifest
+    from scenarios.sweep_store import (
+        EPISODES,
+        EpisodeStore,
+        finish_manifest,
+        new_manifest,
+        sweep_tasks,
+        write_manifest,
+    )
 
+    _check_sweep_args(args)
+    if args.study is not None:
+        return run_study(args)
     request = _sweep_request(args)
     tasks = sweep_tasks(*request)
-    folder, manifest, done = _open_sweep_folder(args, request, tasks)
+    folder, manifest = _open_sweep_folder(
+        args, lambda cmd: new_manifest(cmd, *request, n_tasks=len(tasks), backend=args.backend))
+    done = EpisodeStore(folder / EPISODES).finished(t.key for t in tasks) if args.resume else {}
     workers = args.workers or default_workers()
-    print(f"sweep: {len(tasks)} episodes ({len(done)} already done) on {workers} worker(s); "
+    print(f"sweep: {len(tasks)} episodes ({len(done)} already done) on {_where(args, workers)}; "
           f"writing {folder}", file=sys.stderr)
     t0 = time.perf_counter()
     try:
         rows = run_tasks(tasks, workers=workers, progress=not args.no_progress,
-                         stream_to=folder / EPISODES, done=done)
+                         stream_to=folder / EPISODES, done=done, backend=args.backend,
+                         address=args.address)
     except SweepInterrupted as stop:
         write_manifest(folder, finish_manifest(manifest, "interrupted", time.perf_counter() - t0,
                                                stop.rows))
         n_ok = sum(r["status"] == "ok" for r in stop.rows)
-        failed = len(stop.rows) - n_ok
-        print(f"interrupted: {n_ok} of {stop.total} episodes done"
-              f"{f' ({failed} failed)' if failed else ''}; resume with: "
-              f"{sweep_command(args, folder, resume=True)}", file=sys.stderr)
+        _print_interrupted(n_ok, len(stop.rows) - n_ok, stop.total,
+                           sweep_command(args, folder, resume=True))
         return EXIT_INTERRUPTED
     manifest = finish_manifest(manifest, "complete", time.perf_counter() - t0, rows)
     _write_sweep_outputs(folder, rows, manifest, workers)
     write_manifest(folder, manifest)
     return _report_failures(rows, folder, sweep_command(args, folder, resume=True))
+
+
+def _where(args: argparse.Namespace, workers: int) -> str:
+    """Where the episodes run, for the first log line."""
+    if args.backend == "ray":
+        return f"Ray ({args.address or f'a local Ray with {workers} CPUs'})"
+    return f"{workers} worker(s)"
+
+
+def _print_interrupted(n_ok: int, failed: int, total: int, resume: str) -> None:
+    print(f"interrupted: {n_ok} of {total} episodes done"
+          f"{f' ({failed} failed)' if failed else ''}; resume with: {resume}", file=sys.stderr)
+
+
+def run_study(args: argparse.Namespace) -> int:
+    """Run the shards of ``--study`` not yet done; summarize what the folder holds.
+
+    Returns 0 (1 when an episode failed) or 130 on Ctrl-C. A run of some shards leaves the
+    manifest ``partial`` and prints the command for the rest.
+    """
+    from scenarios.study import load_study, parse_shards, stream_study, study_counts, study_manifest
+    from scenarios.sweep import default_workers
+    from scenarios.sweep_store import EPISODES, EpisodeStore, finish_manifest, write_manifest
+
+    study = load_study(args.study)
+    first, stop = parse_shards(args.shards, study)
+    folder, manifest = _open_sweep_folder(
+        args, lambda cmd: study_manifest(cmd, study, backend=args.backend))
+    manifest["runs"][-1]["shards"] = f"{first}:{stop}"
+    store = EpisodeStore(folder / EPISODES)
+    workers = args.workers or default_workers()
+    span, done = study.shard_range(first, stop), study.done_flags(store)
+    print(f"study {study.name}: {study.n_tasks} episodes in {study.n_shards} shard(s) of "
+          f"{study.shard_size}; shards {first}:{stop} ({len(span)} episodes, "
+          f"{sum(done[i] for i in span)} already done) on {_where(args, workers)}; writing "
+          f"{folder}", file=sys.stderr)
+    t0 = time.perf_counter()
+    try:
+        stream_study(study, store, _study_executor(args, study, workers), shards=(first, stop),
+                     progress=not args.no_progress, done=done)
+    except KeyboardInterrupt:
+        counts = study_counts(study, store)
+        write_manifest(folder, finish_manifest(manifest, "interrupted", time.perf_counter() - t0,
+                                               counts=(counts.ok, counts.errors)))
+        _print_interrupted(counts.ok, counts.errors, study.n_tasks,
+                           sweep_command(args, folder, resume=True))
+        return EXIT_INTERRUPTED
+    return _finish_study(args, study, store, folder, manifest, time.perf_counter() - t0,
+                         (first, stop))
+
+
+def _study_executor(args: argparse.Namespace, study: Any, workers: int) -> Any:
+    """The executor of ``--backend`` for the study's episodes (shared data read here once)."""
+    from scenarios.backends import make_executor, shared_data, stderr_line
+
+    if args.backend == "ray":
+        return make_executor("ray", workers=workers, address=args.address, announce=stderr_line,
+                             shared=shared_data(study.scenarios, study.predictors))
+    return make_executor("local", workers=workers)
+
+
+def _finish_study(args: argparse.Namespace, study: Any, store: Any, folder: Path,
+                  manifest: dict[str, Any], wall: float, shards: tuple[int, int]) -> int:
+    """Summarize the folder's episodes, write the files and the manifest; the exit code."""
+    from scenarios.study import summarize_study
+    from scenarios.sweep_store import finish_manifest, write_manifest
+
+    result = summarize_study(study, store)
+    c = result["counts"]
+    missing = c["total"] - c["ok"] - c["errors"]
+    manifest = finish_manifest(manifest, "partial" if missing else "complete", wall,
+                               counts=(c["ok"], c["errors"]))
+    _write_study_outputs(folder, study, result, manifest)
+    write_manifest(folder, manifest)
+    if missing:
+        rest = argparse.Namespace(**{**vars(args), "shards": None})
+        print(f"study {study.name}: shards {shards[0]}:{shards[1]} done; {missing} of "
+              f"{c['total']} episodes in other shards not run yet; run them with: "
+              f"{sweep_command(rest, folder, resume=True)} (or --shards A:B --resume)",
+              file=sys.stderr)
+    failed = _failed_rows(study, store)
+    return _report_failures(failed, folder, sweep_command(args, folder, resume=True),
+                            total=c["ok"] + c["errors"])
+
+
+def _failed_rows(study: Any, store: Any) -> list[dict[str, Any]]:
+    """The study's tasks whose last row failed, in task order (streamed from the store)."""
+    failed: dict[int, dict[str, Any]] = {}
+    for row in store.iter_rows():
+        i = study.index_of(row["key"])
+        if i is not None and row.get("status") == "error":
+            failed[i] = {k: row.get(k) for k in ("scenario", "predictor", "seed", "status",
+                                                 "error")}
+        elif i is not None:
+            failed.pop(i, None)
+    return [failed[i] for i in sorted(failed)]
+
+
+def _write_study_outputs(folder: Path, study: Any, result: dict[str, Any],
+                         manifest: dict[str, Any]) -> None:
+    """Print the tables; write ``summary.csv``, ``study.json`` and ``table.md``."""
+    from scenarios.outputs import atomic_write_text
+    from scenarios.sweep import format_table, json_safe, write_csv
+
+    c, wall = result["counts"], manifest["wall_time_s"]
+    versions = sorted({r.get("version", "unknown") for r in manifest["runs"]})
+    backends = sorted({r.get("backend", "local") for r in manifest["runs"]})
+    sections = []
+    for entry in result["empty_time_to_goal"]:
+        opts = entry["planner_options"]
+        mine = [d for d in result["summary"] if d["planner_options"] == opts]
+        per = [d for d in result["per_scenario"] if d["planner_options"] == opts]
+        head = f"Planner options {json.dumps(opts)}:\n\n" if study.planner_grid else ""
+        sections.append(f"{head}{format_table(mine)}\n\nPer scenario:\n\n{format_table(per)}")
+    partial = "" if c["ok"] + c["errors"] == c["total"] else " (partial: other shards not run)"
+    header = (f"Study {study.name}: {c['ok'] + c['errors']} of {c['total']} episodes{partial} "
+              f"({len(study.scenarios)} scenarios x {len(study.predictors)} predictors x "
+              f"{study.seed_count} seeds x {len(study.option_sets)} planner option set(s), "
+              f"references included), {wall:.0f} s over {len(manifest['runs'])} run(s) on "
+              f"{', '.join(backends)}, pedmpc {', '.join(versions)}"
+              + (f"; {c['errors']} failed" if c["errors"] else ""))
+    text = header + "\n\n" + "\n\n".join(sections) + "\n"
+    print(text)
+    meta = {"study": manifest.get("study"), "seeds": manifest["seeds"],
+            "planner_options": manifest["planner_options"], "predictors": list(study.predictors),
+            "scenarios": [sc.name for sc in study.scenarios], "counts": c, "wall_time_s": wall,
+            "versions": versions, "backends": backends, "runs": len(manifest["runs"])}
+    paths = [write_csv(folder / "summary.csv", result["summary"] + result["per_scenario"]),
+             atomic_write_text(folder / "study.json", json.dumps(json_safe(
+                 {"meta": meta, **{k: result[k] for k in ("empty_time_to_goal", "summary",
+                                                          "per_scenario")}}),
+                 indent=1, allow_nan=False) + "\n"),
+             atomic_write_text(folder / "table.md", text)]
+    print("\n".join(f"wrote {p}" for p in paths) + f"\n({wall:.0f} s)")
 
 
 def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dict[str, Any],
@@ -344,6 +542,7 @@ def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dic
     meta = {"scenarios": [s["name"] for s in manifest["scenarios"]],
             "predictors": manifest["predictors"], "seeds": [seeds[0], seeds[-1]],
             "workers": workers, "wall_time_s": wall, "planner_options": options,
+            "backends": sorted({r.get("backend", "local") for r in manifest["runs"]}),
             "versions": versions, "runs": len(manifest["runs"]), "errors": manifest["errors"]}
     paths = write_results(folder, episodes, summary, per, empty, meta)
     notes = (f"; planner options {options}" if options else "") + (
@@ -358,15 +557,20 @@ def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dic
     print("\n".join(f"wrote {p}" for p in [*paths, md]) + f"\n({wall:.0f} s)")
 
 
-def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str) -> int:
-    """Print the failed episodes (if any) on stderr; the exit code (1 when some failed)."""
+def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str, *,
+                     total: int | None = None) -> int:
+    """Print the failed episodes (if any) on stderr; the exit code (1 when some failed).
+
+    ``total`` is the number of episodes done (default ``len(rows)``).
+    """
     from scenarios.sweep_store import EPISODES
 
     failed = [r for r in rows if r["status"] == "error"]
     if not failed:
         return 0
-    print(f"{len(failed)} of {len(rows)} episodes failed (status 'error' in "
-          f"{folder / EPISODES}):", file=sys.stderr)
+    done = total if total is not None else len(rows)
+    print(f"{len(failed)} of {done} episodes failed (status 'error' in {folder / EPISODES}):",
+          file=sys.stderr)
     for r in failed[:MAX_LISTED_FAILURES]:
         print(f"  {r['scenario']} {r['predictor']} seed {r['seed']}: {r['error']}", file=sys.stderr)
     if len(failed) > MAX_LISTED_FAILURES:
