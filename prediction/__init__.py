@@ -9,6 +9,7 @@ Public API::
     make_predictor("imm", graph)       # any predictor by name: predictor_names(), PREDICTORS
 """
 
+from prediction.arrays import ArrayWorkspace, PredictionArrays
 from prediction.contract import Branch, EllipseArrays, Prediction, Predictor
 from prediction.errors import DataError, InputError, MapError, ParameterError, PedmpcError
 from prediction.fallback import FallbackPredictor, with_cv_fallback
@@ -21,7 +22,7 @@ from prediction.gaussian import (
     shape_matrix_from_axes,
 )
 from prediction.graph import Edge, Location, Node, WalkGraph
-from prediction.lqr import LQRPredictor
+from prediction.lqr import LQRPredictor, set_blas_threads
 from prediction.maps import (
     HIGHWAY_GEOMETRY,
     PAPER_GEOMETRY,
@@ -45,12 +46,13 @@ from prediction.registry import (
 )
 
 __all__ = [
+    "ArrayWorkspace", "PredictionArrays",
     "Branch", "EllipseArrays", "Prediction", "Predictor",
     "DataError", "InputError", "MapError", "ParameterError", "PedmpcError",
     "chi2_quantile", "ellipse_axes", "gaussian_nll", "inside_ellipse", "mahalanobis_sq",
     "shape_matrix_from_axes",
     "Edge", "Location", "Node", "WalkGraph",
-    "LQRPredictor",
+    "LQRPredictor", "set_blas_threads",
     "HIGHWAY_GEOMETRY", "PAPER_GEOMETRY", "IntersectionGeometry", "builtin_map_names",
     "four_way_intersection", "get_map", "highway_intersection", "load_map", "paper_intersection",
     "save_map",

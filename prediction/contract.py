@@ -55,6 +55,16 @@ class Branch:
     samples: np.ndarray | None = field(default=None, repr=False)
     mode: str = ""
 
+    @classmethod
+    def trusted(cls, edges: tuple[str, ...], means: np.ndarray, covs: np.ndarray,
+                switch_steps: tuple[int, ...], weight: float, mode: str = "") -> Branch:
+        """Construct without the dataclass machinery (same object; for producers of many
+        branches, e.g. :meth:`prediction.arrays.PredictionArrays.to_prediction`)."""
+        self = object.__new__(cls)
+        self.__dict__.update(edges=edges, means=means, covs=covs, switch_steps=switch_steps,
+                             weight=weight, samples=None, mode=mode)
+        return self
+
     @property
     def positions(self) -> np.ndarray:
         """Mean positions, shape (H+1, 2) [m]."""
@@ -121,6 +131,14 @@ class Prediction:
                     f"branch {b.edges}: means/covs must have shapes ({self.horizon + 1}, 4) and "
                     f"({self.horizon + 1}, 4, 4), got {b.means.shape} and {b.covs.shape}"
                 )
+
+    @classmethod
+    def trusted(cls, ts: float, horizon: int, branches: tuple[Branch, ...]) -> Prediction:
+        """Construct without the shape checks (for producers whose branches have the right
+        shapes by construction)."""
+        self = object.__new__(cls)
+        self.__dict__.update(ts=ts, horizon=horizon, branches=branches)
+        return self
 
     @property
     def n_branches(self) -> int:

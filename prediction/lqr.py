@@ -7,18 +7,26 @@ whole mean and covariance sequence is one matrix product against the precomputed
 segments of a tree level (across pedestrians, in :meth:`LQRPredictor.predict_many`) are done in
 one batch. The relinearised variant (the paper's comparison model) steps the unicycle one step at
 a time, relinearising about the predicted mean, and shares the branching rules.
+
+With numba the whole prediction is one compiled call (:func:`prediction._kernel.predict_kernel`)
+that returns packed arrays (:meth:`LQRPredictor.predict_arrays`,
+:meth:`LQRPredictor.predict_batch_arrays`); :meth:`LQRPredictor.predict` wraps the same arrays
+as a :class:`Prediction`. The numpy path pins BLAS to one thread around its small products
+(:func:`set_blas_threads` to fix the pools once instead).
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from prediction._kernel import HAVE_NUMBA, branch_rows, grow_tree
+from prediction._kernel import HAVE_NUMBA, INLINE_FILL_BYTES, fill_branches, predict_kernel
+from prediction.arrays import ArrayWorkspace, PredictionArrays, _empty, check_dtype
 from prediction.contract import Branch, Prediction, Predictor
 from prediction.errors import InputError, MapError, ParameterError
 from prediction.graph import WalkGraph
@@ -33,6 +41,11 @@ from prediction.model import (
     unicycle_rk4,
 )
 from prediction.validation import check_finite, check_psd, check_shape, check_state
+
+try:  # pragma: no cover - threadpoolctl is a dependency; without it BLAS is left alone
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover
+    ThreadpoolController = None
 
 ModelVariant = Literal["reference", "relinearised"]
 OffMapPolicy = Literal["error", "nearest"]
@@ -61,6 +74,102 @@ class _Segment:
     means: np.ndarray | None = field(default=None, repr=False)
     covs: np.ndarray | None = field(default=None, repr=False)
     children: list[_Segment] = field(default_factory=list, repr=False)
+
+
+class _Roots(NamedTuple):
+    """Root segments as arrays (the compiled kernels' input): pedestrian, edge, weight,
+    stopped reference, start mean ``(r, 4)`` and covariance ``(r, 16)``."""
+
+    ped: np.ndarray
+    edge: np.ndarray
+    weight: np.ndarray
+    stopped: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+
+    @classmethod
+    def of(cls, segs: list[_Segment]) -> _Roots:
+        """The roots ``segs`` as arrays."""
+        return cls(np.array([s.ped for s in segs], dtype=np.int64),
+                   np.array([s.edge for s in segs], dtype=np.int64),
+                   np.array([s.weight for s in segs], dtype=float),
+                   np.array([s.stopped for s in segs], dtype=np.bool_),
+                   np.array([s.x0 for s in segs], dtype=float).reshape(-1, 4),
+                   np.array([s.P0 for s in segs], dtype=float).reshape(-1, 16))
+
+
+class _Out(NamedTuple):
+    """Output options of the array path."""
+
+    full_cov: bool
+    dtype: np.dtype
+    workspace: ArrayWorkspace | None
+    fill_limit: int  # kernel fills outputs up to this size [bytes] itself (-1: never)
+
+
+def _out_options(full_cov: bool, dtype: Any, workspace: ArrayWorkspace | None) -> _Out:
+    if workspace is None and (full_cov is True or full_cov is False):
+        try:
+            return _OUTS[full_cov, dtype]
+        except (KeyError, TypeError):
+            pass
+    dt = _DTYPES.get(dtype) if isinstance(dtype, type | str | np.dtype) else None
+    dt = dt or check_dtype(dtype)
+    if workspace is not None and not isinstance(workspace, ArrayWorkspace):
+        raise ParameterError(f"workspace must be an ArrayWorkspace, got {type(workspace).__name__}")
+    inline = workspace is None and dt == np.float64
+    return _Out(bool(full_cov), dt, workspace, INLINE_FILL_BYTES if inline else -1)
+
+
+_DTYPES = {t: np.dtype(t) for t in (np.float64, np.float32, "float64", "float32", float)}
+_DTYPES.update({np.dtype(t): np.dtype(t) for t in (np.float64, np.float32)})
+
+
+_FULL64 = _Out(True, np.dtype(np.float64), None, INLINE_FILL_BYTES)
+_OUTS: dict[tuple, _Out] = {}
+_OUTS.update({(f, t): _out_options(f, t, None) for f in (False, True) for t in _DTYPES})
+
+
+_NO_ROOTS = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0), np.empty(0, np.bool_),
+             np.empty((0, 4)), np.empty((0, 16)))
+_NO_STATES = (np.empty((0, 4)), np.empty((0, 16)))
+
+
+_BLAS = {"controller": None, "fixed": False}
+
+
+def _blas_single_thread() -> AbstractContextManager:
+    """Context that pins the BLAS thread pools to one thread for the numpy path's small
+    products (a second thread only adds contention on them; ~10 us per call), unless
+    :func:`set_blas_threads` fixed the pools or threadpoolctl is missing."""
+    if _BLAS["fixed"] or ThreadpoolController is None:
+        return nullcontext()
+    if _BLAS["controller"] is None:
+        _BLAS["controller"] = ThreadpoolController()  # scans the loaded libraries once
+    return _BLAS["controller"].limit(limits=1, user_api="blas")
+
+
+def set_blas_threads(n: int | None) -> None:
+    """Fix the BLAS thread pools of the whole process at ``n`` threads (``1`` suits the numpy
+    path of the predictor), instead of pinning them around each numpy-path prediction.
+
+    ``None`` goes back to the per-call pin (the pools keep their current size). Needs
+    ``threadpoolctl``.
+
+    Raises
+    ------
+    ParameterError
+        ``n`` not None nor a positive integer, or threadpoolctl missing.
+    """
+    if n is None:
+        _BLAS["fixed"] = False
+        return
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ParameterError(f"n must be a positive number of threads or None, got {n!r}")
+    if ThreadpoolController is None:
+        raise ParameterError("set_blas_threads needs threadpoolctl: pip install threadpoolctl")
+    ThreadpoolController().limit(limits=int(n), user_api="blas")
+    _BLAS["fixed"] = True
 
 
 _COS_REVERSAL = math.cos(math.radians(135.0))
@@ -165,14 +274,26 @@ class LQRPredictor(Predictor):
         # vec(T X T^T) = kron(T, T) vec(X): row-major vec, one 16x16 matrix per edge
         self._rot = np.einsum("eij,ekl->eikjl", T, T).reshape(len(ids), 16, 16)
         self._table_cache: dict[tuple[float, int], _PathTables] = {}
-        # compiled-kernel inputs: edge data with v_ref and successors, successors as CSR
-        self._edata8 = np.column_stack([self._edata, self._vref, self._has_succ.astype(float)])
         self._succ_ptr = np.cumsum([0] + [len(x) for x in self._succ]).astype(np.int64)
         self._succ_idx = np.array([j for x in self._succ for j in x], dtype=np.int64)
         speeds = sorted(set(self._vref.tolist()))
         self._speeds = speeds
         self._table_of_edge = np.array([speeds.index(v) for v in self._vref], dtype=np.int64)
+        self._kernel_inputs(arr["half_width"])
+
+    def _kernel_inputs(self, half_width: np.ndarray) -> None:
+        """What the compiled kernels need that depends on the graph and parameters only
+        (computed once): edge data (:data:`prediction._kernel.GEO_COLUMNS`), the rank of each
+        edge id (branch order), the default start covariance, and caches per horizon."""
+        self._geo = np.ascontiguousarray(np.column_stack(
+            [self._edata, self._vref, self._has_succ.astype(float), self._dir, half_width]))
+        self._ids_t = tuple(self._ids)
+        order = np.argsort(np.array(self._ids, dtype=object), kind="stable")
+        self._rank = np.argsort(order).astype(np.int64)
+        self._P0s = np.array(self.initial_cov, dtype=float).reshape(1, 16)  # writeable: one type
+        # per horizon (and per horizon bucket, keyed -bucket): the tables of every speed
         self._kernel_tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kernel_args_cache: dict[int, tuple] = {}
 
     # ------------------------------------------------------------------ public API
     def predict(
@@ -202,6 +323,11 @@ class LQRPredictor(Predictor):
         MapError
             State on no strip (with ``off_map="error"``).
         """
+        if cov0 is None and self._uses_kernel() and type(horizon) is int and horizon >= 1:
+            x = np.array(state, dtype=float)
+            arr = self._single(x, horizon, self._P0s, _FULL64) if x.shape == (4,) else None
+            if arr is not None:  # None: off the map, not finite or capped (handled below)
+                return arr.to_prediction(0)
         return self.predict_many(np.asarray(state, float)[None] if np.ndim(state) == 1 else
                                  _bad_state(state), horizon=horizon,
                                  cov0=None if cov0 is None else np.asarray(cov0, float)[None])[0]
@@ -225,28 +351,102 @@ class LQRPredictor(Predictor):
         for i, s in enumerate(states):
             check_state(f"state[{i}]" if states.shape[0] > 1 else "state", s)
         n = states.shape[0]
+        covs0 = self._check_cov0(cov0, n)
+        if self._uses_kernel():
+            arr, delegated, segs = self._kernel_run(states, covs0, horizon, _FULL64)
+            if arr is not None:
+                return [delegated[i] if i in delegated else arr.to_prediction(i) for i in range(n)]
+            return self._grow(segs, horizon, delegated, kernel=False)
+        segs, delegated = self._python_roots(states, covs0, horizon)
+        return self._grow(segs, horizon, delegated)
+
+    def predict_arrays(
+        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
+        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+    ) -> PredictionArrays:
+        """:meth:`predict` as packed arrays (no per-branch Python object; the planner's path).
+
+        Parameters
+        ----------
+        state : array_like (4,)
+            ``[x, y, v, theta]`` in [m, m, m/s, rad], world frame.
+        horizon : int
+            Number of steps of ``params.ts`` (>= 1).
+        cov0 : array_like (4, 4), optional
+            Covariance of ``state`` (default: ``initial_cov``).
+        full_cov : bool
+            Also return the full ``(4, 4)`` covariances (needed for
+            :meth:`PredictionArrays.to_prediction`); default: the position blocks only.
+        dtype : float64 or float32
+            Float type of the returned means and covariances (computed in float64).
+        workspace : ArrayWorkspace, optional
+            Buffers for the result (compiled path; no allocation once they are large enough):
+            the result is overwritten by the next call with the same workspace.
+
+        Returns
+        -------
+        PredictionArrays
+            One pedestrian; the same values as :meth:`predict` (branches in the same order).
+
+        Raises
+        ------
+        InputError
+            Wrong shape or non-finite ``state`` / ``cov0``, bad ``horizon``.
+        ParameterError
+            Bad ``dtype``.
+        MapError
+            State on no strip (with ``off_map="error"``).
+        """
+        x = np.array(state, dtype=float)  # a writeable copy (read-only arrays would compile anew)
+        if x.shape != (4,):
+            _bad_state(state)
+        if type(horizon) is not int or horizon < 1:
+            horizon = _check_horizon(horizon)
+        out = _out_options(full_cov, dtype, workspace)
         if cov0 is None:
-            covs0 = np.broadcast_to(self.initial_cov, (n, 4, 4))
+            P0s = self._P0s
         else:
-            cov0 = check_finite("cov0", cov0)
-            if cov0.shape == (4, 4):
-                cov0 = np.broadcast_to(cov0, (n, 4, 4))
-            check_shape("cov0", cov0, (n, 4, 4))
-            for c in cov0:
-                check_psd("cov0", c)
-            covs0 = cov0
-        roots: list[list[_Segment]] = []
-        delegated: dict[int, Prediction] = {}
-        for i in range(n):
-            try:
-                roots.append(self._initial_segments(i, states[i], covs0[i]))
-            except MapError:
-                if hasattr(self.off_map, "predict"):
-                    delegated[i] = self.off_map.predict(states[i], horizon=horizon, cov0=covs0[i])
-                    roots.append([])
-                else:
-                    raise
-        return self._grow(roots, horizon, delegated)
+            cov0 = check_psd("cov0", check_shape("cov0", cov0, (4, 4)))
+            P0s = np.array(cov0, dtype=float).reshape(1, 16)
+        if self._uses_kernel():  # the hot path: one compiled call
+            arr = self._single(x, horizon, P0s, out)
+            if arr is not None:
+                return arr
+        check_state("state", x)
+        return self._arrays(x[None], P0s.reshape(1, 4, 4), horizon, out)
+
+    def predict_batch_arrays(
+        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
+        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+    ) -> PredictionArrays:
+        """:meth:`predict_many` as one packed structure (pedestrian ``i``: rows
+        ``offsets[i]:offsets[i+1]``).
+
+        Parameters
+        ----------
+        states : array_like (m, 4)
+            ``[x, y, v, theta]`` per pedestrian [m, m, m/s, rad].
+        horizon : int
+            Number of steps of ``params.ts`` (>= 1).
+        cov0 : array_like (m, 4, 4) or (4, 4), optional
+            Covariances of the states (default: ``initial_cov``).
+        full_cov, dtype, workspace
+            As in :meth:`predict_arrays`.
+
+        Raises
+        ------
+        InputError
+            Wrong shape or non-finite ``states`` / ``cov0``, bad ``horizon``.
+        ParameterError
+            Bad ``dtype``.
+        MapError
+            A state on no strip (with ``off_map="error"``).
+        """
+        states = np.array(check_finite("states", check_shape("states", states, (None, 4))))
+        horizon = _check_horizon(horizon)
+        out = _out_options(full_cov, dtype, workspace)
+        covs0 = None if cov0 is None else self._check_cov0(cov0, len(states))
+        return self._arrays(states, covs0, horizon, out)
 
     def predict_rooted(
         self, states: np.ndarray, roots: list[list[tuple[str, float]]], *, horizon: int,
@@ -287,16 +487,18 @@ class LQRPredictor(Predictor):
         return self._grow(segs, horizon, empty)
 
     def _grow(self, roots: list[list[_Segment]], horizon: int,
-              delegated: dict[int, Prediction | None]) -> list:
-        """Grow every pedestrian's segment tree (fast, compiled or step-by-step path)."""
+              delegated: dict[int, Prediction | None], *, kernel: bool = True) -> list:
+        """Grow every pedestrian's segment tree (compiled, fast numpy or step-by-step path)."""
         n = len(roots)
         if self.model == "reference" and not self._stepwise:
             flat = [s for r in roots for s in r]
-            by_ped = self._grow_kernel(flat, horizon) if self.backend == "numba" else None
-            if by_ped is not None:
-                return [delegated[i] if i in delegated else
-                        self._prediction(by_ped[i], horizon) for i in range(n)]
-            means, covs = self._grow_fast(flat, horizon)
+            if kernel and self.backend == "numba":
+                arr = self._kernel_arrays(_Roots.of(flat), n, horizon, _FULL64)
+                if arr is not None:  # None: the branch cap applies (numpy path)
+                    return [delegated[i] if i in delegated else arr.to_prediction(i)
+                            for i in range(n)]
+            with _blas_single_thread():
+                means, covs = self._grow_fast(flat, horizon)
         else:
             for r in roots:
                 counts = {r[0].ped: len(r)} if r else {}
@@ -306,6 +508,146 @@ class LQRPredictor(Predictor):
             means, covs = _pack_segments(roots, horizon)
         return [delegated[i] if i in delegated else self._assemble(roots[i], horizon, means, covs)
                 for i in range(n)]
+
+    # ------------------------------------------------------------------ array path
+    def _uses_kernel(self) -> bool:
+        return self.backend == "numba" and self.model == "reference" and not self._stepwise
+
+    def _check_cov0(self, cov0: np.ndarray | None, n: int) -> np.ndarray:
+        """``cov0`` as ``(n, 4, 4)`` (default ``initial_cov``), each finite, symmetric PSD."""
+        if cov0 is None:
+            return np.broadcast_to(self.initial_cov, (n, 4, 4))
+        cov0 = check_finite("cov0", cov0)
+        if cov0.shape == (4, 4):
+            cov0 = np.broadcast_to(cov0, (n, 4, 4))
+        check_shape("cov0", cov0, (n, 4, 4))
+        for c in cov0[: 1 if cov0.strides[0] == 0 else n]:
+            check_psd("cov0", c)
+        return cov0
+
+    def _arrays(self, states: np.ndarray, covs0: np.ndarray | None, horizon: int, out: _Out
+                ) -> PredictionArrays:
+        """Packed prediction of validated ``states (n, 4)``."""
+        n = states.shape[0]
+        if n == 0:
+            return _empty(self.ts, horizon, self._ids_t, out.dtype, out.full_cov)
+        if covs0 is None:
+            covs0 = np.broadcast_to(self.initial_cov, (n, 4, 4))
+        if self._uses_kernel():
+            arr, delegated, segs = self._kernel_run(states, covs0, horizon, out)
+            if arr is None:  # the branch cap applies: numpy path
+                preds = self._grow(segs, horizon, delegated, kernel=False)
+            elif not delegated:
+                return arr
+            else:  # off-map states predicted by the delegate, spliced in pedestrian order
+                parts = [PredictionArrays.from_prediction(delegated[i], self._ids_t)
+                         if i in delegated else arr.pedestrian(i) for i in range(n)]
+                return PredictionArrays.concatenate(parts).astype(out.dtype, full_cov=out.full_cov)
+        else:
+            preds = self.predict_many(states, horizon=horizon, cov0=covs0)
+        return PredictionArrays.from_predictions(preds, self._ids_t).astype(
+            out.dtype, full_cov=out.full_cov)
+
+    def _single(self, x: np.ndarray, horizon: int, P0s: np.ndarray, out: _Out
+                ) -> PredictionArrays | None:
+        """One compiled call for one state ``x (4,)``; None when the state is off the map, not
+        finite, or the branch cap applies (the general path handles these)."""
+        res = predict_kernel(True, x[None], P0s, *_NO_ROOTS, 1, *self._kernel_args(horizon),
+                             out.full_cov, out.fill_limit)
+        return self._wrap(res, horizon, out) if res[0] == 0 or res[0] == 3 else None
+
+    def _python_roots(self, states: np.ndarray, covs0: np.ndarray, horizon: int
+                      ) -> tuple[list[list[_Segment]], dict[int, Prediction]]:
+        """Root segments per state (:meth:`_initial_segments`); a state on no strip follows the
+        off-map policy: error, nearest strip, or the delegate predictor's prediction."""
+        segs: list[list[_Segment]] = []
+        delegated: dict[int, Prediction] = {}
+        for i in range(states.shape[0]):
+            try:
+                segs.append(self._initial_segments(i, states[i], covs0[i]))
+            except MapError:
+                if not hasattr(self.off_map, "predict"):
+                    raise
+                delegated[i] = self.off_map.predict(states[i], horizon=horizon, cov0=covs0[i])
+                segs.append([])
+        return segs, delegated
+
+    def _kernel_args(self, horizon: int) -> tuple:
+        """Arguments of the compiled kernels that depend on the graph, the parameters and the
+        horizon only (cached per horizon)."""
+        args = self._kernel_args_cache.get(horizon)
+        if args is None:
+            powers, noise = self._kernel_tables_for(horizon)
+            args = (horizon, self.params.switch_distance, self.params.ts, self._geo,
+                    self._table_of_edge, powers, noise, self._succ_ptr, self._succ_idx,
+                    self._rank, self.heading_consistent, int(self.params.max_branches),
+                    _COS_REVERSAL)
+            self._kernel_args_cache[horizon] = args
+        return args
+
+    def _kernel_run(self, states: np.ndarray, covs0: np.ndarray, horizon: int, out: _Out
+                    ) -> tuple[PredictionArrays | None, dict[int, Prediction], list | None]:
+        """Compiled prediction of ``states``: ``(arrays, delegated, roots)``. ``arrays`` is
+        None when the branch cap applies (grow ``roots`` with the numpy path); ``delegated``
+        holds the off-map states' predictions (no rows in ``arrays``)."""
+        states = np.array(states, dtype=float)  # writeable, C order: one kernel type
+        P0s = np.array(covs0, dtype=float).reshape(-1, 16)
+        res = predict_kernel(True, states, P0s, *_NO_ROOTS, len(states),
+                             *self._kernel_args(horizon), out.full_cov, out.fill_limit)
+        if res[0] == 0 or res[0] == 3:
+            return self._wrap(res, horizon, out), {}, None
+        if res[0] == 2:
+            check_finite("states", states)  # raises
+        segs, delegated = self._python_roots(states, covs0, horizon)
+        arr = None
+        if res[0] == 1:  # some state on no strip: the roots of the off-map policy
+            arr = self._kernel_arrays(_Roots.of([s for r in segs for s in r]), len(states),
+                                      horizon, out)
+        return arr, delegated, segs
+
+    def _kernel_arrays(self, roots: _Roots, n_ped: int, horizon: int, out: _Out
+                       ) -> PredictionArrays | None:
+        """Grow the trees of ``roots`` with the compiled kernels into packed arrays (None when
+        a pedestrian has more than ``params.max_branches`` branches)."""
+        res = predict_kernel(False, *_NO_STATES, *roots, n_ped, *self._kernel_args(horizon),
+                             out.full_cov, out.fill_limit)
+        return self._wrap(res, horizon, out) if res[0] in (0, 3) else None
+
+    def _wrap(self, res: tuple, horizon: int, out: _Out) -> PredictionArrays:
+        """Packed arrays from a kernel result (code 0, or 3: allocate and fill them here)."""
+        code, offsets, weights, edges, switches, means, pos, covs, chains, segi, segf = res
+        if code == 3:  # large (numpy's allocator: huge pages), float32 or into the workspace
+            shape = (len(weights), horizon + 1)
+            new = np.empty if out.workspace is None else out.workspace.array
+            means = new(shape + (4,), out.dtype)
+            if out.full_cov:
+                covs = new(shape + (4, 4), out.dtype)
+            else:
+                pos = new(shape + (2, 2), out.dtype)
+            _, _, _, _, _, powers, noise, *_ = self._kernel_args(horizon)
+            fill_branches(chains, segi, segf, self._geo, self._table_of_edge, powers, noise,
+                          self.params.ts, means, pos, covs, out.full_cov)
+        if out.full_cov:
+            return PredictionArrays.trusted(self.ts, horizon, means, covs[:, :, :2, :2], weights,
+                                            edges, switches, offsets, self._ids_t, covs)
+        return PredictionArrays.trusted(self.ts, horizon, means, pos, weights, edges, switches,
+                                        offsets, self._ids_t, None)
+
+    def _kernel_tables_for(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """``A_K^s (speeds, S, 4, 4)`` and noise sums ``(speeds, S, 16)`` for ``horizon``
+        (cached per horizon bucket)."""
+        tabs = self._kernel_tables.get(horizon)
+        if tabs is None:
+            bucket = edge_dynamics(self._speeds[0], self.params, horizon).horizon
+            tabs = self._kernel_tables.get(-bucket)
+            if tabs is None:
+                dyns = [edge_dynamics(v, self.params, horizon) for v in self._speeds]
+                tabs = (np.ascontiguousarray(np.stack([dy.powers for dy in dyns])),
+                        np.ascontiguousarray(np.stack([dy.noise_sums.reshape(-1, 16)
+                                                       for dy in dyns])))
+                self._kernel_tables[-bucket] = tabs
+            self._kernel_tables[horizon] = tabs
+        return tabs
 
     # ------------------------------------------------------------------ tree construction
     def _initial_segments(self, ped: int, state: np.ndarray, P0: np.ndarray) -> list[_Segment]:
@@ -370,58 +712,6 @@ class LQRPredictor(Predictor):
             tab = _path_tables(edge_dynamics(v_ref, self.params, horizon))
             self._table_cache[key] = tab
         return tab
-
-    def _grow_kernel(self, roots: list[_Segment], horizon: int) -> dict[int, list[Branch]] | None:
-        """The compiled version of :meth:`_grow_fast` and :meth:`_assemble`: branches per
-        pedestrian, or None when the branch cap is exceeded (the numpy path applies it)."""
-        if not roots:
-            return {}
-        bucket = edge_dynamics(self._speeds[0], self.params, horizon).horizon
-        tabs = self._kernel_tables.get(bucket)
-        if tabs is None:
-            dyns = [edge_dynamics(v, self.params, horizon) for v in self._speeds]
-            tabs = (np.ascontiguousarray(np.stack([dy.powers for dy in dyns])),
-                    np.ascontiguousarray(np.stack([dy.noise_sums.reshape(-1, 16) for dy in dyns])))
-            self._kernel_tables[bucket] = tabs
-        r_edge = np.array([s.edge for s in roots], dtype=np.int64)
-        r_ped = np.array([s.ped for s in roots], dtype=np.int64)
-        r_x0 = np.array([s.x0 for s in roots])
-        r_P0 = np.array([s.P0 for s in roots]).reshape(-1, 16)
-        r_w = np.array([s.weight for s in roots])
-        r_stop = np.array([s.stopped for s in roots])
-        max_seg = 32 * len(roots)
-        while True:
-            n, parent, edge, k0, end, weight, ped, stopped, means, covs = grow_tree(
-                r_edge, r_ped, r_x0, r_P0, r_w, r_stop, horizon, self.params.switch_distance,
-                self.params.ts, self._edata8, self._table_of_edge, tabs[0], tabs[1],
-                self._succ_ptr, self._succ_idx, max_seg, self.heading_consistent)
-            if n >= 0:
-                break
-            max_seg *= 4
-        seg_ped, seg_edge, seg_k0 = ped[:n], edge[:n], k0[:n]
-        chains, rows, rel = branch_rows(n, parent, k0, horizon + 1)
-        leaf_ped = seg_ped[chains[:, 0]]
-        if np.bincount(leaf_ped).max() > self.params.max_branches:
-            return None
-        bm = means[rows, rel]
-        bc = covs[rows, rel].reshape(len(chains), horizon + 1, 4, 4)
-        by_ped: dict[int, list[Branch]] = {}
-        ids = self._ids
-        for b, chain in enumerate(chains.tolist()):
-            edges, switches = [], []
-            for sid in chain:
-                if sid < 0:
-                    break
-                eid = ids[seg_edge[sid]]
-                if edges and edges[-1] == eid:
-                    continue  # the reference stopping on a dead end is not a new edge
-                if edges:
-                    switches.append(int(seg_k0[sid]))
-                edges.append(eid)
-            leaf = max(x for x in chain if x >= 0)
-            by_ped.setdefault(int(leaf_ped[b]), []).append(
-                Branch(tuple(edges), bm[b], bc[b], tuple(switches), float(weight[leaf])))
-        return by_ped
 
     def _grow_fast(self, frontier: list[_Segment], horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """Grow all trees level by level, then evaluate every segment in one batch.
