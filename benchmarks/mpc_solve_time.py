@@ -4,13 +4,21 @@ For every slot count (1/4/8/16), horizon (20/30/50) and solver, the ego drives 1
 a straight lane across two crosswalks with eight pedestrians (two branches each, 16 ellipse
 tracks per step), re-planning every 0.1 s from the planner's own model. Besides the solvers,
 ``failsafe`` is :class:`planner.FailSafePlanner` (RTI, far level 0.9: its braking check on
-every step, a second, safe solve on a rejected one). Prints a markdown table and writes JSON
-(``benchmarks/results/mpc_solve_time.json``).
+every step, a second, safe solve on a rejected one). ``rti-<plugin>`` is the default RTI with
+another CasADi QP solver, ``rti-vm`` the default without compiled functions. Prints a markdown
+table and writes JSON (``benchmarks/results/mpc_solve_time*.json``).
+
+``--qp-compare`` replays the QPs of the default planner's run (same problems, same guesses)
+through every QP solver and reports the QP solve time alone, iterations, failures and the
+largest difference of the first input from a tightly solved reference.
 
 Usage::
 
     python benchmarks/mpc_solve_time.py            # full sweep (a few minutes on 2 cores)
     python benchmarks/mpc_solve_time.py --quick    # 8 slots, N = 30 only (own JSON file)
+    python benchmarks/mpc_solve_time.py --quick --slots 8,16 --repeats 3 \\
+        --solvers ipopt,rti,rti-piqp,rti-osqp,rti-daqp,rti-qpoases
+    python benchmarks/mpc_solve_time.py --qp-compare --slots 8,16
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import json
 import math
 import os
 import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -30,15 +39,21 @@ from planner import FailSafePlanner, MPCConfig, MPCPlanner, step, straight_path
 from planner.vehicle import disc_centers
 from prediction.contract import Branch, Prediction
 
-SOLVERS = {
+SOLVERS: dict[str, dict] = {
     "ipopt": {"solver": "ipopt"},
     "sqp": {"solver": "sqp", "max_iter": 10},
     "fatrop": {"solver": "fatrop"},
-    "rti": {"solver": "rti"},
+    "rti": {"solver": "rti"},  # the default: HPIPM on the stage-structured QP, compiled
+    "rti-vm": {"solver": "rti", "codegen": False},
+    "rti-piqp": {"solver": "rti", "qp_solver": "piqp"},
+    "rti-osqp": {"solver": "rti", "qp_solver": "osqp"},
+    "rti-daqp": {"solver": "rti", "qp_solver": "daqp"},
+    "rti-qpoases": {"solver": "rti", "qp_solver": "qpoases"},
     "rti+fatrop": {"solver": "rti", "rescue_solver": "fatrop"},
     # the opt-in planner.FailSafePlanner (a second, safe solve on rejected steps)
     "failsafe": {"solver": "rti", "far_confidence": 0.9},
 }
+QP_SOLVERS = ("hpipm", "piqp", "osqp", "daqp", "qpoases")
 # (start x, crosswalk y, velocity x) of the pedestrians: a group walking east over the first
 # crosswalk, one walking west over the second, spaced so that the car can slow, let the first
 # ones pass and go behind them
@@ -65,25 +80,34 @@ def pedestrian_prediction(pos: np.ndarray, vx: float, horizon: int = 60) -> Pred
     return Prediction(0.1, horizon, tuple(branches))
 
 
+def scene(steps: int) -> list[list[Prediction]]:
+    """The predictions of every step (made before timing: not part of the planner's cost)."""
+    peds = np.array([[p[0], p[1]] for p in PEDESTRIANS])
+    vel = np.array([[p[2], 0.0] for p in PEDESTRIANS])
+    return [[pedestrian_prediction(p, v[0]) for p, v in zip(peds + vel * 0.1 * k, vel, strict=True)]
+            for k in range(steps)]
+
+
 def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
     """One receding-horizon run; returns timing and safety statistics."""
     cfg = MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, **SOLVERS[solver])
     t0 = time.perf_counter()
     planner = FailSafePlanner(cfg) if solver == "failsafe" else MPCPlanner(cfg)
     build_s = time.perf_counter() - t0
+    backend = getattr(planner.nominal if solver == "failsafe" else planner, "backend", "")
     path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
     x = np.array([2.0, -80.0, math.pi / 2, 8.0])
     peds = np.array([[p[0], p[1]] for p in PEDESTRIANS])
     vel = np.array([[p[2], 0.0] for p in PEDESTRIANS])
+    predictions = scene(steps)
     times, cpu_times, solver_times, iters = [], [], [], []
     fallbacks = rescues = 0
     worst = 0.0
     clearance = math.inf
+    load_start = os.getloadavg()[0]
     for k in range(steps):
-        pos = peds + vel * 0.1 * k
-        preds = [pedestrian_prediction(p, v[0]) for p, v in zip(pos, vel, strict=True)]
         c0 = time.process_time()
-        r = planner.solve(x, preds, reference=path)
+        r = planner.solve(x, predictions[k], reference=path)
         cpu_times.append(time.process_time() - c0)
         times.append(r.solve_time_s)
         solver_times.append(r.solver_time_s)
@@ -95,9 +119,13 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
         d = disc_centers(x[None], planner.disc_offsets)[0][None] - (peds + vel * 0.1 * (k + 1))[:, None]
         clearance = min(clearance, float(np.min(np.hypot(d[..., 0], d[..., 1])) - planner.disc_radius))
     t = np.array(times[1:]) * 1e3  # the first (cold) solve is reported separately
+    cpu = np.array(cpu_times[1:]) * 1e3
     return {
-        "load_avg_1min": os.getloadavg()[0],
+        "load_avg_1min": load_start,
+        "load_avg_1min_end": os.getloadavg()[0],
         "solver": solver,
+        "qp_solver": cfg.qp_solver if cfg.solver in ("rti", "sqp") else None,
+        "backend": backend,
         "n_slots": n_slots,
         "horizon": horizon,
         "n_discs": 3,
@@ -108,8 +136,8 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
         "p95_ms": float(np.percentile(t, 95)),
         "max_ms": float(np.max(t)),
         "solver_median_ms": float(np.median(np.array(solver_times[1:]) * 1e3)),
-        "cpu_median_ms": float(np.median(np.array(cpu_times[1:]) * 1e3)),
-        "cpu_max_ms": float(np.max(np.array(cpu_times[1:]) * 1e3)),
+        "cpu_median_ms": float(np.median(cpu)),
+        "cpu_max_ms": float(np.max(cpu)),
         "iter_median": float(np.median(iters[1:])),
         "iter_max": int(np.max(iters[1:])),
         "fallbacks": int(fallbacks),
@@ -123,67 +151,182 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
 
 def markdown(rows: list[dict]) -> str:
     """A markdown table; ``x ipopt`` is IPOPT's median over the row's (same run, same case)."""
-    ipopt = {(r["n_slots"], r["horizon"]): r["median_ms"] for r in rows if r["solver"] == "ipopt"}
+    ipopt = {(r["n_slots"], r["horizon"], r.get("repeat", 0)): r["median_ms"]
+             for r in rows if r["solver"] == "ipopt"}
     head = (
         "| solver | slots | N | median ms | p95 ms | max ms | CPU median/max ms "
         "| x faster than ipopt (median) | iters med/max | fallbacks | rescues/rejected | max viol. "
-        "| min clearance m |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| min clearance m | load 1 min |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
-        ref = ipopt.get((r["n_slots"], r["horizon"]))
+        ref = ipopt.get((r["n_slots"], r["horizon"], r.get("repeat", 0)))
         ratio = f"{ref / r['median_ms']:.1f}" if ref else "-"
         lines.append(
             f"| {r['solver']} | {r['n_slots']} | {r['horizon']} | {r['median_ms']:.2f} "
             f"| {r['p95_ms']:.2f} | {r['max_ms']:.2f} | {r['cpu_median_ms']:.2f}/"
             f"{r['cpu_max_ms']:.1f} | {ratio} | {r['iter_median']:.0f}/"
             f"{r['iter_max']} | {r['fallbacks']} | {r['rescues']}/{r['rejected']} | {r['max_violation']:.3f} "
-            f"| {r['min_clearance_m']:.2f} |"
+            f"| {r['min_clearance_m']:.2f} | {r['load_avg_1min']:.1f}-{r['load_avg_1min_end']:.1f} |"
         )
     return head + "\n".join(lines)
 
 
+def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, list[list[ca.DM]]]:
+    """The QP data (the conic solver's inputs) of every QP of the default planner's run."""
+    planner = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3))
+    data: list[list[ca.DM]] = []
+    real = planner._qp_data
+
+    class Spy:
+        """Records each evaluation of the QP data function."""
+
+        def call(self, args: list) -> list:
+            out = real.call(args)
+            data.append(out)
+            return out
+
+    planner._qp_data = Spy()  # type: ignore[assignment]
+    path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
+    x = np.array([2.0, -80.0, math.pi / 2, 8.0])
+    for preds in scene(steps):
+        x = step(x, planner.solve(x, preds, reference=path).control, 0.1)
+    planner._qp_data = real
+    return planner, data
+
+
+def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dict]:
+    """Every QP solver on the same QP sequence (zero primal guess, the previous solution's
+    multipliers shifted by one stage as dual guess); CPU time of the solve call alone."""
+    ref_planner, data = capture_qps(n_slots, horizon, steps)
+    tight = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver="piqp",
+                                 qp_options={"piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10}}))
+    ref = [np.asarray(tight._qp.call(d + tight._qp_pad)[0]).ravel() for d in data]
+    iu = ref_planner._u_idx[0, :2]  # the first input [a, delta]
+    rows = []
+    for name in QP_SOLVERS:
+        cfg = MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver=name,
+                        qp_options={"error_on_fail": False})
+        qp = MPCPlanner(cfg)._qp
+        n_rows = ref_planner._lbg.size // horizon
+        cpu, wall, its, errs, fails = [], [], [], [], 0
+        for rep in range(repeats):
+            lam_x, lam_a = ca.DM.zeros(ref_planner._nw), ca.DM.zeros(ref_planner._lbg.size)
+            for j, d in enumerate(data):
+                args = d + [ca.DM.zeros(ref_planner._nw), _shift(lam_x, ref_planner._stride),
+                            _shift(lam_a, n_rows), ca.DM(), ca.DM()]
+                c0, t0 = time.process_time(), time.perf_counter()
+                x, _, lam_a, lam_x = qp.call(args)
+                cpu.append(time.process_time() - c0)
+                wall.append(time.perf_counter() - t0)
+                if rep == 0:
+                    st = qp.stats()
+                    fails += not st.get("success", False)
+                    its.append(int(st.get("iter_count", -1)))
+                    errs.append(float(np.max(np.abs(np.asarray(x).ravel()[iu] - ref[j][iu]))))
+        c, w = np.array(cpu) * 1e3, np.array(wall) * 1e3
+        rows.append({
+            "qp_solver": name, "n_slots": n_slots, "horizon": horizon, "n_qps": len(data),
+            "repeats": repeats, "cpu_median_ms": float(np.median(c)),
+            "cpu_p95_ms": float(np.percentile(c, 95)), "cpu_max_ms": float(np.max(c)),
+            "wall_median_ms": float(np.median(w)), "iter_median": float(np.median(its)),
+            "iter_max": int(np.max(its)), "failures": int(fails),
+            "max_du0_error": float(np.max(errs)), "median_du0_error": float(np.median(errs)),
+            "load_avg_1min": os.getloadavg()[0],
+        })
+        print(f"{name:>8} M={n_slots:<2} CPU median {rows[-1]['cpu_median_ms']:8.3f} ms  "
+              f"failures {fails}  max |du0 - ref| {rows[-1]['max_du0_error']:.1e}", flush=True)
+    return rows
+
+
+def _shift(lam: ca.DM, block: int) -> ca.DM:
+    """Multipliers moved one stage (``block`` entries) earlier, the last stage repeated."""
+    v = np.asarray(lam).ravel()
+    return ca.DM(np.concatenate([v[block:], v[-block:]])[: v.size])
+
+
+def qp_markdown(rows: list[dict]) -> str:
+    """The QP solver comparison as a markdown table (``x hpipm``: CPU median over HPIPM's)."""
+    hp = {r["n_slots"]: r["cpu_median_ms"] for r in rows if r["qp_solver"] == "hpipm"}
+    head = ("| QP solver | slots | QPs | CPU median ms | p95 ms | max ms | x slower than hpipm "
+            "| iters med/max | failures | max / median abs. error of u0 |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
+    return head + "\n".join(
+        f"| {r['qp_solver']} | {r['n_slots']} | {r['n_qps']} | {r['cpu_median_ms']:.2f} "
+        f"| {r['cpu_p95_ms']:.2f} | {r['cpu_max_ms']:.2f} | {r['cpu_median_ms'] / hp[r['n_slots']]:.1f} "
+        f"| {_iters(r)} | {r['failures']} "
+        f"| {r['max_du0_error']:.1e} / {r['median_du0_error']:.0e} |" for r in rows)
+
+
+def _iters(row: dict) -> str:
+    """``median/max`` iterations, ``-`` where the plugin does not report them."""
+    return "-" if row["iter_max"] < 0 else f"{row['iter_median']:.0f}/{row['iter_max']}"
+
+
+def machine() -> dict:
+    """CPU model, cores, software versions."""
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in
+                     subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+                     if line.startswith("Model name"))
+    except (OSError, StopIteration):
+        model = platform.processor()
+    return {"cpus": os.cpu_count(), "model": model, "platform": platform.platform(),
+            "python": platform.python_version(), "casadi": ca.__version__,
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default")}
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Run the sweep, print the table, write the JSON."""
+    """Run the sweep (or the QP comparison), print the table, write the JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="only 8 slots and N = 30")
+    ap.add_argument("--quick", action="store_true", help="only N = 30 (and 8 slots unless --slots)")
+    ap.add_argument("--slots", default=None, help="comma-separated slot counts (default 1,4,8,16)")
     ap.add_argument("--steps", type=int, default=150, help="receding-horizon steps (>= 100)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each case, back to back")
     ap.add_argument("--solvers", default="ipopt,fatrop,rti,rti+fatrop,failsafe",
                     help=f"comma-separated subset of {','.join(SOLVERS)}")
+    ap.add_argument("--qp-compare", action="store_true",
+                    help=f"replay the default's QPs through {', '.join(QP_SOLVERS)}")
     ap.add_argument("--out", default=None,
-                    help="JSON path (default results/mpc_solve_time[_quick].json)")
+                    help="JSON path (default results/mpc_solve_time[_quick|_qp].json)")
     args = ap.parse_args(argv)
-    if args.out is None:
-        name = "mpc_solve_time_quick.json" if args.quick else "mpc_solve_time.json"
-        args.out = str(Path(__file__).parent / "results" / name)
     if args.steps < 100:
         ap.error(f"--steps must be >= 100, got {args.steps}")
-    slots = [8] if args.quick else [1, 4, 8, 16]
-    horizons = [30] if args.quick else [20, 30, 50]
     solvers = [s for s in args.solvers.split(",") if s]
-    rows = []
-    for n in horizons:
-        for m in slots:
-            for s in solvers:  # all solvers of a case back to back: ratios are comparable
-                row = run_case(s, m, n, args.steps)
-                rows.append(row)
-                print(f"{s:>11} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
-                      f"max {row['max_ms']:7.2f} ms  fallbacks {row['fallbacks']}  "
-                      f"load {row['load_avg_1min']:.1f}", flush=True)
-    table = markdown(rows)
+    unknown = [s for s in solvers if s not in SOLVERS]
+    if unknown:
+        ap.error(f"unknown solvers {unknown}; choose from {list(SOLVERS)}")
+    slots = ([int(s) for s in args.slots.split(",")] if args.slots
+             else [8] if args.quick or args.qp_compare else [1, 4, 8, 16])
+    horizons = [30] if args.quick or args.qp_compare else [20, 30, 50]
+    if args.out is None:
+        name = ("mpc_solve_time_qp.json" if args.qp_compare else
+                "mpc_solve_time_quick.json" if args.quick else "mpc_solve_time.json")
+        args.out = str(Path(__file__).parent / "results" / name)
+    meta = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "load_avg_start": os.getloadavg(), "quick": args.quick, "steps": args.steps,
+            "repeats": args.repeats, "codegen_env": os.environ.get("PEDMPC_CODEGEN", "unset")}
+    if args.qp_compare:
+        rows = [r for m in slots for r in qp_compare(m, 30, args.steps, max(1, args.repeats))]
+        table = qp_markdown(rows)
+    else:
+        rows = []
+        for n in horizons:
+            for m in slots:
+                for rep in range(args.repeats):
+                    for s in solvers:  # all solvers of a case back to back: comparable ratios
+                        row = {**run_case(s, m, n, args.steps), "repeat": rep}
+                        rows.append(row)
+                        print(f"{s:>11} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
+                              f"max {row['max_ms']:7.2f} ms  fallbacks {row['fallbacks']}  "
+                              f"load {row['load_avg_1min']:.1f}", flush=True)
+        table = markdown(rows)
     print()
     print(table)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                    "python": platform.python_version(), "casadi": ca.__version__},
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "load_avg_end": os.getloadavg(),
-        "quick": args.quick,
-        "steps": args.steps,
-    }
+    meta["load_avg_end"] = os.getloadavg()
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     print(f"\nwrote {out}")
 

@@ -97,10 +97,22 @@ class MPCConfig:
     n_discs : int
         Discs covering the ego body (2 or 3 recommended).
     solver : str
-        ``"rti"`` (one Gauss-Newton SQP iteration per call, PIQP QP: the default, fastest),
-        ``"sqp"`` (the same SQP iterated to convergence), ``"fatrop"`` or ``"ipopt"``.
+        ``"rti"`` (one Gauss-Newton SQP iteration per call on a stage-structured QP: the
+        default, fastest), ``"sqp"`` (the same SQP iterated to convergence), ``"fatrop"`` or
+        ``"ipopt"``.
     qp_solver : str
-        CasADi conic plugin for ``"rti"``/``"sqp"``.
+        CasADi conic plugin for ``"rti"``/``"sqp"``: ``"hpipm"`` (default: Riccati-based
+        interior point on the multiple-shooting stage structure), ``"piqp"``, ``"osqp"``,
+        ``"daqp"``, ``"qpoases"`` or any other plugin of the CasADi build (see
+        ``docs/planner.md`` for their measured speed).
+    qp_options : dict or None
+        Options merged into the conic plugin's (e.g. ``{"hpipm": {"mode": "speed"}}``); None:
+        the planner's defaults.
+    codegen : bool or None
+        For ``"rti"``/``"sqp"``: compile the QP data and rollout functions to C (gcc, cached
+        on disk, see :mod:`planner.codegen`); False: CasADi's virtual machine; None (default):
+        as ``$PEDMPC_CODEGEN`` says (unset: compile). Falls back to the virtual machine, with
+        a note in ``MPCPlanner.backend``, when no compiler is available.
     max_iter : int
         Iteration cap of the NLP solvers (SQP iterations for ``"sqp"``).
     rti_max_iter : int
@@ -172,7 +184,9 @@ class MPCConfig:
     n_slots: int = 8
     n_discs: int = 3
     solver: str = "rti"
-    qp_solver: str = "piqp"
+    qp_solver: str = "hpipm"
+    qp_options: dict | None = field(default=None, hash=False)
+    codegen: bool | None = None
     max_iter: int = 100
     rti_max_iter: int = 3
     rescue_solver: str | None = None
@@ -253,6 +267,13 @@ class MPCConfig:
             )
         if not isinstance(self.verbose, bool):
             raise ParameterError(f"MPCConfig.verbose must be True or False, got {self.verbose!r}")
+        if self.codegen is not None and not isinstance(self.codegen, bool):
+            raise ParameterError(f"MPCConfig.codegen must be True, False or None, got "
+                                 f"{self.codegen!r}")
+        if self.qp_options is not None and not (
+                isinstance(self.qp_options, dict) and all(isinstance(k, str) for k in self.qp_options)):
+            raise ParameterError(f"MPCConfig.qp_options must be None or a dict with str keys, got "
+                                 f"{self.qp_options!r}")
 
     def _check_levels(self) -> None:
         """The chance-constraint levels, checked against the chance form."""

@@ -30,8 +30,10 @@ rollout of the inputs, so the checked plan and the next linearisation are dynami
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from numbers import Real
@@ -39,6 +41,7 @@ from numbers import Real
 import casadi as ca
 import numpy as np
 
+from planner.codegen import compile_functions, env_enabled
 from planner.config import MPCConfig
 from planner.constraints import (
     ObstacleArrays,
@@ -60,6 +63,11 @@ from prediction.validation import check_positive, check_shape
 NZ = NX + NU  # augmented state
 N_REF = 5  # per-step reference: x, y, psi, v, s
 STALL_SPEED = 0.5  # [m/s]: a plan ending below it from a standing start is retried cold
+QP_BOUND = 1e4  # "infinite" bounds of the QP step, finite and moderate (HPIPM stalls at 1e9)
+#: HPIPM's options: "speed" mode (no iterative refinement) starting at mu0 = 100 took 9 interior
+#: point iterations per QP on the benchmark problem against 11 for "balance" (same steps to
+#: 1e-5), see docs/planner.md
+HPIPM_OPTIONS = {"mode": "speed", "mu0": 100.0, "iter_max": 50}
 
 
 @dataclass(frozen=True)
@@ -184,6 +192,39 @@ class _Attempt:
         return "; ".join(parts)
 
 
+@dataclass(frozen=True)
+class _Model:
+    """CasADi functions of one stage (internal).
+
+    Attributes
+    ----------
+    f_next : casadi.Function
+        ``(z, u) -> z_next``: one RK4 step, the applied input becoming the previous input.
+    path_g : casadi.Function
+        ``(xn, z, u, pref, pobs, pglob) -> g``, see ``MPCPlanner._path_constraints``.
+    r_stage, r_term : casadi.Function
+        Least-squares residuals ``(z, u, pref)`` and ``(z, pref)`` (terminal).
+    """
+
+    f_next: ca.Function
+    path_g: ca.Function
+    r_stage: ca.Function
+    r_term: ca.Function
+
+
+def _lat_lon(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Lateral offset [m] of the position ``x[:2]`` from the tangent of reference ``r`` and
+    its arc length [m] along it."""
+    dx, dy = x[0] - r[0], x[1] - r[1]
+    cs, sn = ca.cos(r[2]), ca.sin(r[2])
+    return -sn * dx + cs * dy, cs * dx + sn * dy + r[4]
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in ``a`` (a sum first: one pass, no temporary array)."""
+    return math.isfinite(float(np.sum(a))) or bool(np.all(np.isfinite(a)))
+
+
 def _nonfinite(value: object) -> bool:
     """``value`` is a number that is NaN or infinite (False for anything else)."""
     return isinstance(value, Real) and not isinstance(value, bool) and not math.isfinite(value)
@@ -221,7 +262,9 @@ def _input_fault(
     radii: object,
 ) -> str | None:
     """The first non-finite input of :meth:`MPCPlanner.solve`, described for the fallback's
-    status (None: every input is finite)."""
+    status (None: every input is finite). Predictions are only checked when their resampling
+    fails (see ``MPCPlanner._obstacle_tracks``): a walk over every branch costs a fifth of a
+    millisecond per call."""
     for name, arr in (("x0", x0), ("u_prev", u_last)):
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
@@ -237,7 +280,7 @@ def _input_fault(
             r = np.zeros(0)  # not numbers: as_obstacle_tracks raises for it
         if not np.all(np.isfinite(r)):
             return f"obstacle_radii hold non-finite values: {r.tolist()}"
-    return _obstacle_fault(obstacles)
+    return _obstacle_fault(obstacles) if isinstance(obstacles, ObstacleArrays) else None
 
 
 class MPCPlanner:
@@ -256,7 +299,6 @@ class MPCPlanner:
         self._radius = c.vehicle.disc_radius(c.n_discs)
         self._confidences = c.step_levels()
         self._nu = NU + 2  # inputs, obstacle slack, road slack
-        self._nzd = NZ if c.solver in ("ipopt", "fatrop") else NX  # decision state size
         vp = c.vehicle
         self._u_lo = np.array([-vp.brake_max, -vp.steer_max])
         self._u_hi = np.array([vp.accel_max, vp.steer_max])
@@ -280,162 +322,302 @@ class MPCPlanner:
 
     # ------------------------------------------------------------------ build
     def _build(self) -> None:
-        c, vp = self.config, self._vp
-        N, M, nd, dt = c.horizon, c.n_slots, c.n_discs, c.dt
-        wts = c.weights
-        nu = self._nu
+        """The stage functions, the variable and parameter layout, then the NLP solver or the
+        RTI/SQP QP (its data function, the QP solver and the rollout projection)."""
+        c = self.config
+        N, nu = c.horizon, self._nu
+        self._stride = NZ + nu
+        self._nw = N * self._stride + NZ
+        self._z_idx = np.array([k * self._stride + np.arange(NZ) for k in range(N + 1)])
+        self._u_idx = np.array([k * self._stride + NZ + np.arange(nu) for k in range(N)])
+        self._x_idx, self._u_ctrl = self._z_idx[:, :NX], self._u_idx[:, :NU]  # [px..v], [a, delta]
+        self._off_ref = NZ
+        self._off_obs = NZ + (N + 1) * N_REF
+        self._np = self._off_obs + N * 5 * c.n_slots + 3
+        self._n_path = 1 + c.n_slots * c.n_discs + 3  # rate, ellipses, corridor (2), stop
+        model = self._model()
+        rollout = casadi_step(c.dt, self._vp).mapaccum("rollout", N)
+        if c.solver in ("ipopt", "fatrop"):
+            self._build_nlp(model)
+            self.backend = "casadi nlpsol"
+            self._rollout_fn = rollout
+        else:
+            self._build_qp(model, rollout)
+
+    def _model(self) -> _Model:
+        """Dynamics, path constraints and least-squares residuals of one stage."""
+        c, wts = self.config, self.config.weights
         z = ca.SX.sym("z", NZ)
-        u = ca.SX.sym("u", nu)
-        x_next = _rk4(z[:NX], u[:NU], dt, vp, _CA)
-        z_next = ca.vertcat(x_next, u[:NU])
+        u = ca.SX.sym("u", self._nu)
         pref = ca.SX.sym("pref", N_REF)  # reference at the step of the state considered
-        pobs = ca.SX.sym("pobs", 5 * M)  # slots of the next step: cx, cy, E11, E12, E22
-        pglob = ca.SX.sym("pglob", 3)  # corridor left, right, s_stop
+        z_next = ca.vertcat(_rk4(z[:NX], u[:NU], c.dt, self._vp, _CA), u[:NU])
+        lat, _ = _lat_lon(z, pref)
+        sq = math.sqrt
+        r_state = ca.vertcat(
+            sq(wts.lateral) * lat, sq(wts.heading) * (z[2] - pref[2]),
+            # speed *along the path* (progress rate): driving fast across the path earns nothing
+            sq(wts.speed) * (z[3] * ca.cos(z[2] - pref[2]) - pref[3]),
+        )
+        r_input = ca.vertcat(
+            sq(wts.accel) * u[0], sq(wts.steer) * u[1],
+            sq(wts.accel_rate) * (u[0] - z[4]) / c.dt, sq(wts.steer_rate) * (u[1] - z[5]) / c.dt,
+            u[NU:],  # quadratic slack regulariser (weight 1)
+        )
+        return _Model(
+            f_next=ca.Function("z_next", [z, u], [z_next]),
+            path_g=self._path_constraints(z, u),
+            r_stage=ca.Function("r_stage", [z, u, pref], [ca.vertcat(r_state, r_input)]),
+            r_term=ca.Function("r_term", [z, pref], [sq(wts.terminal) * r_state]),
+        )
 
-        def lat_lon(x: ca.SX, r: ca.SX) -> tuple[ca.SX, ca.SX]:
-            dx, dy = x[0] - r[0], x[1] - r[1]
-            cs, sn = ca.cos(r[2]), ca.sin(r[2])
-            return -sn * dx + cs * dy, cs * dx + sn * dy + r[4]
-
-        # soft path constraints on the next state xn (pref = reference of step k+1)
+    def _path_constraints(self, z: ca.SX, u: ca.SX) -> ca.Function:
+        """``(xn, z, u, pref, pobs, pglob) -> [rate, ellipses, corridor, stop]``: the
+        steering-rate change of stage ``z, u`` and the soft constraints on the next state
+        ``xn`` (``pref``: reference of that step; ``pobs``: its slots ``cx, cy, E11, E12,
+        E22``; ``pglob``: corridor left, right [m], ``s_stop`` [m])."""
+        c = self.config
+        M = c.n_slots
         xn = ca.SX.sym("xn", NX)
-        lat, lon = lat_lon(xn, pref)
-        s_road = u[NU + 1]
+        pref = ca.SX.sym("pref", N_REF)
+        pobs = ca.SX.sym("pobs", 5 * M)
+        pglob = ca.SX.sym("pglob", 3)
+        lat, lon = _lat_lon(xn, pref)
+        s_obs, s_road = u[NU], u[NU + 1]
         g_obs = []
         for j in range(M):
             cx, cy, e11, e12, e22 = (pobs[5 * j + i] for i in range(5))
             for off in self._offsets:
                 px = xn[0] + off * ca.cos(xn[2]) - cx
                 py = xn[1] + off * ca.sin(xn[2]) - cy
-                g_obs.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + u[NU])
-        g_soft = ca.vertcat(
+                g_obs.append(e11 * px * px + 2 * e12 * px * py + e22 * py * py - 1 + s_obs)
+        g = ca.vertcat(
+            u[1] - z[5],
             *g_obs,
             pglob[0] + s_road - lat,
             lat + pglob[1] + s_road,
             pglob[2] - lon + s_road - xn[3] ** 2 / (2 * c.terminal_brake),  # [m]
         )
-        g_rate = u[1] - z[5]
-        stage_g = ca.Function(
-            "stage_g", [xn, z, u, pref, pobs, pglob], [ca.vertcat(g_rate, g_soft)]
-        )
-        # FATROP needs stage k's constraints to depend on (z_k, u_k) only: evaluate them on
-        # F(z_k, u_k); the QP-based solvers constrain z_{k+1} directly (a sparser Jacobian)
-        compose = c.solver == "fatrop" or c.qp_solver in ("hpipm", "fatrop")
+        return ca.Function("path_g", [xn, z, u, pref, pobs, pglob], [g])
 
-        # least-squares residuals of stage k (state z_k with reference pref_k, input u_k)
-        lat_k, _ = lat_lon(z, pref)
-        sq = math.sqrt
-        r_state = ca.vertcat(
-            sq(wts.lateral) * lat_k, sq(wts.heading) * (z[2] - pref[2]),
-            # speed *along the path* (progress rate): driving fast across the path earns nothing
-            sq(wts.speed) * (z[3] * ca.cos(z[2] - pref[2]) - pref[3]),
-        )
-        r_input = ca.vertcat(
-            sq(wts.accel) * u[0], sq(wts.steer) * u[1],
-            sq(wts.accel_rate) * (u[0] - z[4]) / dt, sq(wts.steer_rate) * (u[1] - z[5]) / dt,
-            u[NU:],  # quadratic slack regulariser (weight 1)
-        )
-        r_stage = ca.Function("r_stage", [z, u, pref], [ca.vertcat(r_state, r_input)])
-        r_term = ca.Function("r_term", [z, pref], [sq(wts.terminal) * r_state])
-        f_next = ca.Function("z_next", [z, u], [z_next])
+    def _path_bounds(self) -> tuple[list[float], list[float]]:
+        """Lower and upper bounds of one stage's ``path_g`` rows."""
+        rate = self._vp.steer_rate_max * self.config.dt
+        n_soft = self._n_path - 1
+        return [-rate] + [0.0] * n_soft, [rate] + [math.inf] * n_soft
 
-        # parameters: x0 (NZ), refs (N+1, N_REF), obstacles (N, 5M), glob (3)
-        P = ca.SX.sym("P", NZ + (N + 1) * N_REF + N * 5 * M + 3)
-        p_x0 = P[:NZ]
-        off = NZ
-
-        def p_ref(k: int) -> ca.SX:
-            return P[off + k * N_REF: off + (k + 1) * N_REF]
-
-        off_obs = off + (N + 1) * N_REF
-        p_glob = P[off_obs + N * 5 * M:]
-        # NLP solvers carry the previous input in the state (FATROP needs stage-local costs);
-        # the QP-based solvers drop it (20 % fewer variables, a third fewer equalities): the
-        # "augmented" state of stage k is then (x_k, u_{k-1}[:2]), u_{-1} a parameter
-        nzd = self._nzd
-        Z = [ca.SX.sym(f"z{k}", nzd) for k in range(N + 1)]
-        U = [ca.SX.sym(f"u{k}", nu) for k in range(N)]
-
-        def aug(k: int) -> ca.SX:
-            if nzd == NZ:
-                return Z[k]
-            prev = p_x0[NX:] if k == 0 else U[k - 1][:NU]
-            return ca.vertcat(Z[k], prev)
-
+    def _build_nlp(self, model: _Model) -> None:
+        """IPOPT or FATROP on the full transcription (stage order, FATROP's constraint form:
+        stage ``k``'s constraints depend on ``z_k, u_k`` only, the initial state as a row)."""
+        c = self.config
+        N, fatrop = c.horizon, c.solver == "fatrop"
+        P = ca.SX.sym("P", self._np)
+        Z = [ca.SX.sym(f"z{k}", NZ) for k in range(N + 1)]
+        U = [ca.SX.sym(f"u{k}", self._nu) for k in range(N)]
+        lo, hi = self._path_bounds()
         w, g, lbg, ubg, eq, res = [], [], [], [], [], []
         slack_sum = 0
-        n_soft = M * nd + 3
-        rate = vp.steer_rate_max * dt
         for k in range(N):
             w += [Z[k], U[k]]
-            gap = Z[k + 1] - f_next(aug(k), U[k])[:nzd]  # FATROP's form x_{k+1} - F(x_k, u_k)
-            g.append(gap if c.solver == "fatrop" else -gap)  # HPIPM's form A x + B u - x+
-            lbg += [0.0] * nzd
-            ubg += [0.0] * nzd
-            eq += [True] * nzd
+            nxt = model.f_next(Z[k], U[k])
+            gap = Z[k + 1] - nxt
+            g.append(gap if fatrop else -gap)
+            rows = NZ
             if k == 0:
-                g.append(Z[0] - p_x0[:nzd])
-                lbg += [0.0] * nzd
-                ubg += [0.0] * nzd
-                eq += [True] * nzd
-            pobs_k = P[off_obs + k * 5 * M: off_obs + (k + 1) * 5 * M]
-            xnext = f_next(aug(k), U[k])[:NX] if compose else Z[k + 1][:NX]
-            g.append(stage_g(xnext, aug(k), U[k], p_ref(k + 1), pobs_k, p_glob))
-            lbg += [-rate] + [0.0] * n_soft
-            ubg += [rate] + [math.inf] * n_soft
-            eq += [False] * (1 + n_soft)
-            res.append(r_stage(aug(k), U[k], p_ref(k)))
+                g.append(Z[0] - P[:NZ])
+                rows += NZ
+            lbg += [0.0] * rows
+            ubg += [0.0] * rows
+            eq += [True] * rows
+            xnext = nxt[:NX] if fatrop else Z[k + 1][:NX]
+            g.append(model.path_g(xnext, Z[k], U[k], self._p_ref(P, k + 1), self._p_obs(P, k),
+                                  P[-3:]))
+            lbg += lo
+            ubg += hi
+            eq += [False] * len(lo)
+            res.append(model.r_stage(Z[k], U[k], self._p_ref(P, k)))
             slack_sum += ca.sum1(U[k][NU:])
         w.append(Z[N])
-        res.append(r_term(aug(N), p_ref(N)))
-        W = ca.vertcat(*w)
-        G = ca.vertcat(*g)
-        R = ca.vertcat(*res)
-        F = 0.5 * ca.sumsqr(R) + c.slack_penalty * slack_sum
-        self._nw, self._ng, self._np = W.shape[0], G.shape[0], P.shape[0]
+        res.append(model.r_term(Z[N], self._p_ref(P, N)))
+        F = 0.5 * ca.sumsqr(ca.vertcat(*res)) + c.slack_penalty * slack_sum
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._off_ref, self._off_obs = off, off_obs
-        stride = nzd + nu
-        self._stride = stride
-        self._z_idx = np.array([k * stride + np.arange(nzd) for k in range(N + 1)])
-        self._u_idx = np.array([k * stride + nzd + np.arange(nu) for k in range(N)])
-        if c.solver in ("ipopt", "fatrop"):
-            nlp = {"x": W, "p": P, "f": F, "g": G}
-            opts: dict = {"print_time": False, "expand": True}
-            if c.solver == "ipopt":
-                opts.update({
-                    "ipopt.print_level": 5 if c.verbose else 0,
-                    "ipopt.sb": "yes",
-                    "ipopt.max_iter": c.max_iter,
-                })
-            else:
-                opts.update({
-                    "structure_detection": "auto",
-                    "equality": eq,
-                    "fatrop.print_level": 10 if c.verbose else 0,
-                    "fatrop.max_iter": c.max_iter,
-                })
-            self._nlp = ca.nlpsol("mpc", c.solver, nlp, opts)
+        nlp = {"x": ca.vertcat(*w), "p": P, "f": F, "g": ca.vertcat(*g)}
+        opts: dict = {"print_time": False, "expand": True}
+        if c.solver == "ipopt":
+            opts.update({"ipopt.print_level": 5 if c.verbose else 0, "ipopt.sb": "yes",
+                         "ipopt.max_iter": c.max_iter})
         else:
-            Jr = ca.jacobian(R, W)
-            H = ca.mtimes(Jr.T, Jr) + 1e-4 * ca.SX.eye(self._nw)
-            A = ca.jacobian(G, W)
-            grad = ca.jacobian(F, W).T  # exact gradient of the cost
-            self._qp_data = ca.Function("qp_data", [W, P], [H, grad, A, G])
-            qp_opts: dict = {"error_on_fail": False}
-            if c.qp_solver == "osqp":
-                qp_opts["osqp"] = {"verbose": c.verbose}
-            elif c.qp_solver in ("qrqp",):
-                qp_opts["print_iter"] = c.verbose
-                qp_opts["print_header"] = c.verbose
-            try:
-                self._qp = ca.conic("qp", c.qp_solver, {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
-            except RuntimeError as exc:
-                raise ParameterError(
-                    f"MPCConfig.qp_solver {c.qp_solver!r} cannot be loaded by this CasADi build "
-                    f"(try 'piqp'): {str(exc).splitlines()[-1]}"
-                ) from None
-        self._rollout_fn = casadi_step(dt, vp).mapaccum("rollout", N)
+            opts.update({"structure_detection": "auto", "equality": eq,
+                         "fatrop.print_level": 10 if c.verbose else 0,
+                         "fatrop.max_iter": c.max_iter})
+        self._nlp = ca.nlpsol("mpc", c.solver, nlp, opts)
+
+    def _p_ref(self, P: ca.SX | ca.MX, k: int) -> ca.SX | ca.MX:
+        """Reference parameters ``[x, y, psi, v, s]`` of step ``k``."""
+        return P[self._off_ref + k * N_REF: self._off_ref + (k + 1) * N_REF]
+
+    def _p_obs(self, P: ca.SX | ca.MX, k: int) -> ca.SX | ca.MX:
+        """Slot parameters of stage ``k`` (the ellipses of step ``k + 1``)."""
+        n = 5 * self.config.n_slots
+        return P[self._off_obs + k * n: self._off_obs + (k + 1) * n]
+
+    def _qp_stage_functions(self, model: _Model) -> tuple[ca.Function, ca.Function]:
+        """Per-stage QP data, ``(z, u, z_next, pref, pref_next, pobs, pglob) -> (c, J, H,
+        grad)``: the stage's rows (dynamics gap ``F(z, u) - z_next``, then the path
+        constraints of step ``k + 1``) and their Jacobian in ``(z, u)`` only, as HPIPM's stage
+        structure needs; the Gauss-Newton Hessian block (with a 1e-4 regulariser) and the
+        cost gradient; and the terminal ``(z_N, pref_N) -> (H_N, grad_N)``.
+
+        The path constraints are linearised at ``z_next`` and the linearised dynamics are
+        substituted for ``dz_next``, which is the QP of constraining ``z_next`` directly (the
+        same step also where the guess has dynamics gaps, e.g. the shifted last stage)."""
+        c = self.config
+        z = ca.SX.sym("z", NZ)
+        u = ca.SX.sym("u", self._nu)
+        zn = ca.SX.sym("zn", NZ)
+        pr, prn = ca.SX.sym("pr", N_REF), ca.SX.sym("prn", N_REF)
+        po, pg = ca.SX.sym("po", 5 * c.n_slots), ca.SX.sym("pg", 3)
+        xu = ca.vertcat(z, u)
+        nxt = model.f_next(z, u)
+        gap = nxt - zn
+        Jf = ca.jacobian(nxt, xu)
+        # path constraints h(z_{k+1}, z_k, u_k) linearised at z_{k+1}, with the linearised
+        # dynamics dz_{k+1} = Jf d(z_k, u_k) + gap substituted: stage k's variables only
+        h = model.path_g(zn[:NX], z, u, prn, po, pg)
+        h_zn = ca.jacobian(h, zn)
+        rows = ca.vertcat(gap, h + ca.mtimes(h_zn, gap))
+        J = ca.vertcat(Jf, ca.jacobian(h, xu) + ca.mtimes(h_zn, Jf))
+        r = model.r_stage(z, u, pr)
+        Jr = ca.jacobian(r, xu)
+        penalty = ca.vertcat(ca.DM.zeros(NZ + NU), c.slack_penalty * ca.DM.ones(self._nu - NU))
+        stage = ca.Function(
+            "qp_stage", [z, u, zn, pr, prn, po, pg],
+            [rows, J, ca.mtimes(Jr.T, Jr) + 1e-4 * ca.SX.eye(self._stride),
+             ca.mtimes(Jr.T, r) + penalty])
+        rt = model.r_term(z, pr)
+        Jt = ca.jacobian(rt, z)
+        term = ca.Function("qp_term", [z, pr],
+                           [ca.mtimes(Jt.T, Jt) + 1e-4 * ca.SX.eye(NZ), ca.mtimes(Jt.T, rt)])
+        return stage, term
+
+    def _qp_data_function(self, model: _Model) -> ca.Function:
+        """``(w, p, vmax) -> (H, grad, A, lba, uba, lbx, ubx)``: the QP in the step ``dw`` at
+        ``w`` (the conic solver's inputs; ``vmax`` the speed bounds of steps ``1..N``, see
+        :meth:`_bounds_expression`), in HPIPM's stage layout: stage ``k``'s rows are
+        its dynamics gap ``F(z_k, u_k) - z_{k+1}`` then its path constraints; ``H`` is block
+        diagonal per stage. Built from one stage function mapped over the horizon (small
+        generated code); bounds clipped to +-``QP_BOUND``."""
+        c = self.config
+        N, s, n_rows = c.horizon, self._stride, NZ + self._n_path
+        stage, term = self._qp_stage_functions(model)
+        W, P = ca.MX.sym("w", self._nw), ca.MX.sym("p", self._np)
+        body = ca.reshape(W[: N * s], s, N)
+        zN = W[N * s:]
+        refs = ca.reshape(P[self._off_ref: self._off_obs], N_REF, N + 1)
+        obs = ca.reshape(P[self._off_obs: self._np - 3], 5 * c.n_slots, N)
+        stages = stage.map("qp_stages", "serial", N, [6], [])
+        rows, J, Hs, grads = stages(body[:NZ, :], body[NZ:, :], ca.horzcat(body[:NZ, 1:], zN),
+                                    refs[:, :N], refs[:, 1:], obs, P[self._np - 3:])
+        HN, gN = term(zN, refs[:, N])
+        H = ca.diagcat(*ca.horzsplit(Hs, s), HN)
+        A = ca.horzcat(ca.diagcat(*ca.horzsplit(J, s)), ca.MX(N * n_rows, NZ))
+        # the -I of z_{k+1} in the gap rows of stage k (a constant with its own sparsity)
+        ri = np.concatenate([k * n_rows + np.arange(NZ) for k in range(N)])
+        ci = np.concatenate([(k + 1) * s + np.arange(NZ) for k in range(N)])
+        eye = ca.DM(ca.Sparsity.triplet(N * n_rows, self._nw, ri.tolist(), ci.tolist()), -1.0)
+        grad = ca.densify(ca.vertcat(ca.vec(grads), gN))
+        vmax = ca.MX.sym("vmax", N)
+        lbx, ubx = self._bounds_expression(P[:NZ], vmax)
+        g = ca.vec(rows)
+        # bounds of the step, finite and moderate (HPIPM stalls with 1e9 for infinity)
+        bounds = [ca.fmax(ca.DM(self._lbg) - g, -QP_BOUND), ca.fmin(ca.DM(self._ubg) - g, QP_BOUND),
+                  ca.fmax(lbx - W, -QP_BOUND), ca.fmin(ubx - W, QP_BOUND)]
+        return ca.Function("qp_data", [W, P, vmax], [H, grad, A + eye, *bounds],
+                           ["w", "p", "vmax"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+
+    def _bounds_expression(self, z0: ca.MX, vmax: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """The variable bounds of :meth:`_bounds` as expressions of the initial state and the
+        speed bounds of steps ``1..N`` (what varies between calls; the rest is constant), so
+        that only those are passed to the QP data function."""
+        lbx, ubx = self._bounds(np.zeros(NZ))
+        z_pos, v_pos = self._z_idx[0], self._z_idx[1:, 3]
+        lbx[z_pos] = ubx[z_pos] = ubx[v_pos] = 0.0
+        n, N = self._nw, self.config.horizon
+        pick_z = ca.DM(ca.Sparsity.triplet(n, NZ, z_pos.tolist(), list(range(NZ))), 1.0)
+        pick_v = ca.DM(ca.Sparsity.triplet(n, N, v_pos.tolist(), list(range(N))), 1.0)
+        at_z0 = ca.mtimes(pick_z, z0)
+        return ca.DM(lbx) + at_z0, ca.DM(ubx) + at_z0 + ca.mtimes(pick_v, vmax)
+
+    def _project_function(self, rollout: ca.Function) -> ca.Function:
+        """``(w, dw, p) -> (w_new, max |dw|, |dw|^2)``: the inputs of ``w + dw`` clipped to
+        their bounds, the states replaced by the model's rollout of them from the initial state
+        ``z0 = p[:6]`` (the previous-input states by the inputs), the slacks kept."""
+        N, s = self.config.horizon, self._stride
+        W, dW, P = ca.MX.sym("w", self._nw), ca.MX.sym("dw", self._nw), ca.MX.sym("p", self._np)
+        z0 = P[:NZ]
+        body = ca.reshape(W[: N * s] + dW[: N * s], s, N)
+        lo = ca.repmat(ca.DM(self._u_lo), 1, N)
+        hi = ca.repmat(ca.DM(self._u_hi), 1, N)
+        controls = ca.fmin(ca.fmax(body[NZ: NZ + NU, :], lo), hi)
+        states = ca.vertcat(rollout(z0[:NX], controls), controls)  # z_1 .. z_N
+        new = ca.vertcat(ca.horzcat(z0, states[:, : N - 1]), controls, body[NZ + NU:, :])
+        return ca.Function("rti_project", [W, dW, P],
+                           [ca.vertcat(ca.vec(new), states[:, N - 1]), ca.norm_inf(dW),
+                            ca.sumsqr(dW)])
+
+    def _build_qp(self, model: _Model, rollout: ca.Function) -> None:
+        """The RTI/SQP QP: data function, rollout projection (compiled when enabled, see
+        :mod:`planner.codegen`) and the CasADi conic solver."""
+        c = self.config
+        lo, hi = self._path_bounds()
+        self._lbg = np.tile([0.0] * NZ + lo, c.horizon)
+        self._ubg = np.tile([0.0] * NZ + hi, c.horizon)
+        fns = [self._qp_data_function(model), self._project_function(rollout), rollout]
+        # the QP solver first: a plugin that cannot be loaded fails before any compiling
+        self._qp = self._conic(fns[0].sparsity_out(0), fns[0].sparsity_out(2))
+        self._qp_pad = [ca.DM()] * (self._qp.n_in() - fns[0].n_out())  # default inputs
+        if self._codegen_enabled():
+            built = compile_functions("pedmpc_qp", fns)
+            fns = [built.functions[f.name()] for f in fns]
+            self.backend = built.note
+            if not built.compiled and c.codegen:
+                warnings.warn(f"MPCConfig(codegen=True): {built.note}", RuntimeWarning,
+                              stacklevel=3)
+        else:
+            self.backend = "casadi vm: code generation disabled"
+        self._qp_data, self._project_fn, self._rollout_fn = fns
+
+    def _codegen_enabled(self) -> bool:
+        """``MPCConfig.codegen``, or ``$PEDMPC_CODEGEN`` when it is None."""
+        flag = self.config.codegen
+        return env_enabled() if flag is None else flag
+
+    def _conic(self, h: ca.Sparsity, a: ca.Sparsity) -> ca.Function:
+        """The CasADi conic solver of ``MPCConfig.qp_solver`` with this problem's options."""
+        c = self.config
+        N = c.horizon
+        opts: dict = {"error_on_fail": True}  # a failed QP raises: no stats() per call
+        if c.qp_solver == "hpipm":
+            opts.update({"N": N, "nx": [NZ] * (N + 1), "nu": [self._nu] * N + [0],
+                         "ng": [self._n_path] * N + [0], "inf": QP_BOUND,
+                         "hpipm": dict(HPIPM_OPTIONS)})
+        elif c.qp_solver == "osqp":  # tighter than its defaults (1e-3): RTI steps need ~1e-5
+            opts["osqp"] = {"verbose": c.verbose, "eps_abs": 1e-5, "eps_rel": 1e-5,
+                            "max_iter": 20000, "polish": True}
+        elif c.qp_solver == "qpoases":
+            opts.update({"printLevel": "high" if c.verbose else "none", "sparse": True})
+        for key, value in (c.qp_options or {}).items():
+            if isinstance(value, dict) and isinstance(opts.get(key), dict):
+                opts[key] = {**opts[key], **value}
+            else:
+                opts[key] = value
+        try:
+            return ca.conic("qp", c.qp_solver, {"h": h, "a": a}, opts)
+        except RuntimeError as exc:
+            detail = [line for line in str(exc).splitlines() if line.strip()][-1]
+            raise ParameterError(
+                f"MPCConfig.qp_solver {c.qp_solver!r} cannot be loaded by this CasADi build "
+                f"with options {opts} (try 'hpipm' or 'piqp'): {detail}"
+            ) from None
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -447,6 +629,8 @@ class MPCPlanner:
         self._s_hint: float | None = None
         self._warm_states: np.ndarray | None = None  # a braking plan to restart from
         self._warm_controls: np.ndarray | None = None
+        self._s_memo: tuple | None = None  # (reference, (x, y, s_hint), s)
+        self._corridor_memo: tuple | None = None  # (states, reference, violation)
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -519,32 +703,21 @@ class MPCPlanner:
                                                    horizon_risk, speed_limit)
         fault = _input_fault(x0, u_last, obstacles, stop_s, time_offset, speed_limit,
                              obstacle_radii)
-        if fault is not None:
-            return self._input_fallback(x0, u_last, fault, confidences, t_start)
-        tracks = as_obstacle_tracks(
-            obstacles, dt=c.dt, n_steps=c.horizon, confidences=confidences,
-            time_offset=time_offset, radii=obstacle_radii, chance_form=c.chance_form,
-        )
+        tracks = None if fault is not None else self._obstacle_tracks(
+            obstacles, confidences, time_offset, obstacle_radii)
+        if isinstance(tracks, str):
+            fault = tracks
+        if fault is not None or not isinstance(tracks, ObstacleTracks):
+            return self._input_fallback(x0, u_last, str(fault), confidences, t_start)
         z0 = np.concatenate([x0, u_last])
         s_stop = reference.length if stop_s is None else float(stop_s)
-        lbx, ubx = self._bounds(x0, speed_limit)
+        lbx, ubx = self._bounds(z0, speed_limit)
         t_solver = time.perf_counter()
-        heading, s_now = self._heading_error(x0, reference)
-        iters, n_dropped = 0, 0
-        if heading > c.max_heading_error:
-            best, reason = None, (f"infeasible: x0 faces against the reference (heading error "
-                                  f"{heading:.2f} rad > max_heading_error "
-                                  f"{c.max_heading_error:.2f} rad)")
-        else:
-            best, iters = self._solve_attempts(z0, tracks, reference, s_stop, lbx, ubx)
-            s_now, n_dropped = float(best.refs[0, 4]), best.slots.n_dropped
-            if not best.accepted(c.violation_tolerance) and self._rescue is not None:
-                best, n = self._rescued(best, x0, obstacles, reference, u_last, {
-                    "stop_s": stop_s, "time_offset": time_offset, "confidence": confidence,
-                    "horizon_risk": horizon_risk, "speed_limit": speed_limit,
-                    "obstacle_radii": obstacle_radii})
-                iters += n
-            reason = best.reason(c.violation_tolerance)
+        best, reason, iters, s_now = self._plan(z0, tracks, reference, s_stop, lbx, ubx, obstacles, {
+            "stop_s": stop_s, "time_offset": time_offset, "confidence": confidence,
+            "horizon_risk": horizon_risk, "speed_limit": speed_limit,
+            "obstacle_radii": obstacle_radii})
+        n_dropped = 0 if best is None else best.slots.n_dropped
         solver_time = time.perf_counter() - t_solver
         used_fallback = best is None or not best.accepted(c.violation_tolerance)
         if used_fallback:
@@ -566,6 +739,45 @@ class MPCPlanner:
         )
 
     # ------------------------------------------------------------------ solve steps
+    def _plan(self, z0: np.ndarray, tracks: ObstacleTracks, reference: ReferencePath,
+              s_stop: float, lbx: np.ndarray, ubx: np.ndarray, obstacles: object, kw: dict
+              ) -> tuple[_Attempt | None, str, int, float]:
+        """The heading check, the solver attempts and the rescue solver: the plan to use (None
+        for a car facing against its path), why it is not accepted, the iterations of all runs
+        and the current arc length [m]; ``kw`` are the remaining :meth:`solve` arguments."""
+        c = self.config
+        heading, s_now = self._heading_error(z0[:NX], reference)
+        if heading > c.max_heading_error:
+            return None, (f"infeasible: x0 faces against the reference (heading error "
+                          f"{heading:.2f} rad > max_heading_error {c.max_heading_error:.2f} rad)"
+                          ), 0, s_now
+        best, iters = self._solve_attempts(z0, tracks, reference, s_stop, lbx, ubx)
+        if not best.accepted(c.violation_tolerance) and self._rescue is not None:
+            best, n = self._rescued(best, z0[:NX], obstacles, reference, z0[NX:], kw)
+            iters += n
+        return best, best.reason(c.violation_tolerance), iters, float(best.refs[0, 4])
+
+    def _obstacle_tracks(self, obstacles: object, confidences: np.ndarray, time_offset: float,
+                         radii: object) -> ObstacleTracks | str:
+        """The obstacles resampled onto the grid, or the first non-finite value among them
+        (for the fallback's status) when the resampling rejects them for that.
+
+        Raises
+        ------
+        InputError, ParameterError
+            For obstacles that are wrong without holding a non-finite value (shapes, types).
+        """
+        c = self.config
+        try:
+            return as_obstacle_tracks(
+                obstacles, dt=c.dt, n_steps=c.horizon, confidences=confidences,
+                time_offset=time_offset, radii=radii, chance_form=c.chance_form)
+        except (InputError, ParameterError):
+            fault = _obstacle_fault(obstacles)
+            if fault is None:
+                raise
+            return fault
+
     def _check_call(
         self,
         x0: object,
@@ -700,7 +912,7 @@ class MPCPlanner:
         """Parameters from the guess ``w0``, one solver run, and the check of its plan."""
         c = self.config
         x0 = z0[:NX]
-        guess_states = w0[self._z_idx][:, :NX]
+        guess_states = w0[self._x_idx]
         refs = self._reference_params(guess_states, reference)
         slots = assign_slots(tracks, guess_states[:, :2], c.n_slots, self._radius)
         p = np.concatenate([
@@ -708,19 +920,19 @@ class MPCPlanner:
             np.concatenate([slots.centers, slots.shape_params], axis=-1).ravel(),
             [c.corridor_left, c.corridor_right, s_stop],
         ])
-        w0 = np.clip(w0, lbx, ubx)
+        w0 = np.minimum(np.maximum(w0, lbx), ubx)
         memo: list = [None, None]  # the last evaluated iterate and its result
 
         def evaluate(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, float, tuple[str, ...]]:
             if memo[0] is w:
                 return memo[1]
-            controls = np.clip(w[self._u_idx][:, :NU], self._u_lo, self._u_hi)
+            controls = np.minimum(np.maximum(w[self._u_ctrl], self._u_lo), self._u_hi)
             if c.solver in ("rti", "sqp") and w is not w0:
-                states = w[self._z_idx][:, :NX].copy()  # already the rollout (see _project)
+                states = w[self._x_idx]  # already the rollout (see _project_function)
                 states[1:, 3] = np.maximum(states[1:, 3], 0.0)
             else:
                 states = self._rollout(x0, controls)
-            finite = bool(np.all(np.isfinite(states)) and np.all(np.isfinite(controls)))
+            finite = _all_finite(states) and _all_finite(controls)
             viol = self._violation(states, tracks) if finite else math.inf
             faults = self._plan_faults(states, controls, z0, reference, s_stop, ubx) if finite else ()
             memo[:] = [w, (states, controls, finite, viol, faults)]
@@ -766,16 +978,28 @@ class MPCPlanner:
         """Largest ``s + v^2 / (2 b) - s_stop`` [m] over steps ``1..N`` (0 when the car can
         always stop before ``s_stop`` at ``terminal_brake``)."""
         c = self.config
-        s0 = float(reference.project(states[0, :2], s_hint=self._s_hint))
+        s0 = self._start_s(states[0, :2], reference)
         reach = self._vp.v_max * c.horizon * c.dt + 10.0
         s = reference.project(states[1:, :2], s_hint=s0 + 0.5 * reach, window=0.5 * reach + 10.0)
         return float(max(0.0, np.max(s + states[1:, 3] ** 2 / (2 * c.terminal_brake) - s_stop)))
 
+    def _start_s(self, xy: np.ndarray, reference: ReferencePath) -> float:
+        """Arc length [m] of the point ``xy`` projected near the last step's (``s_hint``),
+        memoised for the last point: the current position is projected for the heading
+        check, the reference parameters, the stop check and the cold guess."""
+        key = (float(xy[0]), float(xy[1]), self._s_hint)
+        memo = self._s_memo
+        if memo is None or memo[0] is not reference or memo[1] != key:
+            memo = self._s_memo = (reference, key, float(reference.project(xy, s_hint=self._s_hint)))
+        return memo[2]
+
     def _heading_error(self, x0: np.ndarray, reference: ReferencePath) -> tuple[float, float]:
         """Heading difference [rad] in ``[0, pi]`` of ``x0`` to the path direction at its
         projection, and that projection's arc length [m]."""
-        s0 = float(reference.project(x0[:2], s_hint=self._s_hint))
-        psi = float(reference.pose_at(s0)[2])
+        s0 = self._start_s(x0[:2], reference)
+        # reference.pose_at(s0)[2] without its arrays: the heading of the segment holding s0
+        i = min(max(bisect.bisect_right(reference.s, s0) - 1, 0), len(reference.headings) - 1)
+        psi = float(reference.headings[i])
         return abs((float(x0[2]) - psi + math.pi) % (2 * math.pi) - math.pi), s0
 
     def _run_solver(
@@ -800,47 +1024,44 @@ class MPCPlanner:
             return w, ok, status, iters
         n_iter = c.rti_max_iter if c.solver == "rti" else c.max_iter
         w = w0  # never modified in place
-        status = "unknown"
-        ok = False
+        # DM once per run: numpy -> DM conversion costs ~0.1 us per entry (less from a list)
+        w_dm, p_dm = ca.DM(w0.tolist()), ca.DM(p.tolist())
+        vmax = ca.DM(ubx[self._z_idx[1:, 3]].tolist())
         for it in range(1, n_iter + 1):
-            H, q, A, g = self._qp_data(w, p)
-            g = np.asarray(g).ravel()
-            sol = self._qp(h=H, g=q, a=A, lba=self._lbg - g, uba=self._ubg - g,
-                           lbx=lbx - w, ubx=ubx - w)
-            st = self._qp.stats()
-            dw = np.asarray(sol["x"]).ravel()
-            ok = bool(st.get("success", False))
-            status = str(st.get("return_status", "unknown"))
-            if not ok or not np.all(np.isfinite(dw)):
-                return w, False, f"QP failed ({c.qp_solver}: {status})", it
-            w = self._project(w + dw, p[:NZ])
-            if np.max(np.abs(dw)) < 1e-4:
+            try:
+                dw = self._qp.call(self._qp_data.call([w_dm, p_dm, vmax]) + self._qp_pad)[0]
+            except RuntimeError as exc:  # error_on_fail: the QP solver did not succeed
+                return w, False, f"QP failed ({c.qp_solver}: {self._qp_status(exc)})", it
+            w_dm, step, sq = self._project_fn.call([w_dm, dw, p_dm])
+            if not math.isfinite(float(sq)):
+                return w, False, f"QP failed ({c.qp_solver}: non-finite step)", it
+            w = np.array(w_dm.nonzeros())
+            if float(step) < 1e-4:
                 return w, True, "converged", it
             if c.solver == "rti" and acceptable(w):
                 return w, True, "rti step", it
-        return w, ok, ("rti step" if c.solver == "rti" else f"max_iter ({status})"), n_iter
+        return w, True, ("rti step" if c.solver == "rti" else "max_iter (QP steps not converged)"), n_iter
 
-    def _project(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
-        """Replace the states of ``w`` by the model's rollout of its inputs (no dynamics gaps).
+    def _qp_status(self, exc: RuntimeError) -> str:
+        """The failed QP solver's return status (or the error's first line)."""
+        try:
+            return str(self._qp.stats().get("return_status", "unknown"))
+        except RuntimeError:
+            return str(exc).splitlines()[0]
 
-        The next linearisation (and the plan that is checked) is then dynamically consistent;
-        the QP's states only satisfy the linearised dynamics.
-        """
-        controls = np.clip(w[self._u_idx][:, :NU], self._u_lo, self._u_hi)
-        w = w.copy()
-        w[self._u_idx[:, :NU]] = controls
-        xs = np.asarray(self._rollout_fn(z0[:NX], controls.T)).T
-        w[self._z_idx[1:, :NX]] = xs
-        if self._nzd == NZ:
-            w[self._z_idx[1:, NX:]] = controls
-        w[self._z_idx[0]] = z0[: self._nzd]
-        return w
-
-    def _bounds(self, x0: np.ndarray, speed_limit: float | None = None
+    def _bounds(self, z0: np.ndarray, speed_limit: float | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds: speed (a limit, or braking down to it at 0.9 of the maximum),
+        inputs, non-negative slacks; for the QP-based solvers the initial state too (HPIPM
+        takes it as a box, ``lbx = ubx``; the NLPs have an equality row for it). The QP data
+        function rebuilds them from ``z0`` and the speed bounds (:meth:`_bounds_expression`):
+        only those may vary between calls."""
         c, vp = self.config, self._vp
+        x0 = z0[:NX]
         lbx = np.full(self._nw, -np.inf)
         ubx = np.full(self._nw, np.inf)
+        if c.solver in ("rti", "sqp"):
+            lbx[self._z_idx[0]] = ubx[self._z_idx[0]] = z0
         k = np.arange(1, c.horizon + 1)
         limit = vp.v_max if speed_limit is None else min(vp.v_max, float(speed_limit))
         vmax = np.maximum(limit, x0[3] - 0.9 * vp.brake_max * c.dt * k)
@@ -871,8 +1092,7 @@ class MPCPlanner:
             U[:, :NU] = np.vstack([us[1:], us[-1:]])
         else:
             return self._cold_guess(z0, reference)
-        Z = Z[:, : self._nzd]
-        Z[0] = z0[: self._nzd]
+        Z[0] = z0
         w[self._z_idx] = Z
         w[self._u_idx] = U
         return w
@@ -880,7 +1100,7 @@ class MPCPlanner:
     def _cold_guess(self, z0: np.ndarray, reference: ReferencePath) -> np.ndarray:
         """A run along the path at the current speed, inputs held (no warm start)."""
         N = self.config.horizon
-        s0 = float(reference.project(z0[:2], s_hint=self._s_hint))
+        s0 = self._start_s(z0[:2], reference)
         s = s0 + max(z0[3], 0.0) * self.config.dt * np.arange(N + 1)
         pose = reference.pose_at(s)
         Z = np.zeros((N + 1, NZ))
@@ -890,8 +1110,7 @@ class MPCPlanner:
         Z[:, 4:] = z0[4:]
         U = np.zeros((N, self._nu))
         U[:, :NU] = z0[4:]
-        Z = Z[:, : self._nzd]
-        Z[0] = z0[: self._nzd]
+        Z[0] = z0
         w = np.zeros(self._nw)
         w[self._z_idx] = Z
         w[self._u_idx] = U
@@ -900,14 +1119,14 @@ class MPCPlanner:
     def _adopt(self, other: MPCPlanner) -> np.ndarray:
         """``other``'s last solution in this planner's variable layout (for the warm start)."""
         w = np.zeros(self._nw)
-        w[self._z_idx] = other._w[other._z_idx][:, : self._nzd]  # type: ignore[index]
+        w[self._z_idx] = other._w[other._z_idx]  # type: ignore[index]
         w[self._u_idx] = other._w[other._u_idx]  # type: ignore[index]
         return w
 
     def _reference_params(self, states: np.ndarray, reference: ReferencePath) -> np.ndarray:
         """Per-step ``[x_r, y_r, psi_r, v_r, s_r]`` from projecting the guess on the path."""
         N = self.config.horizon
-        s0 = float(reference.project(states[0, :2], s_hint=self._s_hint))
+        s0 = self._start_s(states[0, :2], reference)
         reach = self._vp.v_max * N * self.config.dt + 10.0
         s = reference.project(states[:, :2], s_hint=s0 + 0.5 * reach, window=0.5 * reach + 10.0)
         s[0] = s0
@@ -932,9 +1151,16 @@ class MPCPlanner:
         return float(max(0.0, np.max(1.0 - q)))
 
     def _corridor_violation(self, states: np.ndarray, reference: ReferencePath) -> float:
+        """Largest exit [m] of steps ``1..N`` from the corridor (memoised for the last plan:
+        the plan check and the result both need it)."""
+        memo = self._corridor_memo
+        if memo is not None and memo[0] is states and memo[1] is reference:
+            return memo[2]
         lat = reference.lateral_error(states[1:, :2])
         c = self.config
-        return float(max(0.0, np.max(lat - c.corridor_left), np.max(-c.corridor_right - lat)))
+        value = float(max(0.0, np.max(lat - c.corridor_left), np.max(-c.corridor_right - lat)))
+        self._corridor_memo = (states, reference, value)
+        return value
 
     def _last_states_shifted(self) -> np.ndarray | None:
         return None if self._last_states is None else self._last_states[1:]

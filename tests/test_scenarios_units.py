@@ -345,10 +345,14 @@ def test_failsafe_planner_drives_on_after_a_standstill():
     planner stops mid-swerve before the zebra; once the pedestrian has crossed, the
     warm-started RTI iterate stayed at its standstill KKT point for the rest of the episode.
     The standstill restart (a cold solve, adopted when its plan is safe and moves on) must
-    bring the car to its goal."""
+    bring the car to its goal. The stuck iterate was found with the PIQP QP, which is kept here
+    so the restart path stays exercised; the default HPIPM QP does not get stuck on this seed,
+    and must reach the goal too."""
     scenario = load_scenario("crossing_straight")
-    ep = run_episode(scenario, "lqr", default_planner(far_confidence=0.9), seed=104,
-                     log_predictions=False)
+    ep = run_episode(scenario, "lqr", default_planner(far_confidence=0.9, qp_solver="piqp"),
+                     seed=104, log_predictions=False)
     assert any(s.startswith("fail-safe ok: standstill restart") for s in ep.status)
-    m = ep.metrics
-    assert m.goal_reached and not m.collision
+    assert ep.metrics.goal_reached and not ep.metrics.collision
+    default = run_episode(scenario, "lqr", default_planner(far_confidence=0.9), seed=104,
+                          log_predictions=False)
+    assert default.metrics.goal_reached and not default.metrics.collision
