@@ -21,6 +21,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -54,10 +55,10 @@ def measure(runs: int, batch_runs: int) -> dict:
     out: dict[str, dict] = {"lqr": {}, "imm (stateless, 2 s history)": {},
                             "imm (tracker predict)": {}}
     for h in HORIZONS:
-        out["lqr"][h] = time_calls(lambda h=h: lqr.predict(X0, horizon=h), runs)
+        out["lqr"][h] = time_calls(partial(lqr.predict, X0, horizon=h), runs)
         out["imm (stateless, 2 s history)"][h] = time_calls(
-            lambda h=h: imm.predict(X0, horizon=h, history=hist), runs)
-        out["imm (tracker predict)"][h] = time_calls(lambda h=h: tracker.predict(h), runs)
+            partial(imm.predict, X0, horizon=h, history=hist), runs)
+        out["imm (tracker predict)"][h] = time_calls(partial(tracker.predict, h), runs)
         for key in out:
             out[key][h]["branches"] = (lqr.predict(X0, horizon=h) if key == "lqr" else
                                        imm.predict(X0, horizon=h, history=hist)).n_branches
@@ -81,13 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     runs = 50 if args.quick else args.runs
     res = measure(runs, max(5, runs // 10))
-    rows = []
+    rows: list[list[object]] = []
     for name in ("lqr", "imm (stateless, 2 s history)", "imm (tracker predict)"):
-        rows.append([name] + [f"{res[name][h]['median'] * 1e3:.3f} ms "
-                              f"({res[name][h]['branches']} br.)" for h in HORIZONS])
+        rows.append([name, *(f"{res[name][h]['median'] * 1e3:.3f} ms "
+                             f"({res[name][h]['branches']} br.)" for h in HORIZONS)])
     for name in ("imm (stateless, 2 s history)", "imm (tracker predict)"):
-        rows.append([f"ratio {name} / lqr"] + [
-            f"{res[name][h]['median'] / res['lqr'][h]['median']:.2f}x" for h in HORIZONS])
+        rows.append([f"ratio {name} / lqr", *(
+            f"{res[name][h]['median'] / res['lqr'][h]['median']:.2f}x" for h in HORIZONS)])
     print(f"IMM vs LQR prediction runtime, median of {runs} runs ({machine()['cpus']} cores)\n")
     print(markdown_table(["variant"] + [f"{h} steps" for h in HORIZONS], rows))
     upd = res["imm (tracker update, one step)"]["median"] * 1e6

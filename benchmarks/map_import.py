@@ -23,7 +23,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -49,9 +49,9 @@ def default_map() -> Path:
     return root / EXAMPLE
 
 
-def run(path: Path, use_explicit: bool, keep: str) -> ImportResult:
+def run(path: Path, use_explicit: bool, keep: Literal["largest", "all"]) -> ImportResult:
     """One import, warnings silenced."""
-    opts = Lanelet2Options(use_explicit=use_explicit, build=BuildOptions(keep=keep))  # type: ignore[arg-type]
+    opts = Lanelet2Options(use_explicit=use_explicit, build=BuildOptions(keep=keep))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MapImportWarning)
         return import_lanelet2_result(path, options=opts)
@@ -77,13 +77,13 @@ def timed(path: Path, repeats: int) -> dict[str, Any]:
     require_lanelet2()
     out = {}
     for label, explicit in (("explicit", True), ("curbstone", False)):
-        times, res = [], None
+        times, results = [], []
         for _ in range(repeats):
             t = time.perf_counter()
-            res = run(path, explicit, "largest")
+            results.append(run(path, explicit, "largest"))
             times.append(time.perf_counter() - t)
         out[label] = {"times_s": times, "median_s": statistics.median(times), "min_s": min(times),
-                      **summary(res)}  # type: ignore[arg-type]
+                      **summary(results[-1])}
     return out
 
 

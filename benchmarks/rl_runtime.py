@@ -20,20 +20,28 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+if TYPE_CHECKING:
+    from prediction.baselines.grid import SemanticGrid
+    from prediction.baselines.value_iteration import ValueIterationParams
+    from prediction.graph import WalkGraph
+
 X0 = np.array([-3.5, -10.0, 1.0, math.pi / 2])
 GOAL = (10.0, 3.5)
 RESULTS = Path(__file__).resolve().parent / "results" / "rl_runtime.json"
 
 
-def _time(fn: Any, n_runs: int) -> dict[str, float]:
+def _time(fn: Callable[[], object], n_runs: int) -> dict[str, float]:
+    """Median, minimum and mean wall time [ms] of ``n_runs`` calls of ``fn`` after one."""
     fn()  # warm up
     ts = []
     for _ in range(n_runs):
@@ -68,33 +76,28 @@ def measure_rl(horizons: tuple[int, ...] = (50, 100, 150, 200), n_runs: int = 50
         ``targets`` and machine info.
     """
     from prediction.baselines.grid import rasterise
-    from prediction.baselines.rl import RLParams, RLPredictor, arm_end_goals
-    from prediction.baselines.value_iteration import ValueIterationParams, value_iteration
+    from prediction.baselines.rl import RLParams, RLPredictor
+    from prediction.baselines.value_iteration import ValueIterationParams
     from prediction.maps import paper_intersection
 
     graph = paper_intersection()
     grid = rasterise(graph)
     vi_params = ValueIterationParams()
-    goals = {"g": GOAL, **arm_end_goals(graph)}
-    out: dict[str, Any] = {"value_iteration": {}, "online_single_goal": {},
-                           "online_all_goals": {}}
     params = RLParams(alpha=alpha, n_samples=n_samples)
     with tempfile.TemporaryDirectory() as cache:
-        for name, pos in goals.items():
-            vf = value_iteration(grid, pos, vi_params, cache_dir=cache)
-            out["value_iteration"][name] = {"time_s": vf.solve_time_s, "n_iter": vf.n_iter,
-                                            "residual": vf.residual}
+        out: dict[str, Any] = {"value_iteration": _offline(graph, grid, vi_params, cache),
+                               "online_single_goal": {}, "online_all_goals": {}}
         single = RLPredictor(graph, goals={"g": GOAL}, params=params, cache_dir=cache)
         every = RLPredictor(graph, params=params, cache_dir=cache)
         t0 = time.perf_counter()
         RLPredictor(graph, params=params, cache_dir=cache)
         out["setup_all_goals_cached_s"] = time.perf_counter() - t0
     for H in horizons:
-        out["online_single_goal"][H] = _time(lambda H=H: single.predict(X0, horizon=H), n_runs)
-        out["online_all_goals"][H] = _time(lambda H=H: every.predict(X0, horizon=H),
+        out["online_single_goal"][H] = _time(partial(single.predict, X0, horizon=H), n_runs)
+        out["online_all_goals"][H] = _time(partial(every.predict, X0, horizon=H),
                                            max(5, n_runs // 5))
     history = np.stack([np.full(50, -3.5), np.linspace(-16.5, -10.1, 50)], axis=1)
-    out["goal_filter_ms"] = _time(lambda: every.goal_posterior(X0, history), n_runs)["median_ms"]
+    out["goal_filter_ms"] = _time(partial(every.goal_posterior, X0, history), n_runs)["median_ms"]
     vi_times = [v["time_s"] for v in out["value_iteration"].values()]
     out["value_iteration_summary"] = {"median_s": statistics.median(vi_times),
                                       "max_s": max(vi_times), "grid_shape": list(grid.shape)}
@@ -103,9 +106,28 @@ def measure_rl(horizons: tuple[int, ...] = (50, 100, 150, 200), n_runs: int = 50
                      "resolution_m": grid.resolution, "n_actions": vi_params.n_actions,
                      "discount": vi_params.discount, "tol": vi_params.tol,
                      "n_goals_all": len(every.goal_names)}
-    out["machine"] = {"python": sys.version.split()[0], "numpy": np.__version__,
-                      "platform": platform.platform(), "processor": platform.processor()}
+    out["machine"] = _machine()
     return out
+
+
+def _offline(graph: WalkGraph, grid: SemanticGrid, vi_params: ValueIterationParams,
+             cache: str) -> dict[str, dict[str, Any]]:
+    """Value iteration of the goal ``g`` and of every arm-end goal into the (empty) ``cache``
+    folder: goal -> ``time_s``, ``n_iter``, ``residual``."""
+    from prediction.baselines.rl import arm_end_goals
+    from prediction.baselines.value_iteration import value_iteration
+
+    out = {}
+    for name, pos in {"g": GOAL, **arm_end_goals(graph)}.items():
+        vf = value_iteration(grid, pos, vi_params, cache_dir=cache)
+        out[name] = {"time_s": vf.solve_time_s, "n_iter": vf.n_iter, "residual": vf.residual}
+    return out
+
+
+def _machine() -> dict[str, str]:
+    """Python and numpy versions, platform and processor."""
+    return {"python": sys.version.split()[0], "numpy": np.__version__,
+            "platform": platform.platform(), "processor": platform.processor()}
 
 
 def markdown(res: dict[str, Any]) -> str:

@@ -5,6 +5,11 @@ Every error subclasses a built-in so callers can catch ``ValueError`` without im
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from prediction.evaluation.datasets import LoadReport
+
 
 class PedmpcError(Exception):
     """Base class of all pedmpc errors."""
@@ -23,4 +28,13 @@ class ParameterError(PedmpcError, ValueError):
 
 
 class DataError(PedmpcError, FileNotFoundError):
-    """A dataset file is missing or malformed."""
+    """A dataset file is missing or malformed.
+
+    Attributes
+    ----------
+    report : LoadReport or None
+        What a tracks-file loader read and dropped before the error, when it got that far
+        (see :func:`~prediction.evaluation.datasets.load_generic_csv_with_report`).
+    """
+
+    report: LoadReport | None = None

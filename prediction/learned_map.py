@@ -59,7 +59,42 @@ _DIRECTION_COS = math.cos(math.radians(45.0))  # a sample walks along a strip wi
 
 @dataclass(frozen=True)
 class LearnParams:
-    """Parameters of :func:`learn_walk_graph` (see there for their meaning and units)."""
+    """Parameters of :func:`learn_walk_graph`.
+
+    Attributes
+    ----------
+    min_speed : float
+        Samples slower than this [m/s] are ignored (standing people define no direction).
+    cell : float
+        Spatial tolerance [m]: a piece supports a line when both its ends lie within ``cell`` of
+        it; strips are cut at along-track gaps above ``2 * cell``; junction points closer than
+        ``cell`` are snapped together; a strip may be extended by ``cell`` (plus the other
+        strip's half width) to meet a crossing strip.
+    simplify_tol : float
+        Douglas-Peucker tolerance [m] that cuts tracks into near-straight pieces.
+    min_piece : float
+        Shortest piece [m] used for the geometry.
+    angle_tol : float
+        Direction tolerance [deg] of a piece supporting a line (and of merging lines).
+    min_support : float
+        A line must explain at least this share of the moving samples.
+    max_lines : int
+        Most straight lines searched for (each can give several strips and edges).
+    width_percentile : float
+        Strip width = 2 x this percentile [%] of the absolute lateral offsets of its samples.
+    width_range : (float, float)
+        Clip range of the strip widths [m].
+    min_direction_share : float
+        An edge direction is emitted when at least this share of the strip's samples walk it.
+    v_ref_range : (float, float)
+        Clip range of the edges' reference speeds [m/s] (median speed of their samples).
+    kind : str
+        ``kind`` of every edge (tracks cannot tell a crosswalk from a sidewalk).
+    max_link : float
+        Parts of the graph that do not meet are linked by a connector strip from a node of one
+        to the nearest strip of the other if that gap is at most ``max_link`` [m]; parts
+        further from the main part (the one covering the most samples) are dropped.
+    """
 
     min_speed: float = 0.3
     cell: float = 1.5
@@ -166,39 +201,8 @@ def learn_walk_graph(
     params : LearnParams, optional
         All parameters at once (default :class:`LearnParams`'s defaults).
     **overrides
-        Single :class:`LearnParams` fields replacing those of ``params``, e.g. ``cell=2.0``:
-
-    cell : float
-        Spatial tolerance [m]: a piece supports a line when both its ends lie within ``cell`` of
-        it; strips are cut at along-track gaps above ``2 * cell``; junction points closer than
-        ``cell`` are snapped together; a strip may be extended by ``cell`` (plus the other
-        strip's half width) to meet a crossing strip.
-    min_speed : float
-        Samples slower than this [m/s] are ignored (standing people define no direction).
-    simplify_tol : float
-        Douglas-Peucker tolerance [m] that cuts tracks into near-straight pieces.
-    min_piece : float
-        Shortest piece [m] used for the geometry.
-    angle_tol : float
-        Direction tolerance [deg] of a piece supporting a line (and of merging lines).
-    min_support : float
-        A line must explain at least this share of the moving samples.
-    max_lines : int
-        Most straight lines searched for (each can give several strips and edges).
-    width_percentile : float
-        Strip width = 2 x this percentile [%] of the absolute lateral offsets of its samples.
-    width_range : (float, float)
-        Clip range of the strip widths [m].
-    min_direction_share : float
-        An edge direction is emitted when at least this share of the strip's samples walk it.
-    v_ref_range : (float, float)
-        Clip range of the edges' reference speeds [m/s] (median speed of their samples).
-    kind : str
-        ``kind`` of every edge (tracks cannot tell a crosswalk from a sidewalk).
-    max_link : float
-        Parts of the graph that do not meet are linked by a connector strip from a node of one
-        to the nearest strip of the other if that gap is at most ``max_link`` [m]; parts
-        further from the main part (the one covering the most samples) are dropped.
+        Single :class:`LearnParams` fields replacing those of ``params``, e.g. ``cell=2.0``
+        (see :class:`LearnParams` for their meaning and units).
 
     Returns
     -------
@@ -219,6 +223,14 @@ def learn_walk_graph(
     """
     p = _params(params, overrides)
     samples, pieces = _collect(tracks, p)
+    nodes, strips = _junctions(_strip_segments(samples, pieces, p), p.cell, p.angle_tol)
+    nodes, strips = _link_parts(nodes, strips, samples, p)
+    return _build_graph(nodes, strips, samples, p, name)
+
+
+def _strip_segments(samples: _Samples, pieces: _Pieces, p: LearnParams) -> list[_Segment]:
+    """The straight strips of the dominant lines (steps 2 and 3 of the module docstring);
+    DataError when no line explains ``min_support`` of the moving samples."""
     labels = _find_lines(samples, pieces, p)
     n_min = p.min_support * len(samples.speed)
     segments = [seg for lab in range(labels.max() + 1)
@@ -226,9 +238,7 @@ def learn_walk_graph(
     if not segments:
         raise DataError(f"learn_walk_graph: no straight walking line explains {p.min_support:.1%} "
                         f"of the {len(samples.speed)} moving samples; lower min_support")
-    nodes, strips = _junctions(segments, p.cell, p.angle_tol)
-    nodes, strips = _link_parts(nodes, strips, samples, p)
-    return _build_graph(nodes, strips, samples, p, name)
+    return segments
 
 
 def map_fit_report(graph: WalkGraph, tracks: Sequence[Track], *, min_speed: float = 0.3,
@@ -281,7 +291,8 @@ def _collect(tracks: Sequence[Track], p: LearnParams) -> tuple[_Samples, _Pieces
     if len(tracks) == 0:
         raise DataError("learn_walk_graph: no tracks given; pass at least one Track with moving "
                         "samples")
-    xy, speed, heading, piece, a, b, w = [], [], [], [], [], [], []
+    xy, speed, heading, piece, b, w = [], [], [], [], [], []
+    a: list[np.ndarray] = []  # piece start points [m]; its length numbers the pieces
     n = 0
     for tr in sorted(tracks, key=lambda t: str(t.id)):
         for run in _moving_runs(tr, p.min_speed):

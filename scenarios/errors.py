@@ -119,6 +119,10 @@ class Number:
     def __call__(self, value: Any) -> float | None:
         if value is None and self.optional:
             return None
+        return self.number(value)
+
+    def number(self, value: Any) -> float:
+        """``value`` as a float in the interval; :class:`_Rejected` otherwise (None too)."""
         if not _is_number(value):
             raise _Rejected
         x = float(value)
@@ -231,7 +235,7 @@ class NumberList:
     def __call__(self, value: Any) -> tuple[float, ...]:
         items = _sequence(value)
         elem = Number(-self.bound, self.bound)
-        return tuple(elem(x) for x in items)  # type: ignore[misc]
+        return tuple(elem.number(x) for x in items)
 
 
 @dataclass(frozen=True)

@@ -26,13 +26,16 @@ def test_predict_writes_picture_and_json(tmp_path, paper_predictor):
     np.testing.assert_allclose(b0["semi_axes"], ref.ellipses(0.99).semi_axes[0])
     assert len(b0["shape_matrices"]) == 61
 
+
 def test_predict_off_map_is_a_clear_error(tmp_path, capsys):
     rc = main(["predict", "--state", "0", "0", "1", "0", "--out", str(tmp_path / "x.png")])
     assert rc == 2
     assert "on no walking strip" in capsys.readouterr().err
 
+
 def test_no_command_prints_help(capsys):
     assert main([]) == 2
+
 
 @pytest.mark.parametrize("bad, fragment", [
     (["predict", "--horizon", "x"], "expected an integer"),
@@ -67,7 +70,6 @@ def test_predict_default_output_and_no_silent_overwrite(tmp_path, monkeypatch, c
     assert "pass --overwrite" in capsys.readouterr().err
     assert main(["predict", "--horizon", "20", "--out", str(first), "--overwrite"]) == 0
     assert sorted(p.name for p in first.parent.iterdir()) == ["pred.png"]  # no temporary left
-
 
 
 def test_predict_imm_with_a_history_file(tmp_path):

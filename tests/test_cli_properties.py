@@ -39,7 +39,8 @@ def test_random_bad_option_values_are_refused_cleanly(tmp_path, capsys, monkeypa
         argv = [name] + [p.format(value) if p == "{}" else p for p in parts]
     else:
         argv = [name, *parts, value]
-    if name in ("demo", "compare", "evaluate", "scenario"):
+    heavy = name in ("demo", "compare", "evaluate", "scenario")
+    if heavy:
         argv += ["--out", str(tmp_path / "out_dir" / "x"), "--help-never"]  # never runs the work
     guard = tmp_path / "guard"
     guard.mkdir(exist_ok=True)
@@ -54,6 +55,10 @@ def test_random_bad_option_values_are_refused_cleanly(tmp_path, capsys, monkeypa
     assert rc in (0, 2), (argv, rc, err)
     assert "Traceback" not in err and "internal error" not in err, (argv, err)
     assert rc == 0 or err.strip(), argv
+    if heavy:  # the value is refused by its option's parser, or accepted (then the unknown flag)
+        option = [p for p in parts if p.startswith("--")][-1]
+        assert rc == 2 and (f"argument {option}:" in err
+                            or "unrecognized arguments: --help-never" in err), (argv, err)
     assert _snapshot(guard) == before
 
 
@@ -63,4 +68,5 @@ def test_incomplete_commands_print_help_or_usage_with_exit_2(argv, capsys):
         rc = main(argv)
     except SystemExit as exc:
         rc = exc.code
-    assert rc == 2 and capsys.readouterr()
+    captured = capsys.readouterr()
+    assert rc == 2 and "usage: pedmpc" in captured.out + captured.err

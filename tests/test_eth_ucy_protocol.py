@@ -110,7 +110,7 @@ def test_one_scene_benchmark(zara1):
     assert r["windows"] == f["windows"] > 500 and r["edges"] == f["edges"] > 0
     assert 0.3 <= f["map_speed"] <= 2.5
     for key in (*METRICS, "cv_full_file"):
-        assert all(math.isfinite(v) and 0.0 < v < 5.0 for v in r[key]), key
+        assert len(r[key]) > 0 and all(math.isfinite(v) and 0.0 < v < 5.0 for v in r[key]), key
     cv, full = np.array(r["cv"]), np.array(r["cv_full_file"])
     assert not np.array_equal(cv, full)  # other windows
     assert np.abs(cv - full).max() < 0.15 * full.max()  # but the same predictor and data

@@ -76,10 +76,11 @@ def test_dut_units_frames_and_counts(dut):
 
 
 def test_dut_alignment_is_reproducible_and_applied():
-    from prediction.evaluation.datasets import dut_offsets, estimate_dut_offsets, load_dut
+    from prediction.evaluation.datasets import DUT_CLIPS, dut_offsets, estimate_dut_offsets, load_dut
 
     shipped = dut_offsets()
     est = estimate_dut_offsets(DATA)
+    assert set(shipped) == set(est) == set(DUT_CLIPS)
     for clip, (ox, oy) in shipped.items():
         assert est[clip] == pytest.approx((ox, oy), abs=0.06), clip
     raw = load_dut(DATA, clips=["intersection_10"], align=False)
@@ -101,19 +102,50 @@ def test_dut_map_fits_the_tracks(dut, dut_graph):
     assert abs(np.median(ys) - 0.5 * (geo.p0[1] + geo.p1[1])) < 2.0
 
 
-def test_dut_runner_smoke(dut, dut_graph):
+@pytest.fixture(scope="module")
+def clip03_result(dut, dut_graph):
+    """LQR and constant velocity on clip 03 at 1 s and 3 s (every mode and subset)."""
     from prediction.evaluation.runner import EvaluationConfig, build_predictors, evaluate
 
     tracks = [t for t in dut if t.clip == "intersection_03"]
     cfg = EvaluationConfig(horizons_s=(1.0, 3.0), stride_s=1.0)
-    res = evaluate(tracks, build_predictors(["lqr", "cv"], dut_graph), graph=dut_graph,
-                   config=cfg, progress=False)
+    return evaluate(tracks, build_predictors(["lqr", "cv"], dut_graph), graph=dut_graph,
+                    config=cfg, progress=False)
+
+
+def test_dut_runner_smoke(clip03_result):
+    res, cfg = clip03_result, clip03_result.config
     subsets = {r["subset"] for r in res.rows}
     assert {"all", "road_crossing"} <= subsets <= {"all", "road_crossing", "standing", "fast",
                                                    "off_map"}
-    for r in res.select(predictor="lqr"):
+    lqr_rows = res.select(predictor="lqr")
+    assert {r["horizon_s"] for r in lqr_rows} == set(cfg.horizons_s)
+    for r in lqr_rows:
         assert 0.0 < r["mean_euclidean"] < 3.0 and 0.5 < r["coverage"] <= 1.0
     assert res.n_off_map == sum(r["n_off_map"] for r in res.select(predictor="cv")[:1])
+
+
+def test_documentation_figures_are_drawn(dut, dut_graph, clip03_result, tmp_path):
+    """The functions that draw docs/figures/dut_map_overlay.png, dut_cv_before_after.png and the
+    IMM curves and waiting pedestrian (on a small run here)."""
+    from prediction.evaluation.figures import plot_dut_overlay
+    from prediction.evaluation.imm_figures import draw_imm_figures, waiting_example
+    from prediction.evaluation.report import draw_cv_figures
+    from prediction.imm import IMMPredictor, imm_params
+
+    overlay = tmp_path / "overlay.png"
+    plot_dut_overlay(dut_graph, [t for t in dut if t.clip == "intersection_01"], overlay, root=DATA)
+    cv = draw_cv_figures(clip03_result.rows, tmp_path, prefix="cv")
+    example = waiting_example(dut)
+    assert example is not None
+    track, step = example
+    imm = draw_imm_figures(clip03_result.rows, tmp_path, prefix="imm", subsets=["all", "road_crossing"],
+                           predictors=("lqr", "cv"),
+                           example=(IMMPredictor(dut_graph, imm_params("dut")), track, step, dut_graph))
+    assert [p.name for p in cv + imm] == ["cv_before_after.png", "imm_curves_mixture.png",
+                                          "imm_curves_pruned.png", "imm_waiting_pedestrian.png"]
+    for p in (overlay, *cv, *imm):
+        assert p.stat().st_size > 10_000, p
 
 
 # ---------------------------------------------------------------------------- other datasets

@@ -69,9 +69,10 @@ def assert_no_dead_end_inside(graph: WalkGraph) -> None:
     for e in graph.edges.values():
         strips_at[e.start].add(frozenset((e.start, e.end)))
         strips_at[e.end].add(frozenset((e.start, e.end)))
-    for eid, e in graph.edges.items():
-        if len(strips_at[e.end]) >= 2:
-            assert graph.successors(eid), f"edge {eid} dead-ends at junction {e.end}"
+    into_junctions = [eid for eid, e in graph.edges.items() if len(strips_at[e.end]) >= 2]
+    assert into_junctions, f"map '{graph.name}' has no junction"
+    for eid in into_junctions:
+        assert graph.successors(eid), f"edge {eid} dead-ends at junction {graph.edge(eid).end}"
 
 
 # ---------------------------------------------------------------------------- geometry

@@ -154,7 +154,8 @@ def test_random_mutations_match_jsonschema_and_raise_only_map_errors(mutations):
     try:
         map_from_dict(data)
     except MapError:
-        pass
+        return
+    assert ours == [], f"a map the schema rejects was loaded: {ours[:2]}"
 
 
 @pytest.mark.parametrize("suffix", [".json", ".toml"])

@@ -10,9 +10,15 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from prediction.baselines.rl import RLParams, RLPredictor
+    from prediction.contract import Branch, Prediction
+    from prediction.graph import WalkGraph
+    from prediction.lqr import LQRPredictor
 
 FIG4_START = (-3.5, -10.0, 1.0, math.pi / 2)
 FIG4_GOAL = (10.0, 3.5)
@@ -20,7 +26,7 @@ FIG5_START = (-3.5, -3.5, 1.0, math.pi / 4)
 FIG5_GOAL = (3.5, 3.5)
 
 
-def _with_branches(pred: Any, keep: list) -> Any:
+def _with_branches(pred: Prediction, keep: list[Branch]) -> Prediction:
     """``pred`` restricted to the branches ``keep``, weights renormalised."""
     from prediction.contract import Branch, Prediction
 
@@ -30,7 +36,7 @@ def _with_branches(pred: Any, keep: list) -> Any:
         for b in keep))
 
 
-def branches_reaching(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
+def branches_reaching(pred: Prediction, graph: WalkGraph, goal: tuple[float, float]) -> Prediction:
     """The LQR prediction restricted to branches following an edge whose strip contains
     ``goal`` (weights renormalised)."""
 
@@ -41,8 +47,9 @@ def branches_reaching(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
     return _with_branches(pred, keep)
 
 
-def _two_panels(graph: Any, rl_pred: Any, lqr_pred: Any, goal: tuple[float, float],
+def _two_panels(graph: WalkGraph, rl_pred: Prediction, lqr_pred: Prediction, goal: tuple[float, float],
                 limits: tuple[float, float, float, float], title: str, path: Path) -> Path:
+    """RL (left) and LQR (right) predictions on the map, with the goal, written to ``path``."""
     import matplotlib.pyplot as plt
 
     from prediction.contract import Branch, Prediction
@@ -79,7 +86,9 @@ def _two_panels(graph: Any, rl_pred: Any, lqr_pred: Any, goal: tuple[float, floa
     return path
 
 
-def _predictors(goal: tuple[float, float], params: Any, seed: int, **cache: Any) -> tuple:
+def _predictors(goal: tuple[float, float], params: RLParams | None, seed: int, **cache: Any
+                ) -> tuple[WalkGraph, RLPredictor, LQRPredictor]:
+    """The paper map, the RL predictor heading to ``goal`` and the LQR predictor."""
     from prediction.baselines.rl import RLPredictor
     from prediction.lqr import LQRPredictor
     from prediction.maps import paper_intersection
@@ -89,8 +98,8 @@ def _predictors(goal: tuple[float, float], params: Any, seed: int, **cache: Any)
     return graph, rl, LQRPredictor(graph)
 
 
-def fig4_rl_vs_lqr(path: str | Path, *, params: Any = None, horizon: int = 200, seed: int = 0,
-                   **cache: Any) -> Path:
+def fig4_rl_vs_lqr(path: str | Path, *, params: RLParams | None = None, horizon: int = 200,
+                   seed: int = 0, **cache: Any) -> Path:
     """The paper's Fig. 4: RL (left) and LQR pruned to the branches reaching ``g`` (right).
 
     Parameters
@@ -115,7 +124,7 @@ def fig4_rl_vs_lqr(path: str | Path, *, params: Any = None, horizon: int = 200, 
                        Path(path))
 
 
-def fig5_symmetric_goal(path: str | Path, *, params: Any = None, horizon: int = 100,
+def fig5_symmetric_goal(path: str | Path, *, params: RLParams | None = None, horizon: int = 100,
                         seed: int = 0, **cache: Any) -> Path:
     """The paper's Fig. 5: a goal reached by two symmetric shortest paths.
 
@@ -134,14 +143,14 @@ def fig5_symmetric_goal(path: str | Path, *, params: Any = None, horizon: int = 
                        f"[3.5, 3.5] (RL alpha = {rl.params.alpha:g})", Path(path))
 
 
-def _one_per_route(pred: Any, graph: Any, goal: tuple[float, float]) -> Any:
+def _one_per_route(pred: Prediction, graph: WalkGraph, goal: tuple[float, float]) -> Prediction:
     """Per route to the node nearest ``goal`` (edge prefix up to the first edge ending there),
     keep the branch whose final mean is closest to the goal (weights renormalised)."""
 
     g = np.asarray(goal, float)
     nodes = graph.nodes
     node = min(nodes, key=lambda n: float(np.hypot(*(nodes[n].xy - g))))
-    best: dict[tuple[str, ...], Any] = {}
+    best: dict[tuple[str, ...], tuple[float, Branch]] = {}
     for b in pred.branches:
         ends = [k for k, e in enumerate(b.edges) if graph.edge(e).end == node]
         if not ends:

@@ -98,7 +98,8 @@ class SemanticGrid:
     @property
     def shape(self) -> tuple[int, int]:
         """``(ny, nx)``."""
-        return self.labels.shape  # type: ignore[return-value]
+        ny, nx = self.labels.shape
+        return ny, nx
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -135,7 +136,7 @@ class SemanticGrid:
         i, j = self.cell_index(points)
         return self.labels[i, j]
 
-    def check_inside(self, name: str, point: np.ndarray) -> np.ndarray:
+    def check_inside(self, name: str, point: np.ndarray | tuple[float, float]) -> np.ndarray:
         """Return ``point`` (2,) as floats, raising :class:`MapError` if it is off the grid."""
         p = check_finite(name, np.asarray(point, float)[:2])
         if not bool(self.contains(p)):

@@ -31,10 +31,12 @@ with
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -58,7 +60,11 @@ from prediction.validation import (
     check_state,
 )
 
-_DEFAULT_CACHE = object()
+
+class _Default(enum.Enum):
+    """Sentinel for a keyword left at its default (None has a meaning of its own)."""
+
+    CACHE_DIR = "default cache folder"
 
 
 @dataclass(frozen=True)
@@ -203,7 +209,7 @@ class RLPredictor:
         ts: float | None = None,
         grid_params: GridParams | None = None,
         vi_params: ValueIterationParams | None = None,
-        cache_dir: str | Path | None | object = _DEFAULT_CACHE,
+        cache_dir: str | Path | None | Literal[_Default.CACHE_DIR] = _Default.CACHE_DIR,
         seed: int = 0,
         name: str = "rl",
     ) -> None:
@@ -218,7 +224,7 @@ class RLPredictor:
         self.ts = float(self.params.ts)
         self.name = name
         self.seed = int(seed)
-        self.cache_dir = default_cache_dir() if cache_dir is _DEFAULT_CACHE else cache_dir
+        self.cache_dir = default_cache_dir() if cache_dir is _Default.CACHE_DIR else cache_dir
         goals = arm_end_goals(graph) if goals is None else dict(goals)
         if not goals:
             raise ParameterError(f"map '{graph.name}' has no goals (no arm ends); pass goals=")
@@ -344,7 +350,8 @@ class RLPredictor:
                 raise InputError(f"prior must be non-negative with a positive sum, got {prior}")
             with np.errstate(divide="ignore"):
                 logb = np.log(pr / pr.sum())
-        starts, psi = [], []
+        starts: list[np.ndarray] = []
+        psi: list[np.ndarray] = []
         if history is not None:
             track = np.vstack([history, x[None, :2]])
             d = np.diff(track, axis=0)
@@ -358,8 +365,8 @@ class RLPredictor:
             b = np.exp(logb - logb.max())
             return b / b.sum()
         pts = np.concatenate(starts)
-        psi = np.concatenate(psi)
-        kern = np.exp(self.params.observation_kappa * (np.cos(psi[:, None] - self._phi) - 1.0))
+        psi_all = np.concatenate(psi)
+        kern = np.exp(self.params.observation_kappa * (np.cos(psi_all[:, None] - self._phi) - 1.0))
         flat = self._flat_cells(pts)
         A = self._phi.size
         rows = self._cum[np.arange(G)[:, None] * self._ncell + flat[None, :], :A]  # (G, T, A)
@@ -437,14 +444,20 @@ class RLPredictor:
             keep = np.array([int(np.argmax(post))])
         weights = post[keep] / post[keep].sum()
         traj = self._simulate(x, cov0, keep, horizon, rng)  # (H+1, 4, G*N)
+        return Prediction(self.ts, horizon, self._branches(traj, keep, weights))
+
+    def _branches(self, traj: np.ndarray, goals: np.ndarray, weights: np.ndarray
+                  ) -> tuple[Branch, ...]:
+        """One branch per goal index of ``goals`` with weight ``weights`` from the sampled
+        trajectories ``traj (H+1, 4, len(goals) * n_samples)`` (goal by goal)."""
         N = int(self.params.n_samples)
         branches = []
-        for b, (gk, w) in enumerate(zip(keep, weights, strict=True)):
+        for b, (gk, w) in enumerate(zip(goals, weights, strict=True)):
             S = traj[:, :, b * N:(b + 1) * N]  # (H+1, 4, N)
             means, covs = _sample_moments(S, float(self.params.cov_floor))
             samples = np.ascontiguousarray(S[:, :2, :].transpose(2, 0, 1))
             branches.append(Branch((self.goal_names[gk],), means, covs, (), float(w), samples))
-        return Prediction(self.ts, horizon, tuple(branches))
+        return tuple(branches)
 
     def _simulate(self, x: np.ndarray, cov0: np.ndarray | None, goals: np.ndarray,
                   horizon: int, rng: np.random.Generator) -> np.ndarray:

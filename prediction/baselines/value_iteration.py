@@ -222,7 +222,7 @@ def _stencils(step_cells: float, n_actions: int, discount: float,
 class _Backup:
     """The Bellman backup of one grid and parameter set, on a padded value array."""
 
-    def __init__(self, grid: SemanticGrid, goal_mask: np.ndarray, params: ValueIterationParams):
+    def __init__(self, grid: SemanticGrid, goal_mask: np.ndarray, params: ValueIterationParams) -> None:
         self.ny, self.nx = grid.shape
         self.gamma = float(params.discount)
         step = params.step_cells(grid.resolution)

@@ -32,11 +32,12 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Literal, overload
 
 import numpy as np
 
@@ -254,6 +255,14 @@ def _fmt_id(pid: object) -> str:
 
 
 # ---------------------------------------------------------------------------- data location
+@overload
+def data_root(required: Literal[True] = ...) -> Path: ...
+
+
+@overload
+def data_root(required: bool) -> Path | None: ...
+
+
 def data_root(required: bool = True) -> Path | None:
     """Folder holding the shared datasets.
 
@@ -285,7 +294,7 @@ def data_root(required: bool = True) -> Path | None:
 
 
 def _root(root: str | Path | None) -> Path:
-    return Path(root) if root is not None else data_root()  # type: ignore[return-value]
+    return Path(root) if root is not None else data_root()
 
 
 def _need(path: Path) -> Path:
@@ -422,7 +431,7 @@ def estimate_dut_offsets(root: str | Path | None = None, *, reference: str = "in
         im = Image.open(_need(base / "backgrounds" / f"{clip}_background_GSOC.png")).convert("L")
         w, h = im.size
         im = im.resize((round(w / ratio * pixels_per_metre), round(h / ratio * pixels_per_metre)),
-                       Image.BILINEAR)
+                       Image.Resampling.BILINEAR)
         a = np.asarray(im, float)
         gy, gx = np.gradient(a - a.mean())
         g = np.hypot(gx, gy) * np.outer(np.hanning(a.shape[0]), np.hanning(a.shape[1]))
@@ -431,14 +440,14 @@ def estimate_dut_offsets(root: str | Path | None = None, *, reference: str = "in
         return np.fft.fft2(out)
 
     F_ref = prep(reference)
-    offsets = {}
+    offsets: dict[str, tuple[float, float]] = {}
     for clip in DUT_CLIPS:
         R = F_ref * np.conj(prep(clip))
         r = np.fft.ifft2(R / (np.abs(R) + 1e-9)).real
         iy, ix = np.unravel_index(int(np.argmax(r)), r.shape)
         iy = iy - size if iy > size // 2 else iy
         ix = ix - size if ix > size // 2 else ix
-        offsets[clip] = (ix / pixels_per_metre, iy / pixels_per_metre)
+        offsets[clip] = (float(ix) / pixels_per_metre, float(iy) / pixels_per_metre)
     return offsets
 
 
@@ -597,7 +606,14 @@ def load_vru(root: str | Path | None = None, *, categories: Iterable[str] | None
 
 # ---------------------------------------------------------------------------- generic CSV
 GENERIC_COLUMNS = ("track_id", "t", "x", "y")
-"""Required columns of the generic CSV format (any order; an optional ``clip`` column)."""
+"""Required columns of the generic CSV format.
+
+A header row names at least these columns (any order; other columns are ignored except
+``clip``), then one row per sample: ``track_id`` any string or number, ``t`` time [s] (any,
+possibly irregular, sampling), ``x, y`` position [m] in the frame of the map file used with it.
+Rows need not be sorted. An optional ``clip`` column groups tracks into recordings (default:
+the file name's stem); track ids are ``csv/<clip>/<track_id>`` (``#1``, ``#2``... for pieces
+split at time gaps above ``max_gap``). See ``docs/tracks_csv.md``."""
 ROW_EMPTY_ID = "empty track_id"
 ROW_BAD_TIME = "NaN, inf or empty time"
 ROW_TIME_RANGE = "time out of range"
@@ -608,7 +624,11 @@ ROW_DUPLICATE = "duplicate identical row"
 ROW_REASONS = (ROW_EMPTY_ID, ROW_BAD_TIME, ROW_TIME_RANGE, ROW_BAD_POSITION, ROW_POSITION_RANGE,
                ROW_CONFLICT, ROW_DUPLICATE)
 """Why :func:`load_generic_csv` drops a row (in the order they are tested; a row gets the first
-that applies)."""
+that applies): empty ``track_id``; NaN, inf or empty ``t``; ``|t| >`` :data:`MAX_ABS_TIME`;
+NaN, inf or empty ``x`` or ``y``; ``|x|`` or ``|y| >`` :data:`MAX_ABS_POSITION`; samples of one
+track sharing a timestamp: *all* of them when their positions differ (which one is right is
+unknown), all but the first when they are identical. A dropped row is reported, never an
+error."""
 TRACK_SINGLE_SAMPLE = "single sample"
 TRACK_TOO_SHORT = "too short"
 TRACK_REASONS = (TRACK_SINGLE_SAMPLE, TRACK_TOO_SHORT)
@@ -756,7 +776,7 @@ def _listed(word: str, items: Sequence[int], count: int) -> str:
 def _error_with_report(message: str, report: LoadReport | None) -> DataError:
     """A :class:`DataError` carrying the load report as attribute ``report``."""
     exc = DataError(message)
-    exc.report = report  # type: ignore[attr-defined]
+    exc.report = report
     return exc
 
 
@@ -846,7 +866,7 @@ def _read_generic_rows(path: Path) -> _GenericRows:
             continue
         if len(row) < need:
             raise DataError(f"data file '{path}' line {line}: expected at least {need} cells "
-                            f"(columns {sorted(cols, key=cols.get)}), got {len(row)}: "
+                            f"(columns {sorted(cols, key=cols.__getitem__)}), got {len(row)}: "
                             f"{','.join(row)[:80]!r}")
         v = [_number(row[cols[c]]) for c in ("t", "x", "y")]
         bad += [(line, c, row[cols[c]]) for c, x in zip("txy", v, strict=True) if x is None]
@@ -970,13 +990,9 @@ def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
                                  max_gap: float = 1.0) -> tuple[list[Track], LoadReport]:
     """User tracks in the generic CSV format, and a :class:`LoadReport` of what was dropped.
 
-    Format: a header row naming at least the columns ``track_id,t,x,y`` (any order; other
-    columns are ignored except ``clip``), then one row per sample: ``track_id`` any string or
-    number, ``t`` time [s] (any, possibly irregular, sampling), ``x, y`` position [m] in the
-    frame of the map file used with it. Rows need not be sorted. An optional ``clip`` column
-    groups tracks into recordings (default: the file name's stem); track ids are
-    ``csv/<clip>/<track_id>`` (``#1``, ``#2``... for pieces split at time gaps above
-    ``max_gap``). See ``docs/tracks_csv.md``.
+    Format (:data:`GENERIC_COLUMNS`, ``docs/tracks_csv.md``): a header naming at least the
+    columns ``track_id,t,x,y`` (any order, optional ``clip``), one row per sample, ``t`` [s],
+    ``x, y`` [m]; track ids ``csv/<clip>/<track_id>`` (``#1``, ``#2``... after gaps).
 
     Parameters
     ----------
@@ -1009,12 +1025,9 @@ def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
 
     Notes
     -----
-    Dropped rows (reported, never an error): empty ``track_id``; NaN, inf or empty ``t``;
-    ``|t| >`` :data:`MAX_ABS_TIME`; NaN, inf or empty ``x`` or ``y``; ``|x|`` or
-    ``|y| >`` :data:`MAX_ABS_POSITION`; samples of one track sharing a timestamp: *all* of them
-    when their positions differ (which one is right is unknown), all but the first when they
-    are identical. Dropped tracks: a single distinct time, or samples spanning less than one
-    ``ts`` step.
+    Dropped rows and tracks are reported, never an error: :data:`ROW_REASONS` and
+    :data:`TRACK_REASONS` list why (a single distinct time, or samples spanning less than one
+    ``ts`` step, drop a track).
     """
     ts = check_positive("ts", ts)
     velocity_window = check_positive("velocity_window", velocity_window)
@@ -1025,17 +1038,21 @@ def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
     kept = reason == ""
     steps, _ = _time_steps(r, kept)
     gaps = int((steps > max_gap).sum())
-    report = _make_report(path, r, reason, 0, [], gaps, ts, max_gap)
-    if not len(r.t):
-        raise _error_with_report(f"data file '{path}' has no data rows after its header (line 1): "
-                                 "nothing is left to load", report)
-    _check_time_units(path, r, kept, ts, report)
+    _check_rows(path, r, kept, _make_report(path, r, reason, 0, [], gaps, ts, max_gap))
     tracks, dropped = _generic_tracks(r, kept, ts=ts, velocity_window=velocity_window,
                                       max_gap=max_gap)
     report = _make_report(path, r, reason, len(tracks), dropped, gaps, ts, max_gap)
     if not tracks:
         raise _nothing_left(path, report, steps)
     return tracks, report
+
+
+def _check_rows(path: Path, r: _GenericRows, kept: np.ndarray, report: LoadReport) -> None:
+    """DataError carrying ``report`` for a file without data rows or with times in ms."""
+    if not len(r.t):
+        raise _error_with_report(f"data file '{path}' has no data rows after its header (line 1): "
+                                 "nothing is left to load", report)
+    _check_time_units(path, r, kept, report.ts, report)
 
 
 def _nothing_left(path: Path, report: LoadReport, steps: np.ndarray) -> DataError:
@@ -1060,7 +1077,8 @@ def load_generic_csv(path: str | Path, *, ts: float = 0.1, velocity_window: floa
 
 def load_dataset(name: str, root: str | Path | None = None, **kwargs) -> list[Track]:
     """Dispatch by name: ``"dut"``, ``"citr"``, ``"eth_ucy"``, ``"vru"``."""
-    loaders = {"dut": load_dut, "citr": load_citr, "eth_ucy": load_eth_ucy, "vru": load_vru}
+    loaders: dict[str, Callable[..., list[Track]]] = {"dut": load_dut, "citr": load_citr,
+                                                      "eth_ucy": load_eth_ucy, "vru": load_vru}
     if name not in loaders:
         raise DataError(f"unknown dataset '{name}': expected one of {sorted(loaders)} (or a "
                         "generic CSV file via load_generic_csv)")

@@ -147,8 +147,9 @@ def dut_study(tracks: Sequence[Track] | None = None, *, n_folds: int = 4,
     from prediction.maps import get_map
 
     hand = get_map("dut_intersection")
-    folds, lqr = [], {"hand": [], "learned": []}
-    shares = {"hand": [], "learned": []}
+    folds = []
+    lqr: dict[str, list[list[dict[str, Any]]]] = {"hand": [], "learned": []}
+    shares: dict[str, list[tuple[float, int]]] = {"hand": [], "learned": []}
     for split in dut_splits(tracks, n_folds):
         graph, row = held_out_fit(split, **learn_options)
         hand_check = map_check(hand, split.test)

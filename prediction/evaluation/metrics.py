@@ -197,9 +197,7 @@ def prune_to_track(prediction: Prediction, future: np.ndarray, graph: WalkGraph 
     if not fut_ok.any():
         return prediction
     ids = set(graph.edge_ids) if graph is not None else set()
-    use_graph = graph is not None and all(b.edges and set(b.edges) <= ids
-                                          for b in prediction.branches)
-    if use_graph:
+    if graph is not None and all(b.edges and set(b.edges) <= ids for b in prediction.branches):
         dist = strip_distances(graph, fut[fut_ok])
         cols = {e: i for i, e in enumerate(graph.edge_ids)}
         scores = np.array([dist[:, [cols[e] for e in b.edges]].min(axis=1).mean()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -58,11 +59,8 @@ def draw_figures(result: EvaluationResult, tracks: Sequence[Track],
     * ``<prefix>_fig11_delta_f.png``, ``<prefix>_fig12_delta_lambda.png``: eqs. 9, 10;
     * ``<prefix>_coverage.png``: 99 % ellipse coverage against horizon.
     """
-    import matplotlib.pyplot as plt
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    paths: list[Path] = []
     ts = result.config.ts
     H = round(horizon_s / ts)
     tr = example_track(tracks, graph=graph)
@@ -70,50 +68,76 @@ def draw_figures(result: EvaluationResult, tracks: Sequence[Track],
     preds = {n: p.predict(tr.states[k0], horizon=H) for n, p in predictors.items()}
     p8 = folder / f"{prefix}_fig08_prediction.png"
     plot_prediction_vs_track(preds, tr, k0, graph, p8, y_down=y_down)
-    paths.append(p8)
+    paths = [p8]
     lqr_name = next((n for n in predictors if n.startswith("lqr")), None)
     if lqr_name is not None:
         tr = jaywalk_example(tracks, graph) if graph is not None else tr
-        fig, axes = plt.subplots(1, 3, figsize=(18, 5.5))
-        for a, frac in zip(axes, (0.1, 0.4, 0.7), strict=True):
-            k = max(round(0.4 / ts), int(frac * (len(tr) - 1)))
-            plot_prediction_vs_track({lqr_name: predictors[lqr_name].predict(
-                tr.states[k], horizon=H)}, tr, k, graph, None, ax=a, y_down=y_down)
-        p9 = folder / f"{prefix}_fig09_lqr_times.png"
-        fig.savefig(p9, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p9)
+        paths.append(_draw_lqr_times(predictors[lqr_name], lqr_name, tr, graph, H, ts,
+                                     folder / f"{prefix}_fig09_lqr_times.png", y_down=y_down))
     subsets = [s for s in dict.fromkeys(r["subset"] for r in result.rows) if "[" not in s]
-    fig, axes = plt.subplots(len(subsets), 2, figsize=(12, 4 * len(subsets)), squeeze=False)
-    for i, sub in enumerate(subsets):
-        plot_metric_vs_horizon(result.rows, "l2", subset=sub, ax=axes[i, 0],
-                               ylabel="eq. 8 l2 error (norm of mean error) [m]")
-        plot_metric_vs_horizon(result.rows, "mean_euclidean", subset=sub, ax=axes[i, 1],
-                               ylabel="mean Euclidean error [m]")
-    p10 = folder / f"{prefix}_fig10_l2.png"
-    fig.savefig(p10, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p10)
+    paths.append(_draw_errors(result.rows, subsets, folder / f"{prefix}_fig10_l2.png"))
     for metric, fig_name, label, ref in (
         ("delta_f", "fig11_delta_f", "eq. 9 Delta_F [m^2]", None),
         ("delta_lambda", "fig12_delta_lambda", "eq. 10 Delta_Lambda [m^4]", 0.0),
         ("coverage", "coverage", "99 % ellipse coverage", 0.99),
     ):
-        fig, axes = plt.subplots(1, len(subsets), figsize=(6 * len(subsets), 4), squeeze=False)
-        for a, sub in zip(axes[0], subsets, strict=True):
-            plot_metric_vs_horizon(result.rows, metric, subset=sub, ax=a, ylabel=label,
-                                   reference=ref)
-            if metric == "delta_lambda":
-                a.set_yscale("symlog", linthresh=0.1)
-            if metric == "coverage":
-                a.axhspan(0.97, 1.0, color="g", alpha=0.1)
-                lo = min(0.5, float(np.nanmin([r["coverage"] for r in result.rows])))
-                a.set_ylim(lo, 1.01)
-        p = folder / f"{prefix}_{fig_name}.png"
-        fig.savefig(p, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_draw_metric(result.rows, subsets, metric, label, ref,
+                                  folder / f"{prefix}_{fig_name}.png"))
     return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (110 dpi, tight) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _draw_lqr_times(predictor: Predictor, name: str, tr: Track, graph: WalkGraph | None,
+                    horizon: int, ts: float, path: Path, *, y_down: bool) -> Path:
+    """Fig. 9: the prediction of ``predictor`` from three start times (10, 40, 70 % of the
+    track, at least 0.4 s in) of ``tr``, ``horizon`` steps of ``ts`` [s]."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(18, 5.5))
+    for a, frac in zip(axes, (0.1, 0.4, 0.7), strict=True):
+        k = max(round(0.4 / ts), int(frac * (len(tr) - 1)))
+        plot_prediction_vs_track({name: predictor.predict(tr.states[k], horizon=horizon)}, tr, k,
+                                 graph, None, ax=a, y_down=y_down)
+    return _save(fig, path)
+
+
+def _draw_errors(rows: list[dict[str, Any]], subsets: list[str], path: Path) -> Path:
+    """Fig. 10: eq. 8 l2 error and mean Euclidean error against horizon, a row per subset."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(subsets), 2, figsize=(12, 4 * len(subsets)), squeeze=False)
+    for i, sub in enumerate(subsets):
+        plot_metric_vs_horizon(rows, "l2", subset=sub, ax=axes[i, 0],
+                               ylabel="eq. 8 l2 error (norm of mean error) [m]")
+        plot_metric_vs_horizon(rows, "mean_euclidean", subset=sub, ax=axes[i, 1],
+                               ylabel="mean Euclidean error [m]")
+    return _save(fig, path)
+
+
+def _draw_metric(rows: list[dict[str, Any]], subsets: list[str], metric: str, label: str,
+                 reference: float | None, path: Path) -> Path:
+    """One metric against horizon, a panel per subset (symlog for ``delta_lambda``, the
+    0.97-1 band for ``coverage``)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(subsets), figsize=(6 * len(subsets), 4), squeeze=False)
+    for a, sub in zip(axes[0], subsets, strict=True):
+        plot_metric_vs_horizon(rows, metric, subset=sub, ax=a, ylabel=label, reference=reference)
+        if metric == "delta_lambda":
+            a.set_yscale("symlog", linthresh=0.1)
+        if metric == "coverage":
+            a.axhspan(0.97, 1.0, color="g", alpha=0.1)
+            lo = min(0.5, float(np.nanmin([r["coverage"] for r in rows])))
+            a.set_ylim(lo, 1.01)
+    return _save(fig, path)
 
 
 def draw_cv_figures(rows: list[dict], folder: str | Path, *, prefix: str = "dut_cv") -> list[Path]:
@@ -144,7 +168,4 @@ def draw_cv_figures(rows: list[dict], folder: str | Path, *, prefix: str = "dut_
                                    reference=ref)
             if m == "coverage":
                 axes[i, j].axhspan(0.97, 1.0, color="g", alpha=0.1)
-    p = folder / f"{prefix}_before_after.png"
-    fig.savefig(p, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return [p]
+    return [_save(fig, folder / f"{prefix}_before_after.png")]

@@ -28,6 +28,46 @@ def _strip_distance(px, py, p0, dirs, length, hw, e):
 
 
 @njit(cache=True, fastmath=False)
+def _graph_update(q, i, px, py, phi, moving, ll_walk, c, p0, dirs, length, hw, heading, a_buf,
+                  d_buf):
+    """The graph mode of row ``i`` at position ``(px, py)`` [m] walking at heading ``phi``
+    [rad]: updates the strip weights ``q[i]`` in place and returns the graph mode's
+    log-likelihood."""
+    g, kappa, lvm, gate, mix, gate_cut, q_cut = c[0], c[6], c[7], c[8], c[9], c[11], c[12]
+    uni = -math.log(2.0 * math.pi)
+    n_e = q.shape[1]
+    tot = 0.0
+    for e in range(n_e):
+        d = _strip_distance(px, py, p0, dirs, length, hw, e)
+        z = d / gate
+        d_buf[e] = math.exp(-0.5 * z * z) if z < gate_cut else 0.0  # location weight
+        tot += d_buf[e]
+    near = tot > 1e-9
+    amax = -np.inf
+    for e in range(n_e):
+        qp = q[i, e]
+        if near:
+            qp = (1.0 - mix) * qp + mix * d_buf[e] / tot
+        if qp <= 0.0:
+            a_buf[e] = -np.inf
+            continue
+        d = _strip_distance(px, py, p0, dirs, length, hw, e)
+        ll_dir = kappa * math.cos(phi - heading[e]) - lvm if moving else uni
+        ll_e = ll_walk + ll_dir - 0.5 * (d / gate) ** 2
+        a_buf[e] = math.log(qp) + g * ll_e
+        if a_buf[e] > amax:
+            amax = a_buf[e]
+    s = 0.0
+    for e in range(n_e):
+        s += math.exp(a_buf[e] - amax)
+    ll_graph = math.log(s) + amax
+    for e in range(n_e):
+        qn = math.exp(a_buf[e] - ll_graph)
+        q[i, e] = qn if qn >= q_cut else 0.0
+    return ll_graph
+
+
+@njit(cache=True, fastmath=False)
 def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length, hw, heading,
               a_buf, d_buf):
     """One filter step of row ``i`` (in place). ``c``: constants (see :func:`constants`)."""
@@ -40,45 +80,14 @@ def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length,
     lw = np.log(w)
     ok = math.isfinite(px) and math.isfinite(py) and math.isfinite(vx) and math.isfinite(vy)
     if ok:
-        g, lhn, var_s, v_map, spread, v_move, kappa, lvm, gate, mix, alpha = (
-            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10])
-        gate_cut, q_cut = c[11], c[12]
+        g, lhn, var_s, v_map, spread, v_move, alpha = c[0], c[1], c[2], c[3], c[4], c[5], c[10]
         speed = math.sqrt(vx * vx + vy * vy)
         ll_stand = lhn - 0.5 * speed * speed / var_s
         z = (speed - v_map) / spread
         ll_walk = -0.5 * z * z - math.log(math.sqrt(2.0 * math.pi) * spread)
-        moving = speed >= v_move
-        phi = math.atan2(vy, vx)
         uni = -math.log(2.0 * math.pi)
-        n_e = q.shape[1]
-        tot = 0.0
-        for e in range(n_e):
-            d = _strip_distance(px, py, p0, dirs, length, hw, e)
-            z = d / gate
-            d_buf[e] = math.exp(-0.5 * z * z) if z < gate_cut else 0.0  # location weight
-            tot += d_buf[e]
-        near = tot > 1e-9
-        amax = -np.inf
-        for e in range(n_e):
-            qp = q[i, e]
-            if near:
-                qp = (1.0 - mix) * qp + mix * d_buf[e] / tot
-            if qp <= 0.0:
-                a_buf[e] = -np.inf
-                continue
-            d = _strip_distance(px, py, p0, dirs, length, hw, e)
-            ll_dir = kappa * math.cos(phi - heading[e]) - lvm if moving else uni
-            ll_e = ll_walk + ll_dir - 0.5 * (d / gate) ** 2
-            a_buf[e] = math.log(qp) + g * ll_e
-            if a_buf[e] > amax:
-                amax = a_buf[e]
-        s = 0.0
-        for e in range(n_e):
-            s += math.exp(a_buf[e] - amax)
-        ll_graph = math.log(s) + amax
-        for e in range(n_e):
-            qn = math.exp(a_buf[e] - ll_graph)
-            q[i, e] = qn if qn >= q_cut else 0.0
+        ll_graph = _graph_update(q, i, px, py, math.atan2(vy, vx), speed >= v_move, ll_walk, c,
+                                 p0, dirs, length, hw, heading, a_buf, d_buf)
         if math.isfinite(ms[i]):
             ms[i] = ms[i] + alpha * (speed - ms[i])
         else:

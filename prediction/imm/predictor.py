@@ -37,7 +37,7 @@ from prediction.imm.modes import (
     startup_schedule,
 )
 from prediction.imm.params import IMMParams, replace_model
-from prediction.lqr import LQRPredictor, _check_horizon
+from prediction.lqr import Backend, LQRPredictor, _check_horizon
 from prediction.validation import check_finite, check_psd, check_shape, check_state
 
 if TYPE_CHECKING:
@@ -83,7 +83,7 @@ class IMMPredictor:
 
     def __init__(self, graph: WalkGraph, params: IMMParams | None = None, *,
                  turn_priors: TurnPriors | None = None, name: str = "imm",
-                 backend: str = "auto") -> None:
+                 backend: Backend = "auto") -> None:
         if not isinstance(graph, WalkGraph):
             raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
         self.graph = graph
@@ -229,15 +229,16 @@ class IMMPredictor:
               speeds: np.ndarray, horizon: int) -> list[Prediction]:
         """Graph predictions of rows ``(pedestrian, edge, weight)`` from ``states (r, 4)``,
         grouped by reference speed ``speeds (r,)``."""
-        out: list[Prediction | None] = [None] * len(rows)
+        out: dict[int, Prediction] = {}
         for v in np.unique(speeds):
             sel = np.flatnonzero(speeds == v)
             preds = self._lqr_for(float(v)).predict_rooted(
                 states[sel], [[(self._ids[rows[j][1]], 1.0)] for j in sel], horizon=horizon,
                 cov0=covs[sel])
             for j, pr in zip(sel, preds, strict=True):
-                out[j] = pr
-        return out  # type: ignore[return-value]
+                assert pr is not None  # every row has its root edge: predict_rooted gives a Prediction
+                out[int(j)] = pr
+        return [out[j] for j in range(len(rows))]
 
     def _add_graph(self, cands: list[list[_Candidate]], states: np.ndarray, cov0: np.ndarray,
                    st: EvidenceState, roots: list[list[tuple[int, float]]], w_graph: np.ndarray,

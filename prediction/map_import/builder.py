@@ -30,6 +30,7 @@ import sys
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from types import FrameType
 from typing import Literal
 
 import numpy as np
@@ -340,7 +341,9 @@ def _cluster(points: np.ndarray, priority: np.ndarray, tol: float) -> tuple[np.n
 def _strips_from_segments(seg: _Segments, opts: BuildOptions) -> tuple[np.ndarray, list[_Strip]]:
     """Split, snap and deduplicate the segments: node positions (N, 2) [m] and strips."""
     stops = _split_params(seg, opts.snap_tol)
-    pts, prio, chains = [], [], []
+    pts: list[np.ndarray] = []
+    prio: list[int] = []
+    chains: list[list[int]] = []
     for i, st in enumerate(stops):
         ts = [0.0, *st, 1.0]
         idx = list(range(len(pts), len(pts) + len(ts)))
@@ -409,6 +412,13 @@ class _Target:
     strip: int | None = None
     foot: np.ndarray | None = None
 
+    def point(self, nodes: np.ndarray) -> np.ndarray:
+        """The target's position (2,) [m]: the node's, or the foot on the strip."""
+        if self.node is not None:
+            return nodes[self.node]
+        assert self.foot is not None  # a strip target always has its foot point
+        return self.foot
+
 
 def _node_targets(n: int, nodes: np.ndarray, back: np.ndarray, exclude: set[int],
                   join_dist: float, alive: np.ndarray) -> list[_Target]:
@@ -451,8 +461,7 @@ def _best_target(n: int, nodes: np.ndarray, strips: list[_Strip], back: np.ndarr
     cands.sort(key=lambda c: (c.dist - (opts.snap_tol if c.node is not None else 0.0),
                               c.node if c.node is not None else -1, c.strip or -1))
     for c in cands:
-        q = nodes[c.node] if c.node is not None else c.foot
-        if blocked is None or not blocked(nodes[n], q):
+        if blocked is None or not blocked(nodes[n], c.point(nodes)):
             return c
     return None
 
@@ -488,12 +497,13 @@ def _join_ends(nodes_arr: np.ndarray, strips: list[_Strip], opts: BuildOptions,
             continue
         if target.node is not None:
             k = target.node
-            other = [s for s in strips if k in (s.a, s.b)]
-            if any(n in (s.a, s.b) for s in other):
+            touching = [s for s in strips if k in (s.a, s.b)]
+            if any(n in (s.a, s.b) for s in touching):
                 continue
-            width = min([own.width] + [s.width for s in other])
-            kinds = {own.kind} | {s.kind for s in other}
+            width = min([own.width] + [s.width for s in touching])
+            kinds = {own.kind} | {s.kind for s in touching}
         else:
+            assert target.strip is not None and target.foot is not None  # a strip target
             tgt = strips[target.strip]
             width, kinds = min(own.width, tgt.width), {own.kind, tgt.kind}
             k = _split_strip(nodes, strips, target.strip, target.foot)
@@ -554,7 +564,8 @@ class MapImportWarning(UserWarning):
 def warn(message: str) -> None:
     """Emit a :class:`MapImportWarning` attributed to the first caller outside this package."""
     package = os.path.dirname(os.path.abspath(__file__))
-    frame, level = sys._getframe(1), 2
+    frame: FrameType | None = sys._getframe(1)
+    level = 2
     while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(package):
         frame, level = frame.f_back, level + 1
     warnings.warn(message, MapImportWarning, stacklevel=level)

@@ -380,7 +380,8 @@ class _Line:
 
 def _marking_lines(lmap: Any, types: tuple[str, ...], skip: set[int]) -> tuple[list[_Line], list[_Line]]:
     """Open and closed marking line strings (closed ones and polygons are zebra outlines)."""
-    open_, closed = [], []
+    open_: list[_Line] = []
+    closed: list[_Line] = []
     for layer, polygons in ((lmap.lineStringLayer, False), (lmap.polygonLayer, True)):
         for ls in sorted(layer, key=lambda x: x.id):
             if _attr(ls, "type") not in types or ls.id in skip:

@@ -69,8 +69,10 @@ def _float(elem: ET.Element, key: str, path: Path, what: str) -> float:
     """A finite float attribute of an element, or a MapError naming the element."""
     raw = elem.get(key)
     try:
-        value = float(raw)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+        if raw is None:
+            raise ValueError(f"no '{key}' attribute")
+        value = float(raw)
+    except ValueError:
         raise MapError(f"'{path}': {what} needs a numeric '{key}' attribute, got {raw!r}") from None
     if not math.isfinite(value):
         raise MapError(f"'{path}': {what} has a non-finite '{key}' ({raw!r})")
@@ -96,7 +98,9 @@ def _bounds(root: ET.Element, path: Path) -> tuple[float, float, float, float] |
     b = root.find("bounds")
     if b is None:
         return None
-    return tuple(_float(b, k, path, "<bounds>") for k in ("minlat", "minlon", "maxlat", "maxlon"))  # type: ignore[return-value]
+    minlat, minlon, maxlat, maxlon = (_float(b, k, path, "<bounds>")
+                                      for k in ("minlat", "minlon", "maxlat", "maxlon"))
+    return minlat, minlon, maxlat, maxlon
 
 
 def read_osm_xml(path: str | Path) -> OsmDocument:

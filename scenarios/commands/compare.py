@@ -44,11 +44,10 @@ def run(args: argparse.Namespace) -> int:
     """Draw both figures; prints the files written."""
     from prediction.baselines.figures import fig4_rl_vs_lqr, fig5_symmetric_goal
     from prediction.baselines.rl import RLParams
-
-    params = RLParams(alpha=args.alpha, n_samples=args.samples)
-    cache: dict[str, Any] = {"cache_dir": None} if args.no_cache else {}
     from scenarios.outputs import atomic_path, prepare_output_dir
 
+    params = RLParams(alpha=args.alpha, n_samples=args.samples)
+    cache: dict[str, Any] = {"cache_dir": None} if args.no_cache else {}  # None: no cache
     names = ("fig4_rl_vs_lqr.png", "fig5_symmetric_goal.png")
     out = prepare_output_dir(args.out, "compare", names, overwrite=args.overwrite)
     with atomic_path(out / names[0]) as tmp:

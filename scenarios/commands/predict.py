@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from prediction.contract import Prediction, Predictor
+from prediction.graph import WalkGraph
 from prediction.registry import PREDICTORS
 from scenarios.commands._args import finite_float, float_in, int_in
 
@@ -89,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _predict(args: argparse.Namespace, graph: object) -> tuple[object, object, float | None]:
+def _predict(args: argparse.Namespace, graph: WalkGraph) -> tuple[Predictor, Prediction, float | None]:
     """The registry predictor the options name, its prediction and its switch distance [m]
     (None: it has none)."""
     from prediction import InputError, PredictorOptions, make_predictor
