@@ -12,6 +12,11 @@ table and writes JSON (``benchmarks/results/mpc_solve_time*.json``).
 through every QP solver and reports the QP solve time alone, iterations, failures and the
 largest difference of the first input from a tightly solved reference.
 
+``--baseline DIR`` also runs the default ``rti`` planner of another source tree (e.g. an
+unpacked ``git archive`` of an earlier commit) in a subprocess, right after the same case of
+this tree (row ``rti@baseline``; ``x faster than baseline`` compares the medians), and checks
+that both drive the same closed loop (final state).
+
 Usage::
 
     python benchmarks/mpc_solve_time.py            # full sweep (a few minutes on 2 cores)
@@ -19,6 +24,8 @@ Usage::
     python benchmarks/mpc_solve_time.py --quick --slots 8,16 --repeats 3 \\
         --solvers ipopt,rti,rti-piqp,rti-osqp,rti-daqp,rti-qpoases
     python benchmarks/mpc_solve_time.py --qp-compare --slots 8,16
+    git archive HEAD~1 | tar -x -C /tmp/before
+    python benchmarks/mpc_solve_time.py --quick --slots 8,16 --solvers ipopt,rti --baseline /tmp/before
 """
 
 from __future__ import annotations
@@ -29,8 +36,14 @@ import math
 import os
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
+from typing import Any
+
+# one BLAS thread for the small-matrix work (set before numpy loads BLAS)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import casadi as ca
 import numpy as np
@@ -146,38 +159,106 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
         "max_violation": float(worst),
         "min_clearance_m": float(clearance),
         "final_y_m": float(x[1]),
+        "final_state": [float(v) for v in x],
     }
 
 
+def _key(row: dict) -> tuple[int, int, int]:
+    return row["n_slots"], row["horizon"], row.get("repeat", 0)
+
+
 def markdown(rows: list[dict]) -> str:
-    """A markdown table; ``x ipopt`` is IPOPT's median over the row's (same run, same case)."""
-    ipopt = {(r["n_slots"], r["horizon"], r.get("repeat", 0)): r["median_ms"]
-             for r in rows if r["solver"] == "ipopt"}
+    """A markdown table; ``x ipopt`` is IPOPT's median over the row's (same run, same case),
+    ``x baseline`` the baseline tree's ``rti`` median over the ``rti`` row's."""
+    ipopt = {_key(r): r["median_ms"] for r in rows if r["solver"] == "ipopt"}
+    base = {_key(r): r["median_ms"] for r in rows if r["solver"] == "rti@baseline"}
     head = (
         "| solver | slots | N | median ms | p95 ms | max ms | CPU median/max ms "
-        "| x faster than ipopt (median) | iters med/max | fallbacks | rescues/rejected | max viol. "
-        "| min clearance m | load 1 min |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| x faster than ipopt (median) | x faster than baseline | iters med/max | fallbacks "
+        "| rescues/rejected | max viol. | min clearance m | load 1 min |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
-        ref = ipopt.get((r["n_slots"], r["horizon"], r.get("repeat", 0)))
+        ref, before = ipopt.get(_key(r)), base.get(_key(r))
         ratio = f"{ref / r['median_ms']:.1f}" if ref else "-"
+        gain = f"{before / r['median_ms']:.2f}" if before and r["solver"] == "rti" else "-"
         lines.append(
             f"| {r['solver']} | {r['n_slots']} | {r['horizon']} | {r['median_ms']:.2f} "
             f"| {r['p95_ms']:.2f} | {r['max_ms']:.2f} | {r['cpu_median_ms']:.2f}/"
-            f"{r['cpu_max_ms']:.1f} | {ratio} | {r['iter_median']:.0f}/"
+            f"{r['cpu_max_ms']:.1f} | {ratio} | {gain} | {r['iter_median']:.0f}/"
             f"{r['iter_max']} | {r['fallbacks']} | {r['rescues']}/{r['rejected']} | {r['max_violation']:.3f} "
             f"| {r['min_clearance_m']:.2f} | {r['load_avg_1min']:.1f}-{r['load_avg_1min_end']:.1f} |"
         )
     return head + "\n".join(lines)
 
 
+#: The default planner's targets at N = 30: median and max step [ms], speed-up over IPOPT,
+#: 16-slot over 8-slot median.
+TARGETS = {"median_ms": 2.5, "max_ms": 6.0, "x_ipopt": 20.0, "x_16_over_8": 1.5}
+
+
+def summary(rows: list[dict]) -> str:
+    """The default ``rti`` planner against :data:`TARGETS` (N = 30 rows; medians of repeats)."""
+    def median(solver: str, slots: int, field: str) -> float | None:
+        vals = [r[field] for r in rows if r["solver"] == solver and r["n_slots"] == slots
+                and r["horizon"] == 30]
+        return float(np.median(vals)) if vals else None
+
+    out = []
+    for m in sorted({r["n_slots"] for r in rows if r["solver"] == "rti" and r["horizon"] == 30}):
+        med, mx, cpu = (median("rti", m, f) for f in ("median_ms", "max_ms", "cpu_median_ms"))
+        ipopt = median("ipopt", m, "median_ms")
+        base, base_cpu = median("rti@baseline", m, "median_ms"), median("rti@baseline", m,
+                                                                      "cpu_median_ms")
+        line = (f"rti, {m} slots, N = 30: median {med:.2f} ms (target <= {TARGETS['median_ms']}), "
+                f"max {mx:.2f} ms (<= {TARGETS['max_ms']}), CPU median {cpu:.2f} ms")
+        if ipopt:
+            line += f", {ipopt / med:.1f}x faster than IPOPT (>= {TARGETS['x_ipopt']:g})"
+        if base and base_cpu:
+            line += (f", {base / med:.2f}x faster than the baseline ({base:.2f} ms; CPU "
+                     f"{base_cpu / cpu:.2f}x)")
+        out.append(line)
+    m8, m16 = median("rti", 8, "median_ms"), median("rti", 16, "median_ms")
+    c8, c16 = median("rti", 8, "cpu_median_ms"), median("rti", 16, "cpu_median_ms")
+    if m8 and m16 and c8 and c16:
+        out.append(f"16 slots / 8 slots: median {m16 / m8:.2f}x, CPU median {c16 / c8:.2f}x "
+                   f"(target <= {TARGETS['x_16_over_8']})")
+    return "\n".join(out)
+
+
+def _same_loop(rows: list[dict]) -> str:
+    """Whether ``rti`` and ``rti@baseline`` ended every case in the same state."""
+    final = {(_key(r), r["solver"]): r["final_state"] for r in rows}
+    pairs = [(final[k, "rti"], final[k, "rti@baseline"]) for k, s in final if s == "rti"
+             and (k, "rti@baseline") in final]
+    if not pairs:
+        return ""
+    same = sum(a == b for a, b in pairs)
+    return f"\nsame final state as the baseline (closed loop identical): {same} of {len(pairs)} cases"
+
+
+def run_baseline(tree: str, n_slots: int, horizon: int, steps: int) -> dict:
+    """:func:`run_case` of the default ``rti`` planner imported from the source tree ``tree``
+    (a subprocess with ``tree`` first on the path)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(tree).resolve()),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); import mpc_solve_time as b; "
+            "print(json.dumps(b.run_case('rti', *map(int, sys.argv[2:]))))")
+    proc = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), str(n_slots),
+                           str(horizon), str(steps)], cwd=tree, env=env, capture_output=True,
+                          text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"baseline run in {tree} failed: {proc.stderr.strip()[-500:]}")
+    return {**json.loads(proc.stdout.strip().splitlines()[-1]), "solver": "rti@baseline"}
+
+
 def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, list[list[ca.DM]]]:
     """The QP data (the conic solver's inputs) of every QP of the default planner's run."""
     planner = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3))
     data: list[list[ca.DM]] = []
-    real = planner._qp_data
+    qp_iterations = _qp_of(planner.config, planner)
+    real = qp_iterations.data_fn
 
     class Spy:
         """Records each evaluation of the QP data function."""
@@ -187,12 +268,12 @@ def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, lis
             data.append(out)
             return out
 
-    planner._qp_data = Spy()  # type: ignore[assignment]
+    qp_iterations.data_fn = Spy()  # type: ignore[assignment]
     path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
     x = np.array([2.0, -80.0, math.pi / 2, 8.0])
     for preds in scene(steps):
         x = step(x, planner.solve(x, preds, reference=path).control, 0.1)
-    planner._qp_data = real
+    qp_iterations.data_fn = real
     return planner, data
 
 
@@ -200,21 +281,23 @@ def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dic
     """Every QP solver on the same QP sequence (zero primal guess, the previous solution's
     multipliers shifted by one stage as dual guess); CPU time of the solve call alone."""
     ref_planner, data = capture_qps(n_slots, horizon, steps)
-    tight = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver="piqp",
-                                 qp_options={"piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10}}))
-    ref = [np.asarray(tight._qp.call(d + tight._qp_pad)[0]).ravel() for d in data]
-    iu = ref_planner._u_idx[0, :2]  # the first input [a, delta]
+    tight = _qp_of(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver="piqp",
+                             qp_options={"piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10}}))
+    ref = [np.asarray(tight.qp.call(d + tight.pad)[0]).ravel() for d in data]
+    lay = ref_planner.layout
+    iu = lay.u_idx[0, :2]  # the first input [a, delta]
+    n_g = _qp_of(ref_planner.config).lbg.size
     rows = []
     for name in QP_SOLVERS:
         cfg = MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver=name,
                         qp_options={"error_on_fail": False})
-        qp = MPCPlanner(cfg)._qp
-        n_rows = ref_planner._lbg.size // horizon
+        qp = _qp_of(cfg).qp
+        n_rows = n_g // horizon
         cpu, wall, its, errs, fails = [], [], [], [], 0
         for rep in range(repeats):
-            lam_x, lam_a = ca.DM.zeros(ref_planner._nw), ca.DM.zeros(ref_planner._lbg.size)
+            lam_x, lam_a = ca.DM.zeros(lay.n_w), ca.DM.zeros(n_g)
             for j, d in enumerate(data):
-                args = d + [ca.DM.zeros(ref_planner._nw), _shift(lam_x, ref_planner._stride),
+                args = d + [ca.DM.zeros(lay.n_w), _shift(lam_x, lay.stride),
                             _shift(lam_a, n_rows), ca.DM(), ca.DM()]
                 c0, t0 = time.process_time(), time.perf_counter()
                 x, _, lam_a, lam_x = qp.call(args)
@@ -238,6 +321,17 @@ def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dic
         print(f"{name:>8} M={n_slots:<2} CPU median {rows[-1]['cpu_median_ms']:8.3f} ms  "
               f"failures {fails}  max |du0 - ref| {rows[-1]['max_du0_error']:.1e}", flush=True)
     return rows
+
+
+def _qp_of(config: MPCConfig, planner: MPCPlanner | None = None) -> Any:
+    """The RTI solver (:class:`planner.qp.QPIterations`: conic solver, QP data function) of
+    ``planner`` or of a planner built from ``config`` (imported here: a ``--baseline`` tree
+    may predate the module)."""
+    from planner.qp import QPIterations
+
+    solver = (planner or MPCPlanner(config)).solver
+    assert isinstance(solver, QPIterations)
+    return solver
 
 
 def _shift(lam: ca.DM, block: int) -> ca.DM:
@@ -288,6 +382,8 @@ def main(argv: list[str] | None = None) -> None:
                     help=f"comma-separated subset of {','.join(SOLVERS)}")
     ap.add_argument("--qp-compare", action="store_true",
                     help=f"replay the default's QPs through {', '.join(QP_SOLVERS)}")
+    ap.add_argument("--baseline", default=None, metavar="DIR",
+                    help="also run the default rti planner of the source tree DIR (before/after)")
     ap.add_argument("--out", default=None,
                     help="JSON path (default results/mpc_solve_time[_quick|_qp].json)")
     args = ap.parse_args(argv)
@@ -306,7 +402,8 @@ def main(argv: list[str] | None = None) -> None:
         args.out = str(Path(__file__).parent / "results" / name)
     meta = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
             "load_avg_start": os.getloadavg(), "quick": args.quick, "steps": args.steps,
-            "repeats": args.repeats, "codegen_env": os.environ.get("PEDMPC_CODEGEN", "unset")}
+            "repeats": args.repeats, "codegen_env": os.environ.get("PEDMPC_CODEGEN", "unset"),
+            "baseline": args.baseline}
     if args.qp_compare:
         rows = [r for m in slots for r in qp_compare(m, 30, args.steps, max(1, args.repeats))]
         table = qp_markdown(rows)
@@ -315,13 +412,16 @@ def main(argv: list[str] | None = None) -> None:
         for n in horizons:
             for m in slots:
                 for rep in range(args.repeats):
-                    for s in solvers:  # all solvers of a case back to back: comparable ratios
-                        row = {**run_case(s, m, n, args.steps), "repeat": rep}
-                        rows.append(row)
-                        print(f"{s:>11} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
-                              f"max {row['max_ms']:7.2f} ms  fallbacks {row['fallbacks']}  "
-                              f"load {row['load_avg_1min']:.1f}", flush=True)
-        table = markdown(rows)
+                    # all solvers of a case back to back: comparable ratios
+                    for s in solvers + (["rti@baseline"] if args.baseline else []):
+                        row = run_baseline(args.baseline, m, n, args.steps) \
+                            if s == "rti@baseline" else run_case(s, m, n, args.steps)
+                        rows.append({**row, "repeat": rep})
+                        print(f"{s:>12} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
+                              f"max {row['max_ms']:7.2f} ms  CPU median {row['cpu_median_ms']:6.2f} ms  "
+                              f"fallbacks {row['fallbacks']}  load {row['load_avg_1min']:.1f}",
+                              flush=True)
+        table = markdown(rows) + "\n\n" + summary(rows) + _same_loop(rows)
     print()
     print(table)
     out = Path(args.out)

@@ -18,10 +18,15 @@ Measured side by side in one run:
 3. a declared study of 100,030 episodes (7 crossing scenarios x 4 predictors x 1,786 seeds x 2
    planner confidences, with the references) parsed, sharded (shard size 100) and its first
    two shards run on Ray with the driver's memory sampled as the rows stream in (target: flat);
-4. episodes per second per core, and what a 64-core cluster would need for the study.
+4. episodes per second per core, and what a 64-core cluster would need for the study;
+5. ``pedmpc evaluate``'s predictions on DUT (``lqr``, ``lqr-relinearised``, ``cv``, ``imm``:
+   the reference evaluation) in this process, on a pool of ``--workers`` local processes and
+   on a local Ray with ``--workers`` CPUs (its start and shutdown included): wall time, the
+   driver's CPU time and whether the result rows are identical.
 
-``--quick`` runs 40 episodes, 5,000 empty tasks and one shard of the study. Prints a markdown
-table and writes ``benchmarks/results/ray_overhead.json``.
+``--quick`` runs 40 episodes, 5,000 empty tasks and one shard of the study; ``--parts`` picks
+some of ``sweep,dry,study,evaluate``. Prints a markdown table and writes
+``benchmarks/results/ray_overhead.json`` (``ray_overhead_<parts>.json`` for some parts).
 """
 
 from __future__ import annotations
@@ -69,7 +74,8 @@ class Sampler:
     """Samples this process's RSS [MiB] and the lines of a jsonl file every ``period`` s."""
 
     def __init__(self, jsonl: Path, period: float = 0.5) -> None:
-        self.jsonl, self.period, self.samples = jsonl, period, []
+        self.jsonl, self.period = jsonl, period
+        self.samples: list[tuple[float, int, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -202,34 +208,94 @@ def study_case(shards: int, shard_size: int, workers: int, folder: Path) -> dict
             "rss_samples": sampler.samples[:: max(1, len(sampler.samples) // 60)]}
 
 
+def evaluate_case(workers: int) -> dict[str, Any]:
+    """Part 5: the reference DUT evaluation's predictions here, on a local pool and on Ray."""
+    from prediction.evaluation import EvaluationConfig, build_predictors, evaluate, load_dut
+    from prediction.maps import get_map
+    from prediction.parallel import ProcessExecutor, SerialExecutor
+    from scenarios.backends import RayMapExecutor
+
+    graph, tracks = get_map("dut_intersection"), load_dut()
+    predictors = build_predictors(["lqr", "lqr-relinearised", "cv", "imm"], graph,
+                                  off_map="nearest")
+    config = EvaluationConfig(max_start_points={"lqr-relinearised": 400, "rl": 2000})
+    out: dict[str, Any] = {"load_average": [round(os.getloadavg()[0], 2)]}
+    rows = {}
+    for name, executor in (("serial", SerialExecutor()), ("pool", ProcessExecutor(workers)),
+                           ("ray", RayMapExecutor(workers=workers))):
+        t0, c0 = time.perf_counter(), time.process_time()
+        result = evaluate(tracks, predictors, graph=graph, config=config, progress=False,
+                          executor=executor)
+        out[name] = {"wall_s": round(time.perf_counter() - t0, 1),
+                     "driver_cpu_s": round(time.process_time() - c0, 1),
+                     "prediction_s": round(sum(v for k, v in result.runtime_s.items()
+                                               if not k.endswith("_ms")), 1)}
+        rows[name] = json.dumps(result.rows, sort_keys=True, default=float)
+    out["load_average"].append(round(os.getloadavg()[0], 2))
+    out["same_rows"] = rows["pool"] == rows["serial"] == rows["ray"]
+    out["workers"], out["start_points"] = workers, result.n_start_points
+    return out
+
+
+PARTS = ("sweep", "dry", "study", "evaluate")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="40 episodes, 5,000 empty tasks, "
                     "one study shard of 40")
     ap.add_argument("--episodes", type=int, default=None, help="sweep size (default 200)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--parts", default=",".join(PARTS),
+                    help=f"comma list of {', '.join(PARTS)} (default all)")
     ap.add_argument("--note", default="", help="a remark stored with the figures")
     args = ap.parse_args(argv)
+    parts = {p.strip() for p in args.parts.split(",") if p.strip()}
+    if parts - set(PARTS):
+        ap.error(f"--parts: unknown {sorted(parts - set(PARTS))}; choose from {list(PARTS)}")
     n = args.episodes or (40 if args.quick else 200)
     t0 = time.perf_counter()
     run_one(load_scenario("crossing_straight"), "lqr", 0)  # compiles/loads the kernels' cache
     out: dict[str, Any] = {"machine": machine(), "quick": args.quick, "note": args.note,
                            "warm_up_s": round(time.perf_counter() - t0, 1)}
-    out["sweep"] = sweep_case(n, args.workers, 2 if args.quick else 4)
+    if "sweep" in parts:
+        out["sweep"] = sweep_case(n, args.workers, 2 if args.quick else 4)
     with tempfile.TemporaryDirectory() as tmp:
-        out["dry"] = dry_case(5_000 if args.quick else 20_000, args.workers, Path(tmp))
-        size = 40 if args.quick else 100
-        out["study"] = study_case(1 if args.quick else 2, size, args.workers, Path(tmp))
-    per_core = out["sweep"]["episodes_per_s_per_core"]["ray"]
-    out["cluster_64_cores_h"] = round(out["study"]["tasks"] / (per_core * 64) / 3600, 2)
+        if "dry" in parts:
+            out["dry"] = dry_case(5_000 if args.quick else 20_000, args.workers, Path(tmp))
+        if "study" in parts:
+            size = 40 if args.quick else 100
+            out["study"] = study_case(1 if args.quick else 2, size, args.workers, Path(tmp))
+    if "evaluate" in parts:
+        out["evaluate"] = evaluate_case(args.workers)
+    if "sweep" in out and "study" in out:
+        per_core = out["sweep"]["episodes_per_s_per_core"]["ray"]
+        out["cluster_64_cores_h"] = round(out["study"]["tasks"] / (per_core * 64) / 3600, 2)
     print(_report(out))
-    print(f"wrote {write_json('ray_overhead', out)}")
+    name = "ray_overhead" if parts == set(PARTS) else "ray_overhead_" + "_".join(
+        p for p in PARTS if p in parts)
+    print(f"wrote {write_json(name, out)}")
     return 0
 
 
 def _report(out: dict[str, Any]) -> str:
+    text = [_report_sweeps(out)] if {"sweep", "dry", "study"} <= set(out) else []
+    if "evaluate" in out:
+        e = out["evaluate"]
+        rows: list[list[object]] = [[f"evaluate DUT ({e['start_points']} start points), {name}",
+                 f"{e[name]['wall_s']:.1f} s", f"driver CPU {e[name]['driver_cpu_s']:.1f} s",
+                 f"predictions {e[name]['prediction_s']:.1f} s (summed over tasks)",
+                 f"{e[name]['wall_s'] / e['serial']['wall_s']:.2f}x this process"]
+                for name in ("serial", "pool", "ray")]
+        text.append(f"pedmpc evaluate on {e['workers']} workers (load average "
+                    f"{e['load_average']}; rows identical: {e['same_rows']})\n\n"
+                    + markdown_table(["case", "wall", "CPU", "notes", "ratio"], rows))
+    return "\n\n".join(text)
+
+
+def _report_sweeps(out: dict[str, Any]) -> str:
     s, d, st = out["sweep"], out["dry"], out["study"]
-    rows = [
+    rows: list[list[object]] = [
         [f"{s['episodes']}-episode sweep, local pool", f"{s['local']['wall_s']:.1f} s",
          f"{s['episodes_per_s_per_core']['local']:.3f} ep/s/core", "", ""],
         [f"{s['episodes']}-episode sweep, Ray", f"{s['ray']['wall_s']:.1f} s",

@@ -7,11 +7,15 @@ Public API::
     path = intersection_paths()["left"]
     result = planner.solve(x0, predictions, reference=path)   # -> PlanResult
     result.control                                            # [a, delta] to apply
+
+:class:`Planner` is what a closed loop needs of a planner (``config``, ``reset``, ``solve``,
+the disc cover); :class:`MPCPlanner` and :class:`FailSafePlanner` satisfy it.
 """
 
-from planner.config import CostWeights, MPCConfig
+from planner.config import QP_SOLVERS, RESCUE_SOLVERS, SOLVERS, CostWeights, MPCConfig
 from planner.constraints import (
     CHANCE_FORMS,
+    RISK_SCHEMES,
     ObstacleArrays,
     mahalanobis_radius,
     risk_allocation,
@@ -20,6 +24,7 @@ from planner.constraints import (
 from planner.failsafe import FailSafePlanner
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
+from planner.protocol import Planner
 from planner.reference import ReferencePath, intersection_paths, straight_path
 from planner.vehicle import VehicleParams, casadi_step, rollout, step
 
@@ -31,6 +36,11 @@ __all__ = [
     "MPCPlanner",
     "ObstacleArrays",
     "PlanResult",
+    "Planner",
+    "QP_SOLVERS",
+    "RESCUE_SOLVERS",
+    "RISK_SCHEMES",
+    "SOLVERS",
     "ReferencePath",
     "VehicleParams",
     "braking_plan",

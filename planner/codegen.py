@@ -122,7 +122,7 @@ def generated_source(name: str, functions: Sequence[ca.Function]) -> str:
 
 def source_hash(source: str, compiler: str) -> str:
     """First 16 hex digits of the SHA-256 of what determines the library."""
-    key = "\n".join([source, compiler, " ".join(CFLAGS), ca.__version__, platform.machine()])
+    key = "\n".join([source, compiler, " ".join(CFLAGS), ca.CasadiMeta.version(), platform.machine()])
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 

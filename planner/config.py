@@ -5,16 +5,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from numbers import Integral, Real
+from typing import Literal, get_args
 
 import numpy as np
 
-from planner.constraints import CHANCE_FORMS, check_levels, step_confidences
+from planner.constraints import (
+    CHANCE_FORMS,
+    RISK_SCHEMES,
+    ChanceForm,
+    RiskScheme,
+    check_levels,
+    step_confidences,
+)
 from planner.vehicle import VehicleParams
 from prediction.errors import ParameterError
 from prediction.validation import check_probability
 
-SOLVERS = ("rti", "sqp", "fatrop", "ipopt")
-RISK_SCHEMES = ("uniform", "linear")
+Solver = Literal["rti", "sqp", "fatrop", "ipopt"]
+#: ``MPCConfig.solver`` values.
+SOLVERS: tuple[Solver, ...] = get_args(Solver)
+RescueSolver = Literal["fatrop", "ipopt"]
+#: ``MPCConfig.rescue_solver`` values (besides None).
+RESCUE_SOLVERS: tuple[RescueSolver, ...] = get_args(RescueSolver)
+QPSolver = Literal["hpipm", "piqp", "osqp", "daqp", "qpoases"]
+#: The conic plugins whose options the planner sets (``MPCConfig.qp_solver`` may also name any
+#: other plugin of the CasADi build).
+QP_SOLVERS: tuple[QPSolver, ...] = get_args(QPSolver)
 
 
 def check_real(name: str, value: object, *, lo: float = 0.0, hi: float = math.inf,
@@ -96,11 +112,11 @@ class MPCConfig:
         Obstacle ellipses constrained per step (nearest first; unused slots parked far away).
     n_discs : int
         Discs covering the ego body (2 or 3 recommended).
-    solver : str
+    solver : {"rti", "sqp", "fatrop", "ipopt"}
         ``"rti"`` (one Gauss-Newton SQP iteration per call on a stage-structured QP: the
         default, fastest), ``"sqp"`` (the same SQP iterated to convergence), ``"fatrop"`` or
         ``"ipopt"``.
-    qp_solver : str
+    qp_solver : {"hpipm", "piqp", "osqp", "daqp", "qpoases"} or str
         CasADi conic plugin for ``"rti"``/``"sqp"``: ``"hpipm"`` (default: Riccati-based
         interior point on the multiple-shooting stage structure), ``"piqp"``, ``"osqp"``,
         ``"daqp"``, ``"qpoases"`` or any other plugin of the CasADi build (see
@@ -119,7 +135,7 @@ class MPCConfig:
         ``"rti"`` does one SQP iteration per call, and up to this many while the plan still
         enters an ellipse by more than ``violation_tolerance``; then as many again from a cold
         guess before the rescue solver or the fallback.
-    rescue_solver : str or None
+    rescue_solver : {"fatrop", "ipopt"} or None
         For ``"rti"``/``"sqp"``: an NLP solver (``"fatrop"`` or ``"ipopt"``) run from the same
         warm start when the QP-based plan fails or violates an ellipse, before falling back to
         braking (escapes the local minima an RTI iterate can be stuck in; costs a full NLP
@@ -128,7 +144,7 @@ class MPCConfig:
         Per-step level of the chance constraints (used when ``horizon_risk`` is None): with the
         default ``chance_form`` the collision probability with each predicted branch at each
         step is at most ``1 - confidence``.
-    chance_form : str
+    chance_form : {"halfplane", "ellipse"}
         ``"halfplane"`` (default): ellipses scaled by the normal quantile ``Phi^-1(confidence)``,
         the separating-line bound; ``"ellipse"``: by ``sqrt(chi2_2(confidence))``, the
         ellipse holding ``confidence`` of the mass (about 30 % larger, more conservative).
@@ -136,7 +152,7 @@ class MPCConfig:
     horizon_risk : float or None
         If set, bound on the whole-horizon collision risk per obstacle: per-step levels are
         allocated with Boole's inequality (see :func:`planner.constraints.risk_allocation`).
-    risk_scheme : str
+    risk_scheme : {"uniform", "linear"}
         ``"uniform"`` or ``"linear"`` (risk grows linearly with the step).
     far_confidence : float or None
         If set, the steps after ``near_horizon`` [s] use this lower level (at most
@@ -183,17 +199,17 @@ class MPCConfig:
     dt: float = 0.1
     n_slots: int = 8
     n_discs: int = 3
-    solver: str = "rti"
-    qp_solver: str = "hpipm"
+    solver: Solver = "rti"
+    qp_solver: QPSolver | str = "hpipm"
     qp_options: dict | None = field(default=None, hash=False)
     codegen: bool | None = None
     max_iter: int = 100
     rti_max_iter: int = 3
-    rescue_solver: str | None = None
+    rescue_solver: RescueSolver | None = None
     confidence: float = 0.99
-    chance_form: str = "halfplane"
+    chance_form: ChanceForm = "halfplane"
     horizon_risk: float | None = None
-    risk_scheme: str = "uniform"
+    risk_scheme: RiskScheme = "uniform"
     far_confidence: float | None = None
     near_horizon: float = 1.5
     slack_penalty: float = 1000.0
@@ -229,10 +245,10 @@ class MPCConfig:
         check_real("MPCConfig.dt", self.dt, hi=10.0)
         self._check_choices()
         self._check_levels()
-        for name, hi in (("slack_penalty", 1e9), ("violation_tolerance", 1.0),
-                         ("corridor_tolerance", 1e3), ("stop_tolerance", 1e3),
-                         ("bound_tolerance", 1.0), ("max_heading_error", math.pi)):
-            check_real(f"MPCConfig.{name}", getattr(self, name), hi=hi)
+        for name, upper in (("slack_penalty", 1e9), ("violation_tolerance", 1.0),
+                            ("corridor_tolerance", 1e3), ("stop_tolerance", 1e3),
+                            ("bound_tolerance", 1.0), ("max_heading_error", math.pi)):
+            check_real(f"MPCConfig.{name}", getattr(self, name), hi=upper)
         for name in ("corridor_left", "corridor_right"):
             check_real(f"MPCConfig.{name}", getattr(self, name), hi=1e3, allow_lo=True)
         if not isinstance(self.vehicle, VehicleParams):
@@ -253,7 +269,7 @@ class MPCConfig:
         if not isinstance(self.qp_solver, str) or not self.qp_solver:
             raise ParameterError(f"MPCConfig.qp_solver must be a CasADi conic plugin name, got "
                                  f"{self.qp_solver!r}")
-        if self.rescue_solver not in (None, "fatrop", "ipopt"):
+        if self.rescue_solver is not None and self.rescue_solver not in RESCUE_SOLVERS:
             raise ParameterError(
                 f"MPCConfig.rescue_solver must be None, 'fatrop' or 'ipopt', got {self.rescue_solver!r}"
             )

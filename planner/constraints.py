@@ -19,26 +19,33 @@ Two input forms are accepted by :func:`as_obstacle_tracks`:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Literal, get_args
 
 import numpy as np
 from scipy.special import ndtri
 
+from planner import _kernels
+from planner._kernels import PARK_OFFSET, PARK_RADIUS  # noqa: F401  (part of this module's API)
 from prediction.contract import Branch, Prediction
 from prediction.errors import InputError, ParameterError
-from prediction.gaussian import eig_sym2, shape_matrix_from_axes
+from prediction.gaussian import eig_sym2
 from prediction.validation import check_finite, check_positive, check_probability, check_shape
 
+ChanceForm = Literal["halfplane", "ellipse"]
 #: How a per-step confidence becomes an ellipse scale, see :func:`mahalanobis_radius`.
-CHANCE_FORMS = ("halfplane", "ellipse")
+CHANCE_FORMS: tuple[ChanceForm, ...] = get_args(ChanceForm)
+RiskScheme = Literal["uniform", "linear"]
+#: How :func:`risk_allocation` spreads the horizon risk over the steps.
+RISK_SCHEMES: tuple[RiskScheme, ...] = get_args(RiskScheme)
 
-#: Offset [m] of parked (unused) slots from the ego's predicted position, and their radius [m].
-PARK_OFFSET = 1000.0
-PARK_RADIUS = 1000.0
 
 
-def risk_allocation(horizon_risk: float, n_steps: int, scheme: str = "uniform") -> np.ndarray:
+def risk_allocation(horizon_risk: float, n_steps: int, scheme: RiskScheme = "uniform"
+                    ) -> np.ndarray:
     """Per-step risk levels ``delta_k`` whose sum is the whole-horizon risk bound.
 
     By Boole's inequality ``P(any step collides) <= sum_k P(step k collides) <= sum_k delta_k``,
@@ -75,7 +82,8 @@ def risk_allocation(horizon_risk: float, n_steps: int, scheme: str = "uniform") 
     return horizon_risk * (1.0 - 1e-6) * w / w.sum()
 
 
-def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") -> np.ndarray:
+def mahalanobis_radius(confidence: float | np.ndarray, form: ChanceForm = "halfplane"
+                       ) -> np.ndarray:
     """Scale ``k`` (in standard deviations) of the ellipse kept clear at ``confidence``.
 
     The planner keeps the ego body (grown by the pedestrian body) out of the ellipse
@@ -126,7 +134,7 @@ def mahalanobis_radius(confidence: float | np.ndarray, form: str = "halfplane") 
     return ndtri(conf)
 
 
-def check_levels(confidences: np.ndarray, form: str, what: str) -> None:
+def check_levels(confidences: np.ndarray, form: ChanceForm, what: str) -> None:
     """Raise a ``ParameterError`` naming ``what`` if ``confidences`` do not suit ``form``."""
     try:
         mahalanobis_radius(confidences, form)
@@ -139,7 +147,7 @@ def step_confidences(
     *,
     confidence: float = 0.99,
     horizon_risk: float | None = None,
-    scheme: str = "uniform",
+    scheme: RiskScheme = "uniform",
     far_confidence: float | None = None,
     near_steps: int | None = None,
 ) -> np.ndarray:
@@ -235,19 +243,43 @@ class ObstacleTracks:
             self.radii, dtype=float)
         object.__setattr__(self, "radii", radii)
 
+    @property
+    def body_radii(self) -> np.ndarray:
+        """Body radius [m] per track, shape ``(T,)`` (zeros when not given)."""
+        return np.zeros(self.n_tracks) if self.radii is None else self.radii
+
     def growth(self, inflate: float = 0.0) -> np.ndarray:
         """Disc radius ``inflate + radii`` [m] per track, shape ``(T, 1)`` (broadcasts on steps)."""
-        return (float(inflate) + self.radii)[:, None]
+        return (float(inflate) + self.body_radii)[:, None]
 
-    def shape_matrices(self, inflate: float = 0.0) -> np.ndarray:
-        """Shape matrices ``(T, N+1, 2, 2)`` of ellipses containing each ellipse grown by a
-        disc of radius ``inflate + radii`` [m] (Minkowski sum; cached per ``inflate``)."""
+    def shape_params(self, inflate: float = 0.0) -> np.ndarray:
+        """``(E11, E12, E22)`` ``(T, N+1, 3)`` [1/m^2] of the ellipses containing each ellipse
+        grown by a disc of radius ``inflate + radii`` [m] (Minkowski sum, see
+        :func:`prediction.gaussian.shape_matrix_from_axes`, whose arithmetic this is; cached
+        per ``inflate``)."""
         key = float(inflate)
         if key not in self._cache:
-            self._cache[key] = shape_matrix_from_axes(
-                self.semi_axes, self.angles, inflate=self.growth(key)
-            )
+            self._cache[key] = _shape_params(self.semi_axes, self.angles, self.growth(key))
         return self._cache[key]
+
+    def shape_matrices(self, inflate: float = 0.0) -> np.ndarray:
+        """Shape matrices ``(T, N+1, 2, 2)`` of :meth:`shape_params`."""
+        e = self.shape_params(inflate)
+        E = np.empty(e.shape[:-1] + (2, 2))
+        E[..., 0, 0] = e[..., 0]
+        E[..., 0, 1] = E[..., 1, 0] = e[..., 1]
+        E[..., 1, 1] = e[..., 2]
+        return E
+
+
+def _shape_params(semi_axes: np.ndarray, angles: np.ndarray, growth: np.ndarray) -> np.ndarray:
+    """``(E11, E12, E22)`` ``(T, K, 3)`` of ellipses ``semi_axes, angles`` grown by discs of
+    radius ``growth`` ``(T, 1)`` [m] (see :func:`planner._kernels.shape_params`)."""
+    out = np.empty(angles.shape + (3,))
+    _kernels.shape_params(np.ascontiguousarray(semi_axes, dtype=float),
+                          np.ascontiguousarray(angles, dtype=float),
+                          np.ascontiguousarray(growth[:, 0], dtype=float), out)
+    return out
 
 
 def _empty_tracks(n_steps: int) -> ObstacleTracks:
@@ -291,6 +323,55 @@ def _check_radii(radii: object, n: int, per: str) -> np.ndarray:
     return r
 
 
+@lru_cache(maxsize=64)
+def _interpolation(time_offset: float, dt: float, n_steps: int, ts: float, horizon: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps ``j0, j1`` of a prediction (step ``ts`` [s], ``horizon`` steps) around each grid
+    time ``time_offset + k dt`` [s] and the weight ``w`` of ``j1`` (shared between calls: not
+    to be modified)."""
+    t = time_offset + dt * np.arange(n_steps + 1)
+    j = np.clip(t / ts, 0.0, float(horizon))
+    j0 = np.minimum(np.floor(j).astype(np.int64), horizon)
+    j1 = np.minimum(j0 + 1, horizon)
+    return j0, j1, j - j0
+
+
+def _resample(items: list[tuple[Branch, float]], grid: tuple[np.ndarray, ...], scale: np.ndarray,
+              growth: np.ndarray | None, out: tuple[np.ndarray, ...]) -> None:
+    """Ellipses (centres, semi-axes, angles and, with ``growth``, the shape parameters grown by
+    it: ``out``) of branches of one time grid, their means and position covariances
+    interpolated linearly in time."""
+    means = np.stack([b.means for b, _ in items]).astype(float, copy=False)  # (B, H+1, 4)
+    covs = np.stack([b.covs for b, _ in items]).astype(float, copy=False)  # (B, H+1, 4, 4)
+    j0, j1, w = grid
+    if growth is None:
+        ok = _kernels.positions_finite(means, covs)
+        if ok:
+            _kernels.resample(means, covs, j0, j1, w, scale, out[0], out[1], out[2])
+    else:
+        ok = _kernels.resample_tracks(means, covs, j0, j1, w, scale, growth, *out)
+    if not ok:
+        check_finite("predicted means", means[:, :, :2])
+        check_finite("predicted covariances", covs[:, :, :2, :2])
+
+
+def _grouped(predictions: Sequence[Prediction], radii: np.ndarray
+             ) -> dict[tuple[float, int], list[tuple[Branch, float]]]:
+    """The branches with their body radii, grouped by time grid ``(ts, horizon)``."""
+    groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}
+    for i, (pred, radius) in enumerate(zip(predictions, radii.tolist(), strict=True)):
+        if not isinstance(pred, Prediction):
+            raise InputError(
+                f"obstacles[{i}] must be a prediction.contract.Prediction, got {type(pred).__name__}"
+            )
+        ts = pred.ts
+        if not (isinstance(ts, float) and 0.0 < ts < math.inf):  # the fast path: a valid float
+            check_positive(f"obstacles[{i}].ts", ts)
+        group = groups.setdefault((float(ts), int(pred.horizon)), [])
+        group += [(b, radius) for b in pred.branches]
+    return groups
+
+
 def tracks_from_predictions(
     predictions: Sequence[Prediction],
     *,
@@ -299,50 +380,51 @@ def tracks_from_predictions(
     confidences: np.ndarray,
     time_offset: float = 0.0,
     radii: Sequence[float] | np.ndarray | None = None,
-    chance_form: str = "halfplane",
+    chance_form: ChanceForm = "halfplane",
+    scale: np.ndarray | None = None,
+    inflate: float | None = None,
 ) -> ObstacleTracks:
     """Resample predictions onto the MPC grid ``t_k = time_offset + k dt`` [s].
 
     Means and position covariances are interpolated linearly in time (a convex combination of
     covariances stays positive semi-definite); beyond a prediction's horizon its last step is
     held. Each branch becomes one track; the ellipse at step ``k`` has the scale
-    :func:`mahalanobis_radius` ``(confidences[k], chance_form)`` and every branch of
-    prediction ``i`` carries the body radius ``radii[i]`` [m] (default 0).
+    :func:`mahalanobis_radius` ``(confidences[k], chance_form)`` (or ``scale[k]``, when given:
+    the same, computed once by the caller) and every branch of prediction ``i`` carries the
+    body radius ``radii[i]`` [m] (default 0). With ``inflate`` [m], the shape parameters for
+    that disc radius (:meth:`ObstacleTracks.shape_params`) are computed in the same pass.
     """
     check_positive("dt", dt)
     check_positive("time_offset", time_offset, allow_zero=True)
     confidences = check_shape("confidences", confidences, (n_steps + 1,))
-    scale = mahalanobis_radius(confidences, chance_form)
+    if scale is None:
+        scale = mahalanobis_radius(confidences, chance_form)
     radii = np.zeros(len(predictions)) if radii is None else _check_radii(
         radii, len(predictions), "prediction")
-    t = time_offset + dt * np.arange(n_steps + 1)
-    groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}  # one pass per grid
-    for i, pred in enumerate(predictions):
-        if not isinstance(pred, Prediction):
-            raise InputError(
-                f"obstacles[{i}] must be a prediction.contract.Prediction, got {type(pred).__name__}"
-            )
-        check_positive(f"obstacles[{i}].ts", pred.ts)
-        groups.setdefault((float(pred.ts), int(pred.horizon)), []).extend(
-            (b, float(radii[i])) for b in pred.branches)
-    pos_all, cov_all, rad_all = [], [], []
-    for (ts, horizon), items in groups.items():
-        j = np.clip(t / ts, 0.0, float(horizon))
-        j0 = np.minimum(np.floor(j).astype(int), horizon)
-        j1 = np.minimum(j0 + 1, horizon)
-        w = (j - j0)[None, :, None]
-        means = np.stack([b.means[:, :2] for b, _ in items])  # (B, H+1, 2)
-        covs = np.stack([b.covs[:, :2, :2] for b, _ in items])  # (B, H+1, 2, 2)
-        check_finite("predicted means", means)
-        check_finite("predicted covariances", covs)
-        pos_all.append((1.0 - w) * means[:, j0] + w * means[:, j1])
-        cov_all.append((1.0 - w[..., None]) * covs[:, j0] + w[..., None] * covs[:, j1])
-        rad_all.extend(r for _, r in items)
-    if not pos_all:
+    groups = _grouped(predictions, radii)  # one pass per grid
+    T = sum(len(items) for items in groups.values())
+    if T == 0:
         return _empty_tracks(n_steps)
-    lam, ang = eig_sym2(np.concatenate(cov_all))
-    axes = scale[None, :, None] * np.sqrt(lam)
-    return ObstacleTracks(np.concatenate(pos_all), axes, ang, np.asarray(rad_all))
+    centers, axes = np.empty((T, n_steps + 1, 2)), np.empty((T, n_steps + 1, 2))
+    angles = np.empty((T, n_steps + 1))
+    params = None if inflate is None else np.empty((T, n_steps + 1, 3))
+    scale = np.ascontiguousarray(scale, dtype=float)
+    rad_all: list[float] = []
+    for (ts, horizon), items in groups.items():
+        grid = _interpolation(float(time_offset), float(dt), int(n_steps), ts, horizon)
+        rows = slice(len(rad_all), len(rad_all) + len(items))
+        rad = [r for _, r in items]
+        if params is None or inflate is None:
+            _resample(items, grid, scale, None, (centers[rows], axes[rows], angles[rows]))
+        else:  # the growth of ObstacleTracks.growth(inflate)
+            growth = float(inflate) + np.asarray(rad)
+            _resample(items, grid, scale, growth,
+                      (centers[rows], axes[rows], angles[rows], params[rows]))
+        rad_all.extend(rad)
+    tracks = ObstacleTracks(centers, axes, angles, np.asarray(rad_all))
+    if params is not None and inflate is not None:
+        tracks._cache[float(inflate)] = params
+    return tracks
 
 
 def as_obstacle_tracks(
@@ -353,12 +435,15 @@ def as_obstacle_tracks(
     confidences: np.ndarray,
     time_offset: float = 0.0,
     radii: Sequence[float] | np.ndarray | None = None,
-    chance_form: str = "halfplane",
+    chance_form: ChanceForm = "halfplane",
+    scale: np.ndarray | None = None,
+    inflate: float | None = None,
 ) -> ObstacleTracks:
     """Normalise any accepted obstacle input (see the module docstring) to tracks.
 
     ``None`` or an empty sequence means no obstacle. ``radii`` (one body radius [m] per
-    prediction, or per track of an :class:`ObstacleArrays`) must match the obstacles.
+    prediction, or per track of an :class:`ObstacleArrays`) must match the obstacles;
+    ``scale``, ``inflate``: see :func:`tracks_from_predictions`.
     """
     if obstacles is None:
         if radii is not None:
@@ -375,7 +460,8 @@ def as_obstacle_tracks(
     if isinstance(obstacles, Sequence) and not isinstance(obstacles, str | bytes):
         return tracks_from_predictions(
             list(obstacles), dt=dt, n_steps=n_steps, confidences=confidences,
-            time_offset=time_offset, radii=radii, chance_form=chance_form,
+            time_offset=time_offset, radii=radii, chance_form=chance_form, scale=scale,
+            inflate=inflate,
         )
     raise InputError(
         "obstacles must be None, an ObstacleArrays or a list of Prediction, "
@@ -404,47 +490,56 @@ class SlotArrays:
     n_dropped: int
 
 
+def fill_slots(out: np.ndarray, tracks: ObstacleTracks, ego_positions: np.ndarray,
+               inflate: float) -> int:
+    """Write the solver's slot parameters for steps ``1..N`` into ``out``: the nearest
+    ellipses per step, the rest parked.
+
+    Parameters
+    ----------
+    out : ndarray, shape (N, n_slots, 5)
+        Per slot ``[cx, cy, E11, E12, E22]`` [m, m, 1/m^2, 1/m^2, 1/m^2] (e.g. the slot block of
+        the solver's parameter vector).
+    tracks : ObstacleTracks
+        On the grid ``0..N``.
+    ego_positions : ndarray, shape (N+1, 2)
+        Guess of the ego centre per step [m] (the warm start); distances are measured from it
+        to the ellipse boundary (centre distance minus inflated major semi-axis).
+    inflate : float
+        Ego disc radius [m], grown with each track's body radius.
+
+    Returns
+    -------
+    int
+        Largest number of tracks left out at one step (0 when all fit).
+    """
+    n_slots = out.shape[1]
+    _kernels.fill_slots(out, tracks.centers, tracks.semi_axes, tracks.growth(inflate)[:, 0],
+                        tracks.shape_params(inflate), np.ascontiguousarray(ego_positions))
+    return max(0, tracks.n_tracks - n_slots)
+
+
 def assign_slots(
     tracks: ObstacleTracks, ego_positions: np.ndarray, n_slots: int, inflate: float
 ) -> SlotArrays:
-    """Fill the solver's slots with the nearest ellipses per step, parking the rest.
+    """Fill the solver's slots with the nearest ellipses per step, parking the rest (see
+    :func:`fill_slots`).
 
     Parameters
     ----------
     tracks : ObstacleTracks
         On the grid ``0..N``.
     ego_positions : ndarray, shape (N+1, 2)
-        Guess of the ego centre per step [m] (the warm start); distances are measured from it
-        to the ellipse boundary (centre distance minus inflated major semi-axis).
+        Guess of the ego centre per step [m].
     n_slots : int
     inflate : float
         Ego disc radius [m], grown with each track's body radius.
     """
-    n1 = ego_positions.shape[0]
-    n = n1 - 1
-    centers = np.empty((n, n_slots, 2))
-    centers[:] = ego_positions[1:, None, :] + PARK_OFFSET
-    params = np.zeros((n, n_slots, 3))
-    params[..., 0] = params[..., 2] = 1.0 / PARK_RADIUS**2
-    active = np.zeros((n, n_slots), dtype=bool)
-    T = tracks.n_tracks
-    if T == 0:
-        return SlotArrays(centers, params, active, 0)
-    c = tracks.centers[:, 1:]  # (T, N, 2)
-    dist = np.hypot(*(c - ego_positions[None, 1:]).transpose(2, 0, 1)) - (
-        tracks.semi_axes[:, 1:, 0] + tracks.growth(inflate)
-    )
-    order = np.argsort(dist, axis=0, kind="stable")[: min(T, n_slots)]  # (S, N)
-    E = tracks.shape_matrices(inflate)[:, 1:]  # (T, N, 2, 2)
-    steps = np.arange(n)[None, :]
-    s = order.shape[0]
-    centers[:, :s] = c[order, steps].transpose(1, 0, 2)
-    sel = E[order, steps]  # (S, N, 2, 2)
-    params[:, :s, 0] = sel[..., 0, 0].T
-    params[:, :s, 1] = sel[..., 0, 1].T
-    params[:, :s, 2] = sel[..., 1, 1].T
-    active[:, :s] = True
-    return SlotArrays(centers, params, active, max(0, T - n_slots))
+    out = np.empty((ego_positions.shape[0] - 1, n_slots, 5))
+    n_dropped = fill_slots(out, tracks, ego_positions, inflate)
+    active = np.zeros(out.shape[:2], dtype=bool)
+    active[:, :min(tracks.n_tracks, n_slots)] = True
+    return SlotArrays(out[..., :2], out[..., 2:], active, n_dropped)
 
 
 def ellipse_values(
@@ -456,7 +551,26 @@ def ellipse_values(
     """
     if tracks.n_tracks == 0:
         return np.zeros((0,) + disc_positions.shape[:2])
-    E = tracks.shape_matrices(inflate)[:, :, None]  # (T, K, 1, 2, 2)
-    d = disc_positions[None] - tracks.centers[:, :, None, :]
-    dx, dy = d[..., 0], d[..., 1]
-    return E[..., 0, 0] * dx * dx + 2.0 * E[..., 0, 1] * dx * dy + E[..., 1, 1] * dy * dy
+    return _quadratic(disc_positions[..., 0], disc_positions[..., 1], tracks.centers,
+                      tracks.shape_params(inflate))
+
+
+def _quadratic(px: np.ndarray, py: np.ndarray, centers: np.ndarray, e: np.ndarray
+               ) -> np.ndarray:
+    """``(p - c)^T E (p - c)`` ``(T, K, D)`` of disc positions ``px, py`` ``(K, D)`` in
+    ellipses ``centers`` ``(T, K, 2)``, ``e = (E11, E12, E22)`` ``(T, K, 3)``."""
+    dx = px[None] - centers[:, :, None, 0]
+    dy = py[None] - centers[:, :, None, 1]
+    e11, e12, e22 = e[:, :, None, 0], e[:, :, None, 1], e[:, :, None, 2]
+    return e11 * dx * dx + 2.0 * e12 * dx * dy + e22 * dy * dy
+
+
+def min_ellipse_value(states: np.ndarray, offsets: np.ndarray, tracks: ObstacleTracks,
+                      inflate: float) -> float:
+    """Smallest ``(p - c)^T E (p - c)`` over every track, disc and step ``1..N`` of
+    ``states`` ``(N+1, 4)`` (discs at ``offsets`` [m] along the heading; ``inf`` without
+    tracks)."""
+    if tracks.n_tracks == 0:
+        return math.inf
+    return float(_kernels.min_ellipse_value(np.ascontiguousarray(states, dtype=float), offsets,
+                                            tracks.centers, tracks.shape_params(inflate)))

@@ -24,11 +24,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from planner.config import MPCConfig
-from planner.constraints import as_obstacle_tracks
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.reference import ReferencePath
@@ -98,10 +98,9 @@ class FailSafePlanner:
         stop, _ = braking_plan(states[1], N - 1, c.dt, c.vehicle, last_states=states[1:],
                                last_controls=controls[1:], steer_prev=float(controls[0, 1]))
         path = np.vstack([states[:1], stop])  # step k of the continuation is at time k dt
-        tracks = as_obstacle_tracks(
-            obstacles, dt=c.dt, n_steps=N, confidences=self.safe._confidences,
-            time_offset=time_offset, radii=obstacle_radii, chance_form=c.chance_form)
-        return self.safe._violation(path, tracks)
+        tracks = self.safe.obstacle_tracks(obstacles, time_offset=time_offset,
+                                           obstacle_radii=obstacle_radii)
+        return self.safe.max_violation(path, tracks)
 
     def solve(
         self,
@@ -124,9 +123,9 @@ class FailSafePlanner:
         x0 = check_shape("x0", np.asarray(x0, dtype=float), (4,))
         u_last = self._last_u if u_prev is None else check_shape(
             "u_prev", np.asarray(u_prev, dtype=float), (2,))
-        kw = {"reference": reference, "u_prev": u_last, "stop_s": stop_s,
-              "time_offset": time_offset, "speed_limit": speed_limit,
-              "obstacle_radii": obstacle_radii}
+        kw: dict[str, Any] = {"reference": reference, "u_prev": u_last, "stop_s": stop_s,
+                              "time_offset": time_offset, "speed_limit": speed_limit,
+                              "obstacle_radii": obstacle_radii}
         nominal = self.nominal.solve(x0, obstacles, **kw)
         if not nominal.used_fallback:
             viol = self.braking_violation(nominal, obstacles, time_offset=time_offset,

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner import _kernels
+from planner._kernels import COS, SIN
 from prediction.errors import InputError, ParameterError
 from prediction.validation import check_finite, check_positive, check_shape
 
@@ -28,6 +30,15 @@ class ReferencePath:
     speed : float
         Reference speed along the path [m/s].
     name : str
+    s : ndarray, shape (P,)
+        Arc length [m] at each vertex.
+    headings : ndarray, shape (P - 1,)
+        Segment headings [rad], unwrapped.
+    geo : ndarray, shape (P - 1, 11)
+        Per-segment constants of the projections (columns
+        :data:`planner._kernels.GEO_COLUMNS`).
+    ends : ndarray, shape (9,)
+        The extensions beyond the ends (:data:`planner._kernels.END_FIELDS`).
     """
 
     points: np.ndarray
@@ -35,6 +46,8 @@ class ReferencePath:
     name: str = "path"
     s: np.ndarray = field(init=False, repr=False)
     headings: np.ndarray = field(init=False, repr=False)
+    geo: np.ndarray = field(init=False, repr=False, compare=False)
+    ends: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         pts = check_finite("points", check_shape("points", self.points, (None, 2)))
@@ -47,72 +60,90 @@ class ReferencePath:
                 f"ReferencePath points must be distinct, segment {int(np.argmin(ds))} has length 0"
             )
         check_positive("speed", self.speed, allow_zero=True)
-        object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "s", np.concatenate([[0.0], np.cumsum(ds)]))
-        object.__setattr__(self, "headings", np.unwrap(np.arctan2(seg[:, 1], seg[:, 0])))
+        s = np.concatenate([[0.0], np.cumsum(ds)])
+        headings = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        l2 = np.einsum("ij,ij->i", seg, seg)
+        geo = np.column_stack([pts[:-1], seg, l2, np.sqrt(l2), s[:-1], s[1:], np.cos(headings),
+                               np.sin(headings), headings])
+        ends = np.array([math.cos(headings[0]), math.sin(headings[0]), math.cos(headings[-1]),
+                         math.sin(headings[-1]), s[-1], *pts[0], *pts[-1]])
+        for name, value in (("points", pts), ("s", s), ("headings", headings), ("geo", geo),
+                            ("ends", ends)):
+            object.__setattr__(self, name, value)
 
     @property
     def length(self) -> float:
         """Total arc length [m]."""
         return float(self.s[-1])
 
+    def segment_index(self, s: np.ndarray | float) -> np.ndarray:
+        """Index of the segment holding each arc length ``s`` [m] (the end ones beyond)."""
+        i = np.searchsorted(self.s, s, side="right") - 1
+        return np.minimum(np.maximum(i, 0), len(self.headings) - 1)
+
     def pose_at(self, s: np.ndarray | float) -> np.ndarray:
         """Poses ``(..., 3)`` ``[x, y, psi]`` at arc lengths ``s`` [m], clamped to the path.
 
         Beyond the ends the path is extended along its end tangent (for look-ahead).
         """
-        s = np.asarray(s, dtype=float)
-        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.headings) - 1)
-        psi = self.headings[i]
-        t = s - self.s[i]
-        x = self.points[i, 0] + t * np.cos(psi)
-        y = self.points[i, 1] + t * np.sin(psi)
-        return np.stack([x, y, psi], axis=-1)
+        x, y, i = self.position_at(np.asarray(s, dtype=float))
+        return np.stack([x, y, self.headings[i]], axis=-1)
 
-    def project(self, p: np.ndarray, s_hint: np.ndarray | None = None, window: float = 15.0) -> np.ndarray:
+    def position_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position ``x, y`` [m] at arc lengths ``s`` [m] (an array) and the index of the
+        segment of each (see :meth:`pose_at`)."""
+        i = self.segment_index(s)
+        t = s - self.s[i]
+        return self.points[i, 0] + t * self.geo[i, COS], self.points[i, 1] + t * self.geo[i, SIN], i
+
+    def project(self, p: np.ndarray, s_hint: np.ndarray | float | None = None,
+                window: float = 15.0) -> np.ndarray:
         """Arc length [m] of the closest path point to each point ``p`` ``(..., 2)``.
 
         With ``s_hint`` only segments within ``window`` [m] of the hint are searched, which
         keeps the projection on the right branch where the path comes back near itself.
+        Beyond the ends, the projection on the end tangent (below 0 or above the length).
         """
         p = np.asarray(p, dtype=float)
-        flat = p.reshape(-1, 2)
-        a = self.points[:-1]
-        seg = self.points[1:] - a
-        L2 = np.einsum("ij,ij->i", seg, seg)
-        rel = flat[:, None, :] - a[None]
-        t = np.clip(np.einsum("kij,ij->ki", rel, seg) / L2, 0.0, 1.0)
-        d2 = np.sum((rel - t[..., None] * seg[None]) ** 2, axis=-1)
-        s_cand = self.s[:-1][None] + t * np.sqrt(L2)[None]
-        # beyond the ends: extend along the end tangents
-        first, last = self._beyond_ends(flat)
-        if s_hint is not None:
-            hint = np.broadcast_to(np.asarray(s_hint, float), p.shape[:-1]).reshape(-1)
-            far = (self.s[1:][None] < hint[:, None] - window) | (
-                self.s[:-1][None] > hint[:, None] + window
-            )
-            d2 = np.where(far, np.inf, d2)
-        i = np.argmin(d2, axis=1)
-        s_out = s_cand[np.arange(len(flat)), i]
-        s_out = np.where(first < 0, first, s_out)
-        s_out = np.where(last > self.length, last, s_out)
-        return s_out.reshape(p.shape[:-1])
-
-    def _beyond_ends(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c0, s0 = math.cos(self.headings[0]), math.sin(self.headings[0])
-        c1, s1 = math.cos(self.headings[-1]), math.sin(self.headings[-1])
-        first = (flat[:, 0] - self.points[0, 0]) * c0 + (flat[:, 1] - self.points[0, 1]) * s0
-        last = self.length + (flat[:, 0] - self.points[-1, 0]) * c1 + (
-            flat[:, 1] - self.points[-1, 1]
-        ) * s1
-        return first, last
+        flat = np.ascontiguousarray(p.reshape(-1, 2))
+        if s_hint is None:
+            hints = np.zeros(1)
+        elif np.ndim(s_hint) == 0:
+            hints = np.array([float(s_hint)])
+        else:
+            hints = np.ascontiguousarray(np.broadcast_to(np.asarray(s_hint, float), p.shape[:-1]).ravel())
+        out = np.empty(flat.shape[0])
+        _kernels.project_points(flat, self.geo, self.ends, hints, float(window),
+                                s_hint is not None, out)
+        return out.reshape(p.shape[:-1])
 
     def lateral_error(self, p: np.ndarray) -> np.ndarray:
         """Signed lateral offset [m] of points ``(..., 2)`` from the path (left positive)."""
-        s = self.project(p)
-        pose = self.pose_at(s)
-        d = np.asarray(p, float) - pose[..., :2]
-        return -np.sin(pose[..., 2]) * d[..., 0] + np.cos(pose[..., 2]) * d[..., 1]
+        p = np.asarray(p, dtype=float)
+        flat = np.ascontiguousarray(p.reshape(-1, 2))
+        out = np.empty(flat.shape[0])
+        _kernels.lateral_offsets(flat, self.geo, self.ends, out)
+        return out.reshape(p.shape[:-1])
+
+    def project_point(self, xy: np.ndarray, s_hint: float | None = None, window: float = 15.0
+                      ) -> float:
+        """:meth:`project` of one point ``xy`` ``(2,)`` [m] (no arrays made)."""
+        x, y = float(xy[0]), float(xy[1])
+        if s_hint is None:
+            return float(_kernels.arc_length(x, y, self.geo, self.ends, 0, len(self.headings),
+                                             0.0, 0.0, False))
+        h = float(s_hint)
+        return float(_kernels.arc_length(x, y, self.geo, self.ends, 0, len(self.headings),
+                                         h - window, h + window, True))
+
+    def window_segments(self, s_hint: float, window: float) -> tuple[int, int]:
+        """Segments ``i0 .. i1 - 1`` within ``window`` [m] of the arc length ``s_hint`` [m]
+        (a projection searching only them gives :meth:`project`'s result; all for a NaN
+        hint; the first one alone when none is, as :meth:`project`'s search falls back to
+        it)."""
+        h = float(s_hint)
+        i0, i1 = _kernels.window_segments(self.geo, h - window, h + window)
+        return int(i0), int(i1)
 
 
 def straight_path(
@@ -129,6 +160,30 @@ def _arc(center: np.ndarray, radius: float, a0: float, a1: float, spacing: float
     n = max(int(math.ceil(abs(a1 - a0) * radius / spacing)), 2)
     ang = np.linspace(a0, a1, n + 1)
     return center + radius * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+
+
+def _route_points(half: float, right_turn_radius: float, left_turn_radius: float,
+                  approach_length: float, exit_length: float, spacing: float
+                  ) -> dict[str, np.ndarray]:
+    """Vertices [m] of the three routes (see :func:`intersection_paths`; ``half`` is half the
+    lane width)."""
+    outer_r = right_turn_radius + half
+    # the approach ends where the right turn starts (box edge of highway-env)
+    y_in = -outer_r
+    approach = np.array([[half, y_in - approach_length], [half, y_in]])
+    routes: dict[str, np.ndarray] = {}
+    # straight: through the box, then the exit north
+    routes["straight"] = np.vstack([approach, [[half, -y_in + exit_length]]])
+    # right: arc centred (outer_r, -outer_r) from angle pi to pi/2 (clockwise), exit east at y=-half
+    arc = _arc(np.array([outer_r, -outer_r]), right_turn_radius, math.pi, math.pi / 2, spacing)
+    routes["right"] = np.vstack([approach, arc[1:], [[outer_r + exit_length, -half]]])
+    # left: the arc starts where the approach ends (y_in) if the radii match highway-env's
+    # layout; centre (-outer_l, y_in), from angle 0 to pi/2 (counter-clockwise), exit west at y=+half
+    centre = np.array([half - left_turn_radius, y_in])
+    arc = _arc(centre, left_turn_radius, 0.0, math.pi / 2, spacing)
+    end = arc[-1]
+    routes["left"] = np.vstack([approach, arc[1:], [[end[0] - exit_length, end[1]]]])
+    return routes
 
 
 def intersection_paths(
@@ -170,26 +225,12 @@ def intersection_paths(
     ):
         check_positive(name, val)
     half = 0.5 * lane_width
-    outer_r = right_turn_radius + half
     if right_turn_radius <= half:
         raise ParameterError(
             f"right_turn_radius must exceed lane_width / 2 = {half} m, got {right_turn_radius}"
         )
-    # the approach ends where the right turn starts (box edge of highway-env)
-    y_in = -outer_r
-    approach = np.array([[half, y_in - approach_length], [half, y_in]])
-    routes: dict[str, np.ndarray] = {}
-    # straight: through the box, then the exit north
-    routes["straight"] = np.vstack([approach, [[half, -y_in + exit_length]]])
-    # right: arc centred (outer_r, -outer_r) from angle pi to pi/2 (clockwise), exit east at y=-half
-    arc = _arc(np.array([outer_r, -outer_r]), right_turn_radius, math.pi, math.pi / 2, spacing)
-    routes["right"] = np.vstack([approach, arc[1:], [[outer_r + exit_length, -half]]])
-    # left: the arc starts where the approach ends (y_in) if the radii match highway-env's
-    # layout; centre (-outer_l, y_in), from angle 0 to pi/2 (counter-clockwise), exit west at y=+half
-    centre = np.array([half - left_turn_radius, y_in])
-    arc = _arc(centre, left_turn_radius, 0.0, math.pi / 2, spacing)
-    end = arc[-1]
-    routes["left"] = np.vstack([approach, arc[1:], [[end[0] - exit_length, end[1]]]])
+    routes = _route_points(half, right_turn_radius, left_turn_radius, approach_length,
+                           exit_length, spacing)
     out = {}
     for name, pts in routes.items():
         if y_down:

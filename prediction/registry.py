@@ -161,7 +161,7 @@ class PredictorRegistry:
     def __init__(self, specs: Iterable[PredictorSpec], *,
                  options_type: type[PredictorOptions] = PredictorOptions,
                  error: type[Exception] = ParameterError) -> None:
-        self._specs = {}
+        self._specs: dict[str, PredictorSpec] = {}
         for spec in specs:
             if spec.name in self._specs:
                 raise ParameterError(f"predictor name {spec.name!r} is registered twice")
@@ -254,12 +254,19 @@ def rl_baseline(graph: WalkGraph, ts: float) -> Any:
     return RLPredictor(graph, ts=ts, name="rl")
 
 
+def _required_map(graph: WalkGraph | None) -> WalkGraph:
+    """``graph`` of a predictor that needs one (:meth:`PredictorRegistry.make` checked it)."""
+    if graph is None:
+        raise ParameterError("this predictor needs a map (graph), got None")
+    return graph
+
+
 def _lqr_factory(name: str, model: str) -> Factory:
-    def build(graph: WalkGraph, o: PredictorOptions) -> Any:
+    def build(graph: WalkGraph | None, o: PredictorOptions) -> Any:
         from prediction.fallback import with_cv_fallback
         from prediction.lqr import LQRPredictor
 
-        lqr = LQRPredictor(graph, o.lqr_params(), model=model,  # type: ignore[arg-type]
+        lqr = LQRPredictor(_required_map(graph), o.lqr_params(), model=model,  # type: ignore[arg-type]
                            off_map="nearest" if o.off_map == "nearest" else "error",
                            initial_cov=o.lqr_initial_cov, name=name)
         if o.off_map != "fallback":
@@ -277,18 +284,19 @@ def _cv(graph: WalkGraph | None, o: PredictorOptions) -> Any:
     return ConstantVelocityPredictor(o.ts, o.cv_accel_noise, initial_cov=o.cv_initial_cov)
 
 
-def _imm(graph: WalkGraph, o: PredictorOptions) -> Any:
+def _imm(graph: WalkGraph | None, o: PredictorOptions) -> Any:
     from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
 
     ip = imm_params(o.imm_set)
-    return IMMPredictor(graph, ip if abs(ip.ts - o.ts) < 1e-12 else ip.resampled(o.ts),
-                        turn_priors=imm_turn_priors(o.imm_set, graph), name="imm")
+    g = _required_map(graph)
+    return IMMPredictor(g, ip if abs(ip.ts - o.ts) < 1e-12 else ip.resampled(o.ts),
+                        turn_priors=imm_turn_priors(o.imm_set, g), name="imm")
 
 
-def _rl(graph: WalkGraph, o: PredictorOptions) -> Any:
+def _rl(graph: WalkGraph | None, o: PredictorOptions) -> Any:
     from prediction.fallback import with_cv_fallback
 
-    rl = rl_baseline(graph, float(o.ts))
+    rl = rl_baseline(_required_map(graph), float(o.ts))
     if o.off_map == "error":
         return rl
     return with_cv_fallback(rl, ts=o.ts, accel_noise=o.cv_accel_noise,

@@ -6,7 +6,9 @@ Public API::
     scenario = load_scenario("crossing_straight")       # scenarios/library/*.toml
     episode = run_episode(scenario, "lqr", seed=0)      # observe -> predict -> MPC -> act
     episode.metrics                                     # collision, clearance, time to goal, ...
+    episode.timing                                      # wall/CPU time per phase of the loop
     episode_tracks(scenario, seed)                      # the episode's true pedestrian tracks
+    WalkerSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"))  # a pedestrian (or TrackReplaySpec, ...)
     CLOSED_LOOP_PREDICTORS.describe()                   # the predictor names run_episode takes
     episode.save("out/ep.npz"); load_episode("out/ep.npz")
 
@@ -30,7 +32,15 @@ from scenarios.closed_loop import (
 )
 from scenarios.errors import ScenarioError
 from scenarios.geometry import SCENARIO_GEOMETRY, road_layout, walk_graph
-from scenarios.pedestrians import PedestrianSpec, PedestrianTracks, spawn_pedestrians
+from scenarios.pedestrians import (
+    DatasetReplaySpec,
+    PedestrianSpec,
+    PedestrianTracks,
+    TrackReplaySpec,
+    WalkerSpec,
+    pedestrian_spec,
+    spawn_pedestrians,
+)
 from scenarios.predictors import (
     CLOSED_LOOP_PREDICTORS,
     PREDICTOR_NAMES,
@@ -57,7 +67,8 @@ __all__ = [
     "episode_tracks", "load_episode", "run_episode",
     "ScenarioError",
     "SCENARIO_GEOMETRY", "road_layout", "walk_graph",
-    "PedestrianSpec", "PedestrianTracks", "spawn_pedestrians",
+    "DatasetReplaySpec", "PedestrianSpec", "PedestrianTracks", "TrackReplaySpec", "WalkerSpec",
+    "pedestrian_spec", "spawn_pedestrians",
     "CLOSED_LOOP_PREDICTORS", "PREDICTOR_NAMES", "ClosedLoopOptions", "OraclePredictor",
     "StaticPredictor", "TrackingPredictor", "make_predictor", "vehicle_prediction",
     "EgoSpec", "Expectations", "Scenario", "VehicleSpec", "load_library", "load_scenario",

@@ -1,4 +1,5 @@
-"""Where sweep tasks run: this machine's processes (``local``) or a Ray cluster (``ray``).
+"""Where sweep tasks, evaluations and fold fits run: this machine (``local``) or a Ray cluster
+(``ray``).
 
 Every executor has one method, used by :func:`scenarios.sweep.run_tasks` and
 :func:`scenarios.study.stream_study`::
@@ -26,6 +27,12 @@ the completion order.
   process from Ray's object store (:func:`shared_data`: the DUT tracks of dataset replays, the
   RL baseline's cached value functions) instead of receiving it with every task.
 
+The evaluation and the identification (:mod:`prediction.evaluation`, which never imports this
+layer) take a :class:`prediction.parallel.TaskExecutor` instead: :func:`map_executor` builds
+the local one (this process or a process pool) or :class:`RayMapExecutor` (``fn(item,
+shared)`` as Ray tasks, ``shared`` put in the object store once and fetched once per worker
+process, with the same retries, BLAS pinning and in-flight limit).
+
 Ray is an optional dependency (``pip install 'pedmpc[cluster]'``): this module imports it
 only when a Ray executor runs, and :func:`import_ray` names the extra when it is missing.
 """
@@ -35,6 +42,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -46,6 +54,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from prediction.errors import PedmpcError
+from prediction.parallel import TaskExecutor, close_pool, local_executor
 
 if TYPE_CHECKING:
     from scenarios.spec import Scenario
@@ -55,7 +64,7 @@ BACKENDS = ("local", "ray")
 """Names of the executors (``--backend``)."""
 CLUSTER_EXTRA = "pedmpc[cluster]"
 """The optional extra that installs Ray."""
-RAY_REQUIREMENT = "ray[default]>=2.9"
+RAY_REQUIREMENT = "ray>=2.9"
 """What the extra requires (``ray[default]`` adds the dashboard)."""
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 """Environment of every Ray worker process: one BLAS thread (one episode per CPU)."""
@@ -163,30 +172,17 @@ def _run_pool(fn: TaskFn, tasks: Iterable[Task], workers: int, record: Record,
             _fill(futures, it, limit, lambda t: pool.submit(fn, t))
         finished = True
     finally:
-        _close_pool(pool, terminate=not finished)
+        close_pool(pool, terminate=not finished)
 
 
-def _fill(in_flight: dict, it: Iterator[Task], limit: int, submit: Callable[[Task], Any]) -> None:
+def _fill(in_flight: dict[Any, Any], it: Iterator[Any], limit: int,
+          submit: Callable[[Any], Any]) -> None:
     """Submit tasks from ``it`` until ``limit`` are in flight (or ``it`` is exhausted)."""
     while len(in_flight) < limit:
         task = next(it, None)
         if task is None:
             return
         in_flight[submit(task)] = task
-
-
-def _close_pool(pool: ProcessPoolExecutor, *, terminate: bool) -> None:
-    """Shut ``pool`` down; with ``terminate`` cancel what is queued and kill the workers."""
-    if not terminate:
-        pool.shutdown(wait=True)
-        return
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in processes:
-        proc.join(timeout=2.0)
 
 
 # ---------------------------------------------------------------------------- ray: connection
@@ -203,7 +199,7 @@ def import_ray(option: str = "--backend ray") -> Any:
     except ImportError:
         raise BackendError(f"{option} needs Ray, which is not installed: pip install "
                            f"'{CLUSTER_EXTRA}' (the optional extra 'cluster': "
-                           f"{RAY_REQUIREMENT})") from None
+                           f"{RAY_REQUIREMENT}; 'ray[default]' adds the dashboard)") from None
     return ray
 
 
@@ -378,7 +374,7 @@ class RayExecutor:
                 self.announce(cluster.describe(self.address))
             remote = ray.remote(max_retries=MAX_RETRIES, num_cpus=1,
                                 runtime_env={"env_vars": dict(WORKER_ENV)})(_ray_task)
-            shared = [ray.put(self.shared)] if self.shared else []
+            shared = [put_private(ray, self.shared)] if self.shared else []
             limit = self.in_flight or IN_FLIGHT_PER_CPU * cluster.cpus
             fn = self.task_fn or _default_task_fn()
             self._loop(ray, lambda t: remote.remote(fn, t, shared), iter(tasks), limit, record,
@@ -428,6 +424,23 @@ class RayExecutor:
 
 
 # ---------------------------------------------------------------------------- ray: workers
+def put_private(ray: Any, value: Any) -> Any:
+    """Put ``value`` in the object store as one pickled blob (:func:`get_private` reads it).
+
+    Ray hands numpy arrays out of its store as read-only views; compiled kernels (numba)
+    type a read-only array apart from a writable one and so find no cached compilation
+    for it: a worker would compile them again (tens of seconds) and any code writing into
+    the arrays would fail. One blob unpickled once per worker process gives it private,
+    writable copies.
+    """
+    return ray.put(ray.cloudpickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def get_private(ray: Any, ref: Any) -> Any:
+    """The value :func:`put_private` stored, as this process's own (writable) copy."""
+    return pickle.loads(ray.get(ref))
+
+
 _INSTALLED: set[str] = set()
 """Object ids of the shared data installed in this worker process."""
 _TASKS_RUN = [0]
@@ -469,7 +482,7 @@ def _install_shared(refs: Sequence[Any]) -> None:
             continue
         import ray
 
-        for name, value in ray.get(ref).items():
+        for name, value in get_private(ray, ref).items():
             _INSTALLERS[name](value)
         _INSTALLED.add(oid)
 
@@ -561,67 +574,125 @@ def _rl_cache_files() -> dict[str, bytes]:
 
 # ---------------------------------------------------------------------------- generic map
 _SHARED_VALUES: dict[str, Any] = {}
-"""Shared objects of :func:`ray_map` fetched in this worker process (the latest few)."""
+"""Shared objects of :class:`RayMapExecutor` fetched in this worker process (the latest few)."""
 
 
 def _ray_call(fn: Callable[[Any, Any], Any], item: Any, shared: Sequence[Any]) -> Any:
-    """Remote body of :func:`ray_map`: ``fn(item, shared_value)``."""
+    """Remote body of :class:`RayMapExecutor`: ``fn(item, shared_value)``, pickled (the
+    driver unpickles its own writable copy, as :func:`get_private`)."""
+    import ray
+
     value = None
     if shared:
         oid = shared[0].hex()
         if oid not in _SHARED_VALUES:
-            import ray
-
             while len(_SHARED_VALUES) >= 2:
                 _SHARED_VALUES.pop(next(iter(_SHARED_VALUES)))
-            _SHARED_VALUES[oid] = ray.get(shared[0])
+            _SHARED_VALUES[oid] = get_private(ray, shared[0])
         value = _SHARED_VALUES[oid]
-    return fn(item, value)
+    return ray.cloudpickle.dumps(fn(item, value), protocol=pickle.HIGHEST_PROTOCOL)
 
 
-def ray_map(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, shared: Any = None,
-            address: str | None = None, workers: int | None = None,
-            option: str = "address") -> list[Any]:
-    """``[fn(item, shared) for item in items]`` as Ray tasks, in item order.
+class RayMapExecutor:
+    """A :class:`prediction.parallel.TaskExecutor` on Ray: ``fn(item, shared)`` as Ray tasks.
 
-    ``shared`` is put in the object store once and fetched once per worker process (not sent
-    with every item); ``fn`` must be a module-level function. Workers run with
-    :data:`WORKER_ENV`; a task whose worker died is retried (:data:`MAX_RETRIES`). Ctrl-C
-    cancels the tasks and raises KeyboardInterrupt; the first task error is raised (its
-    original exception).
+    ``shared`` is put in the object store once per call and fetched once per worker process
+    (not sent with every item); ``fn`` must be a module-level function (or one Ray can pickle
+    by value). Workers run with :data:`WORKER_ENV` (one BLAS thread); a task whose worker died
+    is run again (:data:`MAX_RETRIES`); at most :data:`IN_FLIGHT_PER_CPU` tasks per cluster CPU
+    are submitted at a time. The first task error is raised as its original exception; Ctrl-C
+    cancels the tasks in flight. Each :meth:`map_unordered` call connects to the cluster (or
+    starts a local Ray, shut down at its end; a ``ray.init`` made before is used as it is).
 
     Parameters
     ----------
     address, workers
         As in :class:`RayExecutor`.
+    in_flight : int, optional
+        Tasks submitted at a time (default :data:`IN_FLIGHT_PER_CPU` x the cluster's CPUs).
+    announce : callable, optional
+        Called with a line describing the cluster once connected.
     option : str
         The name of the address option in error messages.
     """
-    ray = import_ray("backend='ray'")
-    with connect_ray(address, workers, option=option):
-        remote = ray.remote(max_retries=MAX_RETRIES, num_cpus=1,
-                            runtime_env={"env_vars": dict(WORKER_ENV)})(_ray_call)
-        refs_shared = [ray.put(shared)] if shared is not None else []
-        refs = [remote.remote(fn, item, refs_shared) for item in items]
-        try:
-            pending = list(refs)
-            while pending:
-                _, pending = ray.wait(pending, num_returns=len(pending), timeout=POLL_S)
-            return [_get(ray, r) for r in refs]
-        except BaseException:
-            for ref in refs:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
-            raise
+
+    name = "ray"
+    serial = False
+
+    def __init__(self, *, address: str | None = None, workers: int | None = None,
+                 in_flight: int | None = None, announce: Callable[[str], None] | None = None,
+                 option: str = "--address") -> None:
+        self.address, self.workers, self.in_flight = address, workers, in_flight
+        self.announce, self.option = announce, option
+        self.cluster: RayCluster | None = None
+
+    def map_unordered(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], *,
+                      shared: Any = None) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(items[i], shared))`` as each Ray task finishes."""
+        if not items:
+            return
+        ray = import_ray()
+        with connect_ray(self.address, self.workers, option=self.option) as cluster:
+            self.cluster = cluster
+            if self.announce:
+                self.announce(cluster.describe(self.address))
+            remote = ray.remote(max_retries=MAX_RETRIES, num_cpus=1,
+                                runtime_env={"env_vars": dict(WORKER_ENV)})(_ray_call)
+            refs_shared = [put_private(ray, shared)] if shared is not None else []
+            limit = self.in_flight or IN_FLIGHT_PER_CPU * cluster.cpus
+            yield from _ray_results(ray, lambda pair: remote.remote(fn, pair[1], refs_shared),
+                                    iter(enumerate(items)), limit)
+
+
+def _ray_results(ray: Any, submit: Callable[[tuple[int, Any]], Any],
+                 it: Iterator[tuple[int, Any]], limit: int) -> Iterator[tuple[int, Any]]:
+    """Keep ``limit`` tasks in flight; yield ``(index, result)`` as they finish; cancel the
+    tasks in flight on an error, Ctrl-C or when the consumer stops early."""
+    in_flight: dict[Any, tuple[int, Any]] = {}
+    try:
+        _fill(in_flight, it, limit, submit)
+        while in_flight:
+            refs = list(in_flight)
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)  # all done now
+            if not ready:
+                ready, _ = ray.wait(refs, num_returns=1, timeout=POLL_S)
+            for ref in ready:
+                index, _ = in_flight.pop(ref)
+                yield index, _get(ray, ref)
+            _fill(in_flight, it, limit, submit)
+    except BaseException:
+        for ref in in_flight:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        raise
+
+
+def ray_map(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, shared: Any = None,
+            address: str | None = None, workers: int | None = None,
+            option: str = "address") -> list[Any]:
+    """``[fn(item, shared) for item in items]`` as Ray tasks, in item order
+    (:class:`RayMapExecutor`)."""
+    from prediction.parallel import map_ordered
+
+    executor = RayMapExecutor(address=address, workers=workers, option=option)
+    return map_ordered(executor, fn, items, shared=shared)
 
 
 def _get(ray: Any, ref: Any) -> Any:
+    """The result of a finished task: its own exception when it raised; a
+    :class:`BackendError` when its worker died every time Ray ran it."""
     try:
-        return ray.get(ref)
+        return pickle.loads(ray.get(ref))
     except ray.exceptions.RayTaskError as exc:
         if isinstance(exc.cause, Exception):
             raise exc.cause from None
         raise
+    except ray.exceptions.TaskCancelledError:
+        raise KeyboardInterrupt from None
+    except ray.exceptions.RayError as exc:
+        lines = str(exc).strip().splitlines()
+        raise BackendError(f"a Ray task failed {MAX_RETRIES + 1} times ({type(exc).__name__}: "
+                           f"{lines[0] if lines else ''})") from None
 
 
 # ---------------------------------------------------------------------------- choice
@@ -653,6 +724,21 @@ def make_executor(backend: str = "local", *, workers: int = 1, address: str | No
         return LocalExecutor(workers, task_fn=task_fn)
     return RayExecutor(address=address, workers=workers, shared=shared, task_fn=task_fn,
                        announce=announce)
+
+
+def map_executor(backend: str = "local", *, workers: int = 1, address: str | None = None,
+                 announce: Callable[[str], None] | None = None) -> TaskExecutor:
+    """The :class:`prediction.parallel.TaskExecutor` of ``backend`` for the evaluation and the
+    fold fits, checked (:func:`check_backend`).
+
+    ``local``: this process (``workers <= 1``) or a pool of ``workers`` processes
+    (:func:`prediction.parallel.local_executor`); ``ray``: :class:`RayMapExecutor` on the
+    cluster at ``address``, or on a local Ray with ``workers`` CPUs started for each run.
+    """
+    check_backend(backend, address)
+    if backend == "local":
+        return local_executor(workers)
+    return RayMapExecutor(address=address, workers=workers, announce=announce)
 
 
 def stderr_line(text: str) -> None:

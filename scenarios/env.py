@@ -15,6 +15,9 @@ checks and renderer are reused; this class adds
 - a cheap, bounded observation in the y-up world frame of :mod:`scenarios.geometry`:
   ``{"ego": [x, y, psi, v], "pedestrians": (16, 5) rows [present, x, y, v, theta],
   "vehicles": (8, 5) rows [present, x, y, psi, v]}`` (see :class:`PedestrianObservation`);
+- :meth:`PedestrianIntersectionEnv.step_control` for a planner in the loop: a world-frame
+  control in, the ego and car observations out, highway-env's simulation without the reward,
+  info and pedestrian observation (the ego, :class:`EgoVehicle`, locates its lane lazily);
 - a reward of progress along the ego's route, comfort, collision and goal terms
   (:data:`REWARD_WEIGHTS`), termination on collision, goal or leaving the map, truncation at the
   scenario's duration;
@@ -44,6 +47,7 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 from gymnasium import spaces  # noqa: E402
+from highway_env.envs.common.action import ContinuousAction  # noqa: E402
 from highway_env.envs.common.graphics import EnvViewer  # noqa: E402
 from highway_env.envs.common.observation import ObservationType  # noqa: E402
 from highway_env.envs.intersection_env import IntersectionEnv  # noqa: E402
@@ -52,8 +56,9 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from highway_env.vehicle.objects import Obstacle  # noqa: E402
 
 from prediction.errors import ParameterError  # noqa: E402
-from scenarios.closed_loop import ego_clearance, ego_route, episode_tracks  # noqa: E402
-from scenarios.geometry import ACCESS_LENGTH, BOX_HALF, walk_graph  # noqa: E402
+from prediction.plotting import strips  # noqa: E402
+from scenarios.closed_loop import ego_route, episode_tracks  # noqa: E402
+from scenarios.geometry import ACCESS_LENGTH, BOX_HALF, body_clearance, walk_graph  # noqa: E402
 from scenarios.pedestrians import PedestrianTracks  # noqa: E402
 from scenarios.spec import SCHEMA, EgoSpec, Scenario, load_scenario, scenario_from_dict  # noqa: E402
 
@@ -206,6 +211,90 @@ class EgoProgress:
     min_clearance: float = math.inf
 
 
+class EgoVehicle(Vehicle):
+    """highway-env's kinematic ``Vehicle`` that looks up its lane only when asked for it.
+
+    highway-env locates every vehicle on the road network after each simulation frame (a
+    search over all lanes); the ego's lane is read only by other cars (IDM, right of way) and
+    highway-env's own rewards. This ego keeps the pose of its last state update and locates
+    the lane from it on first use, so every ``lane_index`` / ``lane`` read is the value
+    highway-env would have computed eagerly. Its collision check skips pedestrians that are
+    certainly out of reach (:meth:`handle_collisions`).
+    """
+
+    _pending_pose: tuple[np.ndarray, float] | None
+
+    @property
+    def lane_index(self) -> Any:
+        """The closest lane's index at the last state update."""
+        self._locate()
+        return self._lane_index
+
+    @lane_index.setter
+    def lane_index(self, value: Any) -> None:
+        self._lane_index = value
+        self._pending_pose = None
+
+    @property
+    def lane(self) -> Any:
+        """The closest lane at the last state update."""
+        self._locate()
+        return self._lane
+
+    @lane.setter
+    def lane(self, value: Any) -> None:
+        self._lane = value
+
+    def on_state_update(self) -> None:
+        """Remember the pose for the lane (located lazily) and keep highway-env's history."""
+        if self.road:
+            self._pending_pose = (self.position.copy(), self.heading)
+            if self.road.record_history:
+                self.history.appendleft(self.create_from(self))
+
+    def handle_collisions(self, other: Any, dt: float = 0) -> None:
+        """highway-env's collision handling, returning at once for a pedestrian farther away
+        along either axis than highway-env's own spherical pre-check admits (which would then
+        return without effect)."""
+        if isinstance(other, Pedestrian) and other.collidable:
+            reach = (self.diagonal + other.diagonal) / 2 + self.speed * dt  # highway-env's bound
+            p, q = other.position, self.position
+            if max(abs(p[0] - q[0]), abs(p[1] - q[1])) * (1.0 - 1e-9) > reach:
+                return
+        super().handle_collisions(other, dt)
+
+    def _locate(self) -> None:
+        if self._pending_pose is not None:
+            position, heading = self._pending_pose
+            self._pending_pose = None
+            self._lane_index = self.road.network.get_closest_lane_index(position, heading)
+            self._lane = self.road.network.get_lane(self._lane_index)
+
+
+@dataclasses.dataclass(frozen=True)
+class _TracksHW:
+    """Pedestrian tracks in highway-env's frame (converted once per episode).
+
+    Attributes
+    ----------
+    position : ndarray (P, T, 2)
+        ``[x, -y]`` [m].
+    heading, speed : ndarray (P, T)
+        ``-theta`` [rad] and ``v`` [m/s].
+    """
+
+    position: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+
+    @classmethod
+    def of(cls, tracks: PedestrianTracks | None) -> _TracksHW:
+        if tracks is None:
+            return cls(np.zeros((0, 0, 2)), np.zeros((0, 0)), np.zeros((0, 0)))
+        st = tracks.states
+        return cls(to_hw(st[..., :2]), -st[..., 3], st[..., 2].copy())
+
+
 class Pedestrian(Obstacle):
     """A moving, collidable pedestrian, stepped by the env.
 
@@ -222,12 +311,17 @@ class Pedestrian(Obstacle):
 
     def place(self, state: np.ndarray, active: bool) -> None:
         """Move to the world-frame state ``[x, y, v, theta]`` (or park far away if inactive)."""
+        self.place_hw(to_hw(state[:2]), -float(state[3]), float(state[2]), active)
+
+    def place_hw(self, position: np.ndarray, heading: float, speed: float, active: bool) -> None:
+        """Move to ``position`` [m] and ``heading`` [rad] in highway-env's frame at ``speed``
+        [m/s] (or park far away if inactive); ``position`` is copied."""
         self.active = bool(active)
         self.collidable = self.active
         if self.active:
-            self.position = to_hw(state[:2])
-            self.heading = -float(state[3])
-            self.speed = float(state[2])
+            self.position = np.array(position, dtype=float)
+            self.heading = float(heading)
+            self.speed = float(speed)
         else:
             self.position = PARKED.copy()
             self.speed = 0.0
@@ -280,24 +374,40 @@ class PedestrianObservation(ObservationType):
 
     def observe(self) -> dict[str, np.ndarray]:
         """The current observation (see the class docstring)."""
-        env = self.env
-        ego = env.vehicle
-        peds = np.zeros((self.max_pedestrians, 5))
-        for i, p in enumerate(env.pedestrians[: self.max_pedestrians]):
-            if p.active:
-                peds[i] = [1.0, p.position[0], -p.position[1], p.speed, -p.heading]
-        cars = np.zeros((MAX_VEHICLES, 5))
-        others = [v for v in env.road.vehicles if v is not ego][:MAX_VEHICLES]
-        for i, v in enumerate(others):
-            cars[i] = [1.0, v.position[0], -v.position[1], -v.heading, v.speed]
-        ego_state = np.zeros(4) if ego is None else np.array(
+        return {"ego": self.observe_ego(), "pedestrians": self.observe_pedestrians(),
+                "vehicles": self.observe_vehicles()}
+
+    def observe_ego(self) -> np.ndarray:
+        """The observation's ``ego`` entry ``[x, y, psi, v]`` (a new array)."""
+        ego = self.env.vehicle
+        state = np.zeros(4) if ego is None else np.array(
             [ego.position[0], -ego.position[1], -ego.heading, ego.speed])
         if not self.continuous_heading:
-            ego_state[2] = wrap_angle(ego_state[2])
+            state[2] = wrap_angle(state[2])
+        return np.clip(state, *self._bounds["ego"])
+
+    def observe_pedestrians(self) -> np.ndarray:
+        """The observation's ``pedestrians`` entry ``(P, 5)`` (a new array)."""
+        peds = np.zeros((self.max_pedestrians, 5))
+        for i, p in enumerate(self.env.pedestrians[: self.max_pedestrians]):
+            if p.active:
+                peds[i] = [1.0, p.position[0], -p.position[1], p.speed, -p.heading]
+        if not self.continuous_heading:
             peds[:, 4] = wrap_angle(peds[:, 4])
+        return np.clip(peds, *self._bounds["pedestrians"])
+
+    def observe_vehicles(self) -> np.ndarray:
+        """The observation's ``vehicles`` entry ``(8, 5)`` (a new array)."""
+        env = self.env
+        cars = np.zeros((MAX_VEHICLES, 5))
+        others = [v for v in env.road.vehicles if v is not env.vehicle][:MAX_VEHICLES]
+        if not others:
+            return cars
+        for i, v in enumerate(others):
+            cars[i] = [1.0, v.position[0], -v.position[1], -v.heading, v.speed]
+        if not self.continuous_heading:
             cars[:, 3] = wrap_angle(cars[:, 3])
-        obs = {"ego": ego_state, "pedestrians": peds, "vehicles": cars}
-        return {k: np.clip(x, *self._bounds[k]) for k, x in obs.items()}
+        return np.clip(cars, *self._bounds["vehicles"])
 
 
 class PedestrianIntersectionEnv(IntersectionEnv):
@@ -319,6 +429,8 @@ class PedestrianIntersectionEnv(IntersectionEnv):
     episode_seed : int or None
         The seed the tracks were spawned from (None for given tracks or without a scenario).
     """
+
+    viewer: Any  # highway-env's EnvViewer (None until rendered)
 
     @classmethod
     def default_config(cls) -> dict:
@@ -343,6 +455,7 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self.scenario: Scenario | None = None
         self._base_scenario: Scenario | None = None
         self._route_cache: dict[tuple, tuple[Any, float]] = {}
+        self._tracks_hw = _TracksHW.of(None)
         self._progress = EgoProgress(0.0, 0.0)
         self._k = 0
         super().__init__(config=config, render_mode=render_mode)
@@ -392,8 +505,8 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         sc = self._base_scenario
         if sc is None:
             return None
-        changes = {"duration": float(self.config["duration"]),
-                   "simulation_frequency": int(self.config["simulation_frequency"])}
+        changes: dict[str, Any] = {"duration": float(self.config["duration"]),
+                                   "simulation_frequency": int(self.config["simulation_frequency"])}
         changes = {k: v for k, v in changes.items() if v != getattr(sc, k)}
         return dataclasses.replace(sc, **changes) if changes else sc
 
@@ -498,7 +611,7 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         states, active = self.tracks.at(self._k * self.dt)
         if not active.any():
             return math.inf
-        return float(ego_clearance(pose, states[active, :2], self.tracks.radius[active]).min())
+        return float(body_clearance(pose, states[active, :2], self.tracks.radius[active]).min())
 
     def _info(self, obs: Any, action: Any) -> dict:
         """Step information (see ``docs/env.md``); new objects on every call."""
@@ -516,7 +629,14 @@ class PedestrianIntersectionEnv(IntersectionEnv):
     # ------------------------------------------------------------------ simulation
     def _simulate(self, action: Any = None) -> None:
         """One policy step: the action held over its frames, then the step's reward terms."""
-        frames = int(self.config["simulation_frequency"] // self.config["policy_frequency"])
+        self._advance(action)
+        self._measure_step()
+
+    def _advance(self, action: Any = None) -> None:
+        """The simulation of one policy step: the action held over its frames (a brake never
+        reverses the car), the pedestrians moved along their tracks before every frame."""
+        frequency = self.config["simulation_frequency"]
+        frames = int(frequency // self.config["policy_frequency"])
         if action is not None:
             self.action_type.act(action)
         if self.vehicle is not None and self.vehicle.action:  # a brake cannot reverse the car
@@ -524,20 +644,72 @@ class PedestrianIntersectionEnv(IntersectionEnv):
             a = float(self.vehicle.action.get("acceleration", 0.0))
             self.vehicle.action["acceleration"] = max(a, -max(self.vehicle.speed, 0.0) / dt_pol)
         for _ in range(frames):
-            self._place_pedestrians((self.steps + 1) / self.config["simulation_frequency"])
+            self._place_pedestrians((self.steps + 1) / frequency)
             self.road.act()
-            self.road.step(1 / self.config["simulation_frequency"])
+            self.road.step(1 / frequency)
             self.steps += 1
         self.enable_auto_render = False
         self._k += 1
-        self._measure_step()
+
+    def step_control(self, acceleration: float, steering: float) -> tuple[np.ndarray, np.ndarray]:
+        """One policy step with the world-frame control ``[a, delta]`` [m/s^2, rad], for a
+        planner in the loop (what :func:`~scenarios.closed_loop.run_episode` drives).
+
+        The simulation of :meth:`step` (the same states, traffic and random draws) without its
+        reward, termination, info and pedestrian observation. The reward bookkeeping is not
+        updated, so drive an episode with either this or :meth:`step`.
+
+        Returns
+        -------
+        ego : ndarray, shape (4,)
+            The observation's ``ego`` entry ``[x, y, psi, v]``.
+        vehicles : ndarray, shape (8, 5)
+            Its ``vehicles`` entry, taken where :meth:`step` observes: before highway-env
+            removes the cars that left and spawns new ones (seen at the next step).
+        """
+        if self.road is None or self.vehicle is None:
+            raise RuntimeError("step_control before reset: call reset() first")
+        self.time += 1 / self.config["policy_frequency"]
+        self._act(acceleration, steering)
+        self._advance()
+        observe = self.observation_type
+        ego, vehicles = observe.observe_ego(), observe.observe_vehicles()
+        if self.render_mode == "human":
+            self.render()
+        self._clear_vehicles()
+        self._spawn_vehicle(spawn_probability=self.config["spawn_probability"])
+        return ego, vehicles
+
+    def _act(self, acceleration: float, steering: float) -> None:
+        """Set the ego's action to what ``action_type.act(apply_control(a, delta))`` sets.
+
+        For the closed loop's ``ContinuousAction`` (clipped, both axes, no speed range) the
+        normalisation and highway-env's linear map back are done in floats (the same
+        operations); any other action type gets them from highway-env itself.
+        """
+        at = self.action_type
+        if not (type(at) is ContinuousAction and at.clip and at.longitudinal and at.lateral
+                and at.speed_range is None and math.isfinite(acceleration)
+                and math.isfinite(steering)):
+            at.act(self.apply_control(acceleration, steering))
+            return
+        (lo_a, hi_a), (lo_d, hi_d) = at.acceleration_range, at.steering_range
+        a_n = min(max(2 * (acceleration - lo_a) / (hi_a - lo_a) - 1, -1.0), 1.0)
+        d_n = min(max(2 * (-steering - lo_d) / (hi_d - lo_d) - 1, -1.0), 1.0)  # mirrored frame
+        at.controlled_vehicle.act({"acceleration": _lmap(a_n, at.acceleration_range),
+                                   "steering": _lmap(d_n, at.steering_range)})
+        at.last_action = np.array([a_n, d_n])
 
     def _place_pedestrians(self, time: float) -> None:
+        """Move the pedestrians to their tracks' sample nearest to ``time`` [s]."""
         if self.tracks is None or not self.pedestrians:
             return
-        states, active = self.tracks.at(time)
-        for p, s, a in zip(self.pedestrians, states, active, strict=True):
-            p.place(s, a)
+        k = self.tracks.index_at(time)
+        hw = self._tracks_hw
+        active = self.tracks.active[:, k]
+        for i, p in enumerate(self.pedestrians):
+            if active[i] or p.active:  # a parked pedestrian stays parked
+                p.place_hw(hw.position[i, k], hw.heading[i, k], hw.speed[i, k], active[i])
 
     def _reset(self) -> None:
         """Road, the scenario's cars, the ego and the pedestrians; reward bookkeeping."""
@@ -560,7 +732,8 @@ class PedestrianIntersectionEnv(IntersectionEnv):
             self.road.vehicles.append(car)
         ego_lane = self.road.network.get_lane(("o0", "ir0", 0))
         s0 = ego_lane.length - float(cfg.get("ego_start_distance", 35.0))
-        ego = self.action_type.vehicle_class(
+        ego_class = self.action_type.vehicle_class
+        ego = (EgoVehicle if ego_class is Vehicle else ego_class)(
             self.road, ego_lane.position(s0, 0.0), heading=ego_lane.heading_at(s0),
             speed=float(cfg.get("ego_speed", 8.0)),
         )
@@ -569,6 +742,7 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self.controlled_vehicles = [ego]
         self.pedestrians = []
         if self.tracks is not None:
+            self._tracks_hw = _TracksHW.of(self.tracks)
             states, active = self.tracks.at(0.0)
             for s, a, r in zip(states, active, self.tracks.radius, strict=True):
                 ped = Pedestrian(self.road, to_hw(s[:2]), radius=float(r))
@@ -590,6 +764,12 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         if self.render_mode is not None and self.viewer is None:
             self.viewer = _PedestrianViewer(self)
         return super().render()
+
+
+def _lmap(v: float, y: Any) -> float:
+    """highway-env's ``utils.lmap(v, [-1, 1], y)`` (the same operations, in floats)."""
+    x0, x1 = -1, 1
+    return y[0] + (v - x0) * (y[1] - y[0]) / (x1 - x0)
 
 
 def _idm_class(path: str) -> Any:
@@ -620,25 +800,19 @@ class _PedestrianViewer(EnvViewer):
 
 
 def _draw_walkways(surface: Any) -> None:
+    """The walk graph's strips (:func:`prediction.plotting.strips`), zebra stripes on the
+    crosswalks."""
     import pygame
 
     graph = walk_graph()
-    drawn: set[frozenset[str]] = set()
-    for e in graph.edges.values():
-        if frozenset((e.start, e.end)) in drawn:
-            continue
-        drawn.add(frozenset((e.start, e.end)))
-        g = graph.geometry(e.id)
-        u = g.direction
-        n = np.array([-u[1], u[0]]) * e.width / 2
-        ext = u * e.width / 2
-        a, b = g.p0 - ext, g.p1 + ext
-        poly = [surface.pos2pix(*to_hw(p)) for p in (a + n, b + n, b - n, a - n)]
+    for e, poly in strips(graph):
         colour = (242, 230, 160) if e.kind == "crosswalk" else (200, 200, 200)
-        pygame.draw.polygon(surface, colour, poly)
+        pygame.draw.polygon(surface, colour, [surface.pos2pix(*to_hw(p)) for p in poly])
         if e.kind == "crosswalk":  # zebra stripes along the walking direction
-            length = g.length
-            for s in np.arange(0.5, length, 1.0):
+            g = graph.geometry(e.id)
+            u = g.direction
+            n = np.array([-u[1], u[0]]) * e.width / 2
+            for s in np.arange(0.5, g.length, 1.0):
                 c0 = g.p0 + u * s
                 stripe = [c0 + n * 0.9, c0 + n * 0.9 + u * 0.5, c0 - n * 0.9 + u * 0.5,
                           c0 - n * 0.9]
@@ -659,6 +833,6 @@ def _draw_pedestrians(pedestrians: list[Pedestrian], surface: Any) -> None:
 register_env()
 
 __all__ = ["ENV_ID", "MAP_EXTENT", "PEDESTRIAN_SPEED_BOUND", "REWARD_WEIGHTS", "SPEED_BOUND",
-           "EgoProgress", "Pedestrian", "PedestrianIntersectionEnv", "PedestrianObservation",
+           "EgoProgress", "EgoVehicle", "Pedestrian", "PedestrianIntersectionEnv", "PedestrianObservation",
            "make_env", "merge_pedmpc", "register_env", "resolve_scenario", "scenario_env_config",
            "to_hw", "wrap_angle"]

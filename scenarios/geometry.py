@@ -10,6 +10,10 @@ right-turn lane (its inner edge is 7 m from the turn centre ``(11, 11)``; the co
 nearest point is 7.07 m away) and the zebra crossings lie on the straight arms just outside the
 turning box.
 
+The ego car's body is the ``length x width`` rectangle of :data:`EGO_VEHICLE` (highway-env's
+``Vehicle``, 5 x 2 m) centred on its position: :func:`body_corners` and :func:`body_clearance`
+are the one definition the closed loop's clearance, the drawings and the yield reference use.
+
 Frame: y-up world frame, origin at the intersection centre, the ego approaching from the south
 on the lane centre ``x = +2`` heading north (``+y``). highway-env uses the mirrored y-down
 frame; :mod:`scenarios.env` converts at its boundary (``y_hw = -y``, ``psi_hw = -psi``,
@@ -18,9 +22,13 @@ frame; :mod:`scenarios.env` converts at its boundary (``y_hw = -y``, ``psi_hw = 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
+
+from planner.vehicle import VehicleParams
 from prediction.graph import WalkGraph
 from prediction.maps import HIGHWAY_GEOMETRY, IntersectionGeometry, four_way_intersection
 
@@ -85,3 +93,64 @@ def road_layout(geometry: IntersectionGeometry = SCENARIO_GEOMETRY) -> RoadLayou
 def walk_graph(geometry: IntersectionGeometry = SCENARIO_GEOMETRY) -> WalkGraph:
     """The walk graph of the simulated intersection (cached; graphs are immutable)."""
     return four_way_intersection(geometry, name="pedmpc_intersection")
+
+
+EGO_VEHICLE = VehicleParams()
+"""The simulated ego car: ``planner.VehicleParams`` defaults, i.e. highway-env's ``Vehicle``
+(body ``LENGTH x WIDTH`` = 5 x 2 m, axles at half the length)."""
+
+
+def body_corners(poses: np.ndarray, vehicle: VehicleParams = EGO_VEHICLE) -> np.ndarray:
+    """Corners of the body rectangle at poses ``(..., >= 3)`` ``[x, y, psi, ...]``.
+
+    Parameters
+    ----------
+    poses : ndarray, shape (..., k), k >= 3
+        Centre [m] and heading [rad] (further columns, e.g. the speed, are ignored).
+    vehicle : VehicleParams
+        Its ``length`` and ``width`` [m] give the rectangle.
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 2)
+        Front-left, rear-left, rear-right, front-right corners [m] (boundary order).
+    """
+    p = np.asarray(poses, float)
+    lon = 0.5 * vehicle.length * np.array([1.0, -1.0, -1.0, 1.0])
+    lat = 0.5 * vehicle.width * np.array([1.0, 1.0, -1.0, -1.0])
+    c, s = np.cos(p[..., 2:3]), np.sin(p[..., 2:3])
+    x = p[..., 0:1] + c * lon - s * lat
+    y = p[..., 1:2] + s * lon + c * lat
+    return np.stack([x, y], axis=-1)
+
+
+def body_clearance(pose: np.ndarray, points: np.ndarray, radii: np.ndarray,
+                   vehicle: VehicleParams = EGO_VEHICLE) -> np.ndarray:
+    """Distance [m] from the body rectangle at ``pose`` to discs.
+
+    Parameters
+    ----------
+    pose : ndarray, shape (>= 3,)
+        ``[x, y, psi, ...]`` [m, m, rad].
+    points : ndarray, shape (n, 2)
+        Disc centres [m].
+    radii : ndarray, shape (n,)
+        Disc radii [m].
+    vehicle : VehicleParams
+        Its ``length`` and ``width`` [m] give the rectangle.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Euclidean distance between the rectangle and each disc, negative when they overlap
+        (minus the penetration depth of the centre, less the radius).
+    """
+    if len(points) == 0:
+        return np.zeros(0)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    d = points - pose[:2]
+    lon = np.abs(c * d[:, 0] + s * d[:, 1]) - vehicle.length / 2
+    lat = np.abs(-s * d[:, 0] + c * d[:, 1]) - vehicle.width / 2
+    outside = np.hypot(np.maximum(lon, 0), np.maximum(lat, 0))
+    inside = np.minimum(np.maximum(lon, lat), 0.0)
+    return outside + inside - radii

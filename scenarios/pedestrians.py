@@ -2,257 +2,49 @@
 
 Pedestrians do not react to the ego car (the worst case for the planner, and what makes an
 oracle predictor possible): a whole episode's pedestrian motion is therefore generated up front
-by the pure function :func:`spawn_pedestrians` from the specs and an explicit
-``numpy.random.Generator``, as :class:`PedestrianTracks` on the simulation time grid. The
-environment moves its pedestrian objects along these tracks and checks collisions.
+by the pure function :func:`spawn_pedestrians` from the specs (one type per kind of pedestrian,
+:mod:`scenarios.pedestrian_specs`) and an explicit ``numpy.random.Generator``, as
+:class:`PedestrianTracks` on the simulation time grid. The environment moves its pedestrian
+objects along these tracks and checks collisions.
 
-A walker follows a polyline (walk-graph nodes or explicit waypoints) at its own speed, with
-Ornstein-Uhlenbeck fluctuations of speed and lateral offset, random pauses, and optional
-off-nominal behaviour: a stop on the crosswalk (``stop_at``/``stop_duration``), turning back
-(``turn_back_at``), crossing outside the zebra (explicit ``waypoints``), a late start
-(``delay``). Groups are several members sharing a route and a speed.
+A walker (:class:`~scenarios.pedestrian_specs.WalkerSpec`) follows a polyline (walk-graph nodes
+or explicit waypoints) at its own speed, with Ornstein-Uhlenbeck fluctuations of speed and
+lateral offset, random pauses, and optional off-nominal behaviour: a stop on the crosswalk
+(``stop_at``/``stop_duration``), turning back (``turn_back_at``), crossing outside the zebra
+(explicit ``waypoints``), a late start (``delay``). Groups are several members sharing a route
+and a speed. A replay plays a given track (:class:`~scenarios.pedestrian_specs.TrackReplaySpec`)
+or a recorded crossing (:class:`~scenarios.pedestrian_specs.DatasetReplaySpec`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from prediction.graph import WalkGraph
-from scenarios.errors import (
-    Choice,
-    Flag,
-    Integer,
-    Interval,
-    Number,
-    NumberList,
-    PointList,
-    ScenarioError,
-    Text,
-    TextList,
-    check_fields,
-    field_error,
+from scenarios.errors import Number, ScenarioError, field_error
+from scenarios.pedestrian_specs import (
+    BEHAVIOURS,
+    MAX_GROUP,
+    PATH_BOUND,
+    PEDESTRIAN_KEYS,
+    WALK_SPEED_RANGE,
+    WORLD_BOUND,
+    DatasetReplaySpec,
+    PedestrianSpec,
+    TrackReplaySpec,
+    WalkerSpec,
+    pedestrian_spec,
 )
-from scenarios.replays import CROSSWALKS, DATASETS
 
-BEHAVIOURS = ("nominal", "stop_on_crosswalk", "turn_back", "jaywalk", "late_start", "replay")
-WALK_SPEED_RANGE = (0.4, 2.5)
-"""Walking speeds [m/s] a walker's speed is drawn in (``speed`` must lie in it)."""
-WORLD_BOUND = 1000.0
-"""Largest coordinate magnitude [m] of a waypoint or replayed position."""
-PATH_BOUND = 1000.0
-"""Largest distance along a polyline [m] (``start_s``, ``stop_at``, ``turn_back_at``); each is
-also checked against its own polyline (:func:`check_path_positions`)."""
-MAX_GROUP = 16
-"""Largest ``count`` of a group."""
-
-
-@dataclass(frozen=True)
-class PedestrianSpec:
-    """How one pedestrian (or a group) walks.
-
-    Every field's type, finiteness and range are checked on construction
-    (``_PEDESTRIAN_FIELDS``), and so are the keys that only apply to walkers or to dataset
-    replays; distances along the path are checked against the path by
-    :func:`check_path_positions` (at load time and at spawn time).
-
-    Attributes
-    ----------
-    route : tuple of str
-        Walk-graph node names visited in order (consecutive nodes joined by straight lines).
-    waypoints : tuple of (float, float)
-        Explicit polyline [m] instead of ``route`` (e.g. a jaywalker crossing mid-block).
-    start_s, start_s_std : float
-        Initial distance along the polyline [m] (before its end) and its random spread (std)
-        [m].
-    speed, speed_std : float
-        Mean walking speed [m/s], in :data:`WALK_SPEED_RANGE`, and the std of the per-person
-        speed [m/s] (normal truncated at two standard deviations, clipped to
-        :data:`WALK_SPEED_RANGE`).
-    speed_noise : float
-        Std of the Ornstein-Uhlenbeck speed fluctuation [m/s] (time constant 2 s).
-    lateral_std : float
-        Std of the Ornstein-Uhlenbeck lateral wander about the polyline [m] (time constant 3 s).
-    delay, delay_std : float
-        Time standing still at the start before walking [s] (a late starter) and its spread
-        (std of a normal draw, clipped at 0).
-    delay_max : float or None
-        If set, the delay is drawn uniformly from ``[delay, delay_max]`` instead (arrivals
-        timed independently of the ego; ``delay_std`` must then be 0). Walkers only; each
-        member of a group draws its own delay.
-    pause_rate : float
-        Rate of random pauses [1/s].
-    pause_duration : (float, float)
-        Range of a random pause's duration [s].
-    stop_at : float or None
-        Distance along the polyline [m] where the pedestrian stops (e.g. on the crosswalk).
-    stop_duration : float
-        Duration of that stop [s].
-    turn_back_at : float or None
-        Distance along the polyline [m] where the pedestrian turns round and walks back to the
-        start.
-    count : int
-        Members of the group (1: a single pedestrian).
-    spacing : float
-        Distance between group members along the polyline [m].
-    lateral_spacing : float
-        Lateral distance between group members [m].
-    radius : float
-        Body radius used for collisions and clearance [m].
-    behaviour : str
-        Label for tables and plots, one of :data:`BEHAVIOURS`.
-    track_t : tuple of float
-        Replay: sample times [s] of a given track (then ``track_xy`` is required).
-    track_xy : tuple of (float, float)
-        Replay: positions [m] at ``track_t``.
-    dataset : str
-        Replay of a real recorded road crossing from this dataset (one of
-        :data:`scenarios.replays.DATASETS`), placed on ``crosswalk`` by
-        :func:`scenarios.replays.place_track`.
-    crosswalk : str
-        Dataset replay: the zebra crossed (``"S"``, ``"N"``, ``"E"`` or ``"W"``).
-    cross_time, cross_time_std : float
-        Dataset replay: episode time at which the pedestrian reaches the road's centre line [s],
-        and its random spread (std, truncated at two standard deviations) [s].
-    track_index : int or None
-        Dataset replay: which candidate track (:func:`scenarios.replays.replay_candidates`);
-        None: the episode seed's (``(seed + i) % n_candidates`` for the scenario's ``i``-th
-        dataset replay, so seeds ``0 .. n - 1`` replay every track once and two replays of one
-        episode differ), or a random one when no seed is given.
-    flip : bool
-        Dataset replay: mirror the recorded walking direction.
-    """
-
-    route: tuple[str, ...] = ()
-    waypoints: tuple[tuple[float, float], ...] = ()
-    start_s: float = 0.0
-    start_s_std: float = 0.0
-    speed: float = 1.3
-    speed_std: float = 0.1
-    speed_noise: float = 0.05
-    lateral_std: float = 0.1
-    delay: float = 0.0
-    delay_std: float = 0.0
-    delay_max: float | None = None
-    pause_rate: float = 0.0
-    pause_duration: tuple[float, float] = (0.5, 2.0)
-    stop_at: float | None = None
-    stop_duration: float = 0.0
-    turn_back_at: float | None = None
-    count: int = 1
-    spacing: float = 1.0
-    lateral_spacing: float = 0.6
-    radius: float = 0.3
-    behaviour: str = "nominal"
-    track_t: tuple[float, ...] = ()
-    track_xy: tuple[tuple[float, float], ...] = field(default=(), repr=False)
-    dataset: str = ""
-    crosswalk: str = "S"
-    cross_time: float = 5.0
-    cross_time_std: float = 0.0
-    track_index: int | None = None
-    flip: bool = False
-
-    def __post_init__(self) -> None:
-        check_fields(self, "pedestrian", _PEDESTRIAN_FIELDS)
-        self._check_source()
-        self._check_kind_keys()
-        if self.route and len(self.route) < 2:
-            raise ScenarioError(f"a route needs at least 2 nodes, got {list(self.route)}")
-        if self.waypoints and (len(self.waypoints) < 2 or any(
-                a == b for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True))):
-            raise ScenarioError("waypoints need at least 2 points [[x, y], ...], consecutive "
-                                f"points distinct, got {list(self.waypoints)}")
-        if self.track_t and (len(self.track_t) < 2 or np.any(np.diff(self.track_t) <= 0)):
-            raise ScenarioError("replay track_t needs >= 2 strictly increasing times [s]")
-        if self.delay_max is not None:
-            if self.delay_max < self.delay:
-                raise ScenarioError(
-                    f"pedestrian delay_max must be >= delay ({self.delay} s), got "
-                    f"{self.delay_max!r}"
-                )
-            if self.delay_std > 0:
-                raise ScenarioError("pedestrian delay_max (uniform delay) and delay_std (normal "
-                                    "delay) exclude each other: set one")
-
-    def _check_source(self) -> None:
-        """Exactly one source of motion, and a known dataset."""
-        n_sources = sum([bool(self.route), bool(self.waypoints), bool(self.track_t),
-                         bool(self.dataset)])
-        if n_sources != 1:
-            raise ScenarioError(
-                "a pedestrian needs exactly one of 'route' (node names), 'waypoints' ([x, y] "
-                f"list), 'track_t' + 'track_xy' (replay) or 'dataset' (replay of a recorded "
-                f"crossing), got {n_sources}"
-            )
-        if self.dataset and self.dataset not in DATASETS:
-            raise field_error("pedestrian", "dataset", f"one of {list(DATASETS)}", self.dataset)
-        if len(self.track_t) != len(self.track_xy):
-            raise ScenarioError(
-                f"replay track_t has {len(self.track_t)} samples but track_xy has "
-                f"{len(self.track_xy)}: they must match"
-            )
-
-    def _check_kind_keys(self) -> None:
-        """Keys of one kind of pedestrian (walker, dataset replay) are not set on another:
-        a key that would be ignored is an error."""
-        defaults = _PEDESTRIAN_DEFAULTS
-        replay_only = [k for k in _DATASET_KEYS if getattr(self, k) != defaults[k]]
-        if replay_only and not self.dataset:
-            raise ScenarioError(f"pedestrian keys {replay_only} only apply to a dataset replay "
-                                "(set 'dataset')")
-        if self.track_t or self.dataset:
-            if self.count != 1:
-                raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got "
-                                    f"{self.count!r}")
-            walker_only = [k for k in _WALKER_KEYS if getattr(self, k) != defaults[k]]
-            if walker_only:
-                raise ScenarioError(
-                    f"pedestrian keys {walker_only} apply to walkers (route or waypoints), not "
-                    "to replays (use cross_time for those)")
-
-
-_PEDESTRIAN_FIELDS = {
-    "route": TextList(),
-    "waypoints": PointList(WORLD_BOUND),
-    "start_s": Number(0.0, PATH_BOUND, unit="m"),
-    "start_s_std": Number(0.0, 100.0, unit="m"),
-    "speed": Number(*WALK_SPEED_RANGE, unit="m/s"),
-    "speed_std": Number(0.0, 1.0, unit="m/s"),
-    "speed_noise": Number(0.0, 1.0, unit="m/s"),
-    "lateral_std": Number(0.0, 2.0, unit="m"),
-    "delay": Number(0.0, 120.0, unit="s"),
-    "delay_std": Number(0.0, 60.0, unit="s"),
-    "delay_max": Number(0.0, 120.0, unit="s", optional=True),
-    "pause_rate": Number(0.0, 10.0, unit="1/s"),
-    "pause_duration": Interval(0.0, 120.0, unit="s"),
-    "stop_at": Number(0.0, PATH_BOUND, unit="m", optional=True),
-    "stop_duration": Number(0.0, 120.0, unit="s"),
-    "turn_back_at": Number(0.0, PATH_BOUND, lo_open=True, unit="m", optional=True),
-    "count": Integer(1, MAX_GROUP),
-    "spacing": Number(0.0, 10.0, unit="m"),
-    "lateral_spacing": Number(0.0, 5.0, unit="m"),
-    "radius": Number(0.0, 1.0, lo_open=True, unit="m"),
-    "behaviour": Choice(*BEHAVIOURS),
-    "track_t": NumberList(1e4, "s"),
-    "track_xy": PointList(WORLD_BOUND),
-    "dataset": Text(),
-    "crosswalk": Choice(*CROSSWALKS),
-    "cross_time": Number(-120.0, 240.0, unit="s"),
-    "cross_time_std": Number(0.0, 60.0, unit="s"),
-    "track_index": Integer(0, 10**6, optional=True),
-    "flip": Flag(),
-}
-"""Type, finiteness and range of every :class:`PedestrianSpec` field (one checker each)."""
-
-_PEDESTRIAN_DEFAULTS = {f.name: f.default for f in fields(PedestrianSpec)}
-_DATASET_KEYS = ("crosswalk", "cross_time", "cross_time_std", "track_index", "flip")
-_WALKER_KEYS = ("start_s", "start_s_std", "speed", "speed_std", "speed_noise", "lateral_std",
-                "delay", "delay_std", "delay_max", "pause_rate", "pause_duration", "stop_at",
-                "stop_duration", "turn_back_at", "spacing", "lateral_spacing")
+__all__ = ["BEHAVIOURS", "MAX_GROUP", "PATH_BOUND", "PEDESTRIAN_KEYS", "WALK_SPEED_RANGE",
+           "WORLD_BOUND", "DatasetReplaySpec", "PedestrianSpec", "PedestrianTracks",
+           "TrackReplaySpec", "WalkerSpec", "check_path_positions", "empty_tracks",
+           "pedestrian_spec", "route_polyline", "spawn_pedestrians"]
 
 
 @dataclass(frozen=True)
@@ -283,7 +75,7 @@ class PedestrianTracks:
     behaviours: tuple[str, ...]
     sources: tuple[str, ...] = ()
 
-    @property
+    @cached_property
     def dt(self) -> float:
         """Grid step [s]."""
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
@@ -294,8 +86,13 @@ class PedestrianTracks:
         return int(self.states.shape[0])
 
     def index_at(self, time: float) -> int:
-        """Grid index of ``time`` [s] (clamped to the grid)."""
-        return int(np.clip(round(time / self.dt), 0, len(self.t) - 1)) if self.dt else 0
+        """Grid index of ``time`` [s] (nearest sample, clamped to the grid)."""
+        dt = self.dt
+        return min(max(round(time / dt), 0), len(self.t) - 1) if dt else 0
+
+    def indices_at(self, times: np.ndarray) -> np.ndarray:
+        """Grid indices ``(n,)`` of ``times`` [s] (:meth:`index_at` of each)."""
+        return np.array([self.index_at(float(x)) for x in times], dtype=int)
 
     def at(self, time: float) -> tuple[np.ndarray, np.ndarray]:
         """States ``(P, 4)`` and active flags ``(P,)`` at ``time`` [s]."""
@@ -319,7 +116,7 @@ def empty_tracks(duration: float, dt: float) -> PedestrianTracks:
                             np.zeros(0), ())
 
 
-def _route_points(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+def _route_points(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
     """The walker's polyline ``(K, 2)`` [m] from its route or waypoints (no turning back).
 
     Raises
@@ -346,7 +143,7 @@ def _route_points(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
     return np.array([nodes[n].xy for n in spec.route], dtype=float)
 
 
-def route_polyline(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+def route_polyline(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
     """The polyline ``(K, 2)`` [m] a walker follows (``turn_back_at`` folded in).
 
     Raises
@@ -364,7 +161,7 @@ def route_polyline(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
     return pts
 
 
-def check_path_positions(spec: PedestrianSpec, graph: WalkGraph) -> np.ndarray:
+def check_path_positions(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
     """Check a walker's distances along its polyline against the polyline's length.
 
     ``turn_back_at`` must lie on the route (``(0, L]``, ``L`` its length [m]); ``start_s``
@@ -443,7 +240,7 @@ def _ou(rng: np.random.Generator, n: int, std: float, tau: float, dt: float) -> 
 
 
 def _walker(
-    spec: PedestrianSpec, pts: np.ndarray, member: int, group_speed: float,
+    spec: WalkerSpec, pts: np.ndarray, member: int, group_speed: float,
     rng: np.random.Generator, t: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Positions ``(T, 2)`` and active flags ``(T,)`` of one walker."""
@@ -458,41 +255,48 @@ def _walker(
     else:
         delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0
                                        else 0.0))
-    speed_fluct = _ou(rng, n, spec.speed_noise, 2.0, dt)
+    speed = np.maximum(0.1, group_speed + _ou(rng, n, spec.speed_noise, 2.0, dt))
     lateral = _ou(rng, n, spec.lateral_std, 3.0, dt)
     lateral += (member - (spec.count - 1) / 2) * spec.lateral_spacing
     pause_draw = rng.random(n)
     pause_len = rng.uniform(*spec.pause_duration, n) if spec.pause_rate > 0 else np.zeros(n)
-    s_hist = np.empty(n)
-    active = np.ones(n, dtype=bool)
-    paused_until = delay
-    stop_pending = spec.stop_at is not None and s < spec.stop_at
-    done = False
-    for k in range(n):
-        tk = t[k]
-        if done:
-            active[k] = False
-            s_hist[k] = s
-            continue
-        if tk >= paused_until:
-            if spec.pause_rate > 0 and pause_draw[k] < spec.pause_rate * dt:
-                paused_until = tk + pause_len[k]
-            else:
-                v = max(0.1, group_speed + speed_fluct[k])
-                s_new = s + v * dt
-                if stop_pending and s_new >= spec.stop_at:  # type: ignore[operator]
-                    s_new = float(spec.stop_at)  # type: ignore[arg-type]
-                    paused_until = tk + dt + spec.stop_duration
-                    stop_pending = False
-                s = s_new
-                if s >= s_pts[-1]:
-                    s = float(s_pts[-1])
-                    done = True
-        s_hist[k] = s
+    pauses = pause_draw < spec.pause_rate * dt if spec.pause_rate > 0 else np.zeros(n, bool)
+    s_hist, active = _walk(spec, s, float(s_pts[-1]), delay, speed, pauses, pause_len, t)
     centre = _interp_polyline(pts, s_pts, s_hist)
     tang = _tangents(pts, s_pts, s_hist)
     normal = np.stack([-tang[:, 1], tang[:, 0]], axis=-1)
     return centre + lateral[:, None] * normal, active
+
+
+def _walk(spec: WalkerSpec, s: float, s_end: float, delay: float, speed: np.ndarray,
+          pauses: np.ndarray, pause_len: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances along the polyline ``(T,)`` [m] and active flags ``(T,)`` of a walker starting
+    at ``s`` [m] after ``delay`` [s], walking at ``speed`` [m/s] per sample, pausing where
+    ``pauses`` for ``pause_len`` [s], stopping at ``stop_at`` and leaving at ``s_end`` [m]."""
+    dt = float(t[1] - t[0])
+    n = len(t)
+    s_hist = np.empty(n)
+    active = np.ones(n, dtype=bool)
+    paused_until = delay
+    stop_at = math.inf if spec.stop_at is None else spec.stop_at
+    stop_pending = s < stop_at
+    for k in range(n):
+        tk = t[k]
+        if active[k] and tk >= paused_until:  # not yet left, not standing
+            if pauses[k]:
+                paused_until = tk + pause_len[k]
+            else:
+                s_new = s + speed[k] * dt
+                if stop_pending and s_new >= stop_at:
+                    s_new = float(stop_at)
+                    paused_until = tk + dt + spec.stop_duration
+                    stop_pending = False
+                s = s_new
+                if s >= s_end:
+                    s = s_end
+                    active[k + 1:] = False
+        s_hist[k] = s
+    return s_hist, active
 
 
 def _states_from_positions(pos: np.ndarray, dt: float, heading0: float) -> np.ndarray:
@@ -536,7 +340,7 @@ def _replay_states(tt: np.ndarray, xy: np.ndarray, t: np.ndarray, heading0: floa
     return _states_from_velocity(pos, vel, heading0)
 
 
-def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | None,
+def _dataset_track(spec: DatasetReplaySpec, rng: np.random.Generator, seed: int | None,
                    ordinal: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
     """Times, world positions and id of the recorded crossing a dataset replay plays
     (``ordinal``: how many dataset replays of the scenario come before this one)."""
@@ -562,11 +366,60 @@ def _dataset_track(spec: PedestrianSpec, rng: np.random.Generator, seed: int | N
 
 
 
-def _source_label(spec: PedestrianSpec) -> str:
+def _source_label(spec: WalkerSpec) -> str:
     """Short description of a walker's polyline for messages."""
     if spec.route:
         return f"route {list(spec.route)}"
     return f"waypoints from {list(spec.waypoints[0])} to {list(spec.waypoints[-1])}"
+
+
+@dataclass
+class _Tracks:
+    """Per-pedestrian rows of :class:`PedestrianTracks` being collected."""
+
+    t: np.ndarray
+    dt: float
+    states: list[np.ndarray]
+    active: list[np.ndarray]
+    radius: list[float]
+    labels: list[str]
+    sources: list[str]
+
+    def add(self, states: np.ndarray, active: np.ndarray, radius: float, label: str,
+            source: str = "") -> None:
+        self.states.append(states)
+        self.active.append(active)
+        self.radius.append(radius)
+        self.labels.append(label)
+        self.sources.append(source)
+
+
+def _add_replay(out: _Tracks, track_t: np.ndarray, track_xy: np.ndarray, radius: float,
+                source: str) -> None:
+    """One replayed pedestrian: present from its first to its last sample."""
+    t = out.t
+    heading0 = math.atan2(*(np.subtract(track_xy[1], track_xy[0])[::-1]))
+    out.add(_replay_states(track_t, track_xy, t, heading0),
+            (t >= track_t[0] - 1e-9) & (t <= track_t[-1] + 1e-9), radius, "replay", source)
+
+
+def _add_walkers(out: _Tracks, spec: WalkerSpec, graph: WalkGraph, rng: np.random.Generator,
+                 number: int) -> None:
+    """The ``count`` members of a walker spec (the ``number``-th spec, from 1, for messages)."""
+    try:
+        pts = check_path_positions(spec, graph)
+    except ScenarioError as exc:
+        raise exc.located(f"pedestrian #{number} ({_source_label(spec)})") from None
+    seg0 = pts[1] - pts[0]
+    heading0 = math.atan2(seg0[1], seg0[0])
+    group_speed = spec.speed
+    if spec.speed_std > 0:  # normal truncated at two standard deviations
+        z = float(np.clip(rng.normal(), -2.0, 2.0))
+        group_speed = spec.speed + spec.speed_std * z
+    group_speed = float(np.clip(group_speed, *WALK_SPEED_RANGE))
+    for member in range(spec.count):
+        pos, act = _walker(spec, pts, member, group_speed, rng, out.t)
+        out.add(_states_from_positions(pos, out.dt, heading0), act, spec.radius, spec.behaviour)
 
 
 def spawn_pedestrians(
@@ -583,7 +436,7 @@ def spawn_pedestrians(
     Parameters
     ----------
     specs : sequence of PedestrianSpec
-        A spec with ``count > 1`` yields ``count`` pedestrians (a group).
+        A walker with ``count > 1`` yields ``count`` pedestrians (a group).
     graph : WalkGraph
         Map of the node names in the routes.
     rng : numpy.random.Generator
@@ -611,42 +464,21 @@ def spawn_pedestrians(
         raise ScenarioError(f"dt must be finite and > 0 s and duration finite and >= dt, got "
                             f"duration {duration!r} and dt {dt!r}")
     n = int(round(duration / dt)) + 1
-    t = dt * np.arange(n)
-    states, active, radius, labels, sources = [], [], [], [], []
+    out = _Tracks(dt * np.arange(n), dt, [], [], [], [], [])
     n_dataset = 0
     for i, spec in enumerate(specs):
-        if spec.track_t or spec.dataset:
-            if spec.dataset:
-                track_t, track_xy, source = _dataset_track(spec, rng, seed, n_dataset)
-                n_dataset += 1
-            else:
-                track_t, track_xy, source = np.asarray(spec.track_t), np.asarray(spec.track_xy), ""
-            heading0 = math.atan2(*(np.subtract(track_xy[1], track_xy[0])[::-1]))
-            states.append(_replay_states(track_t, track_xy, t, heading0))
-            active.append((t >= track_t[0] - 1e-9) & (t <= track_t[-1] + 1e-9))
-            radius.append(spec.radius)
-            labels.append("replay")
-            sources.append(source)
-            continue
-        try:
-            pts = check_path_positions(spec, graph)
-        except ScenarioError as exc:
-            raise exc.located(f"pedestrian #{i + 1} ({_source_label(spec)})") from None
-        seg0 = pts[1] - pts[0]
-        heading0 = math.atan2(seg0[1], seg0[0])
-        group_speed = spec.speed
-        if spec.speed_std > 0:  # normal truncated at two standard deviations
-            z = float(np.clip(rng.normal(), -2.0, 2.0))
-            group_speed = spec.speed + spec.speed_std * z
-        group_speed = float(np.clip(group_speed, *WALK_SPEED_RANGE))
-        for member in range(spec.count):
-            pos, act = _walker(spec, pts, member, group_speed, rng, t)
-            states.append(_states_from_positions(pos, dt, heading0))
-            active.append(act)
-            radius.append(spec.radius)
-            labels.append(spec.behaviour)
-            sources.append("")
-    if not states:
+        if isinstance(spec, DatasetReplaySpec):
+            track_t, track_xy, source = _dataset_track(spec, rng, seed, n_dataset)
+            n_dataset += 1
+            _add_replay(out, track_t, track_xy, spec.radius, source)
+        elif isinstance(spec, TrackReplaySpec):
+            _add_replay(out, np.asarray(spec.track_t), np.asarray(spec.track_xy), spec.radius, "")
+        elif isinstance(spec, WalkerSpec):
+            _add_walkers(out, spec, graph, rng, i + 1)
+        else:
+            raise ScenarioError(f"pedestrian #{i + 1}: not a pedestrian spec kind, got "
+                                f"{type(spec).__name__}")
+    if not out.states:
         return empty_tracks(duration, dt)
-    return PedestrianTracks(t, np.stack(states), np.stack(active), np.array(radius), tuple(labels),
-                            tuple(sources))
+    return PedestrianTracks(out.t, np.stack(out.states), np.stack(out.active),
+                            np.array(out.radius), tuple(out.labels), tuple(out.sources))

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,7 +34,11 @@ from prediction.graph import WalkGraph
 from prediction.registry import PREDICTORS, PredictorOptions, PredictorSpec
 from prediction.validation import check_state
 from scenarios.errors import ScenarioError
+from scenarios.geometry import EGO_VEHICLE
 from scenarios.pedestrians import PedestrianTracks
+
+if TYPE_CHECKING:
+    from planner.constraints import ChanceForm
 
 
 class StaticPredictor:
@@ -49,13 +53,13 @@ class StaticPredictor:
         Radius of the ``confidence`` ellipse (a circle) [m].
     confidence : float
         Confidence at which the circle has that radius (planner's level).
-    chance_form : str
+    chance_form : {"halfplane", "ellipse"}
         The planner's chance-constraint form (``MPCConfig.chance_form``).
     name : str
     """
 
     def __init__(self, ts: float = 0.1, radius: float = 0.3, *, confidence: float = 0.99,
-                 chance_form: str = "halfplane", name: str = "none") -> None:
+                 chance_form: ChanceForm = "halfplane", name: str = "none") -> None:
         self.ts = float(ts)
         self.name = name
         self._var = (radius / float(mahalanobis_radius(confidence, chance_form))) ** 2
@@ -162,16 +166,16 @@ class ClosedLoopOptions(PredictorOptions):
         The episode's true pedestrian tracks (``oracle`` needs them).
     confidence : float
         The planner's confidence level (sizes the ``none`` disc).
-    chance_form : str
+    chance_form : {"halfplane", "ellipse"}
         The planner's chance-constraint form (``MPCConfig.chance_form``).
     """
 
     tracks: PedestrianTracks | None = field(default=None, repr=False)
     confidence: float = 0.99
-    chance_form: str = "halfplane"
+    chance_form: ChanceForm = "halfplane"
 
 
-def _tracking_imm(graph: WalkGraph, o: ClosedLoopOptions) -> TrackingPredictor:
+def _tracking_imm(graph: WalkGraph | None, o: ClosedLoopOptions) -> TrackingPredictor:
     return TrackingPredictor(PREDICTORS.make("imm", graph, options=o))
 
 
@@ -203,7 +207,7 @@ PREDICTOR_NAMES = CLOSED_LOOP_PREDICTORS.names()
 
 def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
                    ts: float = 0.1, confidence: float = 0.99,
-                   chance_form: str = "halfplane") -> object:
+                   chance_form: ChanceForm = "halfplane") -> object:
     """A closed-loop predictor by name (one of :data:`PREDICTOR_NAMES`), with the registry's
     defaults (``off_map="fallback"``).
 
@@ -230,13 +234,15 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
 
 
 def vehicle_prediction(state: np.ndarray, *, horizon: int, ts: float = 0.1,
-                       length: float = 5.0, width: float = 2.0, sigma_rate: float = 0.3,
-                       confidence: float = 0.99, chance_form: str = "halfplane") -> Prediction:
+                       length: float = EGO_VEHICLE.length, width: float = EGO_VEHICLE.width,
+                       sigma_rate: float = 0.3,
+                       confidence: float = 0.99, chance_form: ChanceForm = "halfplane") -> Prediction:
     """Constant-velocity prediction of a car ``[x, y, psi, v]`` whose ellipse covers its body.
 
     The ellipse the planner keeps clear at ``confidence`` and ``chance_form`` (see
     :func:`planner.mahalanobis_radius`) has semi-axes ``(sqrt(2) L/2, sqrt(2) W/2)`` (the smallest
-    aligned ellipse of that aspect containing the rectangle) plus ``sigma_rate * t`` [m].
+    aligned ellipse of that aspect containing the rectangle) plus ``sigma_rate * t`` [m]; the
+    body ``length x width`` [m] defaults to highway-env's car (:data:`scenarios.geometry.EGO_VEHICLE`).
     """
     x, y, psi, v = (float(s) for s in state)
     t = ts * np.arange(horizon + 1)

@@ -16,13 +16,16 @@ from typing import Any
 import numpy as np
 
 from prediction.plotting import strips
-from scenarios.closed_loop import EGO_LENGTH, EGO_WIDTH, Episode
-from scenarios.geometry import LANE_WIDTH, road_layout, walk_graph
+from scenarios.episode import Episode
+from scenarios.geometry import LANE_WIDTH, body_corners, road_layout, walk_graph
 
 ASPHALT = "#6b6b6b"
 GRASS = "#b9d3a5"
 SIDEWALK = "#d0d0d0"
 ZEBRA = "#f4f4f4"
+PED_COLOURS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+               "tab:cyan", "tab:green")
+"""Colour of pedestrian ``i`` (and its predictions): ``PED_COLOURS[i % 8]``."""
 
 
 def _save_figure(fig: Any, path: str | Path) -> Path:
@@ -98,42 +101,44 @@ def draw_background(ax: Any, *, extent: float = 45.0, show_graph: bool = True) -
     return ax
 
 
-def _ego_corners(state: np.ndarray) -> np.ndarray:
-    c, s = np.cos(state[2]), np.sin(state[2])
-    R = np.array([[c, -s], [s, c]])
-    half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [EGO_LENGTH / 2, EGO_WIDTH / 2]
-    return state[:2] + half @ R.T
-
-
 def draw_step(ax: Any, episode: Episode, k: int, *, ellipse_every: int = 5) -> list[Any]:
-    """Draw the dynamic content of policy step ``k``; returns the artists (to remove later)."""
-    from matplotlib.patches import Circle, Ellipse, Polygon
+    """Draw the dynamic content of policy step ``k``; returns the artists (to remove later).
+
+    The predictions made at step ``k`` (every ``ellipse_every``-th ellipse), the pedestrians
+    (true bodies, observed positions), the other cars, the ego body and its plan, and a caption.
+    """
+    kk = min(k, len(episode.controls) - 1) if len(episode.controls) else 0  # the step's plan
+    return [*_draw_predictions(ax, episode, kk, ellipse_every),
+            *_draw_pedestrians(ax, episode, k, kk), *_draw_cars(ax, episode, k),
+            *_draw_ego(ax, episode, k, kk), _caption(ax, episode, k, kk)]
+
+
+def _draw_predictions(ax: Any, ep: Episode, kk: int, every: int) -> list[Any]:
+    """Mean paths and 99 % ellipses of step ``kk``'s predictions (stronger: likelier branch)."""
+    from matplotlib.patches import Ellipse
 
     arts: list[Any] = []
-    ep = episode
-    K = len(ep.controls)
-    kk = min(k, K - 1) if K else 0
-    ego = ep.ego[k]
-    colours = ["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
-               "tab:cyan", "tab:green"]
-    # predictions of this step
-    sel = np.flatnonzero(ep.pred_step == kk)
-    for j in sel:
-        col = colours[int(ep.pred_ped[j]) % len(colours)]
+    for j in np.flatnonzero(ep.pred_step == kk):
+        col = PED_COLOURS[int(ep.pred_ped[j]) % len(PED_COLOURS)]
         cen, axes, ang = ep.pred_centers[j], ep.pred_axes[j], ep.pred_angles[j]
         arts += ax.plot(cen[:, 0], cen[:, 1], color=col, lw=0.8, alpha=0.8, zorder=4)
         alpha = 0.25 + 0.5 * float(ep.pred_weight[j])
-        for h in range(ellipse_every, len(cen), ellipse_every):
+        for h in range(every, len(cen), every):
             e = Ellipse(cen[h], 2 * axes[h, 0], 2 * axes[h, 1], angle=float(np.degrees(ang[h])),
                         fill=False, ec=col, lw=0.6, alpha=alpha, zorder=4)
             ax.add_patch(e)
             arts.append(e)
-    # pedestrians
-    for i in range(ep.ped_states.shape[1]):
-        if not ep.ped_active[k, i]:
-            continue
+    return arts
+
+
+def _draw_pedestrians(ax: Any, ep: Episode, k: int, kk: int) -> list[Any]:
+    """The active pedestrians' bodies and numbers at step ``k``, their observations at ``kk``."""
+    from matplotlib.patches import Circle
+
+    arts: list[Any] = []
+    for i in np.flatnonzero(ep.ped_active[k]):
         p = ep.ped_states[k, i]
-        col = colours[i % len(colours)]
+        col = PED_COLOURS[i % len(PED_COLOURS)]
         c = Circle(p[:2], ep.ped_radius[i], fc=col, ec="k", lw=0.5, zorder=6)
         ax.add_patch(c)
         arts.append(c)
@@ -142,31 +147,46 @@ def draw_step(ax: Any, episode: Episode, k: int, *, ellipse_every: int = 5) -> l
         obs = ep.ped_observed[kk, i]
         if np.all(np.isfinite(obs)):
             arts += ax.plot(obs[0], obs[1], "x", color="k", ms=3, mew=0.6, zorder=7)
-    # other cars
+    return arts
+
+
+def _draw_cars(ax: Any, ep: Episode, k: int) -> list[Any]:
+    """The other cars' bodies at step ``k`` (highway-env cars have the ego's size)."""
+    from matplotlib.patches import Polygon
+
+    arts = []
     for row in ep.vehicles[k]:
         if row[0] > 0:
-            poly = Polygon(_ego_corners(np.array([row[1], row[2], row[3], row[4]])), fc="#3b7dd8",
-                           ec="k", lw=0.5, zorder=6)
+            poly = Polygon(body_corners(row[1:]), fc="#3b7dd8", ec="k", lw=0.5, zorder=6)
             ax.add_patch(poly)
             arts.append(poly)
-    # ego plan and body
-    if K:
+    return arts
+
+
+def _draw_ego(ax: Any, ep: Episode, k: int, kk: int) -> list[Any]:
+    """The ego body at step ``k`` and the plan of step ``kk`` (red: the braking fallback)."""
+    from matplotlib.patches import Polygon
+
+    arts: list[Any] = []
+    if len(ep.controls):
         plan = ep.plans[kk]
         colour = "tab:red" if ep.fallback[kk] else "tab:green"
         arts += ax.plot(plan[:, 0], plan[:, 1], "-", color=colour, lw=1.5, zorder=9)
         arts += ax.plot(plan[::5, 0], plan[::5, 1], "o", color=colour, ms=2, zorder=9)
-    body = Polygon(_ego_corners(ego), fc="#f1c40f", ec="k", lw=0.8, zorder=8)
+    body = Polygon(body_corners(ep.ego[k]), fc="#f1c40f", ec="k", lw=0.8, zorder=8)
     ax.add_patch(body)
     arts.append(body)
-    clear = ep.clearance[k]
-    finite = clear[np.isfinite(clear)]
-    txt = (f"t = {ep.t[k]:4.1f} s   v = {ego[3]:4.1f} m/s"
-           + (f"   clearance {finite.min():4.1f} m" if finite.size else "")
-           + ("   FALLBACK" if K and ep.fallback[kk] else ""))
-    arts.append(ax.text(0.02, 0.98, txt, transform=ax.transAxes, va="top", fontsize=8,
-                        family="monospace", bbox={"fc": "white", "alpha": 0.8, "lw": 0},
-                        zorder=10))
     return arts
+
+
+def _caption(ax: Any, ep: Episode, k: int, kk: int) -> Any:
+    """Time, speed, smallest clearance and the fallback flag of step ``k``."""
+    finite = ep.clearance[k][np.isfinite(ep.clearance[k])]
+    txt = (f"t = {ep.t[k]:4.1f} s   v = {ep.ego[k, 3]:4.1f} m/s"
+           + (f"   clearance {finite.min():4.1f} m" if finite.size else "")
+           + ("   FALLBACK" if len(ep.controls) and ep.fallback[kk] else ""))
+    return ax.text(0.02, 0.98, txt, transform=ax.transAxes, va="top", fontsize=8,
+                   family="monospace", bbox={"fc": "white", "alpha": 0.8, "lw": 0}, zorder=10)
 
 
 def _frames(episode: Episode, every: int, extent: float, follow: bool, dpi: int,
@@ -212,7 +232,7 @@ def check_animation_path(path: str | Path) -> None:
         raise ValueError(f"animation path must end in .gif or .mp4, got '{p}'")
     if suffix == ".mp4":
         try:
-            import imageio_ffmpeg  # noqa: F401
+            import imageio_ffmpeg  # type: ignore[import-untyped]  # noqa: F401  (no stubs)
         except ImportError:
             raise ScenarioError("writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' "
                                 "(or write a .gif)") from None
@@ -377,8 +397,8 @@ def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str 
     -------
     matplotlib.figure.Figure
     """
-    from scenarios.closed_loop import PATH_MARGIN_BEHIND, ego_route, episode_tracks
-    from scenarios.yield_reference import blocked_intervals, yield_reference
+    from scenarios.closed_loop import ego_route, episode_tracks
+    from scenarios.yield_reference import yield_reference
 
     for ep in episodes:
         if ep.scenario != scenario.name or ep.seed != seed:
@@ -391,22 +411,8 @@ def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str 
     fig, ax = _agg_figure((7, 4.5), dpi)
     t_end = max([ref.time_to_goal if ref.feasible else 0.0]
                 + [float(ep.t[-1]) for ep in episodes] + [scenario.duration * 0.5]) + 1.0
-    for cw in ref.crossings:
-        c = cw.crossing
-        ax.axhspan(c.s_enter, c.s_exit, color="0.9", zorder=0)
-        ax.text(0.2, 0.5 * (c.s_enter + c.s_exit), f"zebra {c.name}", va="center", fontsize=7)
-        for still, colour in ((None, "#f4b6b6"), (math.inf, "#c0392b")):
-            kw = {} if still is None else {"still_speed": still}
-            for a, b in blocked_intervals(tracks, c, margin=margin, **kw):
-                ax.fill_between([max(a, 0.0), min(b, t_end)], c.s_enter, c.s_exit, color=colour,
-                                lw=0, zorder=1)
-    if ref.feasible:
-        pts = [(0.0, PATH_MARGIN_BEHIND)]
-        for cw in ref.crossings:
-            pts += [(cw.arrival, cw.crossing.s_enter), (cw.enter, cw.crossing.s_enter)]
-        pts.append((ref.time_to_goal, goal_s))
-        ax.plot(*zip(*pts, strict=True), ls="--", color="k", lw=1.2,
-                label=f"yield reference ({ref.ratio:.2f}x free)")
+    _draw_blocked_zebras(ax, ref, tracks, margin, t_end)
+    _draw_yield_reference(ax, ref, goal_s)
     for ep in episodes:
         m = ep.metrics
         ax.plot(ep.t, ep.s, lw=1.6, label=f"{ep.predictor}: goal {m.time_to_goal:.1f} s, "
@@ -422,3 +428,34 @@ def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str 
     if path is not None:
         _save_figure(fig, path)
     return fig
+
+
+def _draw_blocked_zebras(ax: Any, ref: Any, tracks: Any, margin: float, t_end: float) -> None:
+    """Each zebra's arc-length band, shaded over the times it is blocked (light: the yield
+    rule, dark: occupancy only) up to ``t_end`` [s]."""
+    from scenarios.yield_reference import blocked_intervals
+
+    for cw in ref.crossings:
+        c = cw.crossing
+        ax.axhspan(c.s_enter, c.s_exit, color="0.9", zorder=0)
+        ax.text(0.2, 0.5 * (c.s_enter + c.s_exit), f"zebra {c.name}", va="center", fontsize=7)
+        for still, colour in ((None, "#f4b6b6"), (math.inf, "#c0392b")):
+            kw = {} if still is None else {"still_speed": still}
+            for a, b in blocked_intervals(tracks, c, margin=margin, **kw):
+                ax.fill_between([max(a, 0.0), min(b, t_end)], c.s_enter, c.s_exit, color=colour,
+                                lw=0, zorder=1)
+
+
+def _draw_yield_reference(ax: Any, ref: Any, goal_s: float) -> None:
+    """The yield reference's ``s(t)``: drive, wait before each zebra, cross, drive to the goal
+    (nothing when it is infeasible)."""
+    from scenarios.closed_loop import PATH_MARGIN_BEHIND
+
+    if not ref.feasible:
+        return
+    pts = [(0.0, PATH_MARGIN_BEHIND)]
+    for cw in ref.crossings:
+        pts += [(cw.arrival, cw.crossing.s_enter), (cw.enter, cw.crossing.s_enter)]
+    pts.append((ref.time_to_goal, goal_s))
+    ax.plot(*zip(*pts, strict=True), ls="--", color="k", lw=1.2,
+            label=f"yield reference ({ref.ratio:.2f}x free)")

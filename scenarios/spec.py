@@ -19,12 +19,16 @@ Scenario file schema (``pedmpc-scenario/1``)::
     ref_speed = 8.0                  # reference speed of the planner [m/s]
     goal_distance = 20.0             # goal this far beyond the turning box on the exit [m]
 
-    [[pedestrians]]                  # zero or more; keys of scenarios.pedestrians.PedestrianSpec
+    [[pedestrians]]                  # zero or more; a walker (scenarios.pedestrian_specs.WalkerSpec)
     route = ["S_w", "X_S_w", "X_S_e", "S_e"]
     start_s = 30.0
     delay = 1.0
 
-    [[pedestrians]]                  # a replay of a real recorded crossing (needs the data)
+    [[pedestrians]]                  # a given track (TrackReplaySpec)
+    track_t = [0.0, 8.0]             # sample times [s]
+    track_xy = [[-7.0, -12.5], [7.0, -12.5]]
+
+    [[pedestrians]]                  # a real recorded crossing (DatasetReplaySpec, needs the data)
     dataset = "dut"                  # scenarios.replays.DATASETS
     crosswalk = "S"                  # zebra crossed: "S" | "N" | "E" | "W"
     cross_time = 5.0                 # reaches the road's centre line at this time [s]
@@ -60,12 +64,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from scenarios.errors import (
+    Checker,
     Choice,
     Flag,
     Integer,
@@ -78,7 +83,13 @@ from scenarios.errors import (
     field_error,
 )
 from scenarios.geometry import ACCESS_LENGTH, walk_graph
-from scenarios.pedestrians import PedestrianSpec, check_path_positions
+from scenarios.pedestrians import (
+    PEDESTRIAN_KEYS,
+    PedestrianSpec,
+    WalkerSpec,
+    check_path_positions,
+    pedestrian_spec,
+)
 
 SCHEMA = "pedmpc-scenario/1"
 ROUTES = ("straight", "left", "right")
@@ -128,7 +139,7 @@ class EgoSpec:
         check_fields(self, "ego", _EGO_FIELDS)
 
 
-_EGO_FIELDS = {
+_EGO_FIELDS: dict[str, Checker] = {
     "route": Choice(*ROUTES),
     "start_distance": Number(0.0, ACCESS_LENGTH, lo_open=True, hi_open=True, unit="m"),
     "speed": Number(0.0, MAX_SPEED, unit="m/s"),
@@ -168,7 +179,7 @@ class VehicleSpec:
                                 "'west', 'east' or 'north'")
 
 
-_VEHICLE_FIELDS = {
+_VEHICLE_FIELDS: dict[str, Checker] = {
     "origin": Choice(*ARMS),
     "destination": Choice(*ARMS),
     "longitudinal": Number(0.0, ACCESS_LENGTH, unit="m"),
@@ -207,7 +218,7 @@ class Expectations:
         check_fields(self, "expect", _EXPECT_FIELDS)
 
 
-_EXPECT_FIELDS = {
+_EXPECT_FIELDS: dict[str, Checker] = {
     "collision": Flag(),
     "min_clearance": Number(0.0, 10.0, unit="m"),
     "goal_within": Number(0.0, 120.0, lo_open=True, unit="s", optional=True),
@@ -263,13 +274,16 @@ class Scenario:
 
     def __post_init__(self) -> None:
         check_fields(self, "scenario", _SCENARIO_FIELDS)
-        for key, cls in (("ego", EgoSpec), ("expect", Expectations)):
-            if not isinstance(getattr(self, key), cls):
-                raise field_error("scenario", key, f"an {cls.__name__}", getattr(self, key))
-        for key, cls in (("pedestrians", PedestrianSpec), ("vehicles", VehicleSpec)):
+        tables: tuple[tuple[str, type], ...] = (("ego", EgoSpec), ("expect", Expectations))
+        for key, table in tables:
+            if not isinstance(getattr(self, key), table):
+                raise field_error("scenario", key, f"an {table.__name__}", getattr(self, key))
+        arrays: tuple[tuple[str, type], ...] = (("pedestrians", PedestrianSpec),
+                                                ("vehicles", VehicleSpec))
+        for key, item in arrays:
             items = getattr(self, key)
-            if not (isinstance(items, tuple | list) and all(isinstance(x, cls) for x in items)):
-                raise field_error("scenario", key, f"a tuple of {cls.__name__}", items)
+            if not (isinstance(items, tuple | list) and all(isinstance(x, item) for x in items)):
+                raise field_error("scenario", key, f"a tuple of {item.__name__}", items)
             object.__setattr__(self, key, tuple(items))
         if self.simulation_frequency % self.POLICY_FREQUENCY:
             raise ScenarioError(
@@ -331,7 +345,7 @@ class Scenario:
         }
 
 
-_SCENARIO_FIELDS = {
+_SCENARIO_FIELDS: dict[str, Checker] = {
     "name": Text(non_empty=True),
     "description": Text(),
     "tags": TextList(),
@@ -359,11 +373,12 @@ def _check_keys(where: str, data: dict[str, Any], allowed: set[str]) -> None:
         )
 
 
-def _build(cls: type, where: str, data: Any) -> Any:
-    """``cls(**data)`` for the table ``data`` at ``where``; its errors carry ``where``."""
+def _build(cls: Any, where: str, data: Any, keys: frozenset[str] | None = None) -> Any:
+    """``cls(**data)`` for the table ``data`` at ``where``, whose keys must be ``keys`` (default:
+    the fields of ``cls``); its errors carry ``where``."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{where} must be a table, got {describe(data)}")
-    _check_keys(where, data, {f.name for f in fields(cls)})
+    _check_keys(where, data, set(keys if keys is not None else (f.name for f in fields(cls))))
     try:
         return cls(**data)
     except ScenarioError as exc:
@@ -380,9 +395,10 @@ def _tables(where: str, data: dict[str, Any], key: str) -> list[Any]:
 
 
 def _pedestrian(where: str, data: Any, graph: Any) -> PedestrianSpec:
-    """One ``[[pedestrians]]`` table, its route and its distances along it checked."""
-    spec = _build(PedestrianSpec, where, data)
-    if spec.route or spec.waypoints:
+    """One ``[[pedestrians]]`` table (:func:`~scenarios.pedestrian_specs.pedestrian_spec`), a
+    walker's route and its distances along it checked."""
+    spec = _build(pedestrian_spec, where, data, PEDESTRIAN_KEYS)
+    if isinstance(spec, WalkerSpec):
         try:
             check_path_positions(spec, graph)
         except ScenarioError as exc:
@@ -440,12 +456,22 @@ def _check_delays(where: str, scenario: Scenario) -> None:
     walks would let the expectations pass without testing anything). Checked on files only:
     a shortened copy (``dataclasses.replace(sc, duration=...)``) may cut pedestrians off."""
     for i, p in enumerate(scenario.pedestrians):
-        key = "delay" if p.delay_max is None else "delay_max"
-        latest = getattr(p, key)
-        if (p.route or p.waypoints) and latest >= scenario.duration:
+        if not isinstance(p, WalkerSpec):
+            continue
+        key, latest = p.latest_start
+        if latest >= scenario.duration:
             raise field_error("pedestrian", key, f"below the duration ({scenario.duration:g} s; "
                               "the pedestrian would never start)", latest
                               ).located(f"{where} [[pedestrians]] #{i + 1}")
+
+
+def scenario_content(scenario: Scenario) -> dict[str, Any]:
+    """The scenario as plain data: every field (``dataclasses.asdict``), each pedestrian as its
+    complete table (:meth:`~scenarios.pedestrian_specs.PedestrianSpec.table`, the same keys
+    whatever its kind): what a content hash of the scenario should cover."""
+    content = asdict(scenario)
+    content["pedestrians"] = [p.table() for p in scenario.pedestrians]
+    return content
 
 
 def library_dir() -> Path:

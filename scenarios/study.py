@@ -42,7 +42,7 @@ import itertools
 import json
 import math
 import tomllib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -185,13 +185,20 @@ class Study:
         if base is None or not isinstance(name, str) or not isinstance(seed, int):
             return None
         if name.endswith(EMPTY_SUFFIX):
-            s = scen.get(name[: -len(EMPTY_SUFFIX)])
-            ok = s is not None and predictor == "none" and seed == 0
-            return base + self._main + s if ok else None
+            ref = scen.get(name[: -len(EMPTY_SUFFIX)])
+            if ref is None or predictor != "none" or seed != 0:
+                return None
+            return base + self._main + ref
         s, p, k = scen.get(name), pred.get(predictor), seed - self.seed_start
         if s is None or p is None or not 0 <= k < self.seed_count:
             return None
         return base + (s * len(self.predictors) + p) * self.seed_count + k
+
+    def episode_indices(self) -> Iterator[int]:
+        """Indices of the episodes proper (every task but the reference runs), in task order."""
+        for o in range(len(self.option_sets)):
+            base = o * self.tasks_per_option_set
+            yield from range(base, base + self._main)
 
     def done_flags(self, store: EpisodeStore) -> bytearray:
         """One byte per task: 1 when ``store``'s last row of it has status ``ok``."""
@@ -206,6 +213,19 @@ class Study:
         """The study's identity in the sweep manifest: seeds and the planner grid."""
         return {"seeds": {"start": self.seed_start, "count": self.seed_count},
                 "planner_options": {n: list(v) for n, v in self.planner_grid}}
+
+
+def grid_study(scenarios: Sequence[Scenario], predictors: Sequence[str], seed_start: int,
+               seed_count: int, planner_options: Mapping[str, Any] | None = None, *,
+               name: str = "sweep") -> Study:
+    """The :class:`Study` of a plain sweep: one planner option set, seeds ``seed_start ..
+    seed_start + seed_count - 1``; its tasks are those of
+    :func:`scenarios.sweep_store.sweep_tasks` (same order, same keys), generated lazily."""
+    grid = tuple((str(k), (v,)) for k, v in sorted((planner_options or {}).items()))
+    n = len(scenarios) * len(predictors) * seed_count + len(scenarios)
+    return Study(name=name, scenarios=tuple(scenarios), predictors=tuple(predictors),
+                 seed_start=int(seed_start), seed_count=int(seed_count), planner_grid=grid,
+                 shard_size=max(1, n))
 
 
 def _opts_text(opts: Mapping[str, Any]) -> str:
@@ -496,6 +516,51 @@ def stream_study(study: Study, store: EpisodeStore, executor: Any, *,
     return recorded
 
 
+class StoredRows:
+    """The stored row of each task of a study, read back one at a time by byte offset.
+
+    One pass over ``store`` records where the last line of each task starts (8 bytes per
+    task, as :meth:`EpisodeStore.rows`: a later line of a key replaces an earlier one); each
+    call then reads the rows of the given indices in that order, so writing every episode
+    (``episodes.csv``, ``sweep.json``) never holds them all.
+    """
+
+    def __init__(self, study: Study, store: EpisodeStore) -> None:
+        self.path = store.path
+        self.offsets = np.full(study.n_tasks, -1, np.int64)
+        if not self.path.is_file():
+            return
+        with self.path.open("rb") as fh:
+            pos = 0
+            for line in fh:
+                row = _parse(line)
+                i = None if row is None else study.index_of(row["key"])
+                if i is not None:
+                    self.offsets[i] = pos
+                pos += len(line)
+
+    def __call__(self, indices: Iterable[int]) -> Iterator[dict[str, Any]]:
+        """The rows of the tasks ``indices`` that have one, in that order."""
+        if not self.path.is_file():
+            return
+        with self.path.open("rb") as fh:
+            for i in indices:
+                if self.offsets[i] >= 0:
+                    fh.seek(int(self.offsets[i]))
+                    row = _parse(fh.readline())
+                    if row is not None:
+                        yield row
+
+
+def _parse(line: bytes) -> dict[str, Any] | None:
+    """A stored line's row (None: not a JSON object with a ``key``, e.g. half-written)."""
+    try:
+        row = json.loads(line)
+    except ValueError:
+        return None
+    return row if isinstance(row, dict) and isinstance(row.get("key"), str) else None
+
+
 # ---------------------------------------------------------------------------- summary
 _FIELDS = (("collision", bool), ("min_clearance", float), ("goal_reached", bool),
            ("time_to_goal", float), ("n_steps", int), ("fallback_count", int),
@@ -536,15 +601,68 @@ class _Columns:
                 for s, sc in enumerate(study.scenarios)
                 if self.status[first + s] == 1 and self.present[first + s, _TIME_TO_GOAL]}
 
-    def row(self, i: int, scenario: str, predictor: str) -> dict[str, Any]:
-        """Task ``i``'s row as :func:`scenarios.sweep.summarize` reads it."""
-        out: dict[str, Any] = {"scenario": scenario, "predictor": predictor,
-                               "status": "ok" if self.status[i] == 1 else "error"}
-        for j, (name, kind) in enumerate(_FIELDS):
-            if self.present[i, j]:
-                v = float(self.values[i, j])
-                out[name] = bool(v) if kind is bool else int(v) if kind is int else v
-        return out
+    def group(self, study: Study, base: int, scenarios: Sequence[int], p: int,
+              empty: Mapping[str, float], label: str) -> dict[str, Any] | None:
+        """:func:`scenarios.sweep.summarize`'s summary of predictor ``p`` over ``scenarios``
+        (indices) of the option set at ``base``, as scenario ``label``, from the columns (the
+        same numbers; None when no task of the group has a row)."""
+        from scenarios.sweep import _METRICS
+
+        idx = np.concatenate([np.arange(first, first + study.seed_count) for first in
+                              (base + (s * len(study.predictors) + p) * study.seed_count
+                               for s in scenarios)])
+        scen = np.repeat(np.asarray(scenarios), study.seed_count)
+        done = self.status[idx] != 0
+        idx, scen = idx[done], scen[done]
+        if not len(idx):
+            return None
+        ok = self.status[idx] == 1
+        refs = np.array([empty.get(sc.name, math.nan) for sc in study.scenarios])
+        metrics = (_aggregate_columns(self.values[idx[ok]].T.copy(), self.present[idx[ok]].T,
+                                      refs[scen[ok]])
+                   if ok.any() else dict.fromkeys(_METRICS, math.nan))
+        return {"predictor": study.predictors[p], "scenario": label, "episodes": int(ok.sum()),
+                "errors": int((~ok).sum()), **metrics}
+
+
+def _aggregate_columns(v: np.ndarray, has: np.ndarray, emp: np.ndarray) -> dict[str, Any]:
+    """``scenarios.sweep._aggregate`` over columns: ``v[j]`` the values of field ``j`` of
+    :data:`_FIELDS` (one contiguous row per field, tasks in task order), ``has`` whether each
+    was present, ``emp`` each task's reference time to goal [s] (NaN: none). The same
+    operations on the same values in the same order: the same numbers."""
+    c = {name: v[j] for j, (name, _) in enumerate(_FIELDS)}
+    h = {name: has[j] for j, (name, _) in enumerate(_FIELDS)}
+    clear = np.where(np.isfinite(c["min_clearance"]), c["min_clearance"], np.nan)
+    seen = bool(np.isfinite(clear).any())
+    reached, tg = c["goal_reached"].astype(bool), c["time_to_goal"]
+    ratios = reached & (emp > 0)
+    steps, fallbacks = int(c["n_steps"].sum()), int(c["fallback_count"].sum())
+
+    def bound_ratio(key: str) -> float:
+        use = h[key] & np.isfinite(c[key]) & (emp > 0)
+        return float(np.mean(c[key][use] / emp[use])) if use.any() else math.nan
+
+    yt = c["yield_time"]
+    over = reached & h["yield_time"] & np.isfinite(yt) & (yt > 0)
+    return {
+        "collision_rate": float(np.mean(c["collision"].astype(bool))),
+        "clearance_min": float(np.nanmin(clear)) if seen else math.nan,
+        "clearance_p5": float(np.nanpercentile(clear, 5)) if seen else math.nan,
+        "clearance_p50": float(np.nanpercentile(clear, 50)) if seen else math.nan,
+        "time_to_goal_mean": float(np.mean(tg[reached])) if reached.any() else math.nan,
+        "time_ratio_empty": float(np.mean(tg[ratios] / emp[ratios])) if ratios.any() else math.nan,
+        "yield_ratio_empty": bound_ratio("yield_time"),
+        "occupancy_ratio_empty": bound_ratio("occupancy_time"),
+        "time_ratio_yield": float(np.mean(tg[over] / yt[over])) if over.any() else math.nan,
+        "yield_infeasible": int((h["yield_time"] & ~np.isfinite(yt)).sum()),
+        "goal_rate": int(reached.sum()) / len(tg),
+        "fallback_rate": fallbacks / max(1, steps),
+        "episodes_with_fallback": float(np.mean(c["fallback_count"] > 0)),
+        "solve_ms_median": float(np.median(c["solve_ms_median"])),
+        "solve_ms_p95": float(np.median(c["solve_ms_p95"])),
+        "max_decel_mean": float(np.mean(c["max_decel"])),
+        "real_time_factor_median": float(np.median(c["real_time_factor"])),
+    }
 
 
 def summarize_study(study: Study, store: EpisodeStore) -> dict[str, Any]:
@@ -559,40 +677,23 @@ def summarize_study(study: Study, store: EpisodeStore) -> dict[str, Any]:
         Missing tasks are left out (a partial study summarizes what is done).
     """
     cols = _Columns.read(study, store)
-    summary, per, empty_all = [], [], []
+    summary: list[dict[str, Any]] = []
+    per: list[dict[str, Any]] = []
+    empty_all = []
     n_sc, n_pred = len(study.scenarios), len(study.predictors)
     by_name = sorted(range(n_sc), key=lambda s: study.scenarios[s].name)
+    groups = [(summary, list(range(n_sc)), "all")] + [
+        (per, [s], study.scenarios[s].name) for s in by_name]
     for o, opts in enumerate(study.option_sets):
         base = o * study.tasks_per_option_set
         empty = cols.references(study, base)
         empty_all.append({"planner_options": dict(opts), "empty": empty})
-        for p in range(n_pred):
-            rows = [r for s in range(n_sc) for r in _group(study, cols, base, s, p)]
-            summary += _summarized(rows, empty, opts, by_scenario=False)
-        for s in by_name:
+        for out, scenarios, label in groups:
             for p in range(n_pred):
-                rows = list(_group(study, cols, base, s, p))
-                per += _summarized(rows, empty, opts, by_scenario=True)
+                d = cols.group(study, base, scenarios, p, empty, label)
+                if d is not None:
+                    out.append({"planner_options": dict(opts), **d})
     counts = {"ok": int((cols.status == 1).sum()), "errors": int((cols.status == 2).sum()),
               "total": study.n_tasks}
     return {"summary": summary, "per_scenario": per, "empty_time_to_goal": empty_all,
             "counts": counts}
-
-
-def _group(study: Study, cols: _Columns, base: int, s: int, p: int) -> Iterator[dict[str, Any]]:
-    """Rows of scenario ``s`` and predictor ``p`` of the option set at ``base``, by seed."""
-    first = base + (s * len(study.predictors) + p) * study.seed_count
-    name, pred = study.scenarios[s].name, study.predictors[p]
-    for i in range(first, first + study.seed_count):
-        if cols.status[i]:
-            yield cols.row(i, name, pred)
-
-
-def _summarized(rows: Sequence[dict[str, Any]], empty: dict[str, float],
-                opts: tuple[tuple[str, Any], ...], *, by_scenario: bool) -> list[dict[str, Any]]:
-    from scenarios.sweep import summarize
-
-    if not rows:
-        return []
-    return [{"planner_options": dict(opts), **d} for d in summarize(rows, empty,
-                                                                     by_scenario=by_scenario)]

@@ -11,7 +11,13 @@ cleanly on Ctrl-C (:class:`SweepInterrupted`), on this machine's processes or on
 aggregates per predictor (and per scenario): collision rate, minimum-clearance percentiles,
 mean time to goal and its ratio to the empty run, the analytic yield and occupancy references
 of the same seeds, goal rate, fallback rate, solve times, failed episodes. :func:`format_table`
-prints markdown.
+prints markdown; :func:`write_results` writes the files, the episodes from a list or streamed
+from a store.
+
+:func:`run_sweep` and :func:`run_tasks` return every row (a list in memory). The command line
+(``pedmpc scenario sweep``) instead runs a plain sweep as the one-option-set study of its
+grid (:func:`scenarios.study.grid_study`, :func:`scenarios.study.stream_study`): its memory
+does not grow with the sweep.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import math
 import os
 import signal
 import sys
+import textwrap
 import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -32,7 +39,7 @@ import numpy as np
 
 from prediction.errors import ParameterError
 from scenarios.backends import Executor, make_executor, shared_data, stderr_line
-from scenarios.outputs import atomic_path, atomic_write_text
+from scenarios.outputs import atomic_path
 from scenarios.spec import Scenario, load_scenario
 from scenarios.sweep_store import EMPTY_SUFFIX, EpisodeStore, Task, empty_scenario, plain, sweep_tasks
 
@@ -226,23 +233,20 @@ def run_tasks(
     tasks : sequence of Task
         From :func:`scenarios.sweep_store.sweep_tasks` (keys must be unique).
     workers : int
-        Processes (1: run in this process); with ``backend="ray"`` and no ``address``, the
-        CPUs of the local Ray started for the run.
+        Processes (1: this process); with ``backend="ray"`` and no ``address``, the CPUs of
+        the local Ray started for the run.
     progress : bool
-        Show a tqdm progress bar (on stderr), starting at the number of ``done`` tasks.
+        A tqdm progress bar (on stderr), starting at the number of ``done`` tasks.
     on_row : callable, optional
         Called with each new row as it arrives.
     stream_to : str or Path, optional
-        ``episodes.jsonl`` to append each new row to as it arrives (flushed and fsync'd);
-        its folder is created.
+        ``episodes.jsonl`` to append each new row to as it arrives (flushed and fsync'd).
     done : mapping of str to dict, optional
         Rows already finished by task key (:meth:`EpisodeStore.finished`): not run again,
         returned with the others.
-    backend : str
-        ``"local"`` (this machine's processes) or ``"ray"`` (:mod:`scenarios.backends`).
-    address : str, optional
-        The Ray cluster (``"auto"``, ``"host:6379"``, ``"ray://host:10001"``); None starts a
-        local Ray with ``workers`` CPUs for the run (``backend="ray"`` only).
+    backend, address
+        ``"local"`` or ``"ray"`` (:mod:`scenarios.backends`), and the Ray cluster (``"auto"``,
+        ``"host:6379"``, ``"ray://host:10001"``; None: a local Ray with ``workers`` CPUs).
 
     Raises
     ------
@@ -252,16 +256,38 @@ def run_tasks(
     BackendError
         An unknown backend, ``address`` without Ray, Ray not installed or not reachable.
     """
-    keys = [t.key for t in tasks]
-    if len(set(keys)) != len(keys):
-        raise ParameterError("sweep tasks must be unique: a scenario, predictor or seed is listed twice")
+    keys = _unique_keys(tasks)
     rows = {k: plain(done[k]) for k in keys if done and k in done}
     pending = [t for t in tasks if t.key not in rows]
     executor = _executor(backend, pending, workers, address)
     store = EpisodeStore(stream_to).open() if stream_to is not None else None  # fails before work
+    try:
+        if pending:  # nothing to run: no pool, no Ray started
+            execute(executor, pending, _recorder(rows, store, on_row), total=len(tasks),
+                    initial=len(rows), progress=progress)
+    except KeyboardInterrupt:
+        raise SweepInterrupted([rows[k] for k in keys if k in rows], len(tasks)) from None
+    finally:
+        if store is not None:
+            store.close()
+    return [rows[k] for k in keys]
+
+
+def _unique_keys(tasks: Sequence[Task]) -> list[str]:
+    """The tasks' keys; ParameterError when one comes twice."""
+    keys = [t.key for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise ParameterError("sweep tasks must be unique: a scenario, predictor or seed is listed twice")
+    return keys
+
+
+def _recorder(rows: dict[str, dict[str, Any]], store: EpisodeStore | None,
+              on_row: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:
+    """The ``record`` of :func:`run_tasks`: each task's first row kept in ``rows``, appended to
+    ``store`` and passed to ``on_row`` (a second row of a task, e.g. a retry's, is ignored)."""
 
     def record(row: dict[str, Any]) -> None:
-        if row["key"] in rows:  # a row already recorded (e.g. a retried task): kept once
+        if row["key"] in rows:
             return
         if store is not None:
             store.append(row)
@@ -269,16 +295,7 @@ def run_tasks(
         if on_row:
             on_row(row)
 
-    try:
-        if pending:  # nothing to run: no pool, no Ray started
-            execute(executor, pending, record, total=len(tasks), initial=len(rows),
-                    progress=progress)
-    except KeyboardInterrupt:
-        raise SweepInterrupted([rows[k] for k in keys if k in rows], len(tasks)) from None
-    finally:
-        if store is not None:
-            store.close()
-    return [rows[k] for k in keys]
+    return record
 
 
 def _executor(backend: str, pending: Sequence[Task], workers: int, address: str | None
@@ -467,8 +484,12 @@ def format_table(summary: Sequence[dict[str, Any]]) -> str:
 RESULT_FILES = ("episodes.csv", "summary.csv", "sweep.json")
 """The files :func:`write_results` writes into its folder."""
 
+Rows = Sequence[dict[str, Any]] | Callable[[], Iterable[dict[str, Any]]]
+"""Rows to write: a sequence, or a function returning a fresh iterable of them at each call
+(rows streamed from a store, read once per pass)."""
 
-def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]],
+
+def write_results(out: str | Path, rows: Rows, summary: Sequence[dict[str, Any]],
                   per_scenario: Sequence[dict[str, Any]], empty: dict[str, float],
                   meta: dict[str, Any]) -> list[Path]:
     """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``.
@@ -476,29 +497,49 @@ def write_results(out: str | Path, rows: Sequence[dict[str, Any]], summary: Sequ
     Each file is written to a temporary name and renamed when complete. The CSV columns are
     the union of the rows' keys (a failed episode's row has no metrics: empty cells); mapping
     values (``planner_options``) are written as JSON text. In the JSON, NaN and infinite
-    values are written as null.
+    values are written as null. ``rows`` may be a function returning the rows afresh at each
+    call: they are then streamed (read three times, never held).
     """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, data in (("episodes.csv", rows), ("summary.csv", list(summary) + list(per_scenario))):
-        paths.append(_write_csv(folder / name, data))
-    doc = _json_safe({"meta": meta, "empty_time_to_goal": empty, "summary": summary,
-                      "per_scenario": per_scenario, "episodes": rows})
-    paths.append(atomic_write_text(folder / "sweep.json",
-                                   json.dumps(doc, indent=1, allow_nan=False) + "\n"))
+    paths = [_write_csv(folder / "episodes.csv", rows),
+             _write_csv(folder / "summary.csv", list(summary) + list(per_scenario))]
+    doc = {"meta": meta, "empty_time_to_goal": empty, "summary": summary,
+           "per_scenario": per_scenario}
+    paths.append(_write_json_with_rows(folder / "sweep.json", doc, "episodes", rows))
     return paths
 
 
-def _write_csv(path: Path, data: Sequence[dict[str, Any]]) -> Path:
+def _each(rows: Rows) -> Iterable[dict[str, Any]]:
+    return rows() if callable(rows) else rows
+
+
+def _write_csv(path: Path, data: Rows) -> Path:
     """``data`` as CSV at ``path`` (atomically; columns: the union of the keys, in order)."""
-    fields = list(dict.fromkeys(k for d in data for k in d))
+    fields = list(dict.fromkeys(k for d in _each(data) for k in d))
     with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
-        if data:
+        if fields:
             w = csv.DictWriter(fh, fieldnames=fields)
             w.writeheader()
             w.writerows({k: json.dumps(v) if isinstance(v, (dict, list)) else v
-                         for k, v in d.items()} for d in data)
+                         for k, v in d.items()} for d in _each(data))
+    return path
+
+
+def _write_json_with_rows(path: Path, doc: dict[str, Any], key: str, rows: Rows) -> Path:
+    """``{**doc, key: rows}`` as indented standard JSON (as ``json.dumps(..., indent=1)``),
+    the rows written one at a time."""
+    head = json.dumps(_json_safe({**doc, key: []}), indent=1, allow_nan=False)
+    tail = "[]\n}"
+    assert head.endswith(tail)
+    with atomic_path(path) as tmp, tmp.open("w") as fh:
+        fh.write(head[: -len(tail)])
+        first = True
+        for row in _each(rows):
+            text = json.dumps(_json_safe(row), indent=1, allow_nan=False)
+            fh.write(("[\n" if first else ",\n") + textwrap.indent(text, "  "))
+            first = False
+        fh.write(tail + "\n" if first else "\n ]\n}\n")
     return path
 
 

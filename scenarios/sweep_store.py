@@ -33,7 +33,7 @@ import json
 import math
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from importlib import metadata
 from pathlib import Path
 from typing import IO, Any
@@ -41,7 +41,7 @@ from typing import IO, Any
 import numpy as np
 
 from scenarios.outputs import OutputError, atomic_write_text
-from scenarios.spec import Scenario
+from scenarios.spec import Scenario, scenario_content
 
 MANIFEST = "manifest.json"
 """File name of the run manifest in a sweep folder."""
@@ -118,7 +118,7 @@ def scenario_hash(scenario: Scenario) -> str:
 
     A changed value in a scenario file changes the hash; comments and key order do not.
     """
-    text = json.dumps(asdict(scenario), sort_keys=True, default=repr)
+    text = json.dumps(scenario_content(scenario), sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -8,9 +8,9 @@ that follows the ego's reference path and
 
 1. never drives faster than ``ego.ref_speed`` (it may change speed instantly and starts at
    ``ref_speed``: no acceleration limits, hence a lower bound), and
-2. obeys the yield rule: its body (the ``EGO_LENGTH x EGO_WIDTH`` rectangle on the path pose)
-   never overlaps the road part of a zebra crossing (kerb to kerb) while a pedestrian is in
-   conflict with that crossing.
+2. obeys the yield rule: its body (the ego's rectangle, :func:`scenarios.geometry.body_corners`,
+   on the path pose) never overlaps the road part of a zebra crossing (kerb to kerb) while a
+   pedestrian is in conflict with that crossing.
 
 Conflict rule
 -------------
@@ -72,9 +72,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenarios.closed_loop import EGO_LENGTH, EGO_WIDTH, PATH_MARGIN_BEHIND, ego_route, episode_tracks
+from scenarios.closed_loop import PATH_MARGIN_BEHIND, ego_route, episode_tracks
 from scenarios.errors import ScenarioError
-from scenarios.geometry import RoadLayout, road_layout
+from scenarios.geometry import RoadLayout, body_corners, road_layout
 from scenarios.pedestrians import PedestrianTracks
 from scenarios.spec import Scenario
 
@@ -154,16 +154,6 @@ class PathCrossing:
         return self.crosswalk.name
 
 
-def _body_corners(poses: np.ndarray) -> np.ndarray:
-    """Corners ``(N, 4, 2)`` of the ego rectangle at poses ``(N, 3)``, in boundary order."""
-    lon = 0.5 * EGO_LENGTH * np.array([1.0, -1.0, -1.0, 1.0])
-    lat = 0.5 * EGO_WIDTH * np.array([1.0, 1.0, -1.0, -1.0])
-    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-    x = poses[:, 0:1] + c * lon - s * lat
-    y = poses[:, 1:2] + s * lon + c * lat
-    return np.stack([x, y], axis=-1)
-
-
 def _clipped_extent(cw: Crosswalk, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Axis extent ``[u_min, u_max]`` (each ``(N,)``) of the body inside the crosswalk's strip
     ``|w| <= half_width`` and its road part (NaN where the body does not overlap it).
@@ -221,7 +211,7 @@ def path_crossings(path: object, s_start: float, s_end: float, *, ds: float = PA
         raise ScenarioError(f"path_crossings needs finite s_start < s_end, got {s_start}, {s_end}")
     n = int(math.ceil((s_end - s_start) / ds)) + 1
     s = np.linspace(s_start, s_end, n)
-    corners = _body_corners(np.asarray(path.pose_at(s), float))  # type: ignore[attr-defined]
+    corners = body_corners(np.asarray(path.pose_at(s), float))  # type: ignore[attr-defined]
     out = []
     for cw in crosswalks(layout):
         lo, hi = _clipped_extent(cw, corners)
@@ -283,8 +273,8 @@ def blocked_intervals(tracks: PedestrianTracks, crossing: PathCrossing, *, margi
     t = np.asarray(tracks.t, float)
     if tracks.n == 0 or t.size == 0:
         return np.zeros((0, 2))
-    any_conflict = conflict_mask(tracks, crossing, margin=margin, approach=approach,
-                                 still_speed=still_speed).any(axis=0)
+    any_conflict = np.asarray(conflict_mask(tracks, crossing, margin=margin, approach=approach,
+                                            still_speed=still_speed).any(axis=0))
     half = 0.5 * tracks.dt
     rows = [(-math.inf if a == 0 else t[a] - half, math.inf if b == t.size - 1 else t[b] + half)
             for a, b in _runs(any_conflict)]

@@ -21,7 +21,8 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 import scenarios.env as pedenv  # noqa: E402
 from prediction.errors import ParameterError  # noqa: E402
 from scenarios import default_planner, load_scenario, run_episode  # noqa: E402
-from scenarios.env import ENV_ID, MAP_EXTENT, REWARD_WEIGHTS  # noqa: E402
+from scenarios.env import ENV_ID, MAP_EXTENT, REWARD_WEIGHTS, PedestrianIntersectionEnv  # noqa: E402
+from scenarios.pedestrians import PedestrianTracks  # noqa: E402
 
 #: a pedestrian standing in the ego's lane 10 m ahead of its start (a scenario-file dict)
 STANDING_IN_LANE = {"name": "standing", "duration": 10.0,
@@ -33,12 +34,19 @@ def make(scenario: object, **config: object) -> gym.Env:
     return gym.make(ENV_ID, config={"scenario": scenario, **config})
 
 
+def base(env: gym.Env) -> PedestrianIntersectionEnv:
+    """The unwrapped pedestrian env."""
+    inner = env.unwrapped
+    assert isinstance(inner, PedestrianIntersectionEnv)
+    return inner
+
+
 def hold(env: gym.Env, a: float = 0.0, delta: float = 0.0) -> np.ndarray:
     """The normalised action of a world-frame ``[a, delta]`` [m/s^2, rad]."""
-    return env.unwrapped.apply_control(a, delta).astype(np.float32)
+    return base(env).apply_control(a, delta).astype(np.float32)
 
 
-def assert_same_tracks(a: object, b: object) -> None:
+def assert_same_tracks(a: PedestrianTracks, b: PedestrianTracks) -> None:
     for key in ("t", "states", "active", "radius"):
         np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
     assert a.behaviours == b.behaviours and a.sources == b.sources
@@ -112,7 +120,7 @@ class _Captured(Exception):
 @pytest.mark.parametrize(("name", "seed"), [("random_arrivals_straight", 0), ("group_crossing", 3),
                                             ("late_starter", 11)])
 def test_reset_spawns_the_tracks_run_episode_builds(monkeypatch, planner, name, seed):
-    captured: dict = {}
+    captured = {}
     real_make_env = pedenv.make_env
 
     def recording_make_env(config, *, render_mode=None):
@@ -145,14 +153,17 @@ def test_reset_spawns_the_tracks_run_episode_builds(monkeypatch, planner, name, 
 
 
 def test_replaying_run_episode_controls_reproduces_its_states(planner):
-    scenario = dataclasses.replace(load_scenario("cross_traffic"), duration=2.0)
+    # with highway-env's random cars too: a car spawned after a step is seen at the next one
+    scenario = dataclasses.replace(load_scenario("cross_traffic"), duration=2.0,
+                                   random_traffic=0.6)
     episode = run_episode(scenario, "cv", planner, seed=2, log_predictions=False)
+    assert episode.vehicles[-1, :, 0].sum() > episode.vehicles[0, :, 0].sum()
     env = make(scenario)
     obs, _ = env.reset(seed=2)
     for k, (a, delta) in enumerate(episode.controls):
         np.testing.assert_array_equal(obs["ego"], episode.ego[k])
         np.testing.assert_array_equal(obs["vehicles"], episode.vehicles[k])
-        obs, *_ = env.step(env.unwrapped.apply_control(a, delta))
+        obs, *_ = env.step(base(env).apply_control(a, delta))
     np.testing.assert_array_equal(obs["ego"], episode.ego[-1])
 
 
@@ -164,6 +175,43 @@ def test_given_tracks_replace_the_seeded_ones():
     assert env.unwrapped.tracks is given and info["episode_seed"] is None
     with pytest.raises(TypeError, match="PedestrianTracks"):
         env.reset(options={"pedestrians": given.states})
+
+
+@pytest.mark.parametrize(("name", "config"), [
+    ("cross_traffic", {"spawn_probability": 0.6}),  # IDM cars and highway-env's random ones
+    ("several_pedestrians", {}),
+])
+def test_step_control_simulates_what_step_does(monkeypatch, name, config):
+    """The planner's lean step with the lazily located ego lane gives the states, traffic and
+    random draws of ``step`` with highway-env's own ego (its lane searched every frame)."""
+    from highway_env.vehicle.kinematics import Vehicle
+
+    env, lean = make(name, **config), make(name, **config)
+    monkeypatch.setattr(pedenv, "EgoVehicle", Vehicle)
+    obs, _ = env.reset(seed=3)
+    monkeypatch.undo()
+    assert type(base(env).vehicle) is Vehicle
+    lean.reset(seed=3)
+    rng = np.random.default_rng(0)
+    n_cars = []
+    for _ in range(60):
+        a, delta = rng.uniform(-3.0, 2.0), rng.uniform(-0.3, 0.3)
+        obs, *_ = env.step(base(env).apply_control(a, delta))
+        ego, vehicles = base(lean).step_control(a, delta)
+        np.testing.assert_array_equal(ego, obs["ego"])
+        np.testing.assert_array_equal(vehicles, obs["vehicles"])
+        np.testing.assert_array_equal(base(lean).observation_type.observe_pedestrians(),
+                                      obs["pedestrians"])
+        ego = base(lean).vehicle
+        assert isinstance(ego, pedenv.EgoVehicle)
+        eager = ego.road.network.get_closest_lane_index(ego.position, ego.heading)
+        assert ego.lane_index == eager == base(env).vehicle.lane_index
+        assert ego.lane is ego.road.network.get_lane(eager)
+        n_cars.append(len(base(lean).road.vehicles))
+    assert base(lean).steps == base(env).steps and base(lean).time == base(env).time
+    assert base(lean).np_random.uniform() == base(env).np_random.uniform()
+    if name == "cross_traffic":
+        assert max(n_cars) > n_cars[0]  # random cars were spawned in both
 
 
 # --------------------------------------------------------------------------- episode end

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from prediction import paper_intersection, save_map
 from scenarios.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _write_csv(path) -> None:
@@ -108,3 +114,34 @@ def test_bad_tracks_and_options_exit_2_naming_the_problem(tmp_path, capsys, csv_
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err
     assert not (tmp_path / "res" / "results.json").exists()
+
+
+def _cli(args: list[str], cwd: Path, *, hide_ray: bool) -> subprocess.CompletedProcess:
+    code = ("import sys\n" + ("sys.modules['ray'] = None\n" if hide_ray else "")
+            + "from scenarios.cli import main\nrc = main(sys.argv[1:])\n"
+            + "print('RAY IMPORTED' if sys.modules.get('ray') else 'no ray', file=sys.stderr)\n"
+            + "sys.exit(rc)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_the_backend_is_checked_first_and_local_workers_give_the_same_numbers(tmp_path):
+    csv_path = tmp_path / "tracks.csv"
+    _write_csv(csv_path)
+    map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
+    base = ["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors", "lqr,cv",
+            "--horizons", "1,2,3", "--stride", "0.5", "--no-progress"]
+    proc = _cli([*base, "--backend", "ray", "--out", "r"], tmp_path, hide_ray=True)
+    assert proc.returncode == 2, proc.stderr
+    assert "--backend ray needs Ray" in proc.stderr and "pedmpc[cluster]" in proc.stderr
+    assert not (tmp_path / "r").exists()  # refused before any work
+    assert main([*base, "--address", "auto", "--out", str(tmp_path / "a")]) == 2
+    proc = _cli([*base, "--out", "one"], tmp_path, hide_ray=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == "no ray"  # the local backend imports no Ray
+    assert main([*base, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    one, two = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "two"))
+    one.pop("runtime_s"), two.pop("runtime_s")
+    assert one == two and len(one["rows"]) > 10

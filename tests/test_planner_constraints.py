@@ -23,10 +23,10 @@ from planner.constraints import (
     ellipse_values,
     tracks_from_arrays,
 )
-from planner.synthetic import constant_velocity_prediction
 from prediction.contract import Branch, Prediction
 from prediction.errors import InputError, ParameterError
 from prediction.gaussian import chi2_quantile, shape_matrix_from_axes
+from tests.synthetic_predictions import constant_velocity_prediction
 
 
 @settings(max_examples=80, deadline=None)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from planner import FailSafePlanner, MPCConfig, MPCPlanner, step, straight_path
-from planner.synthetic import constant_velocity_prediction
 from prediction.errors import InputError, ParameterError
+from tests.synthetic_predictions import constant_velocity_prediction
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 TOL = MPCConfig().violation_tolerance
@@ -39,7 +39,7 @@ def test_far_confidence_profile_and_validation() -> None:
         MPCConfig(far_confidence=0.4)  # the half-plane form needs > 0.5
     with pytest.raises(ParameterError, match="far_confidence"):
         FailSafePlanner(MPCConfig(horizon=10))
-    assert MPCPlanner(CFG)._confidences[-1] == 0.6
+    assert MPCPlanner(CFG).confidences[-1] == 0.6
 
 
 def test_accepted_plans_keep_a_full_level_braking_path_and_rejections_use_the_safe_plan() -> None:

@@ -17,9 +17,9 @@ from planner import (
     step,
     straight_path,
 )
-from planner.synthetic import constant_velocity_prediction
 from planner.vehicle import disc_centers
 from prediction.errors import InputError, ParameterError
+from tests.synthetic_predictions import constant_velocity_prediction
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 TOL = MPCConfig().violation_tolerance
@@ -267,7 +267,7 @@ def test_speed_limit_caps_the_plan_below_the_reference_speed(rti) -> None:
     r = rti.solve(np.array([2.0, -70.0, math.pi / 2, 9.0]), None, reference=PATH, speed_limit=6.0)
     v = r.states[:, 3]
     k = np.arange(len(v))
-    envelope = np.maximum(6.0, 9.0 - 0.9 * rti._vp.brake_max * rti.config.dt * k)
+    envelope = np.maximum(6.0, 9.0 - 0.9 * rti.config.vehicle.brake_max * rti.config.dt * k)
     assert np.all(v[1:] <= envelope[1:] + 1e-6) and 5.5 < v[-1] <= 6.0 + 1e-6
     with pytest.raises(ParameterError, match="speed_limit"):
         rti.solve(x, None, reference=PATH, speed_limit=-1.0)

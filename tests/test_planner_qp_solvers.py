@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from planner import MPCConfig, MPCPlanner, ObstacleArrays, codegen, straight_path
-from planner.synthetic import constant_velocity_prediction
 from prediction.errors import ParameterError
+from tests.synthetic_predictions import constant_velocity_prediction
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 SMALL = {"horizon": 10, "n_slots": 2, "n_discs": 3}
@@ -79,18 +79,23 @@ def test_hpipm_modes_agree_and_bad_options_are_reported(defaults) -> None:
 def test_qp_bounds_are_the_planner_bounds_finite() -> None:
     """The QP data function rebuilds the variable bounds from z0 and the speed bounds: they
     must equal the numpy bounds, clipped to +-QP_BOUND, with z0 fixed."""
-    from planner.mpc import QP_BOUND
+    from planner.guess import cold_guess
+    from planner.qp import QP_BOUND
 
     planner = MPCPlanner(MPCConfig(codegen=False, **SMALL))
+    lay = planner.layout
     z0 = np.array([2.0, -60.0, math.pi / 2, 12.0, 0.3, -0.05])
-    lbx, ubx = planner._bounds(z0, speed_limit=7.0)
-    w = planner._cold_guess(z0, PATH) + 0.01
-    p = np.zeros(planner._np)
+    vmax = planner._bounds.speed_bounds(z0[3], speed_limit=7.0)
+    lbx, ubx = planner._bounds.bounds(z0, vmax)
+    np.testing.assert_allclose(vmax, np.maximum(7.0, 12.0 - 0.45 * np.arange(1, N + 1)))
+    assert np.all(ubx[lay.speed_idx] == vmax)
+    w = cold_guess(lay, 0.1, z0, PATH, float(PATH.project(z0[:2]))) + 0.01
+    p = np.zeros(lay.n_params)
     p[:6] = z0
-    out = planner._qp_data.call([ca.DM(w), ca.DM(p), ca.DM(ubx[planner._z_idx[1:, 3]])])
+    out = planner.solver.data_fn.call([ca.DM(w), ca.DM(p), ca.DM(vmax)])
     np.testing.assert_allclose(np.asarray(out[5]).ravel(), np.clip(lbx - w, -QP_BOUND, QP_BOUND))
     np.testing.assert_allclose(np.asarray(out[6]).ravel(), np.clip(ubx - w, -QP_BOUND, QP_BOUND))
-    assert np.all(lbx[planner._z_idx[0]] == z0) and np.all(ubx[planner._z_idx[0]] == z0)
+    assert np.all(lbx[lay.z_idx[0]] == z0) and np.all(ubx[lay.z_idx[0]] == z0)
     assert np.max(np.abs(np.asarray(out[3]))) <= QP_BOUND and np.max(np.asarray(out[4])) <= QP_BOUND
 
 
@@ -154,7 +159,7 @@ def test_second_build_reuses_the_cached_library(compiled, cache, monkeypatch) ->
 def test_the_library_name_changes_with_the_problem() -> None:
     def source(**kw):
         planner = MPCPlanner(MPCConfig(codegen=False, **{**SMALL, **kw}))
-        fns = [planner._qp_data, planner._project_fn, planner._rollout_fn]
+        fns = [planner.solver.data_fn, planner.solver.project_fn, planner.solver.rollout_fn]
         return codegen.source_hash(codegen.generated_source("pedmpc_qp", fns), "gcc")
 
     base = source()

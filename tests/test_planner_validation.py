@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from planner import FailSafePlanner, MPCConfig, MPCPlanner, straight_path
-from planner.synthetic import constant_velocity_prediction
 from prediction.errors import ParameterError
+from tests.synthetic_predictions import constant_velocity_prediction
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 ON_LANE = np.array([2.0, -60.0, math.pi / 2, 8.0])

@@ -1,6 +1,7 @@
-"""The Ray backend of ``pedmpc scenario sweep``: the same rows as the local backend, a killed
-worker loses and duplicates nothing, a study run in part on Ray and resumed locally gives the
-uninterrupted local table, Ctrl-C on a Ray started for the run, and fold fits on Ray.
+"""The Ray backend: a sweep gives the local rows, a killed worker loses and duplicates nothing
+(sweep rows and map results), a study run in part on Ray and resumed locally gives the
+uninterrupted local table, Ctrl-C on a Ray started for the run and ``--resume`` to the
+uninterrupted table, fold fits on Ray, and ``pedmpc evaluate`` on Ray with the local numbers.
 
 The episodes are ``sidewalk_walkers`` (no conflict: the cheapest) with the ``none`` and ``cv``
 predictors on one seed (three tasks with the reference run); one local Ray with 2 CPUs
@@ -12,6 +13,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -26,7 +28,7 @@ import pytest
 ray = pytest.importorskip("ray", reason="the Ray backend needs the 'cluster' extra "
                           "(pip install 'pedmpc[cluster]')")
 
-from scenarios.backends import RayExecutor  # noqa: E402
+from scenarios.backends import BackendError, RayExecutor  # noqa: E402
 from scenarios.cli import main  # noqa: E402
 from scenarios.spec import load_scenario  # noqa: E402
 from scenarios.study import parse_study, stream_study  # noqa: E402
@@ -223,7 +225,8 @@ def _ray_processes() -> set[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
-def test_ctrl_c_stops_a_ray_started_for_the_run_and_keeps_the_rows(tmp_path):
+def test_ctrl_c_stops_a_ray_started_for_the_run_and_resume_completes_the_table(tmp_path,
+                                                                               monkeypatch):
     before = _ray_processes()
     args = ["scenario", "sweep", "--scenarios", "sidewalk_walkers", "--predictor", "none,cv",
             "--seeds", "6", "--backend", "ray", "--workers", "2", "--no-progress", "--out", "a"]
@@ -248,6 +251,18 @@ def test_ctrl_c_stops_a_ray_started_for_the_run_and_keeps_the_rows(tmp_path):
     time.sleep(1.0)
     assert started and not (started & _ray_processes())  # the run's Ray is shut down
 
+    monkeypatch.chdir(tmp_path)  # the printed command continues the sweep, here on Ray
+    resume = err.split("resume with: pedmpc ", 1)[1].split()
+    assert main(resume) == 0
+    assert main([*args[:-1], "b", "--backend", "local"]) == 0  # uninterrupted, locally
+    manifest = json.loads((tmp_path / "a" / MANIFEST).read_text())
+    assert manifest["status"] == "complete" and manifest["episodes_done"] == 13
+    assert [r["status"] for r in manifest["runs"]] == ["interrupted", "complete"]
+    assert len((tmp_path / "a" / EPISODES).read_text().splitlines()) == 13  # nothing twice
+    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
+    assert _summary(tmp_path / "a") == _summary(tmp_path / "b")
+    assert _no_solve_columns(tmp_path / "a") == _no_solve_columns(tmp_path / "b")
+
 
 @dataclass(frozen=True)
 class _Track:
@@ -262,13 +277,117 @@ def _count_fit(train, graph, *, config, name, progress):
 
 def test_fold_fits_on_ray_match_the_local_fits():
     from prediction.evaluation.identification import fit_folds
+    from scenarios.backends import map_executor
 
     tracks = [_Track(i, f"c{i % 4}") for i in range(12)]
     jobs = [([t for t in tracks if t.clip != f"c{k}"], "graph", {"k": k}, f"fold {k}")
             for k in range(4)]
     local = fit_folds(_count_fit, jobs, progress=False)
-    remote = fit_folds(_count_fit, jobs, n_jobs=2, backend="ray")
+    remote = fit_folds(_count_fit, jobs, executor=map_executor("ray", workers=2))
     assert [r[:4] for r in remote] == [r[:4] for r in local]
     assert all(r[4] is False for r in remote)  # no progress bars in workers
-    with pytest.raises(ValueError, match="backend must be"):
-        fit_folds(_count_fit, jobs, backend="spark")
+    assert {r[5] for r in remote} != {os.getpid()}  # they ran in Ray's workers
+    with pytest.raises(BackendError, match="--backend must be"):
+        map_executor("spark")
+
+
+def _blas_threads(item, shared):
+    from threadpoolctl import threadpool_info
+
+    return item, shared, os.environ.get("OMP_NUM_THREADS"), sorted(
+        {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})
+
+
+def test_ray_tasks_get_the_shared_data_and_one_blas_thread():
+    from prediction.parallel import map_ordered
+    from scenarios.backends import RayMapExecutor
+
+    out = map_ordered(RayMapExecutor(), _blas_threads, list(range(5)), shared={"big": [1, 2]})
+    assert [o[0] for o in out] == list(range(5))
+    assert all(o[1] == {"big": [1, 2]} and o[2] == "1" and o[3] in ([], [1]) for o in out)
+
+
+def _fails_on(item, shared):
+    if item == shared:
+        raise ArithmeticError(f"task {item} failed")
+    return item
+
+
+def test_a_failing_ray_task_raises_its_own_error():
+    from prediction.parallel import map_ordered
+    from scenarios.backends import RayMapExecutor
+
+    with pytest.raises(ArithmeticError, match="task 3 failed"):
+        map_ordered(RayMapExecutor(), _fails_on, list(range(6)), shared=3)
+
+
+def _die_once_then_square(item, marker_dir):
+    """Kill this worker process on the first attempt of odd items (a marker file remembers)."""
+    marker = Path(marker_dir) / f"{item}.died"
+    if item % 2 and not marker.exists():
+        marker.write_text(str(os.getpid()))
+        os._exit(1)
+    return item * item
+
+
+def test_a_killed_map_worker_loses_and_duplicates_no_result(tmp_path):
+    from scenarios.backends import RayMapExecutor
+
+    got = list(RayMapExecutor().map_unordered(_die_once_then_square, list(range(6)),
+                                              shared=str(tmp_path)))
+    assert len(list(tmp_path.glob("*.died"))) == 3  # three workers really died
+    assert sorted(got) == [(i, i * i) for i in range(6)]  # every result once
+
+
+# ---------------------------------------------------------------------------- evaluate
+def _eval_tracks(tmp_path: Path) -> Path:
+    rows = ["track_id,t,x,y,clip"]
+    for i in range(6):
+        for k in range(90):  # north on the south arm's west sidewalk, the last one on the road
+            t = 0.1 * k
+            x = -3.5 + 0.3 * math.sin(0.5 * t + i) if i < 5 else 0.5
+            rows.append(f"p{i},{t:.2f},{x:.4f},{-18 + (0.9 + 0.1 * i) * t:.4f},c{i % 3}")
+    path = tmp_path / "tracks.csv"
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_evaluate_on_ray_gives_the_local_numbers_chunk_by_chunk(tmp_path):
+    """Many small tasks (7 start points each) on 2 Ray workers and on 2 local processes: the
+    rows, counts and fallbacks of the serial evaluation."""
+    from prediction import paper_intersection
+    from prediction.evaluation import EvaluationConfig, build_predictors, evaluate
+    from prediction.evaluation.datasets import load_generic_csv
+    from prediction.parallel import ProcessExecutor
+    from scenarios.backends import map_executor
+
+    tracks, graph = load_generic_csv(_eval_tracks(tmp_path)), paper_intersection()
+    config = EvaluationConfig(horizons_s=(1.0, 2.0, 3.0), chunk=7, max_start_points={"imm": 30})
+    results = []
+    for executor in (None, map_executor("ray", workers=2), ProcessExecutor(2)):
+        predictors = build_predictors(["lqr", "cv", "imm"], graph, off_map="fallback")
+        results.append(evaluate(tracks, predictors, graph=graph, config=config,
+                                progress=False, executor=executor))
+        assert predictors["lqr"].n_fallback == results[-1].meta["fallback_to_cv"]["lqr"]
+    serial = results[0]
+    assert len(serial.rows) > 30 and serial.n_start_points > 4 * config.chunk
+    assert serial.meta["fallback_to_cv"]["lqr"] > 5  # the walker on the road
+    for other in results[1:]:
+        assert other.rows == serial.rows
+        assert other.meta == serial.meta and other.start_report == serial.start_report
+
+
+def test_evaluate_cli_local_and_ray_write_the_same_results(tmp_path):
+    from prediction import paper_intersection, save_map
+
+    csv_path, map_path = _eval_tracks(tmp_path), save_map(paper_intersection(), tmp_path / "m.json")
+    base = ["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
+            "lqr,cv,imm", "--horizons", "1,2,3", "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "local")]) == 0
+    assert main([*base, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
+    local, remote = (json.loads((tmp_path / d / "results.json").read_text())
+                     for d in ("local", "ray"))
+    assert local.pop("runtime_s").keys() == remote.pop("runtime_s").keys()
+    assert local == remote and len(local["rows"]) > 20
+    assert (tmp_path / "local" / "results.csv").read_text() == (
+        tmp_path / "ray" / "results.csv").read_text()

@@ -20,8 +20,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scenarios import PedestrianSpec, Scenario, ScenarioError, spawn_pedestrians, walk_graph
+from scenarios import Scenario, ScenarioError, spawn_pedestrians, walk_graph
 from scenarios.errors import ScenarioFieldError
+from scenarios.pedestrians import PEDESTRIAN_KEYS, WalkerSpec, pedestrian_spec
 from scenarios.spec import (
     EgoSpec,
     Expectations,
@@ -135,7 +136,7 @@ def test_base_and_library_load() -> None:
     for name in names:
         sc = load_scenario(name)
         assert sc.name == name
-        walkers = [p for p in sc.pedestrians if p.route or p.waypoints]
+        walkers = [p for p in sc.pedestrians if isinstance(p, WalkerSpec)]
         spawn_pedestrians(walkers, walk_graph(), np.random.default_rng(0), duration=sc.duration,
                           dt=sc.sim_dt)
 
@@ -209,7 +210,7 @@ def test_second_pedestrian_table_is_named(tmp_path) -> None:
 ])
 def test_direct_pedestrian_construction_is_validated_too(kwargs) -> None:
     with pytest.raises(ScenarioError):
-        PedestrianSpec(**kwargs)
+        pedestrian_spec(**kwargs)
 
 
 @pytest.mark.parametrize("build", [
@@ -218,7 +219,7 @@ def test_direct_pedestrian_construction_is_validated_too(kwargs) -> None:
     lambda: Scenario(measurement_noise=math.nan),
     lambda: Scenario(simulation_frequency=0),
     lambda: Scenario(tags="crossing"),  # type: ignore[arg-type]
-    lambda: EgoSpec(speed=True),  # type: ignore[arg-type]
+    lambda: EgoSpec(speed=True),
     lambda: VehicleSpec(speed=-50.0),
     lambda: Expectations(min_clearance="big"),  # type: ignore[arg-type]
 ])
@@ -228,8 +229,8 @@ def test_direct_construction_of_the_other_specs_is_validated(build) -> None:
 
 
 def test_start_beyond_the_path_is_reported_at_spawn_naming_the_pedestrian() -> None:
-    ok = PedestrianSpec(route=tuple(CROSSING), start_s=30.0)
-    beyond = PedestrianSpec(route=tuple(CROSSING), start_s=500.0)  # within the 1000 m bound
+    ok = WalkerSpec(route=tuple(CROSSING), start_s=30.0)
+    beyond = WalkerSpec(route=tuple(CROSSING), start_s=500.0)  # within the 1000 m bound
     with pytest.raises(ScenarioFieldError, match=r"pedestrian #2 \(route .*start_s must be .*"
                                                  r"along its path.*got 500\.0"):
         spawn_pedestrians([ok, beyond], walk_graph(), np.random.default_rng(0), duration=2.0,
@@ -252,7 +253,7 @@ KEYS = {
             "simulation_frequency", "random_traffic", "schema", "ego", "pedestrians",
             "vehicles", "expect", "typo"],
     "ego": ["route", "start_distance", "speed", "ref_speed", "goal_distance", "typo"],
-    "pedestrians": [f.name for f in fields(PedestrianSpec)] + ["typo"],
+    "pedestrians": sorted(PEDESTRIAN_KEYS) + ["typo"],
     "vehicles": [f.name for f in fields(VehicleSpec)] + ["typo"],
     "expect": [f.name for f in fields(Expectations)] + ["typo"],
 }

@@ -59,13 +59,29 @@ def test_empty_intersection_never_brakes(planner):
     assert m.fallback_count == 0
 
 
-@pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "imm", "none", "oracle"])
-def test_other_predictors_run_the_default_scenario(predictor, planner):
+@pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "imm", "oracle"])
+def test_other_predictors_keep_clear_in_the_default_scenario(predictor, planner):
     m = run_episode(load_scenario("crossing_straight"), predictor, planner, seed=0,
                     log_predictions=False).metrics
-    assert m.n_steps > 0 and np.isfinite(m.min_clearance)  # runs to the end without raising
-    if predictor != "none":  # every predictor that looks ahead keeps the car clear here
-        assert not m.collision and m.goal_reached and m.min_clearance > 0.0
+    assert m.n_steps > 0 and np.isfinite(m.min_clearance)
+    # every predictor that looks ahead keeps the car clear here
+    assert not m.collision and m.goal_reached and m.min_clearance > 0.0
+
+
+def test_without_prediction_the_car_does_not_yield(planner):
+    """The ``none`` predictor (a static disc at the observed position) does not see the crossing
+    coming: the car drives past the pedestrian at its reference speed, as on the empty
+    intersection, where the LQR prediction makes it slow down and let the pedestrian cross."""
+    scenario = load_scenario("crossing_straight")
+    ref_speed = scenario.ego.ref_speed
+    free = run_episode(load_scenario("empty"), "none", planner, seed=0,
+                       log_predictions=False).metrics
+    blind = run_episode(scenario, "none", planner, seed=0, log_predictions=False).metrics
+    lqr = run_episode(scenario, "lqr", planner, seed=0, log_predictions=False).metrics
+    assert blind.goal_reached and blind.fallback_count == 0
+    assert blind.min_speed > 0.95 * ref_speed and blind.max_decel < 0.5  # never brakes
+    assert blind.time_to_goal == pytest.approx(free.time_to_goal, abs=0.15)
+    assert lqr.min_speed < 0.5 * ref_speed and lqr.time_to_goal > blind.time_to_goal + 2.0
 
 
 def test_rl_baseline_plugs_into_the_closed_loop(planner):

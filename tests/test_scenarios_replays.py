@@ -9,7 +9,7 @@ from prediction.evaluation.datasets import data_root
 from scenarios.closed_loop import episode_tracks
 from scenarios.errors import ScenarioError
 from scenarios.geometry import road_layout, walk_graph
-from scenarios.pedestrians import PedestrianSpec, spawn_pedestrians
+from scenarios.pedestrians import DatasetReplaySpec, pedestrian_spec, spawn_pedestrians
 from scenarios.replays import place_track, replay_candidates
 from scenarios.spec import load_scenario
 
@@ -46,7 +46,17 @@ def test_missing_data_is_a_clear_error(tmp_path):
 ])
 def test_bad_replay_specs_are_rejected(kwargs, match):
     with pytest.raises(ScenarioError, match=match):
-        PedestrianSpec(**kwargs)
+        pedestrian_spec(**kwargs)
+
+
+def test_a_dataset_table_is_a_dataset_replay_built_directly_alike():
+    spec = pedestrian_spec(dataset="dut", crosswalk="N", cross_time=3)
+    assert spec == DatasetReplaySpec(dataset="dut", crosswalk="N", cross_time=3.0)
+    assert spec.dataset == "dut" and spec.cross_time == 3.0 and isinstance(spec.cross_time, float)
+    with pytest.raises(ScenarioError, match="dataset must be one of"):
+        DatasetReplaySpec(dataset="nope")
+    with pytest.raises(TypeError):  # a walker's key is not a field of the replay
+        DatasetReplaySpec(dataset="dut", speed=1.0)
 
 
 @needs_data
@@ -105,12 +115,12 @@ def test_seed_picks_the_track_and_is_reproducible():
 
 @needs_data
 def test_fixed_index_and_range_error():
-    spec = PedestrianSpec(dataset="dut", track_index=3, cross_time=6.0)
+    spec = DatasetReplaySpec(dataset="dut", track_index=3, cross_time=6.0)
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=20.0, dt=0.05)
     assert tr.sources == (replay_candidates("dut")[3].id,)
     # active only while the recording covers the time; speed is a walker's
     assert tr.active[0].any() and np.nanmax(tr.states[0, tr.active[0], 2]) < 4.0
-    bad = PedestrianSpec(dataset="dut", track_index=10_000)
+    bad = DatasetReplaySpec(dataset="dut", track_index=10_000)
     with pytest.raises(ScenarioError, match="out of range"):
         spawn_pedestrians([bad], walk_graph(), np.random.default_rng(0), duration=5.0, dt=0.05)
 
@@ -118,7 +128,7 @@ def test_fixed_index_and_range_error():
 @needs_data
 def test_replay_starting_mid_episode_has_its_recorded_speed_at_once():
     track = replay_candidates("dut")[0]
-    spec = PedestrianSpec(dataset="dut", track_index=0, cross_time=12.0)  # starts after t = 0
+    spec = DatasetReplaySpec(dataset="dut", track_index=0, cross_time=12.0)  # starts after t = 0
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=25.0, dt=0.05)
     k = int(np.flatnonzero(tr.active[0])[0])
     assert tr.t[k] > 1.0
@@ -127,7 +137,7 @@ def test_replay_starting_mid_episode_has_its_recorded_speed_at_once():
 
 @needs_data
 def test_two_replays_of_one_episode_play_different_tracks():
-    specs = [PedestrianSpec(dataset="dut"), PedestrianSpec(dataset="dut", crosswalk="N")]
+    specs = [DatasetReplaySpec(dataset="dut"), DatasetReplaySpec(dataset="dut", crosswalk="N")]
     for seed in (0, 4, 81):
         tr = spawn_pedestrians(specs, walk_graph(), np.random.default_rng(seed), duration=5.0,
                                dt=0.05, seed=seed)

@@ -143,3 +143,22 @@ def test_infinite_references_are_counted_and_written_as_null(tmp_path):
     assert "Infinity" not in text and "NaN" not in text
     data = json.loads(text)
     assert data["episodes"][0]["yield_time"] is None
+
+
+def test_streamed_rows_are_written_as_in_one_json_document(tmp_path):
+    from scenarios.sweep import json_safe, write_results
+
+    rows = [{**_row("lqr", 0), "planner_options": {}, "yield_time": math.inf},
+            {**_row("cv", 1), "planner_options": {"confidence": 0.95, "nested": [1, {"a": 2}]}},
+            {"scenario": "s", "predictor": "cv", "seed": 2, "status": "error", "error": "E: e\nx"}]
+    summary = summarize(rows[:2], {"s": 10.0})
+    meta = {"note": "test", "seeds": [0, 2]}
+    for data, name in ((rows, "list"), (lambda: iter(rows), "stream"), ([], "none")):
+        write_results(tmp_path / name, data, summary, summary, {"s": 10.0}, meta)
+        doc = {"meta": meta, "empty_time_to_goal": {"s": 10.0}, "summary": summary,
+               "per_scenario": summary, "episodes": list(data() if callable(data) else data)}
+        expected = json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n"
+        assert (tmp_path / name / "sweep.json").read_text() == expected, name
+    assert (tmp_path / "list" / "episodes.csv").read_text() == (
+        tmp_path / "stream" / "episodes.csv").read_text()
+    assert (tmp_path / "none" / "episodes.csv").read_text() == ""

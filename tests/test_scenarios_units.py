@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -21,6 +21,13 @@ from scenarios import (
     walk_graph,
 )
 from scenarios.closed_loop import default_planner, ego_clearance, ego_route
+from scenarios.pedestrians import (
+    PEDESTRIAN_KEYS,
+    DatasetReplaySpec,
+    TrackReplaySpec,
+    WalkerSpec,
+    pedestrian_spec,
+)
 from scenarios.predictors import (
     StaticPredictor,
     make_predictor,
@@ -28,8 +35,8 @@ from scenarios.predictors import (
 )
 from scenarios.spec import scenario_from_dict
 
-CROSS = PedestrianSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30.0, speed_std=0.2,
-                       delay_std=0.5, start_s_std=0.5)
+CROSS = WalkerSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30.0, speed_std=0.2,
+                   delay_std=0.5, start_s_std=0.5)
 
 
 # --------------------------------------------------------------------------- pedestrians
@@ -44,8 +51,8 @@ def test_spawn_is_pure_and_seeded():
 
 
 def test_walker_follows_route_at_its_speed():
-    spec = PedestrianSpec(route=("X_S_w", "X_S_e"), speed=1.2, speed_std=0.0, speed_noise=0.0,
-                          lateral_std=0.0)
+    spec = WalkerSpec(route=("X_S_w", "X_S_e"), speed=1.2, speed_std=0.0, speed_noise=0.0,
+                      lateral_std=0.0)
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=5, dt=0.05)
     xy = tr.states[0, :, :2]
     np.testing.assert_allclose(xy[:, 1], xy[0, 1], atol=1e-9)  # stays on the crossing line
@@ -59,9 +66,9 @@ def test_stop_turn_back_late_start_and_leaving():
     rng = np.random.default_rng(0)
     base = {"route": ("X_S_w", "X_S_e", "S_e"), "speed_std": 0.0, "speed_noise": 0.0,
             "lateral_std": 0.0}
-    stop = PedestrianSpec(**base, stop_at=5.0, stop_duration=2.0, behaviour="stop_on_crosswalk")
-    late = PedestrianSpec(**base, delay=3.0, behaviour="late_start")
-    back = PedestrianSpec(**base, turn_back_at=6.0, behaviour="turn_back")
+    stop = WalkerSpec(**base, stop_at=5.0, stop_duration=2.0, behaviour="stop_on_crosswalk")
+    late = WalkerSpec(**base, delay=3.0, behaviour="late_start")
+    back = WalkerSpec(**base, turn_back_at=6.0, behaviour="turn_back")
     tr = spawn_pedestrians([stop, late, back], g, rng, duration=40, dt=0.1)
     k = tr.index_at
     # the stopper stands at s = 5 m for 2 s
@@ -77,8 +84,8 @@ def test_stop_turn_back_late_start_and_leaving():
 
 
 def test_uniform_delay_spreads_start_times_over_its_range():
-    spec = PedestrianSpec(route=("X_S_w", "X_S_e"), speed_std=0.0, speed_noise=0.0,
-                          lateral_std=0.0, delay=2.0, delay_max=10.0)
+    spec = WalkerSpec(route=("X_S_w", "X_S_e"), speed_std=0.0, speed_noise=0.0,
+                      lateral_std=0.0, delay=2.0, delay_max=10.0)
     rng = np.random.default_rng(7)
     starts = []
     for _ in range(60):
@@ -90,16 +97,16 @@ def test_uniform_delay_spreads_start_times_over_its_range():
     # uniform on [2, 10]: mean 6, std 8 / sqrt(12) = 2.31 (a normal draw or a constant fails)
     assert abs(starts.mean() - 6.0) < 0.9 and 1.7 < starts.std() < 2.9
     with pytest.raises(ScenarioError, match="delay_max"):
-        PedestrianSpec(route=("X_S_w", "X_S_e"), delay=3.0, delay_max=1.0)
+        WalkerSpec(route=("X_S_w", "X_S_e"), delay=3.0, delay_max=1.0)
     with pytest.raises(ScenarioError, match="exclude each other"):
-        PedestrianSpec(route=("X_S_w", "X_S_e"), delay_std=0.5, delay_max=4.0)
+        WalkerSpec(route=("X_S_w", "X_S_e"), delay_std=0.5, delay_max=4.0)
     with pytest.raises(ScenarioError, match="not to replays"):
-        PedestrianSpec(track_t=(0.0, 1.0), track_xy=((0.0, 0.0), (1.0, 0.0)), delay_max=4.0)
+        pedestrian_spec(track_t=(0.0, 1.0), track_xy=((0.0, 0.0), (1.0, 0.0)), delay_max=4.0)
 
 
 def test_group_members_are_spaced():
-    spec = PedestrianSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30, count=3,
-                          spacing=1.0, lateral_spacing=0.7, lateral_std=0.0)
+    spec = WalkerSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30, count=3,
+                      spacing=1.0, lateral_spacing=0.7, lateral_std=0.0)
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(1), duration=3, dt=0.1)
     assert tr.n == 3
     d = np.hypot(*(tr.states[0, 0, :2] - tr.states[1, 0, :2]))
@@ -121,8 +128,8 @@ def test_walkers_move_continuously_round_corners(name):
 
 
 def test_replay_interpolates_track():
-    spec = PedestrianSpec(track_t=(1.0, 3.0), track_xy=((0.0, 0.0), (2.0, 0.0)),
-                          behaviour="replay")
+    spec = TrackReplaySpec(track_t=(1.0, 3.0), track_xy=((0.0, 0.0), (2.0, 0.0)),
+                           behaviour="replay")
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=5, dt=0.1)
     assert not tr.active[0, tr.index_at(0.5)] and tr.active[0, tr.index_at(2.0)]
     np.testing.assert_allclose(tr.states[0, tr.index_at(2.0), :3], [1.0, 0.0, 1.0], atol=1e-6)
@@ -137,11 +144,51 @@ def test_replay_interpolates_track():
 ])
 def test_bad_pedestrian_specs(kwargs, match):
     with pytest.raises(ScenarioError, match=match):
-        PedestrianSpec(**kwargs)
+        pedestrian_spec(**kwargs)
+
+
+def test_a_table_becomes_the_spec_kind_its_source_names():
+    route = ("S_w", "X_S_w")
+    walker = pedestrian_spec(route=list(route), speed=1, crosswalk="S")  # a default: harmless
+    assert type(walker) is WalkerSpec and walker == WalkerSpec(route=route, speed=1.0)
+    assert walker.route == route and isinstance(walker.speed, float) and walker.dataset == ""
+    track = pedestrian_spec(track_t=[0, 1], track_xy=[[0, 0], [1, 0]], radius=0.4)
+    assert type(track) is TrackReplaySpec and track.track_t == (0.0, 1.0) and track.radius == 0.4
+    assert type(pedestrian_spec(dataset="dut")) is DatasetReplaySpec
+    assert isinstance(walker, PedestrianSpec) and isinstance(track, PedestrianSpec)
+    # the table's keys are exactly the kinds' fields, each declared with its checker
+    kinds = (WalkerSpec, TrackReplaySpec, DatasetReplaySpec)
+    assert PEDESTRIAN_KEYS == {f.name for kind in kinds for f in fields(kind)}
+    assert all("check" in f.metadata for kind in kinds for f in fields(kind))
+    # a key of another kind set to anything but its default would be ignored: an error
+    with pytest.raises(ScenarioError, match=r"keys \['crosswalk'\] only apply to a dataset"):
+        pedestrian_spec(route=route, crosswalk="N")
+    with pytest.raises(ScenarioError, match=r"keys \['speed'\] apply to walkers"):
+        pedestrian_spec(dataset="dut", speed=1.0)
+    with pytest.raises(ScenarioError, match="unknown pedestrian keys"):
+        pedestrian_spec(route=route, sped=1.0)
+    with pytest.raises(ScenarioError, match="base of WalkerSpec"):
+        PedestrianSpec()
+    with pytest.raises(ScenarioError, match="walker needs exactly one of"):
+        WalkerSpec(route=route, waypoints=((0.0, 0.0), (1.0, 0.0)))
+
+
+def test_a_spec_as_a_complete_table_builds_it_again():
+    from scenarios.spec import scenario_content, scenario_names
+
+    specs = [p for name in scenario_names() for p in load_scenario(name).pedestrians]
+    kinds = {type(p) for p in specs}
+    assert kinds == {WalkerSpec, TrackReplaySpec, DatasetReplaySpec}  # the library has every kind
+    for spec in specs:
+        table = spec.table()
+        assert set(table) == PEDESTRIAN_KEYS and pedestrian_spec(**table) == spec
+    content = scenario_content(load_scenario("group_crossing"))
+    assert content["pedestrians"] == [p.table() for p in load_scenario("group_crossing").pedestrians]
+    assert content["ego"]["route"] == "straight"
 
 
 def test_route_without_edge_is_rejected():
-    spec = PedestrianSpec(route=("S_w", "S_e"))
+    spec = WalkerSpec(route=("S_w", "S_e"))
     with pytest.raises(ScenarioError, match="no walking strip from 'S_w' to 'S_e'"):
         spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=1, dt=0.1)
 
@@ -196,7 +243,7 @@ def test_env_registered_and_pedestrians_collide():
 
     assert register_env() == ENV_ID and ENV_ID in gym.registry
     # a pedestrian standing in the ego's lane 10 m ahead: driving on at 8 m/s must crash
-    spec = PedestrianSpec(track_t=(0.0, 30.0), track_xy=((2.0, -36.0), (2.0, -36.0)))
+    spec = TrackReplaySpec(track_t=(0.0, 30.0), track_xy=((2.0, -36.0), (2.0, -36.0)))
     sc = Scenario(pedestrians=(spec,))
     tr = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(0),
                            duration=5, dt=sc.sim_dt)
@@ -274,6 +321,29 @@ def test_clearance_of_rectangle():
     np.testing.assert_allclose(ego_clearance(ego, pts, np.full(3, 0.5)), [1.0, 1.5, -1.5])
 
 
+def test_the_ego_body_is_highway_envs_car_and_one_rectangle_everywhere():
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from planner import VehicleParams
+    from scenarios.env import make_env
+    from scenarios.geometry import EGO_VEHICLE, body_corners
+
+    assert (Vehicle.LENGTH, Vehicle.WIDTH) == (EGO_VEHICLE.length, EGO_VEHICLE.width) == (5.0, 2.0)
+    assert EGO_VEHICLE == VehicleParams() == default_planner().config.vehicle
+    env = make_env(Scenario().to_env_config())
+    env.reset(seed=0)
+    car = env.unwrapped.vehicle
+    assert (car.LENGTH, car.WIDTH) == (EGO_VEHICLE.length, EGO_VEHICLE.width)
+    env.close()
+    pose = np.array([3.0, -2.0, 0.7, 5.0])
+    corners = body_corners(pose)
+    assert corners.shape == (4, 2)
+    sides = np.hypot(*np.diff(np.vstack([corners, corners[:1]]), axis=0).T)
+    np.testing.assert_allclose(sides, [5.0, 2.0, 5.0, 2.0], atol=1e-12)  # boundary order
+    np.testing.assert_allclose(ego_clearance(pose, corners, np.zeros(4)), 0.0, atol=1e-12)
+    np.testing.assert_allclose(body_corners(np.stack([pose, pose]))[1], corners)
+
+
 # --------------------------------------------------------------------------- closed loop
 def test_episode_log_round_trip(tmp_path):
     ep = run_episode(load_scenario("crossing_straight"), "lqr", default_planner(), seed=0)
@@ -290,6 +360,19 @@ def test_episode_log_round_trip(tmp_path):
     assert ep.iterations.min() >= 1
     np.testing.assert_array_equal(back.iterations, ep.iterations)
     np.testing.assert_array_equal(back.max_violation, ep.max_violation)
+
+
+def test_episode_logs_the_time_of_each_phase():
+    from scenarios.closed_loop import PHASES
+
+    ep = run_episode(replace(load_scenario("crossing_straight"), duration=2.0), "lqr",
+                     default_planner(), seed=0, log_predictions=False)
+    for clock in ("wall_s", "cpu_s"):
+        assert set(ep.timing[clock]) == set(PHASES)
+        assert min(ep.timing[clock].values()) >= 0.0
+    wall = ep.timing["wall_s"]
+    assert wall["plan"] >= ep.solve_time.sum() and wall["simulate"] > 0 and wall["render"] == 0
+    assert sum(wall.values()) == pytest.approx(ep.wall_time_s, rel=0.05)
 
 
 def test_run_is_deterministic_for_a_seed():

@@ -129,11 +129,16 @@ def _fake_row(task, rng: random.Random) -> dict:
             "occupancy_time": rng.uniform(9, 15)}
 
 
-def test_the_streamed_summary_is_the_sweep_summary_in_any_completion_order(tmp_path):
-    data = {**BIG, "seeds": {"start": 0, "count": 7}, "predictors": ["lqr", "cv", "none"]}
+@pytest.mark.parametrize("scenarios", [BIG["scenarios"], ["crossing_straight"]])
+def test_the_streamed_summary_is_the_sweep_summary_in_any_completion_order(tmp_path, scenarios):
+    data = {**BIG, "seeds": {"start": 0, "count": 7}, "predictors": ["lqr", "cv", "none"],
+            "scenarios": scenarios}
     study = parse_study(data, check_planner=False)
     rng = random.Random(1)
     rows = [_fake_row(t, rng) for t in study.tasks()]
+    for r in rows[::5]:  # rows without the reference fields (older rows)
+        r.pop("yield_time", None)
+        r.pop("occupancy_time", None)
     results = []
     for order in range(3):
         shuffled = rows[:] if order == 0 else random.Random(order).sample(rows, len(rows))
@@ -173,7 +178,7 @@ def test_missing_ray_is_a_usage_error_naming_the_extra(tmp_path):
     proc = _cli(args, tmp_path, hide_ray=True)
     assert proc.returncode == 2, proc.stderr
     assert "--backend ray needs Ray" in proc.stderr and "pedmpc[cluster]" in proc.stderr
-    assert "ray[default]>=2.9" in proc.stderr and not (tmp_path / "a").exists()
+    assert "ray>=2.9" in proc.stderr and not (tmp_path / "a").exists()
     proc = _cli(["scenario", "sweep", "--seeds", "1", "--address", "auto"], tmp_path)
     assert proc.returncode == 2 and "only used with --backend ray" in proc.stderr
 

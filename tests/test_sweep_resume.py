@@ -98,10 +98,10 @@ def _start_and_interrupt(tmp_path: Path, args: list[str]
 
 
 def test_output_checked_before_any_work(tmp_path, monkeypatch, capsys):
-    import scenarios.sweep
+    import scenarios.study
 
     calls = []
-    monkeypatch.setattr(scenarios.sweep, "run_tasks", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(scenarios.study, "stream_study", lambda *a, **k: calls.append(a))
     (tmp_path / "afile").write_text("x")
     assert main([*SWEEP, "--seeds", "1", "--out", str(tmp_path / "afile" / "sub")]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
@@ -187,6 +187,30 @@ def test_failed_episode_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch,
     assert main([*args, "--resume"]) == 0
     assert json.loads((out / "sweep.json").read_text())["summary"][0]["errors"] == 0
     assert "(3 already done)" in capsys.readouterr().err
+
+
+def test_a_plain_sweep_streams_its_rows_and_never_holds_them(tmp_path, monkeypatch):
+    """The command's sweep reads its rows back one at a time: the store's whole-file readers
+    (a dict of every row) are never called, and the files are those of the in-memory path."""
+    from scenarios.sweep import split_references, summarize, write_results
+
+    def refuse(self, *args, **kwargs):
+        raise AssertionError("a plain sweep must not read every row into memory")
+
+    rows = EpisodeStore.rows
+    monkeypatch.setattr(EpisodeStore, "rows", refuse)
+    monkeypatch.setattr(EpisodeStore, "finished", refuse)
+    out = tmp_path / "s"
+    assert main([*SWEEP, "--seeds", "2", "--out", str(out)]) == 0
+    monkeypatch.setattr(EpisodeStore, "rows", rows)
+    tasks = sweep_tasks([load_scenario("sidewalk_walkers")], ["none", "cv"], range(2))
+    stored = EpisodeStore(out / EPISODES).rows()
+    episodes, empty = split_references([stored[t.key] for t in tasks])
+    summary, per = summarize(episodes, empty), summarize(episodes, empty, by_scenario=True)
+    meta = json.loads((out / "sweep.json").read_text())["meta"]
+    write_results(tmp_path / "memory", episodes, summary, per, empty, meta)
+    for name in ("episodes.csv", "summary.csv", "sweep.json"):
+        assert (out / name).read_text() == (tmp_path / "memory" / name).read_text(), name
 
 
 def test_keyboard_interrupt_is_not_a_failed_episode(tmp_path, monkeypatch):
@@ -282,3 +306,13 @@ def test_task_keys_are_stable_and_unique():
         from scenarios.sweep_store import read_manifest
 
         read_manifest(Path("/nonexistent"))
+
+
+def test_scenario_hash_is_stable_across_releases() -> None:
+    """A sweep started by an earlier version resumes: library scenario hashes are pinned."""
+    from scenarios.spec import load_scenario
+    from scenarios.sweep_store import scenario_hash
+
+    pinned = {"crossing_straight": "ebafb6c2e3932de5", "jaywalker": "7de6d403dff1055a",
+              "empty": "d8a91b0c75d0b4aa"}
+    assert {name: scenario_hash(load_scenario(name)) for name in pinned} == pinned

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from prediction.baselines.constant_velocity import ConstantVelocityPredictor
+from prediction.contract import Predictor
 from prediction.errors import ParameterError
 from prediction.evaluation.datasets import Track
 from prediction.evaluation.metrics import gaussian_mixture_nll
@@ -41,6 +42,7 @@ from prediction.evaluation.runner import (
     Collected,
     EvaluationConfig,
     StartPoints,
+    build_predictors,
     collect,
     measured_at,
     score_rows,
@@ -48,8 +50,8 @@ from prediction.evaluation.runner import (
 )
 from prediction.gaussian import chi2_quantile, mahalanobis_sq
 from prediction.graph import WalkGraph
-from prediction.lqr import LQRPredictor
 from prediction.model import PAPER_W_DIAG, ModelParams
+from prediction.parallel import TaskExecutor, local_executor, map_ordered
 
 PARAMS_FILE = "identified_params.json"
 DEFAULT_CV_INITIAL_COV = np.diag([0.05**2, 0.05**2, 0.1**2, math.radians(5.0) ** 2])
@@ -247,9 +249,9 @@ def _scale_grid(part_a: Collected, part_b: Collected, measured: list[np.ndarray]
         score = np.where(feasible, nll, np.inf)
     else:
         score = -cov_min + 1e-6 * nll
-    i, j = np.unravel_index(int(np.argmin(score)), score.shape)
-    return ScaleFit(float(A[i, j]), float(B[i, j]), float(nll[i, j]),
-                    tuple(float(c[i, j]) for c in covs_h), bool(feasible[i, j]))
+    bi, bj = np.unravel_index(int(np.argmin(score)), score.shape)
+    return ScaleFit(float(A[bi, bj]), float(B[bi, bj]), float(nll[bi, bj]),
+                    tuple(float(c[bi, bj]) for c in covs_h), bool(feasible[bi, bj]))
 
 
 def _measured(tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig
@@ -273,8 +275,8 @@ def _lqr_parts(graph: WalkGraph, tracks: Sequence[Track], sp: StartPoints,
     Wp, Wv = _w_parts()
     out = []
     for W in (Wp, Wv):
-        params = ModelParams(q=q, r=1.0, W=W, switch_distance=d, v_ref=v_ref)
-        pred = LQRPredictor(graph, params, off_map="nearest")
+        params = ModelParams(ts=cfg.ts, q=q, r=1.0, W=W, switch_distance=d, v_ref=v_ref)
+        pred = build_predictors(["lqr"], graph, ts=cfg.ts, params=params)["lqr"]
         col, _ = collect(pred, tracks, sp, cfg, graph, False)
         out.append(col["pruned"])
     return out[0], out[1]
@@ -282,10 +284,20 @@ def _lqr_parts(graph: WalkGraph, tracks: Sequence[Track], sp: StartPoints,
 
 def _cv_parts(tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig
               ) -> tuple[Collected, Collected]:
-    a = ConstantVelocityPredictor(cfg.ts, 0.0, initial_cov=DEFAULT_CV_INITIAL_COV)
-    b = ConstantVelocityPredictor(cfg.ts, 1.0, initial_cov=np.zeros((4, 4)))
+    """The two covariance parts of the constant-velocity prediction: the initial covariance
+    alone (no acceleration noise) and a unit acceleration noise alone."""
+    a = _cv(cfg.ts, 0.0, DEFAULT_CV_INITIAL_COV)
+    b = _cv(cfg.ts, 1.0, np.zeros((4, 4)))
     return collect(a, tracks, sp, cfg, None, False)[0]["pruned"], \
         collect(b, tracks, sp, cfg, None, False)[0]["pruned"]
+
+
+def _cv(ts: float, accel_noise: float, initial_cov: np.ndarray) -> ConstantVelocityPredictor:
+    """The registry's ``cv`` with these options."""
+    cv = build_predictors(["cv"], None, ts=ts, cv_accel_noise=accel_noise,
+                          cv_initial_cov=initial_cov)["cv"]
+    assert isinstance(cv, ConstantVelocityPredictor)
+    return cv
 
 
 @dataclass(frozen=True)
@@ -305,13 +317,13 @@ def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConf
     cfg = config.eval_config()
     sp = start_points(tracks, cfg, graph)
     zs, oks = _measured(tracks, sp, cfg)
-    kw = {"target_coverage": config.target_coverage, "confidence": config.confidence}
     grid = []
     best: tuple | None = None
     combos = list(itertools.product(config.q_over_r, config.v_ref, config.switch_distance))
     for q, v, d in tqdm(combos, desc=f"identify {name}", disable=not progress, leave=False):
         pa, pb = _lqr_parts(graph, tracks, sp, cfg, q, v, d)
-        sf = fit_scales(pa, pb, zs, oks, config.scales, **kw)
+        sf = fit_scales(pa, pb, zs, oks, config.scales,
+                        target_coverage=config.target_coverage, confidence=config.confidence)
         merged_err = []
         for h, (z, ok) in enumerate(zip(zs, oks, strict=True)):
             mu = np.einsum("nb,nbj->nj", pa.weights[ok], pa.means[ok, h])
@@ -328,7 +340,8 @@ def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConf
     Wp, Wv = _w_parts(sf.a, sf.b)
     params = ModelParams(q=q, r=1.0, W=Wp + Wv, switch_distance=d, v_ref=v)
     ca, cb = _cv_parts(tracks, sp, cfg)
-    cvf = fit_scales(ca, cb, zs, oks, config.scales, **kw)
+    cvf = fit_scales(ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage,
+                     confidence=config.confidence)
     ident = IdentifiedSet(
         name, params, cvf.b, DEFAULT_CV_INITIAL_COV * cvf.a,
         meta={"n_tracks": len(tracks), "n_start_points": len(sp),
@@ -356,7 +369,7 @@ def fit_constant_velocity(tracks: Sequence[Track], *, config: IdentificationConf
     ca, cb = _cv_parts(tracks, sp, cfg)
     f = fit_scales(ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage,
                    confidence=config.confidence)
-    return ConstantVelocityPredictor(cfg.ts, f.b, initial_cov=DEFAULT_CV_INITIAL_COV * f.a)
+    return _cv(cfg.ts, f.b, DEFAULT_CV_INITIAL_COV * f.a)
 
 
 # ---------------------------------------------------------------------------- cross-validation
@@ -406,60 +419,38 @@ class CrossValidation:
 
 
 def fit_folds(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, n_jobs: int = 1,
-              progress: bool = True, backend: str = "local", address: str | None = None) -> list:
+              progress: bool = True, executor: TaskExecutor | None = None) -> list:
     """``fit_fn(train, graph, config=..., name=..., progress=...)`` for every job
     ``(train, graph, config, name)``, in job order.
+
+    One task per job; the distinct tracks and graphs of all jobs (the folds' training sets
+    overlap) are the executor's shared data, sent to each worker once, and each task receives
+    the indices of its own. The fits are the same wherever they run.
 
     Parameters
     ----------
     fit_fn : callable
-        A module-level function when the fits run elsewhere (``n_jobs > 1`` or Ray).
+        A module-level function when the fits run elsewhere (``n_jobs > 1``, another executor).
     jobs : sequence of tuple
         ``(train tracks, walk graph, config, name)``.
     n_jobs : int
-        Worker processes (``backend="local"``: 1 fits here with progress bars), or the CPUs of
-        the local Ray started for the fits (``backend="ray"`` without ``address``).
+        Without ``executor``: 1 fits here (with progress bars), more on that many worker
+        processes of this machine (:func:`prediction.parallel.local_executor`).
     progress : bool
-        Progress bars (only when fitting in this process).
-    backend : str
-        ``"local"`` or ``"ray"`` (needs ``pip install 'pedmpc[cluster]'``): one Ray task per
-        job; the tracks and graphs of all jobs are put in Ray's object store once (the folds'
-        training sets overlap) and each task receives the indices of its own.
-    address : str, optional
-        The Ray cluster (``"auto"``, ``"host:6379"``, ``"ray://host:10001"``); None starts a
-        local Ray for the fits and shuts it down after them.
-
-    Raises
-    ------
-    ParameterError
-        An unknown backend, or ``address`` with the local backend.
+        Progress bars (only when the executor runs the fits in this process).
+    executor : TaskExecutor, optional
+        Where the fits run (:class:`prediction.parallel.TaskExecutor`), e.g. a Ray cluster's:
+        ``scenarios.backends.map_executor("ray", address="auto")``.
     """
-    if backend not in ("local", "ray"):
-        raise ParameterError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if backend == "ray":
-        from scenarios.backends import ray_map
-
-        shared, items = _shared_jobs(fit_fn, jobs)
-        return ray_map(_fit_shared, items, shared=shared, address=address,
-                       workers=max(1, n_jobs), option="address")
-    if address is not None:
-        raise ParameterError(f"address={address!r} is only used with backend='ray'")
-    if n_jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            return list(pool.map(_fit_quietly, [fit_fn] * len(jobs), jobs))
-    return [fit_fn(j[0], j[1], config=j[2], name=j[3], progress=progress) for j in jobs]
+    runner = executor if executor is not None else local_executor(n_jobs)
+    shared, items = _shared_jobs(fit_fn, jobs, progress=progress and runner.serial)
+    return map_ordered(runner, _fit_shared, items, shared=shared)
 
 
-def _fit_quietly(fit_fn: Callable[..., Any], job: tuple) -> Any:
-    return fit_fn(job[0], job[1], config=job[2], name=job[3], progress=False)
-
-
-def _shared_jobs(fit_fn: Callable[..., Any], jobs: Sequence[tuple]
+def _shared_jobs(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, progress: bool
                  ) -> tuple[dict[str, list], list[tuple]]:
     """The distinct tracks and graphs of ``jobs`` (shared once) and one small item per job:
-    ``(fit_fn, track indices, graph index, config, name)``."""
+    ``(fit_fn, track indices, graph index, config, name, progress)``."""
     tracks: dict[int, int] = {}
     graphs: dict[int, int] = {}
     shared: dict[str, list] = {"tracks": [], "graphs": []}
@@ -474,28 +465,30 @@ def _shared_jobs(fit_fn: Callable[..., Any], jobs: Sequence[tuple]
         if id(graph) not in graphs:
             graphs[id(graph)] = len(shared["graphs"])
             shared["graphs"].append(graph)
-        items.append((fit_fn, idx, graphs[id(graph)], config, name))
+        items.append((fit_fn, idx, graphs[id(graph)], config, name, progress))
     return shared, items
 
 
 def _fit_shared(item: tuple, shared: dict[str, list]) -> Any:
-    """Ray task body of :func:`fit_folds`: one job's fit on the shared tracks and graphs."""
-    fit_fn, idx, g, config, name = item
+    """Task body of :func:`fit_folds`: one job's fit on the shared tracks and graphs."""
+    fit_fn, idx, g, config, name, progress = item
     train = [shared["tracks"][i] for i in idx]
-    return fit_fn(train, shared["graphs"][g], config=config, name=name, progress=False)
+    return fit_fn(train, shared["graphs"][g], config=config, name=name, progress=progress)
 
 
 def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
                    config: IdentificationConfig | None = None,
                    eval_config: EvaluationConfig | None = None,
-                   progress: bool = True, n_jobs: int = 1, backend: str = "local",
-                   address: str | None = None) -> CrossValidation:
+                   progress: bool = True, n_jobs: int = 1,
+                   executor: TaskExecutor | None = None) -> CrossValidation:
     """Clip-wise ``n_folds`` cross-validation: fit on the other folds' clips, score the
     held-out clips with the paper's / default and the identified parameters.
 
-    ``n_jobs > 1`` fits the folds in that many worker processes; ``backend="ray"`` fits them
-    as Ray tasks (on the cluster at ``address``, or a local Ray with ``n_jobs`` CPUs), see
-    :func:`fit_folds`. The scores do not depend on where the folds were fitted.
+    The folds are fitted by :func:`fit_folds` (here, on ``n_jobs`` processes, or on
+    ``executor``, e.g. a Ray cluster's); the predictors are built by name from the registry
+    (:func:`~prediction.evaluation.runner.build_predictors`: ``lqr`` and ``cv``, with the
+    default and with the identified options). The scores do not depend on where the folds
+    were fitted.
     """
     from prediction.evaluation.runner import default_subsets
 
@@ -504,30 +497,21 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config,
              f"fold {i + 1}/{n_folds}") for i, held in enumerate(folds)]
-    fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress, backend=backend,
-                     address=address)
+    fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress, executor=executor)
     parts: dict[str, list] = {}
-    sps, trks, fold_info = [], [], []
-    offset = 0
+    sps: list[StartPoints] = []
+    trks: list[Track] = []
+    fold_info: list[dict] = []
     for i, (held, res) in enumerate(zip(folds, fits, strict=True)):
         test = [t for t in tracks if t.clip in held]
         fold_info.append({"held_out": held, **res.ident.to_dict()})
-        ident = res.ident
-        preds = {
-            "lqr (paper)": LQRPredictor(graph, ModelParams(), off_map="nearest"),
-            "lqr (identified)": LQRPredictor(graph, ident.params, off_map="nearest"),
-            "cv (default)": ConstantVelocityPredictor(ecfg.ts, 0.3),
-            "cv (identified)": ConstantVelocityPredictor(ecfg.ts, ident.cv_accel_noise,
-                                                         initial_cov=ident.cv_initial_cov),
-        }
         sp = start_points(test, ecfg, graph)
-        for name, p in preds.items():
+        for name, p in _fold_predictors(graph, res.ident, ecfg.ts).items():
             col, _ = collect(p, test, sp, ecfg, graph, progress, f"{name} fold {i + 1}")
             parts.setdefault(name, []).append(col)
-        sps.append(StartPoints(sp.track + offset, sp.step, sp.states, sp.future_steps,
+        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps,
                                sp.off_map))
         trks += test
-        offset += len(test)
     sp_all = StartPoints(*(np.concatenate([getattr(s, f) for s in sps])
                            for f in ("track", "step", "states", "future_steps", "off_map")))
     rows = []
@@ -539,6 +523,18 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
                     np.array([bool(f(trks[j])) for j in sp_all.track]))
             rows += score_rows(name, merged, trks, sp_all, ecfg, subset=sub, mask=mask)
     return CrossValidation(rows, fold_info, ecfg)
+
+
+def _fold_predictors(graph: WalkGraph, ident: IdentifiedSet, ts: float) -> dict[str, Predictor]:
+    """The four predictors a fold scores, from the registry: ``lqr`` and ``cv`` with the
+    paper's / default options and with ``ident``'s (off-map start points from the nearest
+    strip, as in the evaluation protocol)."""
+    default = build_predictors(["lqr", "cv"], graph, ts=ts)
+    fitted = build_predictors(["lqr", "cv"], graph, ts=ts, params=ident.params,
+                              cv_accel_noise=ident.cv_accel_noise,
+                              cv_initial_cov=ident.cv_initial_cov)
+    return {"lqr (paper)": default["lqr"], "lqr (identified)": fitted["lqr"],
+            "cv (default)": default["cv"], "cv (identified)": fitted["cv"]}
 
 
 def fit_dut(root: str | Path | None = None, *, save: bool = False,

@@ -44,6 +44,7 @@ from prediction.evaluation.runner import (
 from prediction.graph import WalkGraph
 from prediction.imm.params import DEFAULT_FREE_INITIAL_COV, IMMParams
 from prediction.imm.predictor import IMMPredictor
+from prediction.parallel import TaskExecutor
 
 CANDIDATES: dict[str, tuple[float, ...]] = {
     "startup_rate": (0.03, 0.06, 0.12, 0.25, 0.5),
@@ -256,7 +257,8 @@ def _apply(params: IMMParams, key: str, value: float, base: IMMParams) -> IMMPar
         return replace(params, graph=replace(params.graph, W=base.graph.W * value))
     if key == "free_cov_scale":
         return replace(params, free_initial_cov=DEFAULT_FREE_INITIAL_COV * value)
-    return replace(params, **{key: value})
+    change: dict[str, Any] = {key: value}
+    return replace(params, **change)
 
 
 def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig | None = None,
@@ -314,13 +316,14 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
                        config: IMMFitConfig | None = None,
                        eval_config: EvaluationConfig | None = None,
                        baselines: dict | None = None, n_jobs: int = 1,
-                       progress: bool = True, backend: str = "local",
-                       address: str | None = None) -> dict[str, Any]:
+                       progress: bool = True,
+                       executor: TaskExecutor | None = None) -> dict[str, Any]:
     """Clip-wise cross-validation: fit on the other folds' clips, predict the held-out clips.
 
     The folds are fitted by :func:`~prediction.evaluation.identification.fit_folds`: in this
-    process, on ``n_jobs`` processes, or as Ray tasks (``backend="ray"``, on the cluster at
-    ``address`` or a local Ray with ``n_jobs`` CPUs; the same fits).
+    process, on ``n_jobs`` processes, or on ``executor`` (a
+    :class:`~prediction.parallel.TaskExecutor`, e.g. a Ray cluster's from
+    ``scenarios.backends.map_executor("ray")``); the same fits wherever they run.
 
     ``baselines`` (name -> predictor, e.g. constant velocity) are scored on the same held-out
     start points. Returns ``{"rows": [...], "folds": [...]}`` with rows as
@@ -335,10 +338,11 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     folds = clip_folds(tracks, n_folds)
     jobs = [([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
             for i, held in enumerate(folds)]
-    fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress, backend=backend,
-                     address=address)
+    fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress, executor=executor)
     parts: dict[str, list] = {}
-    sps, trks, fold_info = [], [], []
+    sps: list[StartPoints] = []
+    trks: list[Track] = []
+    fold_info: list[dict] = []
     for held, res in zip(folds, fits, strict=True):
         test = [t for t in tracks if t.clip in held]
         fold_info.append({"held_out": held, "params": res.params.to_dict(),

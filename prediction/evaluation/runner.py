@@ -42,7 +42,8 @@ from prediction.evaluation.datasets import MAX_LISTED, Track
 from prediction.evaluation.metrics import MODES, prune_to_track, score_horizon
 from prediction.fallback import accepts_keyword
 from prediction.graph import WalkGraph
-from prediction.registry import PredictorOptions, make_predictor
+from prediction.parallel import SerialExecutor, TaskExecutor
+from prediction.registry import OffMapPolicy, PredictorOptions, make_predictor
 from prediction.validation import check_positive, check_probability
 
 DEFAULT_MAX_OFF_MAP_M = 10.0
@@ -183,8 +184,8 @@ class StartPoints:
     def __len__(self) -> int:
         return len(self.track)
 
-    def subset(self, mask: np.ndarray) -> StartPoints:
-        """The start points where ``mask`` is True."""
+    def subset(self, mask: np.ndarray | slice) -> StartPoints:
+        """The start points where ``mask`` is True (or those of a slice)."""
         return StartPoints(self.track[mask], self.step[mask], self.states[mask],
                            self.future_steps[mask], self.off_map[mask])
 
@@ -247,8 +248,7 @@ def predict_batch(predictor: Predictor, states: np.ndarray, horizon: int,
     takes them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
     if hasattr(predictor, "predict_many"):
         if histories is not None and accepts_keyword(predictor, "predict_many", "histories"):
-            return predictor.predict_many(states, horizon=horizon,  # type: ignore[call-arg]
-                                          histories=histories)
+            return predictor.predict_many(states, horizon=horizon, histories=histories)
         return predictor.predict_many(states, horizon=horizon)
     if histories is not None and accepts_keyword(predictor, "predict", "history"):
         return [predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
@@ -290,6 +290,18 @@ class Collected:
     def subset(self, mask: np.ndarray) -> Collected:
         """The start points where ``mask`` is True."""
         return Collected(self.means[mask], self.covs[mask], self.weights[mask], self.ade[mask])
+
+    @staticmethod
+    def empty(m: int, like: Collected) -> Collected:
+        """Uninitialised arrays for ``m`` start points, shaped and typed as ``like``'s."""
+        return Collected(*(np.empty((m, *getattr(like, f).shape[1:]), getattr(like, f).dtype)
+                           for f in ("means", "covs", "weights", "ade")))
+
+    def fill(self, start: int, part: Collected) -> None:
+        """Copy ``part`` into start points ``start .. start + len(part) - 1``."""
+        stop = start + len(part.weights)
+        for f in ("means", "covs", "weights", "ade"):
+            getattr(self, f)[start:stop] = getattr(part, f)
 
     @staticmethod
     def concat(parts: Sequence[Collected]) -> Collected:
@@ -443,8 +455,17 @@ def default_subsets(tracks: Sequence[Track]) -> dict[str, Callable[[Track], bool
     VRU)."""
     subsets: dict[str, Callable[[Track], bool] | None] = {"all": None}
     for label in sorted({lab for t in tracks for lab in t.labels}):
-        subsets[label] = lambda t, lab=label: lab in t.labels
+        subsets[label] = _has_label(label)
     return subsets
+
+
+def _has_label(label: str) -> Callable[[Track], bool]:
+    """The predicate: a track carries ``label``."""
+
+    def has(track: Track) -> bool:
+        return label in track.labels
+
+    return has
 
 
 STANDING_SPEED = 0.3
@@ -595,7 +616,7 @@ def select_start_points(tracks: Sequence[Track], config: EvaluationConfig,
     far = _far_mask(sp_all, tracks, config, graph)
     n_start = np.bincount(sp_all.track, minlength=len(tracks))
     n_far = np.bincount(sp_all.track[far], minlength=len(tracks))
-    far_tracks = [tracks[i].id for i in np.flatnonzero((n_start > 0) & (n_far == n_start))]
+    far_tracks = [tracks[int(i)].id for i in np.flatnonzero((n_start > 0) & (n_far == n_start))]
     sp = sp_all.subset(~far)
     n_off = int(sp.off_map.sum())
     if config.off_map == "skip":
@@ -624,6 +645,7 @@ def evaluate(
     config: EvaluationConfig | None = None,
     subsets: dict[str, Callable[[Track], bool] | None] | None = None,
     progress: bool = True,
+    executor: TaskExecutor | None = None,
 ) -> EvaluationResult:
     """Score predictors on real tracks at every horizon, in every mode and subset.
 
@@ -638,7 +660,11 @@ def evaluate(
     subsets : dict name -> predicate on Track, optional
         Default :func:`default_subsets`.
     progress : bool
-        Show tqdm progress bars.
+        Show a tqdm progress bar (start points predicted, fed by the finished tasks).
+    executor : TaskExecutor, optional
+        Where the predictions run (:func:`collect_all`: one task per predictor and chunk of
+        ``config.chunk`` start points; default this process,
+        :class:`~prediction.parallel.SerialExecutor`). The results do not depend on it.
 
     Raises
     ------
@@ -657,49 +683,152 @@ def evaluate(
                  for name, f in subsets.items()}
     if config.start_subsets:
         sub_masks.update(start_subsets(sp, graph is not None))
-    rows, runtime, fallbacks = _score_predictors(tracks, predictors, sp, sub_masks, config,
-                                                 graph, progress)
+    scored = {name: _scored_indices(name, sp, config) for name in predictors}
+    starts = {name: sp.subset(_mask(idx, len(sp))) for name, idx in scored.items()}
+    collected = collect_all(tracks, predictors, starts, config, graph, progress=progress,
+                            executor=executor)
+    runtime = {}
+    for name, res in collected.items():
+        runtime[name] = res.seconds
+        runtime[f"{name}_ms"] = 1000.0 * res.seconds / max(1, len(starts[name]))
+    fallbacks = {n: r.n_fallback for n, r in collected.items() if r.n_fallback is not None}
+    rows = _score_all(tracks, sp, {n: (collected[n].modes, scored[n]) for n in predictors},
+                      sub_masks, config)
     return EvaluationResult(rows, len(tracks), report.n_start_points, report.n_off_map, runtime,
                             config, meta={"fallback_to_cv": fallbacks} if fallbacks else {},
                             start_report=report)
 
 
-def _score_predictors(tracks: Sequence[Track], predictors: dict[str, Predictor],
-                      sp: StartPoints, sub_masks: dict[str, np.ndarray],
-                      config: EvaluationConfig, graph: WalkGraph | None,
-                      progress: bool) -> tuple[list[dict], dict, dict]:
-    """Rows of every predictor (and the paired rows of capped ones), runtimes, fallbacks."""
+def _scored_indices(name: str, sp: StartPoints, config: EvaluationConfig) -> np.ndarray:
+    """Indices of the start points ``name`` is scored on: all, or an evenly spaced subset of
+    ``config.max_start_points[name]`` of them."""
+    cap = config.max_start_points.get(name)
+    if cap is not None and cap < len(sp):
+        return np.unique(np.linspace(0, len(sp) - 1, int(cap)).round().astype(int))
+    return np.arange(len(sp))
+
+
+def _mask(idx: np.ndarray, n: int) -> np.ndarray:
+    return np.isin(np.arange(n), idx)
+
+
+def _score_all(tracks: Sequence[Track], sp: StartPoints,
+               collected: dict[str, tuple[dict[str, Collected], np.ndarray]],
+               sub_masks: dict[str, np.ndarray], config: EvaluationConfig) -> list[dict]:
+    """Rows of every predictor (on its start points: ``collected`` holds its collections and
+    their indices in ``sp``), then the paired rows: every full-size predictor on each capped
+    predictor's start points."""
     rows: list[dict] = []
-    runtime: dict = {}
-    fallbacks: dict = {}
-    store: dict[str, tuple[dict[str, Collected], np.ndarray]] = {}
-    for name, pred in predictors.items():
-        sp_p, idx = sp, np.arange(len(sp))
-        cap = config.max_start_points.get(name)
-        if cap is not None and cap < len(sp):
-            idx = np.unique(np.linspace(0, len(sp) - 1, int(cap)).round().astype(int))
-            sp_p = sp.subset(np.isin(np.arange(len(sp)), idx))
-        collected, t_pred = collect(pred, tracks, sp_p, config, graph, progress, name)
-        runtime[name] = t_pred
-        if hasattr(pred, "n_fallback"):
-            fallbacks[name] = int(pred.n_fallback)
-        runtime[f"{name}_ms"] = 1000.0 * t_pred / max(1, len(sp_p))
+    for name, (cols, idx) in collected.items():
+        sp_p = sp.subset(_mask(idx, len(sp)))
         for sub, smask in sub_masks.items():
-            rows += score_rows(name, collected, tracks, sp_p, config, subset=sub,
-                               mask=smask[idx])
-        store[name] = (collected, idx)
-    # paired comparisons: every full-size predictor on each capped predictor's start points
-    full = [n for n, (_, i) in store.items() if len(i) == len(sp)]
-    for capped, (_, idx) in store.items():
+            rows += score_rows(name, cols, tracks, sp_p, config, subset=sub, mask=smask[idx])
+    full = [n for n, (_, i) in collected.items() if len(i) == len(sp)]
+    for capped, (_, idx) in collected.items():
         if len(idx) == len(sp):
             continue
-        sp_c = sp.subset(np.isin(np.arange(len(sp)), idx))
+        sp_c = sp.subset(_mask(idx, len(sp)))
         for name in full:
-            col = {m: c.subset(idx) for m, c in store[name][0].items()}
+            col = {m: c.subset(idx) for m, c in collected[name][0].items()}
             for sub, smask in sub_masks.items():
                 rows += score_rows(name, col, tracks, sp_c, config,
                                    subset=f"{sub} [{capped} starts]", mask=smask[idx])
-    return rows, runtime, fallbacks
+    return rows
+
+
+@dataclass
+class Collection:
+    """One predictor's predictions at its start points (:func:`collect_all`).
+
+    Attributes
+    ----------
+    modes : dict of str to Collected
+        Per scoring mode, the branch Gaussians at every start point, in start-point order.
+    seconds : float
+        Prediction time [s], summed over the tasks (wherever they ran).
+    n_fallback : int or None
+        The predictor's ``n_fallback`` count after the evaluation (its value before plus the
+        fallbacks of every task, wherever they ran; the caller's predictor is set to it; None
+        for a predictor without one).
+    """
+
+    modes: dict[str, Collected]
+    seconds: float
+    n_fallback: int | None
+
+
+@dataclass(frozen=True)
+class _TaskData:
+    """What every collection task reads (sent to each worker once)."""
+
+    tracks: Sequence[Track]
+    graph: WalkGraph | None
+    config: EvaluationConfig
+    predictors: dict[str, Predictor]
+    starts: dict[str, StartPoints]
+
+
+def _collect_task(item: tuple[str, int, int], data: _TaskData
+                  ) -> tuple[dict[str, Collected], float, int | None]:
+    """One task of :func:`collect_all`: predictor ``name``'s start points ``start .. stop - 1``
+    collected; the collections, the prediction time [s] and the fallbacks counted."""
+    name, start, stop = item
+    pred = data.predictors[name]
+    before = getattr(pred, "n_fallback", None)
+    sp = data.starts[name].subset(slice(start, stop))
+    cols, seconds = collect(pred, data.tracks, sp, data.config, data.graph, False)
+    after = getattr(pred, "n_fallback", None)
+    return cols, seconds, None if before is None or after is None else int(after) - int(before)
+
+
+def collect_all(tracks: Sequence[Track], predictors: dict[str, Predictor],
+                starts: dict[str, StartPoints], config: EvaluationConfig,
+                graph: WalkGraph | None, *, progress: bool = True,
+                executor: TaskExecutor | None = None) -> dict[str, Collection]:
+    """:func:`collect` of every predictor at its start points, split into independent tasks.
+
+    One task per predictor and chunk of ``config.chunk`` start points (the chunks of
+    :func:`collect`, so each ``predict_many`` call sees the same states wherever it runs); the
+    tracks, map, configuration, predictors and start points are sent to each worker once
+    (``shared``). The collections are put back in start-point order: the same arrays whatever
+    the executor, its workers or the order in which the tasks finish.
+
+    Parameters
+    ----------
+    starts : dict name -> StartPoints
+        The start points of each predictor (the keys of ``predictors``).
+    progress : bool
+        One tqdm bar over every predictor's start points, advanced as tasks finish.
+    executor : TaskExecutor, optional
+        Default: this process (:class:`~prediction.parallel.SerialExecutor`).
+    """
+    from tqdm.auto import tqdm
+
+    items = [(name, c0, min(len(starts[name]), c0 + config.chunk)) for name in predictors
+             for c0 in range(0, max(1, len(starts[name])), config.chunk)]
+    data = _TaskData(tracks, graph, config, dict(predictors), dict(starts))
+    out = {name: Collection({}, 0.0, getattr(p, "n_fallback", None))
+           for name, p in predictors.items()}
+    runner = executor if executor is not None else SerialExecutor()
+    with tqdm(total=sum(len(s) for s in starts.values()), desc="predict", disable=not progress,
+              unit="start", leave=False) as bar:
+        for i, (cols, seconds, n_fallback) in runner.map_unordered(_collect_task, items,
+                                                                   shared=data):
+            name, start, stop = items[i]
+            res = out[name]
+            for mode, col in cols.items():
+                if mode not in res.modes:
+                    res.modes[mode] = Collected.empty(len(starts[name]), col)
+                res.modes[mode].fill(start, col)
+            res.seconds += seconds
+            if res.n_fallback is not None:
+                res.n_fallback += n_fallback or 0
+            bar.set_postfix_str(name, refresh=False)
+            bar.update(stop - start)
+    for name, res in out.items():  # the caller's predictors count as if they had run here
+        if res.n_fallback is not None:
+            predictors[name].n_fallback = res.n_fallback  # type: ignore[attr-defined]
+    return out
 
 
 def measured_at(tracks: Sequence[Track], sp: StartPoints, steps: int) -> np.ndarray:
@@ -733,7 +862,7 @@ def score_rows(name: str, collected: dict[str, Collected], tracks: Sequence[Trac
 
 
 # ---------------------------------------------------------------------------- predictors
-PROTOCOL_OFF_MAP = "nearest"
+PROTOCOL_OFF_MAP: OffMapPolicy = "nearest"
 """The evaluation protocol's :attr:`~prediction.registry.PredictorOptions.off_map`: as in the
 paper, an off-map start point is predicted by the LQR predictors from the nearest strip whose
 heading agrees (and counted, :attr:`StartPointReport.n_off_map`) rather than handed to another

@@ -6,6 +6,12 @@ Examples::
     pedmpc evaluate --dataset dut --params identified --figures docs/figures
     pedmpc evaluate --csv my_tracks.csv --map my_map.json --predictors lqr,cv
     pedmpc evaluate --benchmark          # constant velocity on ETH/UCY (published 0.39 / 0.83 m)
+    pedmpc evaluate --dataset dut --backend ray --address auto   # predictions on a Ray cluster
+
+The predictions run in this process (default), on ``--workers`` local processes, or on a Ray
+cluster (``--backend ray``: ``--address``, or a local Ray with ``--workers`` CPUs;
+docs/cluster.md), one task per predictor and chunk of start points: the numbers are the same
+wherever they run.
 
 Results go to ``out/evaluate/`` by default (a fresh ``out/evaluate-N/`` when that one already
 holds results); an explicit ``--out`` holding results is replaced only with ``--overwrite``.
@@ -16,9 +22,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from prediction.registry import PREDICTORS
 from scenarios.commands._args import float_in, int_in
+
+if TYPE_CHECKING:
+    from prediction.contract import Predictor
+    from prediction.evaluation.datasets import Track
+    from prediction.evaluation.runner import EvaluationConfig, EvaluationResult
+    from prediction.graph import WalkGraph
+    from prediction.parallel import TaskExecutor
 
 DEFAULT_MAPS = {"dut": "dut_intersection"}
 RESULT_FILES = ("results.csv", "results.json")
@@ -95,6 +109,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--benchmark-imm", action="store_true",
                    help="only run the ETH/UCY benchmark of the imm predictor on walk graphs "
                         "learned from a disjoint time span of each test scene (about 1 min)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where the predictions run: local (this machine: this process, or "
+                        "--workers processes; default) or ray (a Ray cluster: pip install "
+                        "'pedmpc[cluster]'; docs/cluster.md); the same numbers on both")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: the cluster (auto, HOST:6379 or ray://HOST:10001); "
+                        "default a local Ray with --workers CPUs, shut down after the run")
+    p.add_argument("--workers", type=int_in(1), default=None,
+                   help="local: worker processes (default 1: this process); ray without "
+                        "--address: the local Ray's CPUs (default: CPUs, <= 4)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -102,21 +126,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; prints markdown tables, writes CSV/JSON (and figures)."""
     from prediction.evaluation import runner
+    from scenarios.backends import check_backend
     from scenarios.outputs import atomic_path, prepare_output_dir
 
-    if args.benchmark:
-        res = runner.constant_velocity_benchmark(args.data_root)
-        print("| scene | ADE [m] | FDE [m] |\n|---|---|---|")
-        for k, (a, f) in res.items():
-            print(f"| {k} | {a:.3f} | {f:.3f} |")
-        print("\npublished (Schoeller et al., after the data-loading fix): mean 0.39 / 0.83 m")
-        return 0
-    if args.benchmark_imm:
-        from prediction.evaluation.eth_ucy_protocol import format_markdown, imm_benchmark
-
-        print(format_markdown(imm_benchmark(args.data_root, imm_set=args.imm_set,
-                                            progress=not args.no_progress)))
-        return 0
+    if args.benchmark or args.benchmark_imm:
+        return _run_benchmark(args)
+    check_backend(args.backend, args.address)  # before any work: Ray installed?
     config = runner.EvaluationConfig(
         horizons_s=parse_horizons(args.horizons), stride_s=args.stride, off_map=args.off_map,
         max_off_map_m=args.max_off_map,
@@ -134,11 +149,12 @@ def run(args: argparse.Namespace) -> int:
         graph = get_map(map_name)
     predictors = _predictors(args, graph)
     result = runner.evaluate(tracks, predictors, graph=graph, config=config,
-                             progress=not args.no_progress)
+                             progress=not args.no_progress, executor=_executor(args))
     result.meta.update({"dataset": dataset, "map": map_name, "params": args.params})
     if load_report is not None:
         result.meta["load_report"] = load_report.as_dict()
-    print(result.start_report.summary())
+    if result.start_report is not None:
+        print(result.start_report.summary())
     _print_tables(result, config, dataset, list(predictors), args.off_map)
     with atomic_path(out / "results.csv") as tmp:
         result.write_csv(tmp)
@@ -158,7 +174,49 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_tracks(args: argparse.Namespace, dataset: str, ts: float) -> tuple[list, object]:
+def _run_benchmark(args: argparse.Namespace) -> int:
+    """``--benchmark`` or ``--benchmark-imm``: the ETH/UCY checks."""
+    if args.benchmark:
+        from prediction.evaluation.runner import constant_velocity_benchmark
+
+        res = constant_velocity_benchmark(args.data_root)
+        print("| scene | ADE [m] | FDE [m] |\n|---|---|---|")
+        for k, (a, f) in res.items():
+            print(f"| {k} | {a:.3f} | {f:.3f} |")
+        print("\npublished (Schoeller et al., after the data-loading fix): mean 0.39 / 0.83 m")
+        return 0
+    from prediction.evaluation.eth_ucy_protocol import format_markdown, imm_benchmark
+
+    print(format_markdown(imm_benchmark(args.data_root, imm_set=args.imm_set,
+                                        progress=not args.no_progress)))
+    return 0
+
+
+def _executor(args: argparse.Namespace) -> TaskExecutor:
+    """Where the predictions run (``--backend``, ``--address``, ``--workers``), announced on
+    stderr."""
+    from scenarios.backends import map_executor, stderr_line
+
+    if args.backend == "ray":
+        workers = args.workers or _default_workers()
+        where = args.address or f"a local Ray with {workers} CPUs"
+        stderr_line(f"evaluate: predictions on Ray ({where}), one task per predictor and "
+                    "chunk of start points")
+        return map_executor("ray", workers=workers, address=args.address, announce=stderr_line)
+    workers = args.workers or 1
+    if workers > 1:
+        stderr_line(f"evaluate: predictions on {workers} worker processes")
+    return map_executor("local", workers=workers)
+
+
+def _default_workers() -> int:
+    """The local Ray's CPUs without ``--workers``: this machine's CPUs, at most 4."""
+    import os
+
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def _load_tracks(args: argparse.Namespace, dataset: str, ts: float) -> tuple[list[Track], Any]:
     """The tracks to score and, for ``--csv``, the load report (printed)."""
     from prediction.evaluation.datasets import load_dataset, load_generic_csv_with_report
 
@@ -166,13 +224,13 @@ def _load_tracks(args: argparse.Namespace, dataset: str, ts: float) -> tuple[lis
         tracks, report = load_generic_csv_with_report(args.csv, ts=ts)
         print(report.summary())
         return tracks, report
-    kw = {}
+    kw: dict[str, Any] = {}
     if dataset == "dut" and args.clips:
         kw["clips"] = [c.strip() for c in args.clips.split(",")]
     return load_dataset(dataset, args.data_root, **kw), None
 
 
-def _predictors(args: argparse.Namespace, graph: object) -> dict:
+def _predictors(args: argparse.Namespace, graph: WalkGraph | None) -> dict[str, Predictor]:
     """The predictors ``--predictors`` and ``--params`` name (all available by default)."""
     from prediction.evaluation import runner
 
@@ -180,7 +238,7 @@ def _predictors(args: argparse.Namespace, graph: object) -> dict:
         names = [s.name for s in PREDICTORS.specs if graph is not None or not s.needs_map]
     else:
         names = [n.strip() for n in args.predictors.split(",") if n.strip()]
-    options: dict = {"imm_set": args.imm_set}
+    options: dict[str, Any] = {"imm_set": args.imm_set}
     if args.params == "identified":
         from prediction.evaluation.identification import identified_set
 
@@ -191,8 +249,8 @@ def _predictors(args: argparse.Namespace, graph: object) -> dict:
     return runner.build_predictors(names, graph, off_map=runner.PROTOCOL_OFF_MAP, **options)
 
 
-def _print_tables(result: object, config: object, dataset: str, names: list[str],
-                  off_map: str) -> None:
+def _print_tables(result: EvaluationResult, config: EvaluationConfig, dataset: str,
+                  names: list[str], off_map: str) -> None:
     """The bookkeeping line and the markdown tables of every subset and mode."""
     print(f"{dataset}: {result.n_tracks} tracks, {result.n_start_points} start points, "
           f"{result.n_off_map} off the map ({off_map}); prediction time per start point: "

@@ -12,8 +12,9 @@
   mean time to goal and its ratio to the empty-intersection run and to the yield reference,
   fallback rate, failed episodes). Into ``--out`` (default ``out/sweep/``): ``manifest.json``
   before the first episode, each episode appended to ``episodes.jsonl`` as it finishes, and at
-  the end ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md``. Ctrl-C keeps the
-  finished episodes and prints the command that continues the sweep (``--resume``). With
+  the end ``episodes.csv``, ``summary.csv``, ``sweep.json`` and ``table.md``, computed from
+  ``episodes.jsonl`` read back in streaming fashion (the driver never holds the rows). Ctrl-C
+  keeps the finished episodes and prints the command that continues the sweep (``--resume``). With
   ``--study FILE`` the grid comes from a study file (scenarios, predictors, seeds, planner
   option grids, shard size; ``--shards A:B`` runs some shards) and the end writes
   ``summary.csv``, ``study.json`` and ``table.md`` (the episodes stay in ``episodes.jsonl``).
@@ -279,10 +280,15 @@ def _check_sweep_args(args: argparse.Namespace) -> None:
 
 def _sweep_request(args: argparse.Namespace) -> tuple[list[Any], list[str], list[int], dict[str, Any]]:
     """The scenarios, predictors, seeds and planner options the options ask for, all checked."""
+    from scenarios.errors import ScenarioError
     from scenarios.sweep import check_planner_options
 
     scenarios = select_scenarios(args.scenarios)
     predictors = parse_predictors(args.predictor)
+    for flag, names in (("--scenarios", [sc.name for sc in scenarios]), ("--predictor", predictors)):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ScenarioError(f"{flag}: {twice} listed twice (each runs once per seed)")
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     options = {attr: getattr(args, attr) for _, attr in PLANNER_FLAGS
                if getattr(args, attr) is not None}
@@ -350,46 +356,67 @@ def run_sweep(args: argparse.Namespace) -> int:
     """Run (or resume) the sweep or study, streaming each episode; print the tables, write
     the files.
 
-    Returns 0, 1 when an episode failed (after writing everything), or 130 on Ctrl-C (the
-    finished episodes kept, the resume command printed).
+    A plain sweep runs as the one-option-set study of its grid (:func:`scenarios.study.grid_study`):
+    its rows go to ``episodes.jsonl`` as they finish and the tables and files are computed
+    from that file read back in streaming fashion, so the driver's memory does not grow with
+    the sweep. Returns 0, 1 when an episode failed (after writing everything), or 130 on
+    Ctrl-C (the finished episodes kept, the resume command printed).
     """
-    from scenarios.sweep import SweepInterrupted, default_workers, run_tasks
-    from scenarios.sweep_store import (
-        EPISODES,
-        EpisodeStore,
-        finish_manifest,
-        new_manifest,
-        sweep_tasks,
-        write_manifest,
-    )
+    from scenarios.study import grid_study, stream_study
+    from scenarios.sweep import default_workers
+    from scenarios.sweep_store import EPISODES, EpisodeStore, new_manifest
 
     _check_sweep_args(args)
     if args.study is not None:
         return run_study(args)
     request = _sweep_request(args)
-    tasks = sweep_tasks(*request)
+    scenarios, predictors, seeds, options = request
+    study = grid_study(scenarios, predictors, seeds[0], len(seeds), options)
     folder, manifest = _open_sweep_folder(
-        args, lambda cmd: new_manifest(cmd, *request, n_tasks=len(tasks), backend=args.backend))
-    done = EpisodeStore(folder / EPISODES).finished(t.key for t in tasks) if args.resume else {}
-    workers = args.workers or default_workers()
-    print(f"sweep: {len(tasks)} episodes ({len(done)} already done) on {_where(args, workers)}; "
+        args, lambda cmd: new_manifest(cmd, *request, n_tasks=study.n_tasks, backend=args.backend))
+    store = EpisodeStore(folder / EPISODES)
+    done = study.done_flags(store)
+    workers, n_done = args.workers or default_workers(), sum(done)
+    print(f"sweep: {study.n_tasks} episodes ({n_done} already done) on {_where(args, workers)}; "
           f"writing {folder}", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        rows = run_tasks(tasks, workers=workers, progress=not args.no_progress,
-                         stream_to=folder / EPISODES, done=done, backend=args.backend,
-                         address=args.address)
-    except SweepInterrupted as stop:
-        write_manifest(folder, finish_manifest(manifest, "interrupted", time.perf_counter() - t0,
-                                               stop.rows))
-        n_ok = sum(r["status"] == "ok" for r in stop.rows)
-        _print_interrupted(n_ok, len(stop.rows) - n_ok, stop.total,
-                           sweep_command(args, folder, resume=True))
-        return EXIT_INTERRUPTED
-    manifest = finish_manifest(manifest, "complete", time.perf_counter() - t0, rows)
-    _write_sweep_outputs(folder, rows, manifest, workers)
+        executor = _study_executor(args, study, min(workers, max(1, study.n_tasks - n_done)))
+        stream_study(study, store, executor, progress=not args.no_progress, done=done)
+    except KeyboardInterrupt:
+        return _interrupted(args, study, store, folder, manifest, time.perf_counter() - t0)
+    return _finish_sweep(args, study, store, folder, manifest, time.perf_counter() - t0, workers)
+
+
+def _interrupted(args: argparse.Namespace, study: Any, store: Any, folder: Path,
+                 manifest: dict[str, Any], wall: float) -> int:
+    """After Ctrl-C: the manifest ``interrupted`` with the counts of the folder's rows, the
+    command that continues printed; exit code 130."""
+    from scenarios.study import study_counts
+    from scenarios.sweep_store import finish_manifest, write_manifest
+
+    counts = study_counts(study, store)
+    write_manifest(folder, finish_manifest(manifest, "interrupted", wall,
+                                           counts=(counts.ok, counts.errors)))
+    _print_interrupted(counts.ok, counts.errors, study.n_tasks,
+                       sweep_command(args, folder, resume=True))
+    return EXIT_INTERRUPTED
+
+
+def _finish_sweep(args: argparse.Namespace, study: Any, store: Any, folder: Path,
+                  manifest: dict[str, Any], wall: float, workers: int) -> int:
+    """Summarize the folder's episodes (streamed), write the files and the manifest; the exit
+    code."""
+    from scenarios.study import summarize_study
+    from scenarios.sweep_store import finish_manifest, write_manifest
+
+    result = summarize_study(study, store)
+    c = result["counts"]
+    manifest = finish_manifest(manifest, "complete", wall, counts=(c["ok"], c["errors"]))
+    _write_sweep_outputs(folder, study, store, result, manifest, workers)
     write_manifest(folder, manifest)
-    return _report_failures(rows, folder, sweep_command(args, folder, resume=True))
+    return _report_failures(_failed_rows(study, store), folder,
+                            sweep_command(args, folder, resume=True), total=c["ok"] + c["errors"])
 
 
 def _where(args: argparse.Namespace, workers: int) -> str:
@@ -410,9 +437,9 @@ def run_study(args: argparse.Namespace) -> int:
     Returns 0 (1 when an episode failed) or 130 on Ctrl-C. A run of some shards leaves the
     manifest ``partial`` and prints the command for the rest.
     """
-    from scenarios.study import load_study, parse_shards, stream_study, study_counts, study_manifest
+    from scenarios.study import load_study, parse_shards, stream_study, study_manifest
     from scenarios.sweep import default_workers
-    from scenarios.sweep_store import EPISODES, EpisodeStore, finish_manifest, write_manifest
+    from scenarios.sweep_store import EPISODES, EpisodeStore
 
     study = load_study(args.study)
     first, stop = parse_shards(args.shards, study)
@@ -431,12 +458,7 @@ def run_study(args: argparse.Namespace) -> int:
         stream_study(study, store, _study_executor(args, study, workers), shards=(first, stop),
                      progress=not args.no_progress, done=done)
     except KeyboardInterrupt:
-        counts = study_counts(study, store)
-        write_manifest(folder, finish_manifest(manifest, "interrupted", time.perf_counter() - t0,
-                                               counts=(counts.ok, counts.errors)))
-        _print_interrupted(counts.ok, counts.errors, study.n_tasks,
-                           sweep_command(args, folder, resume=True))
-        return EXIT_INTERRUPTED
+        return _interrupted(args, study, store, folder, manifest, time.perf_counter() - t0)
     return _finish_study(args, study, store, folder, manifest, time.perf_counter() - t0,
                          (first, stop))
 
@@ -526,15 +548,16 @@ def _write_study_outputs(folder: Path, study: Any, result: dict[str, Any],
     print("\n".join(f"wrote {p}" for p in paths) + f"\n({wall:.0f} s)")
 
 
-def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dict[str, Any],
-                         workers: int) -> None:
-    """Print the tables; write ``episodes.csv``, ``summary.csv``, ``sweep.json``, ``table.md``."""
+def _write_sweep_outputs(folder: Path, study: Any, store: Any, result: dict[str, Any],
+                         manifest: dict[str, Any], workers: int) -> None:
+    """Print the tables; write ``episodes.csv``, ``summary.csv``, ``sweep.json``, ``table.md``
+    (the episodes streamed from ``store`` in task order, the references left out)."""
     from scenarios.outputs import atomic_write_text
-    from scenarios.sweep import format_table, split_references, summarize, write_results
+    from scenarios.study import StoredRows
+    from scenarios.sweep import format_table, write_results
 
-    episodes, empty = split_references(rows)
-    summary = summarize(episodes, empty)
-    per = summarize(episodes, empty, by_scenario=True)
+    summary, per = _plain(result["summary"]), _plain(result["per_scenario"])
+    empty = result["empty_time_to_goal"][0]["empty"]
     table, per_table = format_table(summary), format_table(per)
     print(table + "\n\nper scenario:\n" + per_table)
     seeds, options, wall = manifest["seeds"], manifest["planner_options"], manifest["wall_time_s"]
@@ -544,17 +567,25 @@ def _write_sweep_outputs(folder: Path, rows: list[dict[str, Any]], manifest: dic
             "workers": workers, "wall_time_s": wall, "planner_options": options,
             "backends": sorted({r.get("backend", "local") for r in manifest["runs"]}),
             "versions": versions, "runs": len(manifest["runs"]), "errors": manifest["errors"]}
-    paths = write_results(folder, episodes, summary, per, empty, meta)
+    rows = StoredRows(study, store)
+    paths = write_results(folder, lambda: rows(study.episode_indices()), summary, per, empty,
+                          meta)
     notes = (f"; planner options {options}" if options else "") + (
         f"; {manifest['errors']} failed" if manifest["errors"] else "") + (
         f"; {len(manifest['runs'])} runs (resumed)" if len(manifest["runs"]) > 1 else "")
+    n_episodes = sum(d["episodes"] + d["errors"] for d in summary)
     md = atomic_write_text(
         folder / "table.md",
-        f"{len(episodes)} episodes ({len(manifest['scenarios'])} scenarios x "
+        f"{n_episodes} episodes ({len(manifest['scenarios'])} scenarios x "
         f"{len(manifest['predictors'])} predictors x {len(seeds)} seeds), {wall:.0f} s, last run "
         f"on {workers} workers, pedmpc {', '.join(versions)}{notes}\n\n"
         f"{table}\n\nPer scenario:\n\n{per_table}\n")
     print("\n".join(f"wrote {p}" for p in [*paths, md]) + f"\n({wall:.0f} s)")
+
+
+def _plain(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A study's summary dicts without their ``planner_options`` (a plain sweep's have none)."""
+    return [{k: v for k, v in d.items() if k != "planner_options"} for d in summary]
 
 
 def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str, *,

@@ -1,4 +1,4 @@
-"""Hand-made predictions for tests, benchmarks and demos (no predictor needed).
+"""Hand-made predictions for the planner tests (no predictor needed).
 
 A constant-velocity pedestrian with an isotropic position covariance growing linearly in
 time, in the :class:`prediction.contract.Prediction` format.
