@@ -110,12 +110,6 @@ def _sets_file() -> Path:
     return Path(str(resources.files("prediction.evaluation") / PARAMS_FILE))
 
 
-def identified_set_names() -> list[str]:
-    """Names of the shipped parameter sets."""
-    p = _sets_file()
-    return sorted(json.loads(p.read_text())) if p.exists() else []
-
-
 def identified_set(name: str = "dut") -> IdentifiedSet:
     """The shipped parameter set ``name`` (LQR and constant velocity).
 
