@@ -14,7 +14,11 @@ Then 100 pedestrians at once (``predict_many``, ``predict_batch_arrays``), the c
 pin, and the RL/planning baseline when ``benchmarks/rl_runtime.py`` is present.
 
 Variants are timed round-robin (one call of each in turn) so that load from other processes
-hits them alike. Prints markdown tables and writes ``benchmarks/results/predictor_runtime.json``.
+hits them alike; CPU time per call is recorded beside wall time. Prints markdown tables and
+writes ``benchmarks/results/predictor_runtime.json``. ``--ratios``: only the array path
+against the bare kernels per horizon and 100 pedestrians x 200 steps (about 20 s; writes
+``predictor_ratios.json``). Pin BLAS for comparable numbers:
+``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/predictor_runtime.py --ratios``.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -48,13 +53,22 @@ Variant = tuple[Callable[[], object], int, Callable[[], object] | None]  # call,
 if HAVE_NUMBA:
     from numba import njit
 
-    from prediction._kernel import _cov_full, _cov_pos, _mean_step, _segment_start, grow_segments
+    from prediction._kernel import (
+        _cov_full,
+        _cov_pos,
+        _mean_step,
+        _segment_start,
+        config,
+        grow_segments,
+        locate_roots,
+        topology,
+    )
 
     @njit(cache=False, fastmath=False)
-    def _bare(reps, seg_edge, seg_len, seg_stop, seg_x0, seg_P0p, geo, table_of_edge, powers,
-              noise, ts, full, out_m, out_c, out_f):
+    def _bare(reps, seg_edge, seg_len, seg_stop, seg_x0, seg_P0p, geo, table_of_edge, tables, ts,
+              full, out_m, out_c, out_f):
         """``reps`` times: every segment's means and covariances, step by step, into flat
-        buffers (the library's step functions; nothing else)."""
+        buffers (the library's step functions and tables; nothing else)."""
         Pp = np.empty((4, 4))
         row = 0
         for _ in range(reps):
@@ -62,20 +76,20 @@ if HAVE_NUMBA:
             for j in range(seg_edge.shape[0]):
                 e = seg_edge[j]
                 g = geo[e]
-                Phis = powers[table_of_edge[e]]
-                Ns = noise[table_of_edge[e]]
+                tab = tables[table_of_edge[e]]
                 e0, e1, e2, e3, ar0, vr = _segment_start(seg_x0[j], seg_stop[j], g)
                 P0p = seg_P0p[j].reshape(4, 4)
                 for st in range(seg_len[j]):
-                    mx, my, mv, mth = _mean_step(Phis[st], e0, e1, e2, e3, ar0, vr, st, ts, g)
+                    Phi, N = tab[0, st], tab[1, st]
+                    mx, my, mv, mth = _mean_step(Phi, e0, e1, e2, e3, ar0, vr, st, ts, g)
                     out_m[row, 0] = mx
                     out_m[row, 1] = my
                     out_m[row, 2] = mv
                     out_m[row, 3] = mth
                     if full:
-                        _cov_full(Phis[st], P0p, Ns[st], g[2], g[3], Pp, out_f[row])
+                        _cov_full(Phi, P0p, N, g[2], g[3], Pp, out_f[row])
                     else:
-                        xx, xy, yy = _cov_pos(Phis[st], P0p, Ns[st], g[2], g[3])
+                        xx, xy, yy = _cov_pos(Phi, P0p, N, g[2], g[3])
                         out_c[row, 0] = xx
                         out_c[row, 1] = xy
                         out_c[row, 2] = yy
@@ -83,7 +97,7 @@ if HAVE_NUMBA:
         return row
 
     @njit(cache=False, fastmath=False)
-    def _bare_dense(reps, seg_edge, seg_len, seg_P0p, geo, table_of_edge, powers, noise, out_f):
+    def _bare_dense(reps, seg_edge, seg_len, seg_P0p, geo, table_of_edge, tables, out_f):
         """The covariance steps with dense 4x4 products, rotation included (the arithmetic of
         the kernel this library had before the array path), for reference."""
         T = np.zeros((4, 4))
@@ -100,8 +114,8 @@ if HAVE_NUMBA:
                 T[1, 0] = -geo[e, 3]
                 P0p = seg_P0p[j].reshape(4, 4)
                 for st in range(seg_len[j]):
-                    Phi = powers[table_of_edge[e], st]
-                    N = noise[table_of_edge[e], st]
+                    Phi = tables[table_of_edge[e], 0, st]
+                    N = tables[table_of_edge[e], 1, st]
                     for a in range(4):
                         for b in range(4):
                             acc = 0.0
@@ -110,7 +124,7 @@ if HAVE_NUMBA:
                             tmp[a, b] = acc
                     for a in range(4):
                         for b in range(a, 4):
-                            acc = N[a * 4 + b]
+                            acc = N[a, b]
                             for k in range(4):
                                 acc += tmp[a, k] * Phi[b, k]
                             Pp[a, b] = Pp[b, a] = acc
@@ -132,14 +146,16 @@ if HAVE_NUMBA:
 
 def time_side_by_side(variants: dict[str, Variant], warmup: int = 3) -> dict[str, dict]:
     """Median, p95, min and mean wall time [s] of each variant's calls, the variants called in
-    turn (a variant's untimed ``setup`` runs before each of its calls); also the minor page
-    faults per call."""
+    turn (a variant's untimed ``setup`` runs before each of its calls); also the median CPU
+    time of the process per call [s] (``cpu_median``, time.process_time: what load from other
+    processes does not add) and the minor page faults per call."""
     for fn, _, setup in variants.values():
         for _ in range(warmup):
             if setup:
                 setup()
             fn()
     times: dict[str, list[float]] = {k: [] for k in variants}
+    cpu: dict[str, list[int]] = {k: [] for k in variants}
     faults = dict.fromkeys(variants, 0)
     for i in range(max(n for _, n, _ in variants.values())):
         for name, (fn, n, setup) in variants.items():
@@ -148,9 +164,11 @@ def time_side_by_side(variants: dict[str, Variant], warmup: int = 3) -> dict[str
             if setup:
                 setup()
             f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            c = time.process_time_ns()
             t = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time_ns() - c)
             faults[name] += resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
     out = {}
     for name, ts in times.items():
@@ -158,20 +176,22 @@ def time_side_by_side(variants: dict[str, Variant], warmup: int = 3) -> dict[str
         p95 = ts[min(len(ts) - 1, int(0.95 * len(ts)))]
         out[name] = {"median": statistics.median(ts), "p95": p95,
                      "min": ts[0], "mean": statistics.fmean(ts), "runs": len(ts),
+                     "cpu_median": statistics.median(cpu[name]) * 1e-9,
                      "page_faults_per_call": faults[name] / len(ts)}
     return out
 
 
 def _segments(pred: LQRPredictor, h: int) -> dict[str, np.ndarray]:
     """The segment table of the prediction from ``X0`` (edges, lengths, start states)."""
-    args = pred._kernel_args(h)
-    from prediction._kernel import locate_roots  # noqa: PLC0415
-
-    _, r_ped, r_edge, r_w, r_stop = locate_roots(X0[None].copy(), args[3], args[7], args[8],
-                                                  args[1], args[-1])
+    cfg, geo, tables, topo = pred._kernel_args(h)
+    _, d, ts, cos_reversal, heading_consistent, _ = config(cfg)
+    table_of_edge, _, succ_ptr, succ_idx = topology(topo, len(geo))
+    _, r_ped, r_edge, r_w, r_stop = locate_roots(X0[None].copy(), geo, succ_ptr, succ_idx, d,
+                                                  cos_reversal)
     n, segi, segf = grow_segments(r_ped, r_edge, r_w, r_stop, np.tile(X0, (len(r_ped), 1)),
-                                  np.tile(pred.initial_cov.reshape(16), (len(r_ped), 1)), 1, h,
-                                  *args[1:9], pred.heading_consistent, 10**6)
+                                  np.tile(pred.initial_cov.reshape(16), (len(r_ped), 1)), 1, h, d,
+                                  ts, geo, table_of_edge, tables, succ_ptr, succ_idx,
+                                  heading_consistent, 10**6)
     return {"edge": segi[:n, 1].copy(), "len": segi[:n, 3] + 1, "stopped": segi[:n, 5] != 0,
             "x0": segf[:n, 1:5].copy(), "P0p": segf[:n, 5:21].copy()}
 
@@ -179,12 +199,13 @@ def _segments(pred: LQRPredictor, h: int) -> dict[str, np.ndarray]:
 def _bare_calls(pred: LQRPredictor, h: int, reps: int) -> tuple[dict[str, Variant], int]:
     """Timed calls of the bare kernels (each runs ``reps`` predictions' worth of steps)."""
     seg = _segments(pred, h)
-    args = pred._kernel_args(h)
+    cfg, geo, tables, topo = pred._kernel_args(h)
+    table_of_edge = topology(topo, len(geo))[0]
     rows = int(seg["len"].sum())
     om, oc, of = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 4, 4))
-    common = (seg["edge"], seg["len"], seg["stopped"], seg["x0"], seg["P0p"], args[3], args[4],
-              args[5], args[6], args[2])
-    dense = (seg["edge"], seg["len"], seg["P0p"], args[3], args[4], args[5], args[6], of)
+    common = (seg["edge"], seg["len"], seg["stopped"], seg["x0"], seg["P0p"], geo, table_of_edge,
+              tables, float(cfg[2]))
+    dense = (seg["edge"], seg["len"], seg["P0p"], geo, table_of_edge, tables, of)
     return {
         "bare kernel (position covariances)": (
             lambda: _bare(reps, *common, False, om, oc, of), 0, None),
@@ -287,10 +308,7 @@ def measure_warm(runs: int, h: int = 200) -> dict:
 def measure_batch(runs: int, horizons: tuple[int, ...]) -> dict:
     """100 pedestrians at once, per horizon [s] (and minor page faults per call)."""
     graph = paper_intersection()
-    rng = np.random.default_rng(0)
-    states = np.tile(X0, (100, 1))
-    states[:, 1] += rng.uniform(-9.0, 5.0, 100)
-    states[:, 2] = rng.uniform(0.6, 1.8, 100)
+    states = _batch_states()
     fast = LQRPredictor(graph, backend="numba") if HAVE_NUMBA else None
     slow = LQRPredictor(graph, backend="numpy")
     out: dict[str, dict] = {}
@@ -413,12 +431,82 @@ def _ratios(lqr: dict, bare: dict) -> dict:
             for k, (a, b) in pairs.items() if a in both and b in both}
 
 
+def measure_ratios(runs: int, batch_runs: int) -> dict:
+    """The array path against the bare kernels doing the same segment-steps, per horizon
+    (``predict_arrays``, ``predict_arrays full_cov``, ``predict``; round robin, wall and CPU
+    medians), and 100 pedestrians x 200 steps (``predict_batch_arrays``), with the machine's
+    load average before and after [s]."""
+    if not HAVE_NUMBA:
+        return {}
+    fast = LQRPredictor(paper_intersection(), backend="numba")
+    out: dict[str, Any] = {"load_before": os.getloadavg(), "horizons": {}}
+    for h in HORIZONS:
+        calls, rows = _bare_calls(fast, h, 1)
+        v: dict[str, Variant] = {
+            **{k: (fn, runs, None) for k, (fn, _, _) in _compiled_calls(fast, h, runs).items()
+               if "float32" not in k},
+            **{k: (fn, runs, None) for k, (fn, _, _) in calls.items() if "dense" not in k}}
+        res = time_side_by_side(v, warmup=20)
+        out["horizons"][h] = {"segment_steps": rows, **res}
+    states = _batch_states()
+    batch: dict[str, Variant] = {"predict_batch_arrays": (
+        lambda: fast.predict_batch_arrays(states, horizon=200), batch_runs, None)}
+    out["batch_100x200"] = time_side_by_side(batch, warmup=3)["predict_batch_arrays"]
+    out["load_after"] = os.getloadavg()
+    return out
+
+
+_RATIO_PAIRS = (("predict_arrays", "predict_arrays (compiled)", "bare kernel (position covariances)"),
+                ("predict_arrays full_cov", "predict_arrays full_cov (compiled)",
+                 "bare kernel (full covariances)"),
+                ("predict", "predict (compiled)", "bare kernel (full covariances)"))
+
+
+def print_ratios(res: dict) -> None:
+    """Markdown table of :func:`measure_ratios`."""
+    if not res:
+        print("numba not installed: no compiled path to measure")
+        return
+    hs = list(res["horizons"])
+    rows = []
+    for label, a, b in _RATIO_PAIRS:
+        for clock in ("median", "cpu_median"):
+            rows.append([f"{label} / bare ({'wall' if clock == 'median' else 'CPU'})"] + [
+                f"{res['horizons'][h][a][clock] / res['horizons'][h][b][clock]:.2f}x" for h in hs])
+    for name in ("predict_arrays (compiled)", "bare kernel (position covariances)"):
+        rows.append([f"{name}, wall / CPU"] + [
+            f"{res['horizons'][h][name]['median'] * 1e3:.3f} / "
+            f"{res['horizons'][h][name]['cpu_median'] * 1e3:.3f} ms" for h in hs])
+    print(markdown_table(["ratio of medians"] + [f"{h} steps" for h in hs], rows))
+    b = res["batch_100x200"]
+    print(f"\n100 pedestrians x 200 steps, predict_batch_arrays: {b['median'] * 1e3:.2f} ms wall, "
+          f"{b['cpu_median'] * 1e3:.2f} ms CPU (median of {b['runs']})")
+    print(f"load average before {res['load_before']}, after {res['load_after']}")
+
+
+def _batch_states() -> np.ndarray:
+    """100 pedestrians about the paper's ``x0`` (seeded)."""
+    rng = np.random.default_rng(0)
+    states = np.tile(X0, (100, 1))
+    states[:, 1] += rng.uniform(-9.0, 5.0, 100)
+    states[:, 2] = rng.uniform(0.6, 1.8, 100)
+    return states
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs per horizon (paper: 1000)")
     ap.add_argument("--quick", action="store_true", help="100 runs, for a smoke test")
+    ap.add_argument("--ratios", action="store_true",
+                    help="only the array path against the bare kernels and the 100-pedestrian "
+                         "batch (writes predictor_ratios.json)")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else args.runs
+    if args.ratios:
+        res = measure_ratios(runs, max(20, runs // 20))
+        print_ratios(res)
+        print(f"wrote {write_json('predictor_ratios', {'machine': machine(), **res})}")
+        return 0
     lqr, bare, counts = measure_single(runs)
     results = {"machine": {**machine(), "lscpu": _lscpu(), "blas": "pinned by the library"},
                "x0": X0.tolist(), "map": "paper_intersection", "lqr": lqr, "bare_kernel": bare,

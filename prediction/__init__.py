@@ -2,15 +2,27 @@
 
 Public API::
 
-    from prediction import LQRPredictor, ModelParams, get_map
+    from prediction import BatchPredictor, LQRPredictor, ModelParams, get_map
     graph = get_map("paper_intersection")
-    pred = LQRPredictor(graph).predict([-3.5, -10, 1, 1.5708], horizon=50)
+    lqr = LQRPredictor(graph)
+    pred = lqr.predict([-3.5, -10, 1, 1.5708], horizon=50)
     ell = pred.ellipses(0.99)          # centers, semi_axes, angles, shape_matrices per branch/step
+    arr = lqr.predict_arrays([-3.5, -10, 1, 1.5708], horizon=50)  # packed, no Branch objects
+    isinstance(lqr, BatchPredictor)    # True; the protocols: Predictor, BatchPredictor,
+                                       # ArrayPredictor (prediction.contract)
     make_predictor("imm", graph)       # any predictor by name: predictor_names(), PREDICTORS
 """
 
 from prediction.arrays import ArrayWorkspace, PredictionArrays
-from prediction.contract import Branch, EllipseArrays, Prediction, Predictor
+from prediction.contract import (
+    ArrayPredictor,
+    BatchPredictor,
+    Branch,
+    EllipseArrays,
+    Prediction,
+    Predictor,
+    as_batch_predictor,
+)
 from prediction.errors import DataError, InputError, MapError, ParameterError, PedmpcError
 from prediction.fallback import FallbackPredictor, with_cv_fallback
 from prediction.gaussian import (
@@ -47,7 +59,8 @@ from prediction.registry import (
 
 __all__ = [
     "ArrayWorkspace", "PredictionArrays",
-    "Branch", "EllipseArrays", "Prediction", "Predictor",
+    "ArrayPredictor", "BatchPredictor", "Branch", "EllipseArrays", "Prediction", "Predictor",
+    "as_batch_predictor",
     "DataError", "InputError", "MapError", "ParameterError", "PedmpcError",
     "chi2_quantile", "ellipse_axes", "gaussian_nll", "inside_ellipse", "mahalanobis_sq",
     "shape_matrix_from_axes",

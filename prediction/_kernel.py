@@ -5,8 +5,11 @@ scalar loops so that numba compiles them; used automatically when numba is insta
 (``pip install 'pedmpc[fast]'``), tested against the numpy implementation. Without numba,
 :data:`HAVE_NUMBA` is False and nothing here is compiled.
 
-:func:`predict_kernel` makes a whole prediction in one call, without any per-branch Python
-object:
+A prediction is one compiled call, without any per-branch Python object:
+:func:`predict_filled` (roots, trees, branch index and the filled output arrays; the hot path)
+or :func:`index_states` / :func:`index_roots` (everything but the output arrays, which the
+caller allocates and fills with :func:`fill_branches`: large, float32 or workspace outputs;
+given roots). They are made of:
 
 - :func:`locate_roots`: the edges each state starts on (strip containment, heading, hand-over
   near an edge's end), the rules of :meth:`prediction.lqr.LQRPredictor._initial_segments`;
@@ -19,9 +22,20 @@ object:
 
 The floating-point operations are those of the dense reference products in the same order
 (products with exact zeros and ones of the rotations left out), so results are identical to
-the previous dense kernel and equal to the numpy path to rounding.
+the dense products and equal to the numpy path to rounding.
 
-Edge data ``geo (E, 11)``: columns :data:`GEO_COLUMNS`.
+What depends on the graph, the parameters and the horizon only is four arrays (few arguments:
+each costs the dispatcher ~0.1 us a call), prepared once by
+:meth:`prediction.lqr.LQRPredictor._kernel_args`:
+
+- ``cfg (6,)`` float64, :data:`CFG_FIELDS`: horizon, switch distance [m], ``ts`` [s], the
+  cosine beyond which a successor would reverse the pedestrian, heading-consistent switching
+  (0/1) and the branch cap (:func:`config` unpacks it);
+- ``geo (E, 11)``: per edge, columns :data:`GEO_COLUMNS`;
+- ``tables (speeds, 3, S, 4, 4)``: per reference speed ``A_K^s``, the noise sums ``N_s`` and
+  (row 0 of the third) the along-track envelope, ``s = 0..S-1`` (:func:`kernel_tables`);
+- ``topo`` int64: the table of each edge, the rank of each edge id (branch order) and the
+  successors in CSR form (:func:`topology` unpacks it).
 """
 
 from __future__ import annotations
@@ -48,9 +62,21 @@ GEO_COLUMNS = ("p0x", "p0y", "cos", "sin", "length", "heading", "v_ref", "has_su
                "dir_y", "half_width")
 """Columns of the edge array ``geo`` of the kernels (angles [rad], lengths [m], speed [m/s])."""
 
+CFG_FIELDS = ("horizon", "switch_distance", "ts", "cos_reversal", "heading_consistent",
+              "max_branches")
+"""Entries of the kernels' ``cfg`` array."""
+
 # columns of the int64 segment table ``segi`` and of the float table ``segf``
 PARENT, EDGE, K0, END, PED, STOPPED = range(6)
 SEGF_WIDTH = 21  # weight, x0 (4), P0 (16, world frame, row-major)
+
+# result codes of predict_filled, index_states and index_roots
+DONE, OFF_MAP, NOT_FINITE, TOO_LARGE = 0, 1, 2, 3
+
+INLINE_FILL_BYTES = 1 << 20
+"""Default ``fill_limit``: float64 outputs up to this size [bytes] are allocated and filled
+inside :func:`predict_filled`; larger ones are left to the caller (numpy's allocator uses huge
+pages, so fewer page faults; or buffers reused across calls; or float32)."""
 
 
 @njit(cache=True, fastmath=False)
@@ -58,6 +84,39 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def config(cfg):
+    """``cfg`` unpacked (:data:`CFG_FIELDS`, typed)."""
+    return int(cfg[0]), cfg[1], cfg[2], cfg[3], cfg[4] != 0.0, int(cfg[5])
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def topology(topo, n_edges):
+    """``topo`` unpacked (views): ``table_of_edge (E,)``, ``rank (E,)``, ``succ_ptr (E+1,)``
+    and ``succ_idx`` (the successors of edge ``e`` are ``succ_idx[succ_ptr[e]:succ_ptr[e+1]]``)."""
+    E = n_edges
+    return topo[:E], topo[E:2 * E], topo[2 * E:3 * E + 1], topo[3 * E + 1:]
+
+
+def pack_topology(table_of_edge: np.ndarray, rank: np.ndarray, succ_ptr: np.ndarray,
+                  succ_idx: np.ndarray) -> np.ndarray:
+    """The ``topo`` array of :func:`topology` (numpy)."""
+    return np.ascontiguousarray(np.concatenate([table_of_edge, rank, succ_ptr, succ_idx]),
+                                dtype=np.int64)
+
+
+def kernel_tables(powers: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """``tables (speeds, 3, S, 4, 4)`` from ``A_K^s`` ``powers (speeds, S, 4, 4)`` and the
+    noise sums ``noise (speeds, S, 4, 4)``: ``tables[t, 0] = powers[t]``,
+    ``tables[t, 1] = noise[t]`` and ``tables[t, 2, s, 0, k] = max_{j <= s} |powers[t, j, 0, k]|``,
+    the along-track envelope (bounds the along-track error term of the mean up to step ``s``;
+    :func:`_first_candidate`). Every ``(4, 4)`` block is C-contiguous. Numpy, once per table."""
+    env = np.zeros_like(powers)
+    env[:, :, 0, :] = np.maximum.accumulate(np.abs(powers[:, :, 0, :]), axis=1)
+    return np.ascontiguousarray(np.stack([powers, noise, env], axis=1))
+
+
+# ---------------------------------------------------------------------------- locating
 @njit(cache=True, fastmath=False)
 def locate_roots(states, geo, succ_ptr, succ_idx, d, cos_reversal):
     """Root edges of every state (see :meth:`prediction.lqr.LQRPredictor._initial_segments`).
@@ -82,23 +141,7 @@ def locate_roots(states, geo, succ_ptr, succ_idx, d, cos_reversal):
     n = 0
     for i in range(m):
         x = states[i]
-        nh = 0
-        for e in range(E):
-            dx = x[0] - geo[e, 0]
-            dy = x[1] - geo[e, 1]
-            a = dx * geo[e, 8] + dy * geo[e, 9]
-            la = geo[e, 8] * dy - geo[e, 9] * dx
-            hw = geo[e, 10]
-            along[e] = a
-            lat[e] = la
-            on = abs(la) <= hw + 1e-9 and a >= -hw - 1e-9 and a <= geo[e, 4] + hw + 1e-9
-            if on and math.cos(x[3] - geo[e, 5]) >= -1e-9:
-                q = nh  # insertion into hits, stable, by |lateral|
-                while q > 0 and abs(lat[hits[q - 1]]) > abs(la):
-                    hits[q] = hits[q - 1]
-                    q -= 1
-                hits[q] = e
-                nh += 1
+        nh = _strip_hits(x, geo, along, lat, hits)
         if nh == 0:
             status[i] = 1
             continue
@@ -113,6 +156,30 @@ def locate_roots(states, geo, succ_ptr, succ_idx, d, cos_reversal):
             r_stop[n] = dead and (x[0] - geo[e, 0]) * geo[e, 8] + (x[1] - geo[e, 1]) * geo[e, 9] >= geo[e, 4]
             n += 1
     return status, r_ped[:n], r_edge[:n], r_w[:n], r_stop[:n]
+
+
+@njit(cache=True, fastmath=False)
+def _strip_hits(x, geo, along, lat, hits):
+    """Edges whose strip contains ``x`` and whose heading is within 90 deg of its heading, into
+    ``hits`` sorted (stably) by absolute lateral offset; ``along``/``lat`` [m] of every edge."""
+    nh = 0
+    for e in range(geo.shape[0]):
+        dx = x[0] - geo[e, 0]
+        dy = x[1] - geo[e, 1]
+        a = dx * geo[e, 8] + dy * geo[e, 9]
+        la = geo[e, 8] * dy - geo[e, 9] * dx
+        hw = geo[e, 10]
+        along[e] = a
+        lat[e] = la
+        on = abs(la) <= hw + 1e-9 and a >= -hw - 1e-9 and a <= geo[e, 4] + hw + 1e-9
+        if on and math.cos(x[3] - geo[e, 5]) >= -1e-9:
+            q = nh  # insertion into hits, stable, by |lateral|
+            while q > 0 and abs(lat[hits[q - 1]]) > abs(la):
+                hits[q] = hits[q - 1]
+                q -= 1
+            hits[q] = e
+            nh += 1
+    return nh
 
 
 @njit(cache=True, fastmath=False)
@@ -154,14 +221,30 @@ def _keep_roots(x, nh, hits, keep, handing, along, geo, succ_ptr, succ_idx, d, c
 
 
 @njit(cache=True, fastmath=False)
-def _grow2(a, cap):
-    out = np.empty((cap, a.shape[1]), a.dtype)
-    for i in range(a.shape[0]):  # loops, not slice assignments: much faster to compile
-        for k in range(a.shape[1]):
-            out[i, k] = a[i, k]
-    return out
+def _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal):
+    """``code`` (:data:`DONE`, :data:`OFF_MAP`: a state on no strip, :data:`NOT_FINITE`) and
+    the roots of ``states``, each with its state and start covariance."""
+    code = DONE
+    for i in range(states.shape[0]):
+        for k in range(4):
+            if not math.isfinite(states[i, k]):
+                code = NOT_FINITE
+    status, r_ped, r_edge, r_w, r_stop = locate_roots(states, geo, succ_ptr, succ_idx, d,
+                                                      cos_reversal)
+    for i in range(status.shape[0]):
+        if code == DONE and status[i] != 0:
+            code = OFF_MAP
+    r_x0 = np.empty((r_ped.shape[0], 4))
+    r_P0 = np.empty((r_ped.shape[0], 16))
+    for j in range(r_ped.shape[0]):
+        for k in range(4):
+            r_x0[j, k] = states[r_ped[j], k]
+        for k in range(16):
+            r_P0[j, k] = P0s[r_ped[j], k]
+    return code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0
 
 
+# ---------------------------------------------------------------------------- step functions
 @njit(cache=True, fastmath=False, inline="always")
 def _row(Phi, P0p, a):
     """Row ``a`` of ``Phi @ P0p`` (4 scalars)."""
@@ -189,7 +272,7 @@ def _cov_full(Phi, P0p, N, c, s, Pp, out):
     for a in range(4):
         t = _row(Phi, P0p, a)
         for b in range(a, 4):
-            acc = _pp(t, Phi, N[a * 4 + b], b)
+            acc = _pp(t, Phi, N[a, b], b)
             Pp[a, b] = acc
             Pp[b, a] = acc
     t00 = c * Pp[0, 0] - s * Pp[1, 0]
@@ -211,9 +294,9 @@ def _cov_full(Phi, P0p, N, c, s, Pp, out):
 def _cov_pos(Phi, P0p, N, c, s):
     """Position block ``(xx, xy, yy)`` [m^2] of :func:`_cov_full` (the same values)."""
     t = _row(Phi, P0p, 0)
-    p00 = _pp(t, Phi, N[0], 0)
-    p01 = _pp(t, Phi, N[1], 1)
-    p11 = _pp(_row(Phi, P0p, 1), Phi, N[5], 1)
+    p00 = _pp(t, Phi, N[0, 0], 0)
+    p01 = _pp(t, Phi, N[0, 1], 1)
+    p11 = _pp(_row(Phi, P0p, 1), Phi, N[1, 1], 1)
     t00 = c * p00 - s * p01
     t01 = c * p01 - s * p11
     t10 = s * p00 + c * p01
@@ -222,25 +305,25 @@ def _cov_pos(Phi, P0p, N, c, s):
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _path_frame(P16, c, s, T, tmp, P0p):
+def _path_frame(P16, c, s, P0p):
     """``P0p = T P T^T``: a world covariance ``P16 (16,)`` in the path frame of an edge of
-    heading ``(cos, sin) = (c, s)`` (``T`` is scratch, its speed and heading rows preset)."""
-    T[0, 0] = c
-    T[0, 1] = s
-    T[1, 0] = -s
-    T[1, 1] = c
-    for a in range(4):
-        for b in range(4):
-            acc = 0.0
-            for k in range(4):
-                acc += T[a, k] * P16[k * 4 + b]
-            tmp[a, b] = acc
-    for a in range(4):
-        for b in range(4):
-            acc = 0.0
-            for k in range(4):
-                acc += tmp[a, k] * T[b, k]
-            P0p[a, b] = acc
+    heading ``(cos, sin) = (c, s)`` (``T`` rotates the position by minus the heading).
+
+    The dense products' terms with the zero and unit entries of ``T`` are left out; the others
+    are summed in the dense order (the same values)."""
+    for a in range(4):  # row a of T P, then of (T P) T^T
+        if a == 0:
+            t0, t1 = c * P16[0] + s * P16[4], c * P16[1] + s * P16[5]
+            t2, t3 = c * P16[2] + s * P16[6], c * P16[3] + s * P16[7]
+        elif a == 1:
+            t0, t1 = -s * P16[0] + c * P16[4], -s * P16[1] + c * P16[5]
+            t2, t3 = -s * P16[2] + c * P16[6], -s * P16[3] + c * P16[7]
+        else:
+            t0, t1, t2, t3 = P16[4 * a], P16[4 * a + 1], P16[4 * a + 2], P16[4 * a + 3]
+        P0p[a, 0] = t0 * c + t1 * s
+        P0p[a, 1] = t0 * -s + t1 * c
+        P0p[a, 2] = t2
+        P0p[a, 3] = t3
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -273,40 +356,73 @@ def _mean_step(Phi, e0, e1, e2, e3, ar0, vr, st, ts, g):
     return g[0] + c * al - s * err1, g[1] + s * al + c * err1, vr + err2, g[5] + err3
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _switch_step(x, stopped, g, Phis, ts, d, last):
+# ---------------------------------------------------------------------------- growing
+@njit(cache=True, fastmath=False)
+def _switch_step(x, stopped, g, tab, ts, d, last):
     """``(stop, hit)``: the first step ``1..last`` at which the segment's mean is within ``d``
     [m] of its edge's end (or, on a dead end, its reference reaches the end node), from the
-    along-track component of the mean alone; ``(last, False)`` if none (or stopped)."""
+    along-track component of the mean alone; ``(last, False)`` if none (or stopped).
+
+    ``tab (3, S, 4, 4)``: the tables of the edge's speed (:func:`kernel_tables`). The steps before
+    :func:`_first_candidate` cannot switch and are not looked at."""
     if stopped:
         return last, False
     e0, e1, e2, e3, ar0, vr = _segment_start(x, stopped, g)
     L = g[4]
-    for st in range(1, last + 1):
-        Phi = Phis[st]
+    succ = g[7] > 0.5
+    if succ:
+        first = _first_candidate(abs(e0), abs(e1), abs(e2), abs(e3), ar0, vr, ts, L - d, tab,
+                                 last)
+    else:
+        first = _first_candidate(0.0, 0.0, 0.0, 0.0, ar0, vr, ts, L, tab, last)
+    for st in range(first, last + 1):
+        Phi = tab[0, st]
         err0 = Phi[0, 0] * e0 + Phi[0, 1] * e1 + Phi[0, 2] * e2 + Phi[0, 3] * e3
         ref = ar0 + vr * (st * ts)
-        cond = ref + err0 >= L - d if g[7] > 0.5 else ref >= L
+        cond = ref + err0 >= L - d if succ else ref >= L
         if cond:
             return st, True
     return last, False
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _first_candidate(a0, a1, a2, a3, ar0, vr, ts, thr, tab, last):
+    """The first step ``1..last`` (``last + 1``: none) at which the reference's along-track
+    position ``ar0 + vr * st * ts`` [m] plus the bound ``sum_k env[st, k] a_k`` of the error
+    term (``a_k = |e_k|``, ``env = tab[2, :, 0]``) reaches ``thr - 1e-6`` [m]: before it, the mean
+    (or the reference) cannot reach ``thr``. The bound only grows with the step (``env`` is a
+    running maximum), so a bisection finds it; the micrometre margin covers rounding (relative
+    1e-15)."""
+    lo, hi = 1, last + 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        env = tab[2, mid, 0]
+        bound = env[0] * a0 + env[1] * a1 + env[2] * a2 + env[3] * a3
+        if ar0 + vr * (mid * ts) + bound >= thr - 1e-6:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 @njit(cache=True, fastmath=False)
 def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts, geo, table_of_edge,
-                  powers, noise, succ_ptr, succ_idx, heading_consistent, max_branches):
+                  tables, succ_ptr, succ_idx, heading_consistent, max_branches):
     """Grow the segment trees of all roots (breadth-first queue; children after parents).
 
     A segment whose mean comes within ``d`` [m] of its edge's end hands over to every successor
-    (weight split uniformly); on a dead end the reference stops at the end node. With
-    ``heading_consistent`` a child starts from :func:`prediction.lqr.switch_state`. Only what
-    decides the tree is computed here (the along-track mean, and the state at each switch
+    (weight split uniformly); on a dead end the reference stops at the end node. A split that
+    would give its pedestrian more than ``max_branches`` branches continues along the first
+    successor only, with the weight of one of its successors (see
+    :attr:`prediction.model.ModelParams.max_branches`); splits are decided in queue order.
+    With ``heading_consistent`` a child starts from :func:`prediction.lqr.switch_state`. Only
+    what decides the tree is computed here (the along-track mean, and the state at each switch
     step); :func:`fill_branches` computes the means and covariances.
 
     Returns
     -------
     n_seg : int
-        Number of segments, or -1 when a pedestrian would get more than ``max_branches``.
+        Number of segments.
     segi : ndarray (cap, 6) int64
         Per segment: parent, edge, k0, end, pedestrian, stopped (see :data:`PARENT` ...).
     segf : ndarray (cap, 21)
@@ -314,14 +430,10 @@ def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts,
         its edge (row-major).
     """
     n = r_ped.shape[0]
-    cap = max(4 * n, 16)
+    cap = max(4 * n, 32)
     segi, segf, n_branch = _root_table(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cap)
-    T = np.zeros((4, 4))
-    T[2, 2] = 1.0
-    T[3, 3] = 1.0
-    tmp = np.empty((4, 4))
-    Pp = np.empty((4, 4))
     P0p = np.empty((4, 4))
+    Pp = np.empty((4, 4))
     P_stop = np.empty((4, 4))
     head = 0
     while head < n:
@@ -330,26 +442,20 @@ def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts,
         e = segi[j, EDGE]
         tv = table_of_edge[e]
         g = geo[e]
-        stopped = segi[j, STOPPED] != 0
-        stop, hit = _switch_step(segf[j, 1:5], stopped, g, powers[tv], ts, d, horizon - segi[j, K0])
-        c, s = g[2], g[3]
-        _path_frame(segf[j, 5:21], c, s, T, tmp, P0p)
+        stop, hit = _switch_step(segf[j, 1:5], segi[j, STOPPED] != 0, g, tables[tv], ts, d,
+                                 horizon - segi[j, K0])
+        _path_frame(segf[j, 5:21], g[2], g[3], P0p)
         segi[j, END] = stop
-        if hit:  # children: every successor, or (dead end) the same edge with a stopped reference
-            if g[7] > 0.5:
-                lo, hi, child_stopped = succ_ptr[e], succ_ptr[e + 1], False
-            else:
-                lo, hi, child_stopped = 0, 1, True
-            ped = segi[j, PED]
-            n_branch[ped] += hi - lo - 1
-            if n_branch[ped] > max_branches:
-                return -1, segi, segf
+        if hit:
+            lo, hi, n_split, child_stopped = _split(segi[j, PED], e, g, succ_ptr, n_branch,
+                                                    max_branches)
             if n + hi - lo > cap:
                 cap = 2 * (n + hi - lo)
                 segi = _grow2(segi, cap)
                 segf = _grow2(segf, cap)
-            _add_children(segi, segf, j, n, stop, P0p, geo, powers[tv, stop], noise[tv, stop], ts,
-                          succ_idx, lo, hi, child_stopped, heading_consistent, Pp, P_stop)
+            _add_children(segi, segf, j, n, stop, P0p, geo, tables[tv, 0, stop],
+                          tables[tv, 1, stop], ts, succ_idx, lo, hi, n_split, child_stopped,
+                          heading_consistent, Pp, P_stop)
             n += hi - lo
         for k in range(16):
             segf[j, 5 + k] = P0p[k // 4, k % 4]
@@ -357,15 +463,43 @@ def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts,
 
 
 @njit(cache=True, fastmath=False)
+def _split(ped, e, g, succ_ptr, n_branch, max_branches):
+    """The children of a segment on edge ``e`` (row ``g`` of ``geo``) of pedestrian ``ped``
+    at its switch step: ``(lo, hi, n_split, stopped)``, successors ``succ_idx[lo:hi]`` each
+    with ``1 / n_split`` of its weight, or (dead end: ``lo, hi = 0, 1``) the same edge with a
+    stopped reference. Counts the new branches in ``n_branch``; past ``max_branches`` only the
+    first successor is followed."""
+    if g[7] <= 0.5:
+        return 0, 1, 1, True
+    lo, hi = succ_ptr[e], succ_ptr[e + 1]
+    n_split = hi - lo
+    if n_branch[ped] + n_split - 1 > max_branches:
+        hi = lo + 1
+    n_branch[ped] += hi - lo - 1
+    return lo, hi, n_split, False
+
+
+@njit(cache=True, fastmath=False)
+def _grow2(a, cap):
+    out = np.empty((cap, a.shape[1]), a.dtype)
+    for i in range(a.shape[0]):  # loops, not slice assignments: much faster to compile
+        for k in range(a.shape[1]):
+            out[i, k] = a[i, k]
+    return out
+
+
+@njit(cache=True, fastmath=False)
 def _root_table(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cap):
-    """Segment tables (capacity ``cap``) holding the roots, and the branches per pedestrian."""
-    segi = np.zeros((cap, 6), np.int64)
-    segf = np.zeros((cap, SEGF_WIDTH))
+    """Segment tables (capacity ``cap``; rows past the roots unset) holding the roots, and the
+    branches per pedestrian."""
+    segi = np.empty((cap, 6), np.int64)
+    segf = np.empty((cap, SEGF_WIDTH))
     n_branch = np.zeros(n_ped, np.int64)
     for i in range(r_ped.shape[0]):
         segi[i, PARENT] = -1
         segi[i, EDGE] = r_edge[i]
         segi[i, PED] = r_ped[i]
+        segi[i, K0] = 0
         segi[i, STOPPED] = r_stop[i]
         segf[i, 0] = r_w[i]
         for k in range(4):
@@ -377,11 +511,12 @@ def _root_table(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cap):
 
 
 @njit(cache=True, fastmath=False)
-def _add_children(segi, segf, j, n, stop, P0p, geo, Phi, N, ts, succ_idx, lo, hi, child_stopped,
-                  heading_consistent, Pp, P_stop):
+def _add_children(segi, segf, j, n, stop, P0p, geo, Phi, N, ts, succ_idx, lo, hi, n_split,
+                  child_stopped, heading_consistent, Pp, P_stop):
     """Rows ``n .. n + hi - lo`` of the tables: the children of segment ``j`` from its step
     ``stop`` (``Phi = A_K^stop``, ``N`` the noise sum; ``P0p`` its start covariance in the
-    path frame): successors ``succ_idx[lo:hi]``, or the stopped reference on a dead end."""
+    path frame): successors ``succ_idx[lo:hi]`` (each ``1 / n_split`` of its weight), or the
+    stopped reference on a dead end."""
     e = segi[j, EDGE]
     g = geo[e]
     e0, e1, e2, e3, ar0, vr = _segment_start(segf[j, 1:5], segi[j, STOPPED] != 0, g)
@@ -393,7 +528,7 @@ def _add_children(segi, segf, j, n, stop, P0p, geo, Phi, N, ts, succ_idx, lo, hi
         segi[n, K0] = segi[j, K0] + stop
         segi[n, PED] = segi[j, PED]
         segi[n, STOPPED] = child_stopped
-        segf[n, 0] = segf[j, 0] / (hi - lo)
+        segf[n, 0] = segf[j, 0] / n_split
         segf[n, 1] = mx
         segf[n, 2] = my
         segf[n, 3] = mv
@@ -428,6 +563,7 @@ def _switch_state(x, P16, c1, s1, hd1, v1, edata_to):
             P16[a * 4 + b] = 0.5 * (Q[a, b] + Q[b, a])
 
 
+# ---------------------------------------------------------------------------- branch index
 @njit(cache=True, fastmath=False)
 def _seq_less(a, la, b, lb, rank):
     """Edge sequence ``a[:la]`` before ``b[:lb]`` (lexicographic on edge-id ranks, a prefix
@@ -467,21 +603,13 @@ def _leaf_chains(n_seg, segi):
 
 
 @njit(cache=True, fastmath=False)
-def branch_index(n_seg, segi, segf, n_ped, rank):
-    """The branches (leaves) of every pedestrian, ordered by edge sequence.
-
-    Returns ``offsets (n_ped+1,)`` (branches of pedestrian ``i``: ``offsets[i]:offsets[i+1]``),
-    ``weights (B,)`` (normalised per pedestrian), ``edges (B, D)`` (edge indices, consecutive
-    repeats of a stopped dead end merged, -1 padded), ``switch_steps (B, D)`` (step at which
-    each edge became the reference, 0 for the first, -1 padded) and ``chains (B, depth)``.
-    """
-    chains = _leaf_chains(n_seg, segi)
+def _edge_sequences(chains, segi):
+    """Per leaf: edges followed ``(B, depth)`` (consecutive repeats of a stopped dead end
+    merged, -1 padded), the step each became the reference, and the sequence lengths."""
     n_leaf, depth = chains.shape
     seq = _minus_ones(n_leaf, depth)
     sw = _minus_ones(n_leaf, depth)
     seqlen = np.zeros(n_leaf, np.int64)
-    counts = np.zeros(n_ped + 1, np.int64)
-    total = np.zeros(n_ped)
     for b in range(n_leaf):
         L = 0
         for q in range(depth):
@@ -494,10 +622,17 @@ def branch_index(n_seg, segi, segf, n_ped, rank):
             sw[b, L] = segi[sid, K0]
             L += 1
         seqlen[b] = L
-        ped = segi[chains[b, 0], PED]
-        counts[ped + 1] += 1
-        total[ped] += segf[chains[b, _last(chains[b])], 0]  # leaf weight, in leaf order
-    offsets = counts.copy()
+    return seq, sw, seqlen
+
+
+@njit(cache=True, fastmath=False)
+def _branch_order(chains, segi, seq, seqlen, n_ped, rank):
+    """``offsets (n_ped+1,)`` and the leaves in output order: by pedestrian, then by edge
+    sequence (stable insertion sort)."""
+    n_leaf = chains.shape[0]
+    offsets = np.zeros(n_ped + 1, np.int64)
+    for b in range(n_leaf):
+        offsets[segi[chains[b, 0], PED] + 1] += 1
     for p in range(n_ped):
         offsets[p + 1] += offsets[p]
     order = np.empty(n_leaf, np.int64)
@@ -511,6 +646,25 @@ def branch_index(n_seg, segi, segf, n_ped, rank):
             q -= 1
         order[q] = b
         fill[ped] += 1
+    return offsets, order
+
+
+@njit(cache=True, fastmath=False)
+def branch_index(n_seg, segi, segf, n_ped, rank):
+    """The branches (leaves) of every pedestrian, ordered by edge sequence.
+
+    Returns ``offsets (n_ped+1,)`` (branches of pedestrian ``i``: ``offsets[i]:offsets[i+1]``),
+    ``weights (B,)`` (normalised per pedestrian), ``edges (B, D)`` (edge indices, consecutive
+    repeats of a stopped dead end merged, -1 padded), ``switch_steps (B, D)`` (step at which
+    each edge became the reference, 0 for the first, -1 padded) and ``chains (B, depth)``.
+    """
+    chains = _leaf_chains(n_seg, segi)
+    n_leaf, depth = chains.shape
+    seq, sw, seqlen = _edge_sequences(chains, segi)
+    total = np.zeros(n_ped)
+    for b in range(n_leaf):  # leaf weights, summed in leaf order
+        total[segi[chains[b, 0], PED]] += segf[chains[b, _last(chains[b])], 0]
+    offsets, order = _branch_order(chains, segi, seq, seqlen, n_ped, rank)
     weights = np.empty(n_leaf)
     for q in range(n_leaf):
         b = order[q]
@@ -550,18 +704,22 @@ def _last(chain):
     return q
 
 
+# ---------------------------------------------------------------------------- filling
 @njit(cache=True, fastmath=False)
-def fill_branches(chains, segi, segf, geo, table_of_edge, powers, noise, ts, means, pos_covs, covs,
-                  full_cov):
-    """Per-branch arrays: ``means (B, H+1, 4)`` and either ``covs (B, H+1, 4, 4)``
-    (``full_cov``) or ``pos_covs (B, H+1, 2, 2)``, in any float dtype (values rounded to it).
+def fill_branches(chains, segi, segf, cfg, geo, tables, topo, means, cov, full_cov):
+    """Per-branch arrays: ``means (B, H+1, 4)`` and ``cov``, the full covariances
+    ``(B, H+1, 4, 4)`` (``full_cov``) or the position blocks ``(B, H+1, 2, 2)``, C-contiguous,
+    in any float dtype (values rounded to it).
 
     A segment's steps are computed once, into the first branch that follows it, and copied
-    into the others; a child's step 0 is its parent's last.
+    into the others; a child's step 0 is its parent's last (kept from the parent).
     """
+    ts = config(cfg)[2]
+    table_of_edge = topology(topo, geo.shape[0])[0]
     owner = _minus_ones(1, segi.shape[0])[0]
     Pp = np.empty((4, 4))
     P0p = np.empty((4, 4))
+    S = means.shape[1]
     for b in range(chains.shape[0]):
         for q in range(chains.shape[1]):
             sid = chains[b, q]
@@ -570,135 +728,136 @@ def fill_branches(chains, segi, segf, geo, table_of_edge, powers, noise, ts, mea
             k0 = segi[sid, K0]
             first = k0 + (1 if q > 0 else 0)
             end = k0 + segi[sid, END] + 1
-            own = owner[sid]
-            if own >= 0:
-                _copy_rows(own, b, first, end, means, pos_covs, covs, full_cov)
-                continue
-            owner[sid] = b
-            e = segi[sid, EDGE]
-            g = geo[e]
-            Phis = powers[table_of_edge[e]]
-            Ns = noise[table_of_edge[e]]
-            e0, e1, e2, e3, ar0, vr = _segment_start(segf[sid, 1:5], segi[sid, STOPPED] != 0, g)
-            for i in range(16):
-                P0p[i // 4, i % 4] = segf[sid, 5 + i]
-            c, s = g[2], g[3]
-            for k in range(first, end):
-                st = k - k0
-                mx, my, mv, mth = _mean_step(Phis[st], e0, e1, e2, e3, ar0, vr, st, ts, g)
-                means[b, k, 0] = mx
-                means[b, k, 1] = my
-                means[b, k, 2] = mv
-                means[b, k, 3] = mth
-                if full_cov:
-                    _cov_full(Phis[st], P0p, Ns[st], c, s, Pp, covs[b, k])
-                else:
-                    xx, xy, yy = _cov_pos(Phis[st], P0p, Ns[st], c, s)
-                    pos_covs[b, k, 0, 0] = xx
-                    pos_covs[b, k, 0, 1] = xy
-                    pos_covs[b, k, 1, 0] = xy
-                    pos_covs[b, k, 1, 1] = yy
+            if owner[sid] >= 0:  # rows of w elements per step, contiguous from `first`
+                src, dst, n = owner[sid] * S + first, b * S + first, end - first
+                _copy_flat(means.reshape(means.size), src, dst, n, 4)
+                _copy_flat(cov.reshape(cov.size), src, dst, n, 16 if full_cov else 4)
+            else:
+                owner[sid] = b
+                _fill_segment(sid, b, first, end, segi, segf, geo, table_of_edge, tables, ts,
+                              means, cov, full_cov, Pp, P0p)
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _copy_rows(src, dst, first, end, means, pos_covs, covs, full_cov):
-    """Steps ``first..end-1`` of branch ``src`` into branch ``dst``."""
+def _fill_segment(sid, b, first, end, segi, segf, geo, table_of_edge, tables, ts, means, cov,
+                  full_cov, Pp, P0p):
+    """Steps ``first..end-1`` of segment ``sid`` into branch ``b`` of :func:`fill_branches`'
+    outputs (``Pp``, ``P0p``: scratch)."""
+    k0 = segi[sid, K0]
+    e = segi[sid, EDGE]
+    g = geo[e]
+    tab = tables[table_of_edge[e]]
+    e0, e1, e2, e3, ar0, vr = _segment_start(segf[sid, 1:5], segi[sid, STOPPED] != 0, g)
+    for i in range(16):
+        P0p[i // 4, i % 4] = segf[sid, 5 + i]
+    c, s = g[2], g[3]
     for k in range(first, end):
-        for i in range(4):
-            means[dst, k, i] = means[src, k, i]
+        st = k - k0
+        Phi, N = tab[0, st], tab[1, st]
+        mx, my, mv, mth = _mean_step(Phi, e0, e1, e2, e3, ar0, vr, st, ts, g)
+        means[b, k, 0] = mx
+        means[b, k, 1] = my
+        means[b, k, 2] = mv
+        means[b, k, 3] = mth
         if full_cov:
-            for i in range(4):
-                for m in range(4):
-                    covs[dst, k, i, m] = covs[src, k, i, m]
+            _cov_full(Phi, P0p, N, c, s, Pp, cov[b, k])
         else:
-            for i in range(2):
-                for m in range(2):
-                    pos_covs[dst, k, i, m] = pos_covs[src, k, i, m]
+            xx, xy, yy = _cov_pos(Phi, P0p, N, c, s)
+            cov[b, k, 0, 0] = xx
+            cov[b, k, 0, 1] = xy
+            cov[b, k, 1, 0] = xy
+            cov[b, k, 1, 1] = yy
 
 
-INLINE_FILL_BYTES = 1 << 20
-"""Default ``fill_limit``: float64 outputs up to this size [bytes] are allocated and filled
-inside :func:`predict_kernel`; larger ones are left to the caller (numpy's allocator uses huge
-pages, so fewer page faults; or buffers reused across calls; or float32)."""
+@njit(cache=True, fastmath=False, inline="always")
+def _copy_flat(a, src, dst, n, w):
+    """``a[dst*w : (dst+n)*w] = a[src*w : (src+n)*w]`` (``n`` rows of ``w`` elements; unsigned
+    indices, so no wrap-around test per element and a vectorised copy)."""
+    s0, d0 = np.uint64(src * w), np.uint64(dst * w)
+    for i in range(np.uint64(n * w)):
+        a[d0 + i] = a[s0 + i]
+
+
+# ---------------------------------------------------------------------------- entry points
+@njit(cache=True, fastmath=False)
+def _tree_index(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables, topo):
+    """Trees of the roots and their branch index: ``offsets, weights, edges, switch_steps``
+    (:func:`branch_index`) and ``chains, segi, segf`` (:func:`fill_branches`)."""
+    horizon, d, ts, _, heading_consistent, max_branches = config(cfg)
+    table_of_edge, rank, succ_ptr, succ_idx = topology(topo, geo.shape[0])
+    n_seg, segi, segf = grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d,
+                                      ts, geo, table_of_edge, tables, succ_ptr, succ_idx,
+                                      heading_consistent, max_branches)
+    offsets, weights, edges, switches, chains = branch_index(n_seg, segi, segf, n_ped, rank)
+    return offsets, weights, edges, switches, chains, segi, segf
 
 
 @njit(cache=True, fastmath=False)
-def _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal):
-    """``code`` (0; 1: a state on no strip; 2: a state not finite) and the roots of
-    ``states``, each with its state and start covariance."""
-    code = 0
-    for i in range(states.shape[0]):
-        for k in range(4):
-            if not math.isfinite(states[i, k]):
-                code = 2
-    status, r_ped, r_edge, r_w, r_stop = locate_roots(states, geo, succ_ptr, succ_idx, d,
-                                                      cos_reversal)
-    for i in range(status.shape[0]):
-        if code == 0 and status[i] != 0:
-            code = 1
-    r_x0 = np.empty((r_ped.shape[0], 4))
-    r_P0 = np.empty((r_ped.shape[0], 16))
-    for j in range(r_ped.shape[0]):
-        for k in range(4):
-            r_x0[j, k] = states[r_ped[j], k]
-        for k in range(16):
-            r_P0[j, k] = P0s[r_ped[j], k]
-    return code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0
+def _roots_of(states, P0s, cfg, geo, topo):
+    """:func:`_state_roots` with the packed arguments."""
+    _, d, _, cos_reversal, _, _ = config(cfg)
+    _, _, succ_ptr, succ_idx = topology(topo, geo.shape[0])
+    return _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal)
 
 
 @njit(cache=True, fastmath=False)
-def predict_kernel(locate, states, P0s, r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d,
-                   ts, geo, table_of_edge, powers, noise, succ_ptr, succ_idx, rank,
-                   heading_consistent, max_branches, cos_reversal, full_cov, fill_limit):
-    """The whole compiled prediction: roots, trees, branch index and (small outputs) arrays.
-
-    Parameters
-    ----------
-    locate : bool
-        True: the roots of ``states (m, 4)`` with start covariances ``P0s (m, 16)``
-        (:func:`locate_roots`; the ``r_*`` arrays are ignored). False: the given roots
-        ``r_ped, r_edge, r_w, r_stop, r_x0 (r, 4), r_P0 (r, 16)`` of ``n_ped`` pedestrians.
-    fill_limit : int
-        Largest output [bytes] allocated and filled here (-1: none).
+def index_states(states, P0s, cfg, geo, tables, topo):
+    """Roots of ``states (m, 4)`` (start covariances ``P0s (m, 16)``, :func:`locate_roots`),
+    their trees and branch index; the caller fills the outputs (:func:`fill_branches`).
 
     Returns
     -------
     tuple
-        ``code``, ``offsets``, ``weights``, ``edges``, ``switch_steps``, ``means (B, H+1, 4)``,
-        ``pos_covs (B, H+1, 2, 2)`` (empty with ``full_cov``), ``covs (B, H+1, 4, 4)`` (empty
-        without), float64, then ``chains``, ``segi``, ``segf`` for :func:`fill_branches`.
-        ``code`` 0: done; 3: the caller allocates the outputs and runs :func:`fill_branches`
-        (outputs empty); -1: the branch cap applies; 1: a state is on no strip (the caller's
-        off-map policy); 2: a state is not finite (the caller raises); for -1, 1 and 2 all
-        outputs are empty.
+        ``code`` (:data:`DONE`; :data:`OFF_MAP`: a state is on no strip, the caller's
+        off-map policy; :data:`NOT_FINITE`: a state is not finite, the caller raises; then the
+        arrays are empty), ``offsets``, ``weights``, ``edges``, ``switch_steps`` (see
+        :func:`branch_index`), and ``chains``, ``segi``, ``segf`` for :func:`fill_branches`.
     """
-    S = horizon + 1
-    code = 0
-    if locate:
-        code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0 = _state_roots(states, P0s, geo, succ_ptr,
-                                                                    succ_idx, d, cos_reversal)
-        n_ped = states.shape[0]
-    n_seg = 0
-    if code == 0:
-        n_seg, segi, segf = grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon,
-                                          d, ts, geo, table_of_edge, powers, noise, succ_ptr,
-                                          succ_idx, heading_consistent, max_branches)
-        if n_seg < 0:
-            code = -1
-    if code != 0:
+    code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0 = _roots_of(states, P0s, cfg, geo, topo)
+    if code != DONE:
         return (code, np.zeros(1, np.int64), np.empty(0), np.empty((0, 1), np.int64),
-                np.empty((0, 1), np.int64), np.empty((0, S, 4)), np.empty((0, S, 2, 2)),
-                np.empty((0, S, 4, 4)), np.empty((0, 1), np.int64), np.empty((0, 6), np.int64),
+                np.empty((0, 1), np.int64), np.empty((0, 1), np.int64), np.empty((0, 6), np.int64),
                 np.empty((0, SEGF_WIDTH)))
-    offsets, weights, edges, switches, chains = branch_index(n_seg, segi, segf, n_ped, rank)
-    B = weights.shape[0]
-    if B * S * (20 if full_cov else 8) * 8 > fill_limit:
-        code = 3 if B > 0 else 0
-        B = 0
-    means = np.empty((B, S, 4))
-    pos = np.empty((0 if full_cov else B, S, 2, 2))
-    covs = np.empty((B if full_cov else 0, S, 4, 4))
-    if code == 0:
-        fill_branches(chains, segi, segf, geo, table_of_edge, powers, noise, ts, means, pos, covs,
-                      full_cov)
-    return code, offsets, weights, edges, switches, means, pos, covs, chains, segi, segf
+    offsets, weights, edges, switches, chains, segi, segf = _tree_index(
+        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo)
+    return code, offsets, weights, edges, switches, chains, segi, segf
+
+
+@njit(cache=True, fastmath=False)
+def index_roots(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables, topo):
+    """:func:`index_states` from given roots of ``n_ped`` pedestrians: per root the
+    pedestrian, edge, weight, whether the reference is stopped, start mean ``r_x0 (r, 4)`` and
+    covariance ``r_P0 (r, 16)``; ``code`` is :data:`DONE`."""
+    offsets, weights, edges, switches, chains, segi, segf = _tree_index(
+        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables, topo)
+    return DONE, offsets, weights, edges, switches, chains, segi, segf
+
+
+@njit(cache=True, fastmath=False)
+def predict_filled(states, P0s, cfg, geo, tables, topo, full_cov, fill_limit):
+    """The whole prediction of ``states (m, 4)`` (start covariances ``P0s (m, 16)``) with
+    float64 outputs of at most ``fill_limit`` bytes.
+
+    Returns
+    -------
+    tuple
+        ``code``, ``offsets``, ``weights``, ``edges``, ``switch_steps`` (see
+        :func:`branch_index`), ``means (B, H+1, 4)`` and ``cov``: ``(B, H+1, 4, 4)`` with
+        ``full_cov``, else ``(B, H+1, 2, 2)``. ``code`` as in :func:`index_states`, or
+        :data:`TOO_LARGE`: the outputs would exceed ``fill_limit`` (use :func:`index_states`);
+        all arrays are empty unless the code is :data:`DONE`.
+    """
+    S = config(cfg)[0] + 1
+    code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0 = _roots_of(states, P0s, cfg, geo, topo)
+    if code == DONE:
+        offsets, weights, edges, switches, chains, segi, segf = _tree_index(
+            r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo)
+        B = weights.shape[0]
+        if B * S * (20 if full_cov else 8) * 8 <= fill_limit:
+            means = np.empty((B, S, 4))
+            cov = np.empty((B, S, 4, 4)) if full_cov else np.empty((B, S, 2, 2))
+            fill_branches(chains, segi, segf, cfg, geo, tables, topo, means, cov, full_cov)
+            return code, offsets, weights, edges, switches, means, cov
+        code = TOO_LARGE
+    return (code, np.zeros(1, np.int64), np.empty(0), np.empty((0, 1), np.int64),
+            np.empty((0, 1), np.int64), np.empty((0, S, 4)), np.empty((0, S, 2, 2)))

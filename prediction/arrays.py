@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -20,15 +21,16 @@ from prediction.errors import InputError, ParameterError
 from prediction.gaussian import chi2_quantile, ellipse_axes, shape_matrix_from_axes
 
 _FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+"""The float types of :class:`PredictionArrays`, the default (float64) first."""
 
 
-def check_dtype(dtype: object) -> np.dtype:
+def check_dtype(dtype: Any) -> np.dtype:
     """``dtype`` as float64 or float32, else :class:`ParameterError` naming ``dtype``."""
     try:
         dt = np.dtype(dtype)
     except TypeError:
         dt = None
-    if dt not in _FLOATS:
+    if dt is None or dt not in _FLOATS:
         raise ParameterError(f"dtype must be float64 or float32, got {dtype!r}")
     return dt
 
@@ -98,9 +100,10 @@ class PredictionArrays:
         """Construct without the shape checks (for producers that build consistent arrays,
         such as the compiled predictor)."""
         self = object.__new__(cls)
-        self.__dict__.update(ts=ts, horizon=horizon, means=means, pos_covs=pos_covs,
-                             weights=weights, edges=edges, switch_steps=switch_steps,
-                             offsets=offsets, edge_ids=edge_ids, covs=covs, modes=modes)
+        object.__setattr__(self, "__dict__", {
+            "ts": ts, "horizon": horizon, "means": means, "pos_covs": pos_covs,
+            "weights": weights, "edges": edges, "switch_steps": switch_steps,
+            "offsets": offsets, "edge_ids": edge_ids, "covs": covs, "modes": modes})
         return self
 
     # ------------------------------------------------------------------ shape
@@ -266,8 +269,8 @@ class PredictionArrays:
         keep = self.covs is not None if full_cov is None else bool(full_cov)
         if keep and self.covs is None:
             raise ParameterError("full_cov=True needs full covariances, and these arrays have none")
-        covs = self.covs.astype(dt) if keep else None
-        pos = covs[:, :, :2, :2] if keep else np.ascontiguousarray(self.pos_covs, dtype=dt)
+        covs = self.covs.astype(dt) if keep and self.covs is not None else None
+        pos = covs[:, :, :2, :2] if covs is not None else np.ascontiguousarray(self.pos_covs, dtype=dt)
         return PredictionArrays(self.ts, self.horizon, self.means.astype(dt), pos, self.weights.copy(),
                                 self.edges.copy(), self.switch_steps.copy(), self.offsets.copy(),
                                 self.edge_ids, covs, self.modes)
@@ -291,14 +294,14 @@ class PredictionArrays:
             pad = depth - p.edges.shape[1]
             edges.append(np.pad(remap[p.edges], ((0, 0), (0, pad)), constant_values=-1))
             sw.append(np.pad(p.switch_steps, ((0, 0), (0, pad)), constant_values=-1))
-        ids = sorted(index, key=index.get)
-        full = all(p.covs is not None for p in parts)
-        covs = np.concatenate([p.covs for p in parts]) if full else None
+        ids = sorted(index, key=index.__getitem__)
+        full_covs = [p.covs for p in parts if p.covs is not None]
+        covs = np.concatenate(full_covs) if len(full_covs) == len(parts) else None
         counts = np.concatenate([p.branch_counts for p in parts])
         modes = sum((p.modes or ("",) * p.n_branches for p in parts), ())
         return PredictionArrays(
             first.ts, first.horizon, np.concatenate([p.means for p in parts]),
-            covs[:, :, :2, :2] if full else np.concatenate([p.pos_covs for p in parts]),
+            covs[:, :, :2, :2] if covs is not None else np.concatenate([p.pos_covs for p in parts]),
             np.concatenate([p.weights for p in parts]), np.concatenate(edges), np.concatenate(sw),
             np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), tuple(ids), covs,
             modes if any(modes) else ())
@@ -338,11 +341,12 @@ class ArrayWorkspace:
         return sum(b.nbytes for b in self._buffers.values())
 
 
-def _empty(ts: float, horizon: int, edge_ids: tuple[str, ...], dtype: np.dtype = np.float64,
-           full_cov: bool = False) -> PredictionArrays:
+def _empty(ts: float, horizon: int, edge_ids: tuple[str, ...],
+           dtype: np.dtype = _FLOATS[0], full_cov: bool = False) -> PredictionArrays:
+    """A prediction of no pedestrian."""
     S = horizon + 1
     covs = np.empty((0, S, 4, 4), dtype) if full_cov else None
     return PredictionArrays(ts, horizon, np.empty((0, S, 4), dtype),
-                            covs[:, :, :2, :2] if full_cov else np.empty((0, S, 2, 2), dtype),
+                            covs[:, :, :2, :2] if covs is not None else np.empty((0, S, 2, 2), dtype),
                             np.empty(0), np.full((0, 1), -1, np.int64), np.full((0, 1), -1, np.int64),
                             np.zeros(1, np.int64), edge_ids, covs)

@@ -4,17 +4,28 @@ Every predictor returns a :class:`Prediction`: a tuple of :class:`Branch` object
 per-step means ``(H+1, 4)`` and covariances ``(H+1, 4, 4)`` of the pedestrian state
 ``[x, y, v, theta]``, the edge sequence it follows, the steps where it switched reference and
 a probability ``weight``. :meth:`Prediction.ellipses` gives flat arrays for constraints.
+
+What callers may rely on, as protocols: :class:`Predictor` (``predict``),
+:class:`BatchPredictor` (also ``predict_many``: what the closed loop, the evaluation runner
+and :class:`~prediction.fallback.FallbackPredictor` call when a predictor has it) and
+:class:`ArrayPredictor` (also the packed arrays of :mod:`prediction.arrays`, a planner's
+path without per-branch objects). :func:`as_batch_predictor` gives any predictor the batch
+method.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from prediction.errors import InputError
 from prediction.gaussian import chi2_quantile, ellipse_axes, shape_matrix_from_axes
+
+if TYPE_CHECKING:  # arrays.py builds on this module
+    from prediction.arrays import ArrayWorkspace, PredictionArrays
 
 BRANCH_MODES = ("", "graph", "free", "stand", "start")
 """Values of :attr:`Branch.mode`."""
@@ -232,3 +243,88 @@ class Predictor(Protocol):
     ) -> Prediction:
         """Predict ``horizon`` steps from ``state = [x, y, v, theta]``."""
         ...
+
+
+@runtime_checkable
+class BatchPredictor(Predictor, Protocol):
+    """A :class:`Predictor` that predicts many pedestrians in one call.
+
+    ``predict_many(states, *, horizon, cov0=None)`` takes ``states (n, 4)`` (rows
+    ``[x, y, v, theta]`` [m, m, m/s, rad]) and ``cov0`` ``(n, 4, 4)`` or ``(4, 4)`` (None:
+    the predictor's default), and returns ``n`` predictions, the ``i``-th equal to
+    ``predict(states[i], horizon=horizon, cov0=cov0[i])``. Implementations may take more
+    keywords with defaults (e.g. ``histories``). Shipped: :class:`~prediction.LQRPredictor`,
+    :class:`~prediction.imm.IMMPredictor`, :class:`~prediction.fallback.FallbackPredictor`;
+    :func:`as_batch_predictor` adds the method to any other predictor.
+    """
+
+    def predict_many(
+        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+    ) -> Sequence[Prediction]:
+        """Predict ``horizon`` steps from every row of ``states``."""
+        ...
+
+
+@runtime_checkable
+class ArrayPredictor(BatchPredictor, Protocol):
+    """A :class:`BatchPredictor` whose predictions also come as packed arrays
+    (:class:`~prediction.arrays.PredictionArrays`, no per-branch Python object): the array
+    path of :class:`~prediction.LQRPredictor`.
+
+    ``predict_arrays(state, ...)`` is one pedestrian (the values of ``predict``),
+    ``predict_batch_arrays(states, ...)`` many (the values of ``predict_many``; pedestrian
+    ``i``: rows ``offsets[i]:offsets[i+1]``). ``full_cov``: also the full covariances;
+    ``dtype``: float64 or float32; ``workspace``: reused output buffers (the result is then
+    overwritten by the next call with the same workspace).
+    """
+
+    def predict_arrays(
+        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
+        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+    ) -> PredictionArrays:
+        """Predict ``horizon`` steps of one pedestrian as packed arrays."""
+        ...
+
+    def predict_batch_arrays(
+        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
+        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+    ) -> PredictionArrays:
+        """Predict ``horizon`` steps of every row of ``states`` as one packed structure."""
+        ...
+
+
+class _LoopBatch:
+    """A :class:`Predictor` given ``predict_many`` as a loop over its ``predict``."""
+
+    def __init__(self, predictor: Predictor) -> None:
+        self.predictor = predictor
+        self.name, self.ts = predictor.name, predictor.ts
+
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+                ) -> Prediction:
+        """The wrapped predictor's ``predict``."""
+        return self.predictor.predict(state, horizon=horizon, cov0=cov0)
+
+    def predict_many(self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+                     ) -> list[Prediction]:
+        """``predict`` of every row of ``states`` (``cov0``: ``(n, 4, 4)``, ``(4, 4)`` or
+        None)."""
+        states = np.asarray(states, dtype=float)
+        if states.ndim != 2 or states.shape[1] != 4:
+            raise InputError(f"states must have shape (n, 4), got {states.shape}")
+        c = None if cov0 is None else np.asarray(cov0, dtype=float)
+        covs = [None] * len(states) if c is None else [c] * len(states) if c.ndim == 2 else list(c)
+        if len(covs) != len(states):
+            raise InputError(f"cov0: one (4, 4) covariance per state expected, got {len(covs)}")
+        return [self.predict(s, horizon=horizon, cov0=ci) for s, ci in zip(states, covs, strict=True)]
+
+    def __repr__(self) -> str:
+        return f"as_batch_predictor({self.predictor!r})"
+
+
+def as_batch_predictor(predictor: Predictor) -> BatchPredictor:
+    """``predictor`` itself when it is a :class:`BatchPredictor`, else ``predictor`` with a
+    ``predict_many`` that loops over its ``predict`` (same name, ``ts`` and predictions)."""
+    if isinstance(predictor, BatchPredictor):
+        return predictor
+    return _LoopBatch(predictor)

@@ -8,7 +8,7 @@ segments of a tree level (across pedestrians, in :meth:`LQRPredictor.predict_man
 one batch. The relinearised variant (the paper's comparison model) steps the unicycle one step at
 a time, relinearising about the predicted mean, and shares the branching rules.
 
-With numba the whole prediction is one compiled call (:func:`prediction._kernel.predict_kernel`)
+With numba the whole prediction is one compiled call (:func:`prediction._kernel.predict_filled`)
 that returns packed arrays (:meth:`LQRPredictor.predict_arrays`,
 :meth:`LQRPredictor.predict_batch_arrays`); :meth:`LQRPredictor.predict` wraps the same arrays
 as a :class:`Prediction`. The numpy path pins BLAS to one thread around its small products
@@ -18,6 +18,7 @@ as a :class:`Prediction`. The numpy path pins BLAS to one thread around its smal
 from __future__ import annotations
 
 import math
+from collections import deque
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -25,7 +26,18 @@ from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from prediction._kernel import HAVE_NUMBA, INLINE_FILL_BYTES, fill_branches, predict_kernel
+from prediction._kernel import (
+    DONE,
+    HAVE_NUMBA,
+    INLINE_FILL_BYTES,
+    TOO_LARGE,
+    fill_branches,
+    index_roots,
+    index_states,
+    kernel_tables,
+    pack_topology,
+    predict_filled,
+)
 from prediction.arrays import ArrayWorkspace, PredictionArrays, _empty, check_dtype
 from prediction.contract import Branch, Prediction, Predictor
 from prediction.errors import InputError, MapError, ParameterError
@@ -98,6 +110,21 @@ class _Roots(NamedTuple):
                    np.array([s.P0 for s in segs], dtype=float).reshape(-1, 16))
 
 
+class _Level(NamedTuple):
+    """The segments of one reference speed in one tree level of the numpy path, with what
+    phase 2 needs: path-frame start errors ``e0 (m, 4)``, start covariances in the path frame
+    ``P0p (m, 16)``, the reference's start ``along_r0 (m,)`` [m] and speed ``v_r (m,)``
+    [m/s], and the edges ``e (m,)``."""
+
+    v_ref: float
+    segs: list[_Segment]
+    e0: np.ndarray
+    P0p: np.ndarray
+    along_r0: np.ndarray
+    v_r: np.ndarray
+    e: np.ndarray
+
+
 class _Out(NamedTuple):
     """Output options of the array path."""
 
@@ -108,34 +135,29 @@ class _Out(NamedTuple):
 
 
 def _out_options(full_cov: bool, dtype: Any, workspace: ArrayWorkspace | None) -> _Out:
+    """Checked output options (cached for the common ones)."""
     if workspace is None and (full_cov is True or full_cov is False):
         try:
             return _OUTS[full_cov, dtype]
         except (KeyError, TypeError):
             pass
-    dt = _DTYPES.get(dtype) if isinstance(dtype, type | str | np.dtype) else None
-    dt = dt or check_dtype(dtype)
+    dt = check_dtype(dtype)
     if workspace is not None and not isinstance(workspace, ArrayWorkspace):
         raise ParameterError(f"workspace must be an ArrayWorkspace, got {type(workspace).__name__}")
     inline = workspace is None and dt == np.float64
     return _Out(bool(full_cov), dt, workspace, INLINE_FILL_BYTES if inline else -1)
 
 
-_DTYPES = {t: np.dtype(t) for t in (np.float64, np.float32, "float64", "float32", float)}
-_DTYPES.update({np.dtype(t): np.dtype(t) for t in (np.float64, np.float32)})
+_FLOAT_NAMES: tuple[Any, ...] = (np.float64, np.float32, "float64", "float32", float,
+                                 np.dtype(np.float64), np.dtype(np.float32))
+_OUTS: dict[tuple[bool, Any], _Out] = {}
+_OUTS.update({(f, t): _out_options(f, t, None) for f in (False, True) for t in _FLOAT_NAMES})
+_FULL64 = _OUTS[True, np.float64]
+
+_F8 = np.dtype(np.float64)
 
 
-_FULL64 = _Out(True, np.dtype(np.float64), None, INLINE_FILL_BYTES)
-_OUTS: dict[tuple, _Out] = {}
-_OUTS.update({(f, t): _out_options(f, t, None) for f in (False, True) for t in _DTYPES})
-
-
-_NO_ROOTS = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0), np.empty(0, np.bool_),
-             np.empty((0, 4)), np.empty((0, 16)))
-_NO_STATES = (np.empty((0, 4)), np.empty((0, 16)))
-
-
-_BLAS = {"controller": None, "fixed": False}
+_BLAS: dict[str, Any] = {"controller": None, "fixed": False}
 
 
 def _blas_single_thread() -> AbstractContextManager:
@@ -174,6 +196,24 @@ def set_blas_threads(n: int | None) -> None:
 
 _COS_REVERSAL = math.cos(math.radians(135.0))
 """A successor more than 135 deg from the pedestrian's heading would reverse it (a U-turn)."""
+
+
+def _check_options(graph: object, model: object, off_map: object, backend: object,
+                   heading_consistent: bool) -> None:
+    """The constructor's argument checks (see :class:`LQRPredictor`)."""
+    if not isinstance(graph, WalkGraph):
+        raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
+    if model not in ("reference", "relinearised"):
+        raise ParameterError(f"model must be 'reference' or 'relinearised', got {model!r}")
+    if not (off_map in ("error", "nearest") or hasattr(off_map, "predict")):
+        raise ParameterError(f"off_map must be 'error', 'nearest' or a predictor, got {off_map!r}")
+    if backend not in ("auto", "numpy", "numba"):
+        raise ParameterError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
+    if backend == "numba" and not HAVE_NUMBA:
+        raise ParameterError("backend='numba' needs numba: pip install 'pedmpc[fast]'")
+    if heading_consistent and model != "reference":
+        raise ParameterError("heading_consistent applies to the reference model only")
+
 
 class LQRPredictor(Predictor):
     """Branching LQR prediction of a pedestrian on a :class:`WalkGraph`.
@@ -220,27 +260,13 @@ class LQRPredictor(Predictor):
         backend: Backend = "auto",
         heading_consistent: bool = False,
     ) -> None:
-        if not isinstance(graph, WalkGraph):
-            raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
-        if model not in ("reference", "relinearised"):
-            raise ParameterError(f"model must be 'reference' or 'relinearised', got {model!r}")
-        if not (off_map in ("error", "nearest") or hasattr(off_map, "predict")):
-            raise ParameterError(
-                f"off_map must be 'error', 'nearest' or a predictor, got {off_map!r}"
-            )
-        if backend not in ("auto", "numpy", "numba"):
-            raise ParameterError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
-        if backend == "numba" and not HAVE_NUMBA:
-            raise ParameterError("backend='numba' needs numba: pip install 'pedmpc[fast]'")
-        self.backend = ("numba" if HAVE_NUMBA else "numpy") if backend == "auto" else backend
+        _check_options(graph, model, off_map, backend, heading_consistent)
         self.graph = graph
-        self._stepwise = False  # True: the step-by-step reference implementation (tests)
-        if heading_consistent and model != "reference":
-            raise ParameterError("heading_consistent applies to the reference model only")
-        self.heading_consistent = bool(heading_consistent)
         self.params = params or ModelParams()
         self.model = model
         self.off_map = off_map
+        self.backend = ("numba" if HAVE_NUMBA else "numpy") if backend == "auto" else backend
+        self.heading_consistent = bool(heading_consistent)
         self.ts = self.params.ts
         self.name = name or ("lqr" if model == "reference" else "lqr-relinearised")
         P0 = self.params.W if initial_cov is None else initial_cov
@@ -250,23 +276,36 @@ class LQRPredictor(Predictor):
                 "the fast reference model needs W isotropic in (x, y) (W[0,0] == W[1,1], no "
                 "position cross terms); use model='relinearised' for anisotropic noise"
             )
+        self._stepwise_flag = False
+        self._edge_tables(graph)
+        self._kernel_inputs(graph.arrays()["half_width"])
+
+    @property
+    def _stepwise(self) -> bool:
+        """True: the step-by-step reference implementation instead of the fast paths (tests)."""
+        return self._stepwise_flag
+
+    @_stepwise.setter
+    def _stepwise(self, value: bool) -> None:
+        self._stepwise_flag = bool(value)
+        self._plans.clear()  # the compiled hot path is off while stepping
+
+    def _edge_tables(self, graph: WalkGraph) -> None:
+        """Per-edge data of the numpy path (computed once): geometry, reference speeds,
+        successors (indices, in the graph's order), path-frame rotations and speed tables."""
         arr = graph.arrays()
         self._p0, self._dir, self._len = arr["p0"], arr["direction"], arr["length"]
-        self._heading = arr["heading"]
+        self._heading = hd = arr["heading"]
         self._vref = (
             np.full_like(arr["v_ref"], self.params.v_ref) if self.params.v_ref else arr["v_ref"]
         )
-        ids = graph.edge_ids
-        self._ids = ids
-        self._succ = [
-            [graph.edge_index(s.id) for s in graph.successors(i, allow_u_turn=self.params.allow_u_turn)]
-            for i in ids
-        ]
+        self._ids = ids = graph.edge_ids
+        u_turn = self.params.allow_u_turn
+        self._succ = [[graph.edge_index(s.id) for s in graph.successors(i, allow_u_turn=u_turn)]
+                      for i in ids]
         self._has_succ = np.array([bool(s) for s in self._succ])
-        hd = self._heading
-        self._edata = np.column_stack(
-            [self._p0, np.cos(hd), np.sin(hd), self._len, hd]
-        )  # (E, 6): p0x, p0y, cos, sin, length, heading
+        # (E, 6): p0x, p0y, cos, sin, length, heading
+        self._edata = np.column_stack([self._p0, np.cos(hd), np.sin(hd), self._len, hd])
         T = np.zeros((len(ids), 4, 4))
         T[:, 0, 0] = T[:, 1, 1] = np.cos(hd)
         T[:, 0, 1], T[:, 1, 0] = np.sin(hd), -np.sin(hd)
@@ -274,26 +313,29 @@ class LQRPredictor(Predictor):
         # vec(T X T^T) = kron(T, T) vec(X): row-major vec, one 16x16 matrix per edge
         self._rot = np.einsum("eij,ekl->eikjl", T, T).reshape(len(ids), 16, 16)
         self._table_cache: dict[tuple[float, int], _PathTables] = {}
-        self._succ_ptr = np.cumsum([0] + [len(x) for x in self._succ]).astype(np.int64)
-        self._succ_idx = np.array([j for x in self._succ for j in x], dtype=np.int64)
-        speeds = sorted(set(self._vref.tolist()))
-        self._speeds = speeds
+        self._speeds = speeds = sorted(set(self._vref.tolist()))
         self._table_of_edge = np.array([speeds.index(v) for v in self._vref], dtype=np.int64)
-        self._kernel_inputs(arr["half_width"])
 
     def _kernel_inputs(self, half_width: np.ndarray) -> None:
         """What the compiled kernels need that depends on the graph and parameters only
-        (computed once): edge data (:data:`prediction._kernel.GEO_COLUMNS`), the rank of each
-        edge id (branch order), the default start covariance, and caches per horizon."""
+        (computed once): edge data ``geo`` (:data:`prediction._kernel.GEO_COLUMNS`), ``topo``
+        (the table of each edge, the rank of each edge id, i.e. the branch order, and the
+        successors in CSR form; :func:`prediction._kernel.topology`), the default start
+        covariance, and caches per horizon."""
         self._geo = np.ascontiguousarray(np.column_stack(
             [self._edata, self._vref, self._has_succ.astype(float), self._dir, half_width]))
         self._ids_t = tuple(self._ids)
         order = np.argsort(np.array(self._ids, dtype=object), kind="stable")
-        self._rank = np.argsort(order).astype(np.int64)
+        self._topo = pack_topology(
+            self._table_of_edge, np.argsort(order),
+            np.cumsum([0] + [len(x) for x in self._succ]), np.array(
+                [j for x in self._succ for j in x], dtype=np.int64))
         self._P0s = np.array(self.initial_cov, dtype=float).reshape(1, 16)  # writeable: one type
         # per horizon (and per horizon bucket, keyed -bucket): the tables of every speed
-        self._kernel_tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kernel_tables: dict[int, np.ndarray] = {}
         self._kernel_args_cache: dict[int, tuple] = {}
+        # per (horizon, full_cov): the arguments of predict_filled after the states (hot path)
+        self._plans: dict[tuple[int, bool], tuple] = {}
 
     # ------------------------------------------------------------------ public API
     def predict(
@@ -323,10 +365,12 @@ class LQRPredictor(Predictor):
         MapError
             State on no strip (with ``off_map="error"``).
         """
-        if cov0 is None and self._uses_kernel() and type(horizon) is int and horizon >= 1:
-            x = np.array(state, dtype=float)
-            arr = self._single(x, horizon, self._P0s, _FULL64) if x.shape == (4,) else None
-            if arr is not None:  # None: off the map, not finite or capped (handled below)
+        if cov0 is None:
+            arr = self._hot(state, horizon, True)
+            if arr is None and self._uses_kernel() and type(horizon) is int and horizon >= 1:
+                x = np.array(state, dtype=float)
+                arr = self._single(x, horizon, self._P0s, _FULL64) if x.shape == (4,) else None
+            if arr is not None:  # None: off the map or not finite (handled below)
                 return arr.to_prediction(0)
         return self.predict_many(np.asarray(state, float)[None] if np.ndim(state) == 1 else
                                  _bad_state(state), horizon=horizon,
@@ -353,10 +397,8 @@ class LQRPredictor(Predictor):
         n = states.shape[0]
         covs0 = self._check_cov0(cov0, n)
         if self._uses_kernel():
-            arr, delegated, segs = self._kernel_run(states, covs0, horizon, _FULL64)
-            if arr is not None:
-                return [delegated[i] if i in delegated else arr.to_prediction(i) for i in range(n)]
-            return self._grow(segs, horizon, delegated, kernel=False)
+            arr, delegated = self._kernel_run(states, covs0, horizon, _FULL64)
+            return [delegated[i] if i in delegated else arr.to_prediction(i) for i in range(n)]
         segs, delegated = self._python_roots(states, covs0, horizon)
         return self._grow(segs, horizon, delegated)
 
@@ -387,6 +429,8 @@ class LQRPredictor(Predictor):
         -------
         PredictionArrays
             One pedestrian; the same values as :meth:`predict` (branches in the same order).
+            The arrays are the result's own (no other result shares them) unless ``workspace``
+            is given.
 
         Raises
         ------
@@ -397,23 +441,20 @@ class LQRPredictor(Predictor):
         MapError
             State on no strip (with ``off_map="error"``).
         """
-        x = np.array(state, dtype=float)  # a writeable copy (read-only arrays would compile anew)
-        if x.shape != (4,):
-            _bad_state(state)
-        if type(horizon) is not int or horizon < 1:
-            horizon = _check_horizon(horizon)
-        out = _out_options(full_cov, dtype, workspace)
-        if cov0 is None:
-            P0s = self._P0s
-        else:
-            cov0 = check_psd("cov0", check_shape("cov0", cov0, (4, 4)))
-            P0s = np.array(cov0, dtype=float).reshape(1, 16)
-        if self._uses_kernel():  # the hot path: one compiled call
-            arr = self._single(x, horizon, P0s, out)
-            if arr is not None:
-                return arr
-        check_state("state", x)
-        return self._arrays(x[None], P0s.reshape(1, 4, 4), horizon, out)
+        if cov0 is None and workspace is None and dtype is np.float64 and type(horizon) is int:
+            plan = self._plans.get((horizon, full_cov))
+            if plan is not None:  # the steps of _hot, inlined (the planner's hot path)
+                x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(
+                    state, dtype=float)
+                if x.shape == (4,):
+                    code, offsets, weights, edges, switches, means, cov = predict_filled(
+                        x[None], self._P0s, *plan)
+                    if code == DONE:
+                        return PredictionArrays.trusted(
+                            self.ts, horizon, means, cov[:, :, :2, :2] if full_cov else cov,
+                            weights, edges, switches, offsets, self._ids_t,
+                            cov if full_cov else None)
+        return self._one_arrays(state, horizon, cov0, full_cov, dtype, workspace)
 
     def predict_batch_arrays(
         self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
@@ -483,28 +524,23 @@ class LQRPredictor(Predictor):
         for j, (i, k) in enumerate(zip(ped.tolist(), edge.tolist(), strict=True)):
             segs[i].append(_Segment(i, k, 0, x0[j], P0[j], weights[j],
                                     stopped=self._dead_end_passed(k, states[i])))
-        empty = {i: None for i, r in enumerate(segs) if not r}
+        empty: dict[int, Prediction | None] = {i: None for i, r in enumerate(segs) if not r}
         return self._grow(segs, horizon, empty)
 
     def _grow(self, roots: list[list[_Segment]], horizon: int,
-              delegated: dict[int, Prediction | None], *, kernel: bool = True) -> list:
+              delegated: dict[int, Prediction | None] | dict[int, Prediction]) -> list:
         """Grow every pedestrian's segment tree (compiled, fast numpy or step-by-step path)."""
         n = len(roots)
+        if self._uses_kernel():
+            arr = self._kernel_arrays(_Roots.of([s for r in roots for s in r]), n, horizon,
+                                      _FULL64)
+            return [delegated[i] if i in delegated else arr.to_prediction(i) for i in range(n)]
         if self.model == "reference" and not self._stepwise:
-            flat = [s for r in roots for s in r]
-            if kernel and self.backend == "numba":
-                arr = self._kernel_arrays(_Roots.of(flat), n, horizon, _FULL64)
-                if arr is not None:  # None: the branch cap applies (numpy path)
-                    return [delegated[i] if i in delegated else arr.to_prediction(i)
-                            for i in range(n)]
             with _blas_single_thread():
-                means, covs = self._grow_fast(flat, horizon)
+                means, covs = self._grow_fast([s for r in roots for s in r], horizon)
         else:
             for r in roots:
-                counts = {r[0].ped: len(r)} if r else {}
-                for s in r:
-                    self._grow_stepwise(s, horizon, relinearise=self.model == "relinearised",
-                                        n_branches=counts)
+                self._grow_stepwise(r, horizon, relinearise=self.model == "relinearised")
             means, covs = _pack_segments(roots, horizon)
         return [delegated[i] if i in delegated else self._assemble(roots[i], horizon, means, covs)
                 for i in range(n)]
@@ -533,28 +569,76 @@ class LQRPredictor(Predictor):
             return _empty(self.ts, horizon, self._ids_t, out.dtype, out.full_cov)
         if covs0 is None:
             covs0 = np.broadcast_to(self.initial_cov, (n, 4, 4))
-        if self._uses_kernel():
-            arr, delegated, segs = self._kernel_run(states, covs0, horizon, out)
-            if arr is None:  # the branch cap applies: numpy path
-                preds = self._grow(segs, horizon, delegated, kernel=False)
-            elif not delegated:
-                return arr
-            else:  # off-map states predicted by the delegate, spliced in pedestrian order
-                parts = [PredictionArrays.from_prediction(delegated[i], self._ids_t)
-                         if i in delegated else arr.pedestrian(i) for i in range(n)]
-                return PredictionArrays.concatenate(parts).astype(out.dtype, full_cov=out.full_cov)
-        else:
+        if not self._uses_kernel():
             preds = self.predict_many(states, horizon=horizon, cov0=covs0)
-        return PredictionArrays.from_predictions(preds, self._ids_t).astype(
-            out.dtype, full_cov=out.full_cov)
+            return PredictionArrays.from_predictions(preds, self._ids_t).astype(
+                out.dtype, full_cov=out.full_cov)
+        arr, delegated = self._kernel_run(states, covs0, horizon, out)
+        if not delegated:
+            return arr
+        # off-map states predicted by the delegate, spliced in pedestrian order
+        parts = [PredictionArrays.from_prediction(delegated[i], self._ids_t)
+                 if i in delegated else arr.pedestrian(i) for i in range(n)]
+        return PredictionArrays.concatenate(parts).astype(out.dtype, full_cov=out.full_cov)
+
+    def _one_arrays(self, state: Any, horizon: Any, cov0: Any, full_cov: Any, dtype: Any,
+                    workspace: Any) -> PredictionArrays:
+        """:meth:`predict_arrays` with every argument checked (the general path)."""
+        x = np.array(state, dtype=float)  # a writeable copy (read-only arrays would compile anew)
+        if x.shape != (4,):
+            _bad_state(state)
+        horizon = _check_horizon(horizon)
+        out = _out_options(full_cov, dtype, workspace)
+        if cov0 is None:
+            P0s = self._P0s
+        else:
+            cov0 = check_psd("cov0", check_shape("cov0", cov0, (4, 4)))
+            P0s = np.array(cov0, dtype=float).reshape(1, 16)
+        if self._uses_kernel():
+            arr = self._single(x, horizon, P0s, out)
+            if arr is not None:
+                return arr
+        check_state("state", x)
+        return self._arrays(x[None], P0s.reshape(1, 4, 4), horizon, out)
+
+    def _hot(self, state: Any, horizon: Any, full_cov: Any) -> PredictionArrays | None:
+        """The compiled prediction with the default covariance and float64 outputs filled in
+        the kernel, once a call has prepared ``(horizon, full_cov)`` (:meth:`_kernel_args`):
+        no validation beyond the shape (the kernel reports a state off the map or not finite).
+        None: any other case, left to the general path. (:meth:`predict_arrays` has these
+        steps inlined: each Python call costs about 0.3 us there.)"""
+        plan = self._plans.get((horizon, full_cov)) if type(horizon) is int else None
+        if plan is None:
+            return None
+        # a writeable C-ordered float64 copy (other array types would compile anew)
+        x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(
+            state, dtype=float)
+        if x.shape != (4,):
+            return None
+        res = predict_filled(x[None], self._P0s, *plan)
+        return self._packed(res, horizon, plan[-2]) if res[0] == DONE else None
 
     def _single(self, x: np.ndarray, horizon: int, P0s: np.ndarray, out: _Out
                 ) -> PredictionArrays | None:
-        """One compiled call for one state ``x (4,)``; None when the state is off the map, not
-        finite, or the branch cap applies (the general path handles these)."""
-        res = predict_kernel(True, x[None], P0s, *_NO_ROOTS, 1, *self._kernel_args(horizon),
-                             out.full_cov, out.fill_limit)
-        return self._wrap(res, horizon, out) if res[0] == 0 or res[0] == 3 else None
+        """One compiled prediction of one state ``x (4,)``; None when the state is off the map
+        or not finite (the general path handles these)."""
+        return self._compiled(x[None], P0s, horizon, out)
+
+    def _compiled(self, states: np.ndarray, P0s: np.ndarray, horizon: int, out: _Out
+                  ) -> PredictionArrays | None:
+        """Compiled prediction of ``states (m, 4)`` (float64, C order, writeable) with start
+        covariances ``P0s (m, 16)``: outputs filled in the kernel when small enough
+        (``out.fill_limit``), else allocated here. None when a state is off the map or not
+        finite."""
+        args = self._kernel_args(horizon)
+        if len(states) * (horizon + 1) * (160 if out.full_cov else 64) <= out.fill_limit:
+            res = predict_filled(states, P0s, *(args + (out.full_cov, out.fill_limit)))
+            if res[0] == DONE:
+                return self._packed(res, horizon, out.full_cov)
+            if res[0] != TOO_LARGE:
+                return None
+        res = index_states(states, P0s, *args)
+        return self._fill(res, horizon, out) if res[0] == DONE else None
 
     def _python_roots(self, states: np.ndarray, covs0: np.ndarray, horizon: int
                       ) -> tuple[list[list[_Segment]], dict[int, Prediction]]:
@@ -566,85 +650,81 @@ class LQRPredictor(Predictor):
             try:
                 segs.append(self._initial_segments(i, states[i], covs0[i]))
             except MapError:
-                if not hasattr(self.off_map, "predict"):
+                if isinstance(self.off_map, str):
                     raise
                 delegated[i] = self.off_map.predict(states[i], horizon=horizon, cov0=covs0[i])
                 segs.append([])
         return segs, delegated
 
-    def _kernel_args(self, horizon: int) -> tuple:
+    def _kernel_args(self, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Arguments of the compiled kernels that depend on the graph, the parameters and the
-        horizon only (cached per horizon)."""
+        horizon only, ``(cfg, geo, tables, topo)`` (see :mod:`prediction._kernel`; cached per
+        horizon; also prepares :meth:`_hot` for this horizon)."""
         args = self._kernel_args_cache.get(horizon)
         if args is None:
-            powers, noise = self._kernel_tables_for(horizon)
-            args = (horizon, self.params.switch_distance, self.params.ts, self._geo,
-                    self._table_of_edge, powers, noise, self._succ_ptr, self._succ_idx,
-                    self._rank, self.heading_consistent, int(self.params.max_branches),
-                    _COS_REVERSAL)
+            cfg = np.array([horizon, self.params.switch_distance, self.params.ts, _COS_REVERSAL,
+                            self.heading_consistent, self.params.max_branches], dtype=float)
+            args = (cfg, self._geo, self._kernel_tables_for(horizon), self._topo)
             self._kernel_args_cache[horizon] = args
+        if self._uses_kernel() and (horizon, False) not in self._plans:
+            for full in (False, True):
+                self._plans[horizon, full] = args + (full, INLINE_FILL_BYTES)
         return args
 
     def _kernel_run(self, states: np.ndarray, covs0: np.ndarray, horizon: int, out: _Out
-                    ) -> tuple[PredictionArrays | None, dict[int, Prediction], list | None]:
-        """Compiled prediction of ``states``: ``(arrays, delegated, roots)``. ``arrays`` is
-        None when the branch cap applies (grow ``roots`` with the numpy path); ``delegated``
-        holds the off-map states' predictions (no rows in ``arrays``)."""
+                    ) -> tuple[PredictionArrays, dict[int, Prediction]]:
+        """Compiled prediction of validated ``states``: ``(arrays, delegated)``, ``delegated``
+        holding the off-map states' predictions by the off-map policy (no rows in
+        ``arrays``)."""
         states = np.array(states, dtype=float)  # writeable, C order: one kernel type
         P0s = np.array(covs0, dtype=float).reshape(-1, 16)
-        res = predict_kernel(True, states, P0s, *_NO_ROOTS, len(states),
-                             *self._kernel_args(horizon), out.full_cov, out.fill_limit)
-        if res[0] == 0 or res[0] == 3:
-            return self._wrap(res, horizon, out), {}, None
-        if res[0] == 2:
-            check_finite("states", states)  # raises
-        segs, delegated = self._python_roots(states, covs0, horizon)
-        arr = None
-        if res[0] == 1:  # some state on no strip: the roots of the off-map policy
-            arr = self._kernel_arrays(_Roots.of([s for r in segs for s in r]), len(states),
-                                      horizon, out)
-        return arr, delegated, segs
+        arr = self._compiled(states, P0s, horizon, out)
+        if arr is not None:
+            return arr, {}
+        check_finite("states", states)  # raises for a state not finite
+        segs, delegated = self._python_roots(states, covs0, horizon)  # some state on no strip
+        roots = _Roots.of([s for r in segs for s in r])
+        return self._kernel_arrays(roots, len(states), horizon, out), delegated
 
     def _kernel_arrays(self, roots: _Roots, n_ped: int, horizon: int, out: _Out
-                       ) -> PredictionArrays | None:
-        """Grow the trees of ``roots`` with the compiled kernels into packed arrays (None when
-        a pedestrian has more than ``params.max_branches`` branches)."""
-        res = predict_kernel(False, *_NO_STATES, *roots, n_ped, *self._kernel_args(horizon),
-                             out.full_cov, out.fill_limit)
-        return self._wrap(res, horizon, out) if res[0] in (0, 3) else None
+                       ) -> PredictionArrays:
+        """Grow the trees of ``roots`` with the compiled kernels into packed arrays."""
+        res = index_roots(*roots, n_ped, *self._kernel_args(horizon))
+        return self._fill(res, horizon, out)
 
-    def _wrap(self, res: tuple, horizon: int, out: _Out) -> PredictionArrays:
-        """Packed arrays from a kernel result (code 0, or 3: allocate and fill them here)."""
-        code, offsets, weights, edges, switches, means, pos, covs, chains, segi, segf = res
-        if code == 3:  # large (numpy's allocator: huge pages), float32 or into the workspace
-            shape = (len(weights), horizon + 1)
-            new = np.empty if out.workspace is None else out.workspace.array
-            means = new(shape + (4,), out.dtype)
-            if out.full_cov:
-                covs = new(shape + (4, 4), out.dtype)
-            else:
-                pos = new(shape + (2, 2), out.dtype)
-            _, _, _, _, _, powers, noise, *_ = self._kernel_args(horizon)
-            fill_branches(chains, segi, segf, self._geo, self._table_of_edge, powers, noise,
-                          self.params.ts, means, pos, covs, out.full_cov)
-        if out.full_cov:
-            return PredictionArrays.trusted(self.ts, horizon, means, covs[:, :, :2, :2], weights,
-                                            edges, switches, offsets, self._ids_t, covs)
-        return PredictionArrays.trusted(self.ts, horizon, means, pos, weights, edges, switches,
+    def _packed(self, res: tuple, horizon: int, full_cov: bool) -> PredictionArrays:
+        """Packed arrays from a :func:`~prediction._kernel.predict_filled` result."""
+        _, offsets, weights, edges, switches, means, cov = res
+        if full_cov:
+            return PredictionArrays.trusted(self.ts, horizon, means, cov[:, :, :2, :2], weights,
+                                            edges, switches, offsets, self._ids_t, cov)
+        return PredictionArrays.trusted(self.ts, horizon, means, cov, weights, edges, switches,
                                         offsets, self._ids_t, None)
 
-    def _kernel_tables_for(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        """``A_K^s (speeds, S, 4, 4)`` and noise sums ``(speeds, S, 16)`` for ``horizon``
-        (cached per horizon bucket)."""
+    def _fill(self, res: tuple, horizon: int, out: _Out) -> PredictionArrays:
+        """Packed arrays from an :func:`~prediction._kernel.index_states` result, allocated here
+        (numpy's allocator: huge pages for large outputs; float32; or the workspace)."""
+        _, offsets, weights, edges, switches, chains, segi, segf = res
+        shape = (len(weights), horizon + 1)
+        new = np.empty if out.workspace is None else out.workspace.array
+        means = new(shape + (4,), out.dtype)
+        cov = new(shape + ((4, 4) if out.full_cov else (2, 2)), out.dtype)
+        fill_branches(chains, segi, segf, *self._kernel_args(horizon), means, cov, out.full_cov)
+        return self._packed((DONE, offsets, weights, edges, switches, means, cov), horizon,
+                            out.full_cov)
+
+    def _kernel_tables_for(self, horizon: int) -> np.ndarray:
+        """``tables (speeds, S, 9, 4)`` for ``horizon``: ``A_K^s``, the noise sums and the
+        along-track envelope of every reference speed (:func:`prediction._kernel.kernel_tables`;
+        cached per horizon bucket)."""
         tabs = self._kernel_tables.get(horizon)
         if tabs is None:
             bucket = edge_dynamics(self._speeds[0], self.params, horizon).horizon
             tabs = self._kernel_tables.get(-bucket)
             if tabs is None:
                 dyns = [edge_dynamics(v, self.params, horizon) for v in self._speeds]
-                tabs = (np.ascontiguousarray(np.stack([dy.powers for dy in dyns])),
-                        np.ascontiguousarray(np.stack([dy.noise_sums.reshape(-1, 16)
-                                                       for dy in dyns])))
+                tabs = kernel_tables(np.stack([dy.powers for dy in dyns]),
+                                     np.stack([dy.noise_sums for dy in dyns]))
                 self._kernel_tables[-bucket] = tabs
             self._kernel_tables[horizon] = tabs
         return tabs
@@ -681,9 +761,11 @@ class LQRPredictor(Predictor):
                   n_branches: dict[int, int]) -> list[_Segment]:
         """Segments that continue ``seg`` from step ``k`` (its switch or stop step).
 
-        ``n_branches`` counts each pedestrian's branches; a split that would exceed
-        ``params.max_branches`` follows only the first successor (the others are dropped and the
-        weights renormalised at the end), so every branch still reaches the horizon.
+        ``n_branches`` counts each pedestrian's branches; a split that would take it past
+        ``params.max_branches`` follows only the first successor, which keeps its share
+        ``1 / n_successors`` of the weight (the weights are renormalised at the end), so every
+        branch still reaches the horizon. Callers decide the splits of each pedestrian in
+        breadth-first order (see :attr:`ModelParams.max_branches`).
         """
         succ = self._succ[seg.edge]
         if not succ:  # dead end: the reference stops at the end node
@@ -713,13 +795,15 @@ class LQRPredictor(Predictor):
             self._table_cache[key] = tab
         return tab
 
-    def _grow_fast(self, frontier: list[_Segment], horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    # ------------------------------------------------------------------ numpy fast path
+    def _grow_fast(self, roots: list[_Segment], horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """Grow all trees level by level, then evaluate every segment in one batch.
 
-        Phase 1 (sequential over tree levels, batched over segments): only the along-track
-        position of each segment's mean (to find its switch step) and the state and covariance
-        at that step (to start the children). Phase 2 (one batch for all segments): the full
-        mean and covariance sequences, in the shared path frame, rotated to the world frame.
+        Phase 1 (:meth:`_grow_level`, sequential over tree levels, batched over segments):
+        only the along-track position of each segment's mean (to find its switch step) and the
+        state and covariance at that step (to start the children). Phase 2
+        (:meth:`_evaluate_segments`, one batch per reference speed): the full mean and
+        covariance sequences, in the shared path frame, rotated to the world frame.
 
         Returns
         -------
@@ -727,158 +811,193 @@ class LQRPredictor(Predictor):
         covs : ndarray (n_segments, H+1, 16)
             Row ``seg.row`` holds the segment's relative steps ``0..H`` (valid up to its end).
         """
-        d = self.params.switch_distance
+        n_branches: dict[int, int] = {}
+        for seg in roots:
+            n_branches[seg.ped] = n_branches.get(seg.ped, 0) + 1
+        levels: list[_Level] = []
+        queue = batched = roots
+        while queue:
+            queue, batched = self._grow_level(queue, batched, horizon, n_branches, levels)
+        return self._evaluate_segments(levels, horizon)
+
+    def _grow_level(self, queue: list[_Segment], batched: list[_Segment], horizon: int,
+                    n_branches: dict[int, int], levels: list[_Level]
+                    ) -> tuple[list[_Segment], list[_Segment]]:
+        """One tree level: every segment's end step (:meth:`_level_ends`, batched per
+        reference speed, appended to ``levels``), then the children of those that switch.
+
+        ``queue`` holds the level in breadth-first order, the order in which the children are
+        decided (the compiled kernel's, in which the branch cap applies); ``batched`` holds it
+        in batch order (by speed, each batch in the order of the parents' batches), which fixes
+        the rows of the batched products and so their rounding. Returns the next level in both
+        orders."""
+        groups: dict[float, list[_Segment]] = {}
+        for seg in batched:
+            groups.setdefault(float(self._vref[seg.edge]), []).append(seg)
+        switches: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        for v_edge, segs in groups.items():
+            levels.append(self._level_ends(v_edge, segs, horizon, switches))
+        nxt: list[_Segment] = []
+        for seg in queue:
+            hit = switches.get(id(seg))
+            if hit is not None:
+                k, x_k, P_k = hit
+                seg.children = self._children(seg, seg.k0 + k, x_k, P_k, n_branches)
+                nxt.extend(seg.children)
+        return nxt, [child for segs in groups.values() for seg in segs for child in seg.children]
+
+    def _level_ends(self, v_edge: float, segs: list[_Segment], horizon: int,
+                    switches: dict[int, tuple[int, np.ndarray, np.ndarray]]) -> _Level:
+        """End steps of segments ``segs`` of reference speed ``v_edge`` [m/s] (``seg.end``):
+        where the mean comes within the switch distance of the edge's end or (dead end) the
+        reference reaches the end node, at the latest at the horizon. The switching ones get
+        ``switches[id(seg)] = (step, mean, covariance)`` at their switch step."""
+        tab = self._tables(v_edge, horizon)
+        S = horizon + 1
+        e = np.array([seg.edge for seg in segs])
+        k0 = np.array([seg.k0 for seg in segs])
+        stopped = np.array([seg.stopped for seg in segs], dtype=bool)
+        x0 = np.array([seg.x0 for seg in segs])
+        P0 = np.array([seg.P0 for seg in segs]).reshape(-1, 16)
+        p0x, p0y, c, sn, L, hd = self._edata[e].T
+        # path-frame error to the reference (a moving point on the centre line that starts at
+        # the projection of x0, or the end node once stopped)
+        rx, ry = x0[:, 0] - p0x, x0[:, 1] - p0y
+        along0 = rx * c + ry * sn
+        v_r = np.where(stopped, 0.0, v_edge)
+        along_r0 = np.where(stopped, L, along0)
+        e0 = np.stack([along0 - along_r0, c * ry - sn * rx, x0[:, 2] - v_r,
+                       wrap_angle(x0[:, 3] - hd)], axis=1)
+        ref = along_r0[:, None] + v_r[:, None] * (np.arange(S) * self.params.ts)
+        along = ref + e0 @ tab.along_table[:, :S]
+        last = horizon - k0
+        rel = np.arange(S)
+        cond = np.where(self._has_succ[e][:, None],
+                        along >= (L - self.params.switch_distance)[:, None], ref >= L[:, None])
+        cond &= (rel >= 1) & (rel <= last[:, None])
+        cond[stopped] = False
+        hit = cond.any(axis=1)
+        first = np.where(hit, cond.argmax(axis=1), last)
+        P0p = np.einsum("mij,mj->mi", self._rot[e], P0)  # vec(X) -> vec(T X T^T)
+        for seg, end in zip(segs, first.tolist(), strict=True):
+            seg.end = end
+        if hit.any():
+            h = np.flatnonzero(hit)
+            x_k, P_k = self._switch_moments(tab, e[h], first[h], e0[h], ref[h, first[h]], v_r[h],
+                                            P0p[h])
+            for j, i in enumerate(h.tolist()):
+                switches[id(segs[i])] = (int(first[i]), x_k[j], P_k[j])
+        return _Level(v_edge, segs, e0, P0p, along_r0, v_r, e)
+
+    def _switch_moments(self, tab: _PathTables, e: np.ndarray, k: np.ndarray, e0: np.ndarray,
+                        ref_k: np.ndarray, v_r: np.ndarray, P0p: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """World mean ``(h, 4)`` and covariance ``(h, 4, 4)`` at relative steps ``k`` of
+        segments on edges ``e`` (path-frame start errors ``e0``, start covariances ``P0p``,
+        reference along-track position ``ref_k`` [m] at ``k`` and speed ``v_r`` [m/s])."""
+        p0x, p0y, c, sn, _, hd = self._edata[e].T
+        err_k = np.einsum("mij,mj->mi", tab.powers[k], e0)
+        along_k = ref_k + err_k[:, 0]
+        x_k = np.stack([p0x + c * along_k - sn * err_k[:, 1],
+                        p0y + sn * along_k + c * err_k[:, 1],
+                        v_r + err_k[:, 2], hd + err_k[:, 3]], axis=1)
+        Pk = np.einsum("mi,imj->mj", P0p, tab.kron_cube[:, k]) + tab.noise_vec[k]
+        return x_k, np.einsum("mi,mij->mj", Pk, self._rot[e]).reshape(-1, 4, 4)
+
+    def _evaluate_segments(self, levels: list[_Level], horizon: int
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Phase 2 of :meth:`_grow_fast`: every segment's whole mean and covariance sequence,
+        one batch per reference speed; sets ``seg.row``."""
         S = horizon + 1
         steps = np.arange(S) * self.params.ts
-        rel_steps = np.arange(S)
-        done: list[tuple[float, list[_Segment], dict[str, np.ndarray]]] = []
-        n_branches: dict[int, int] = {}
-        for seg in frontier:
-            n_branches[seg.ped] = n_branches.get(seg.ped, 0) + 1
-        while frontier:
-            nxt: list[_Segment] = []
-            groups: dict[float, list[_Segment]] = {}
-            for seg in frontier:
-                groups.setdefault(self._vref[seg.edge], []).append(seg)
-            for v_edge, segs in groups.items():
-                tab = self._tables(float(v_edge), horizon)
-                meta = np.array([(seg.edge, seg.k0, seg.stopped) for seg in segs])
-                e, k0, stopped = meta[:, 0], meta[:, 1], meta[:, 2].astype(bool)
-                x0 = np.array([seg.x0 for seg in segs])
-                P0 = np.array([seg.P0 for seg in segs]).reshape(-1, 16)
-                p0x, p0y, c, sn, L, hd = self._edata[e].T
-                # path-frame error to the reference (a moving point on the centre line that
-                # starts at the projection of x0, or the end node once stopped)
-                rx, ry = x0[:, 0] - p0x, x0[:, 1] - p0y
-                along0 = rx * c + ry * sn
-                v_r = np.where(stopped, 0.0, v_edge)
-                along_r0 = np.where(stopped, L, along0)
-                e0 = np.stack([along0 - along_r0, c * ry - sn * rx, x0[:, 2] - v_r,
-                               wrap_angle(x0[:, 3] - hd)], axis=1)
-                ref = along_r0[:, None] + v_r[:, None] * steps
-                along = ref + e0 @ tab.along_table[:, :S]
-                # the segment ends where the mean is within d of the end node or (dead end)
-                # where the reference reaches it; at the latest at the horizon
-                last = horizon - k0
-                cond = np.where(self._has_succ[e][:, None], along >= (L - d)[:, None],
-                                ref >= L[:, None])
-                cond &= (rel_steps >= 1) & (rel_steps <= last[:, None])
-                cond[stopped] = False
-                hit = cond.any(axis=1)
-                first = np.where(hit, cond.argmax(axis=1), last)
-                rot = self._rot[e]  # (m, 16, 16): vec(X) -> vec(T X T^T)
-                P0p = np.einsum("mij,mj->mi", rot, P0)
-                done.append((v_edge, segs, {"e0": e0, "P0p": P0p, "along_r0": along_r0,
-                                            "v_r": v_r, "e": e}))
-                if not hit.any():
-                    continue
-                h = np.flatnonzero(hit)
-                k = first[h]
-                err_k = np.einsum("mij,mj->mi", tab.powers[k], e0[h])
-                along_k = ref[h, k] + err_k[:, 0]
-                ch, sh = c[h], sn[h]
-                x_k = np.stack([p0x[h] + ch * along_k - sh * err_k[:, 1],
-                                p0y[h] + sh * along_k + ch * err_k[:, 1],
-                                v_r[h] + err_k[:, 2], hd[h] + err_k[:, 3]], axis=1)
-                Pk = np.einsum("mi,imj->mj", P0p[h], tab.kron_cube[:, k]) + tab.noise_vec[k]
-                Pk = np.einsum("mi,mij->mj", Pk, rot[h]).reshape(-1, 4, 4)
-                for j, i in enumerate(h):
-                    seg = segs[i]
-                    seg.end = int(k[j])
-                    seg.children = self._children(seg, seg.k0 + int(k[j]), x_k[j], Pk[j],
-                                                  n_branches)
-                    nxt.extend(seg.children)
-                for i in np.flatnonzero(~hit):
-                    segs[i].end = int(first[i])
-            frontier = nxt
-        # phase 2: every segment's whole sequence, one batch per reference speed
-        by_speed: dict[float, list[tuple[list[_Segment], dict[str, np.ndarray]]]] = {}
-        for v_edge, segs, a in done:
-            by_speed.setdefault(v_edge, []).append((segs, a))
-        n_seg = sum(len(segs) for _, segs, _ in done)
+        by_speed: dict[float, list[_Level]] = {}
+        for part in levels:
+            by_speed.setdefault(part.v_ref, []).append(part)
+        n_seg = sum(len(part.segs) for part in levels)
         means = np.empty((n_seg, S, 4))
         covs = np.empty((n_seg, S, 16))
         row = 0
         for v_edge, parts in by_speed.items():
-            tab = self._tables(float(v_edge), horizon)
-            a = {key: np.concatenate([p[1][key] for p in parts]) for key in parts[0][1]}
-            m = len(a["e"])
+            tab = self._tables(v_edge, horizon)
+            e0, P0p, along_r0, v_r, e = (np.concatenate([getattr(p, f) for p in parts])
+                                         for f in ("e0", "P0p", "along_r0", "v_r", "e"))
+            m = len(e)
             rows = slice(row, row + m)
-            for j, seg in enumerate(seg for p in parts for seg in p[0]):
+            for j, seg in enumerate(seg for p in parts for seg in p.segs):
                 seg.row = row + j
             row += m
-            p0x, p0y, c, sn, _, hd = self._edata[a["e"]].T
-            err = (a["e0"] @ tab.mean_table[:, : S * 4]).reshape(m, S, 4)
-            along = a["along_r0"][:, None] + a["v_r"][:, None] * steps + err[:, :, 0]
+            p0x, p0y, c, sn, _, hd = self._edata[e].T
+            err = (e0 @ tab.mean_table[:, : S * 4]).reshape(m, S, 4)
+            along = along_r0[:, None] + v_r[:, None] * steps + err[:, :, 0]
             cc, ss = c[:, None], sn[:, None]
             lat = err[:, :, 1]
             means[rows, :, 0] = p0x[:, None] + cc * along - ss * lat
             means[rows, :, 1] = p0y[:, None] + ss * along + cc * lat
-            means[rows, :, 2] = a["v_r"][:, None] + err[:, :, 2]
+            means[rows, :, 2] = v_r[:, None] + err[:, :, 2]
             means[rows, :, 3] = hd[:, None] + err[:, :, 3]
-            Pp = (a["P0p"] @ tab.kron_table[:, : S * 16]).reshape(m, S, 16)
+            Pp = (P0p @ tab.kron_table[:, : S * 16]).reshape(m, S, 16)
             Pp += tab.noise_vec[:S]
-            np.matmul(Pp, self._rot[a["e"]], out=covs[rows])  # rot^T is the inverse rotation
+            np.matmul(Pp, self._rot[e], out=covs[rows])  # rot^T is the inverse rotation
         return means, covs
 
     # ------------------------------------------------------------------ step-by-step variant
-    def _grow_stepwise(self, root: _Segment, horizon: int, *, relinearise: bool,
-                       n_branches: dict[int, int]) -> None:
-        """Depth-first growth, one time step at a time (relinearised model; also the reference
-        implementation the fast path is tested against when ``relinearise`` is False)."""
-        d = self.params.switch_distance
-        ts = self.params.ts
-        stack = [root]
-        while stack:
-            s = stack.pop()
-            e = s.edge
-            c, sn = self._frame(e)
-            u = self._dir[e]
-            L = self._len[e]
-            v_r = 0.0 if s.stopped else float(self._vref[e])
-            along_r0 = L if s.stopped else float((s.x0[:2] - self._p0[e]) @ u)
-            n_max = horizon - s.k0
-            means = [s.x0]
-            covs = [s.P0]
-            x, P = s.x0, s.P0
-            stop_at = None
-            for k in range(1, n_max + 1):
-                ar = along_r0 + v_r * ts * (k - 1)
-                r = np.array([self._p0[e][0] + c * ar, self._p0[e][1] + sn * ar, v_r,
-                              self._heading[e]])
-                err = x - r
-                err[3] = wrap_angle(err[3])
-                if relinearise:
-                    A, B, K = _relinearised_gain(x, self.params)
-                    uin = -K @ err
-                    x = unicycle_rk4(x, uin, ts)
-                    AK = A - B @ K
-                else:
-                    dyn = edge_dynamics(float(self._vref[e]), self.params, 1)
-                    T = np.eye(4)
-                    T[:2, :2] = [[c, sn], [-sn, c]]
-                    AK = T.T @ dyn.A_K @ T
-                    ar1 = ar + v_r * ts
-                    r1 = np.array([self._p0[e][0] + c * ar1, self._p0[e][1] + sn * ar1, v_r,
-                                   self._heading[e]])
-                    x = r1 + AK @ err
-                P = AK @ P @ AK.T + self.params.W
-                P = 0.5 * (P + P.T)
-                means.append(x)
-                covs.append(P)
-                if s.stopped:
-                    continue
-                if self._succ[e]:
-                    if L - (x[:2] - self._p0[e]) @ u <= d:
-                        stop_at = k
-                        break
-                elif along_r0 + v_r * ts * k >= L:
-                    stop_at = k
-                    break
-            s.means, s.covs = np.array(means), np.array(covs)
+    def _grow_stepwise(self, roots: list[_Segment], horizon: int, *, relinearise: bool) -> None:
+        """Breadth-first growth of one pedestrian's trees (the order of the fast paths, in
+        which the branch cap applies), one time step at a time (:meth:`_step_segment`): the
+        relinearised model, and the reference implementation the fast path is tested against
+        when ``relinearise`` is False."""
+        n_branches = {roots[0].ped: len(roots)} if roots else {}
+        queue = deque(roots)
+        while queue:
+            s = queue.popleft()
+            stop_at, x, P = self._step_segment(s, horizon, relinearise)
             if stop_at is not None:
                 s.children = self._children(s, s.k0 + stop_at, x, P, n_branches)
-                stack.extend(s.children)
+                queue.extend(s.children)
+
+    def _step_segment(self, s: _Segment, horizon: int, relinearise: bool
+                      ) -> tuple[int | None, np.ndarray, np.ndarray]:
+        """Step segment ``s`` from its start until it switches (or stops on a dead end) or
+        reaches the horizon; sets ``s.means``/``s.covs``. Returns the switch step (None at the
+        horizon) and the mean and covariance there."""
+        e = s.edge
+        c, sn = self._frame(e)
+        u = self._dir[e]
+        L = self._len[e]
+        ts = self.params.ts
+        v_r = 0.0 if s.stopped else float(self._vref[e])
+        along_r0 = L if s.stopped else float((s.x0[:2] - self._p0[e]) @ u)
+        means, covs = [s.x0], [s.P0]
+        x, P = s.x0, s.P0
+        stop_at = None
+        for k in range(1, horizon - s.k0 + 1):
+            ar = along_r0 + v_r * ts * (k - 1)
+            r = np.array([self._p0[e][0] + c * ar, self._p0[e][1] + sn * ar, v_r, self._heading[e]])
+            err = x - r
+            err[3] = wrap_angle(err[3])
+            if relinearise:
+                A, B, K = _relinearised_gain(x, self.params)
+                x = unicycle_rk4(x, -K @ err, ts)
+                AK = A - B @ K
+            else:
+                T = np.eye(4)
+                T[:2, :2] = [[c, sn], [-sn, c]]
+                AK = T.T @ edge_dynamics(float(self._vref[e]), self.params, 1).A_K @ T
+                ar1 = ar + v_r * ts
+                x = np.array([self._p0[e][0] + c * ar1, self._p0[e][1] + sn * ar1, v_r,
+                              self._heading[e]]) + AK @ err
+            P = AK @ P @ AK.T + self.params.W
+            P = 0.5 * (P + P.T)
+            means.append(x)
+            covs.append(P)
+            if s.stopped:
+                continue
+            if (L - (x[:2] - self._p0[e]) @ u <= self.params.switch_distance if self._succ[e]
+                    else along_r0 + v_r * ts * k >= L):
+                stop_at = k
+                break
+        s.means, s.covs = np.array(means), np.array(covs)
+        return stop_at, x, P
 
     # ------------------------------------------------------------------ output
     def _assemble(self, roots: list[_Segment], horizon: int, means: np.ndarray,
@@ -893,13 +1012,13 @@ class LQRPredictor(Predictor):
                 stack.extend(s.children)
             else:
                 leaves.append(s)
-        chains = []
+        chains: list[list[_Segment]] = []
         for leaf in leaves:
-            chain = []
-            s: _Segment | None = leaf
-            while s is not None:
-                chain.append(s)
-                s = s.parent
+            chain: list[_Segment] = []
+            node: _Segment | None = leaf
+            while node is not None:
+                chain.append(node)
+                node = node.parent
             chains.append(chain[::-1])
         rows = np.empty((len(chains), S), dtype=np.intp)
         rel = np.empty((len(chains), S), dtype=np.intp)
@@ -913,7 +1032,8 @@ class LQRPredictor(Predictor):
         bc = covs[rows, rel].reshape(len(chains), S, 4, 4)
         branches = []
         for b, chain in enumerate(chains):
-            edges, switches = [], []
+            edges: list[str] = []
+            switches: list[int] = []
             for seg in chain:
                 eid = self._ids[seg.edge]
                 if edges and edges[-1] == eid:
@@ -948,6 +1068,7 @@ def _pack_segments(roots: list[list[_Segment]], horizon: int) -> tuple[np.ndarra
     means = np.zeros((max(len(segs), 1), S, 4))
     covs = np.zeros((max(len(segs), 1), S, 16))
     for i, s in enumerate(segs):
+        assert s.means is not None and s.covs is not None  # stepped by _step_segment
         s.row = i
         n = len(s.means)
         means[i, :n] = s.means
@@ -997,16 +1118,19 @@ def _relinearised_gain(x: np.ndarray, params: ModelParams) -> tuple[np.ndarray, 
     it is computed once per speed on a 1 mm/s grid (cached) and rotated.
     """
     v = max(round(float(x[2]), 3), 0.05)  # at v = 0 the lateral position is not controllable
-    A, B, K = _heading_free_gain(v, params)
+    A, B, K = _heading_free_gain(v, params.ts, params.q, params.r)
     T = path_frame_transform(float(x[3]))
     return T.T @ A @ T, T.T @ B, K @ T
 
 
 @lru_cache(maxsize=4096)
-def _heading_free_gain(v: float, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _heading_free_gain(v: float, ts: float, q: float, r: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH linearisation at speed ``v`` [m/s], heading 0, and its LQR gain (cached on what it
+    depends on: ``ts`` [s] and the weights ``Q = q I4``, ``R = r I2``)."""
     Ac, Bc = unicycle_jacobians(v, 0.0)
-    A, B = discretize_zoh(Ac, Bc, params.ts)
-    K, _ = dlqr_gain(A, B, params.Q, params.R)
+    A, B = discretize_zoh(Ac, Bc, ts)
+    K, _ = dlqr_gain(A, B, q * np.eye(4), r * np.eye(2))
     return A, B, K
 
 

@@ -54,8 +54,17 @@ class ModelParams:
     allow_u_turn : bool
         Whether the reverse edge counts as a successor (default False).
     max_branches : int
-        Cap on the number of branches; beyond it the least likely are dropped (weights
-        renormalised). A guard against branch explosion on dense graphs.
+        Cap on the number of branches per pedestrian, a guard against branch explosion on
+        dense graphs. The splits of a pedestrian's tree are decided breadth first: all
+        segments after ``k`` switches before any after ``k + 1``, within a level in the order
+        of their parents (the roots in the order they are located in), successors in the
+        graph's order (:meth:`prediction.graph.WalkGraph.successors`). A split that would
+        take the pedestrian past the cap continues along its first successor only, which keeps
+        its uncapped weight (``1 / n_successors`` of the parent's; the dropped successors'
+        share is lost); the weights are renormalised to sum to 1 at the end, and every kept
+        branch reaches the horizon. The successors of a split are equally likely, so the cap
+        does not choose by probability: it keeps the splits reached with fewer switches
+        complete.
     """
 
     ts: float = 0.1

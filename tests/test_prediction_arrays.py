@@ -268,3 +268,40 @@ def test_blas_is_pinned_in_the_numpy_path_and_can_be_fixed():
         set_blas_threads(1)
         assert blas_threads() == {1}
         set_blas_threads(None)
+
+
+@needs_numba
+@pytest.mark.parametrize("full_cov", [False, True])
+def test_the_prepared_path_equals_and_checks_like_the_general_path(paper_graph, monkeypatch,
+                                                                    full_cov):
+    """Once a horizon is prepared, predict_arrays and predict skip the general path (one
+    compiled call); the results, the errors and the fresh arrays are the same."""
+    import prediction.lqr as lqr_module
+
+    lqr = LQRPredictor(paper_graph, backend="numba")
+    general = lqr.predict_arrays(X0_PAPER, horizon=60, cov0=lqr.initial_cov, full_cov=full_cov)
+
+    def general_path(*args, **kwargs):
+        raise AssertionError("the prepared path took the general one")
+
+    monkeypatch.setattr(lqr_module.LQRPredictor, "_compiled", general_path)
+    a = lqr.predict_arrays(X0_PAPER, horizon=60, full_cov=full_cov)
+    b = lqr.predict_arrays(list(X0_PAPER), horizon=60, full_cov=full_cov)
+    for field in ("means", "pos_covs", "weights", "edges", "switch_steps", "offsets"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(general, field))
+        assert not np.shares_memory(getattr(a, field), getattr(b, field))
+    assert (a.covs is None) is (not full_cov)
+    pred = lqr.predict(X0_PAPER, horizon=60)
+    assert pred.n_branches == a.n_branches
+    monkeypatch.undo()
+    for bad, error in (([-3.5, np.nan, 1.0, 1.5], InputError), ([1.0, 2.0, 3.0], InputError),
+                       ([30.0, 30.0, 1.0, 0.0], MapError)):
+        with pytest.raises(error):
+            lqr.predict_arrays(np.array(bad), horizon=60, full_cov=full_cov)
+        with pytest.raises(error):
+            lqr.predict(np.array(bad), horizon=60)
+    for horizon in (60.0, True):
+        with pytest.raises(InputError, match="horizon"):
+            lqr.predict_arrays(X0_PAPER, horizon=horizon, full_cov=full_cov)
+    np.testing.assert_array_equal(lqr.predict_arrays(X0_PAPER, horizon=np.int64(60)).means,
+                                  a.means)
