@@ -17,18 +17,25 @@ Variants are timed round-robin (one call of each in turn) so that load from othe
 hits them alike; CPU time per call is recorded beside wall time. Prints markdown tables and
 writes ``benchmarks/results/predictor_runtime.json``. ``--ratios``: only the array path
 against the bare kernels per horizon and 100 pedestrians x 200 steps (about 20 s; writes
-``predictor_ratios.json``). Pin BLAS for comparable numbers:
+``predictor_ratios.json``); ``--rounds N`` repeats it (medians of the rounds), ``--against
+DIR`` times another version's ``prediction`` package (a copy of the repository at ``DIR``, e.g.
+from ``git archive``) in the same rounds. Pin BLAS for comparable numbers:
 ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/predictor_runtime.py --ratios``.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import importlib
 import os
+import re
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -431,57 +438,94 @@ def _ratios(lqr: dict, bare: dict) -> dict:
             for k, (a, b) in pairs.items() if a in both and b in both}
 
 
-def measure_ratios(runs: int, batch_runs: int) -> dict:
+def other_predictor(tree: Path) -> Any:
+    """An ``LQRPredictor`` (compiled) on ``paper_intersection`` from the ``prediction`` package
+    of another copy of the repository at ``tree`` (e.g. ``git archive <rev> prediction | tar
+    -x -C tree``), imported as ``prediction_other`` from a temporary copy whose imports are
+    rewritten, to time two versions side by side in one process."""
+    tmp = Path(tempfile.mkdtemp(prefix="pedmpc-other-"))
+    atexit.register(shutil.rmtree, tmp, True)
+    shutil.copytree(tree / "prediction", tmp / "prediction_other")
+    pattern = re.compile(r"\b(from|import) prediction\b")
+    for f in (tmp / "prediction_other").rglob("*.py"):
+        f.write_text(pattern.sub(r"\1 prediction_other", f.read_text()))
+    sys.path.insert(0, str(tmp))
+    lqr = importlib.import_module("prediction_other.lqr")
+    maps = importlib.import_module("prediction_other.maps")
+    return lqr.LQRPredictor(maps.paper_intersection(), backend="numba")
+
+
+def measure_ratios(runs: int, batch_runs: int, rounds: int = 1, other: Any = None) -> dict:
     """The array path against the bare kernels doing the same segment-steps, per horizon
     (``predict_arrays``, ``predict_arrays full_cov``, ``predict``; round robin, wall and CPU
-    medians), and 100 pedestrians x 200 steps (``predict_batch_arrays``), with the machine's
-    load average before and after [s]."""
+    medians; ``rounds`` rounds, each ratio the median of the rounds'), and 100 pedestrians x
+    200 steps (``predict_batch_arrays``), with the machine's load average before and after.
+    ``other``: a predictor of another version (:func:`other_predictor`), timed in the same
+    rounds (its variants prefixed ``other ``)."""
     if not HAVE_NUMBA:
         return {}
     fast = LQRPredictor(paper_intersection(), backend="numba")
-    out: dict[str, Any] = {"load_before": os.getloadavg(), "horizons": {}}
+    out: dict[str, Any] = {"load_before": os.getloadavg(), "rounds": rounds, "horizons": {}}
     for h in HORIZONS:
         calls, rows = _bare_calls(fast, h, 1)
         v: dict[str, Variant] = {
             **{k: (fn, runs, None) for k, (fn, _, _) in _compiled_calls(fast, h, runs).items()
                if "float32" not in k},
             **{k: (fn, runs, None) for k, (fn, _, _) in calls.items() if "dense" not in k}}
-        res = time_side_by_side(v, warmup=20)
-        out["horizons"][h] = {"segment_steps": rows, **res}
+        if other is not None:
+            v.update({f"other {k}": (fn, runs, None) for k, (fn, _, _)
+                      in _compiled_calls(other, h, runs).items() if "float32" not in k})
+        per_round = [time_side_by_side(v, warmup=20) for _ in range(rounds)]
+        out["horizons"][h] = {"segment_steps": rows, **_median_round(per_round)}
     states = _batch_states()
     batch: dict[str, Variant] = {"predict_batch_arrays": (
         lambda: fast.predict_batch_arrays(states, horizon=200), batch_runs, None)}
-    out["batch_100x200"] = time_side_by_side(batch, warmup=3)["predict_batch_arrays"]
+    if other is not None:
+        batch["other predict_batch_arrays"] = (
+            lambda: other.predict_batch_arrays(states, horizon=200), batch_runs, None)
+    out["batch_100x200"] = time_side_by_side(batch, warmup=3)
     out["load_after"] = os.getloadavg()
     return out
 
 
-_RATIO_PAIRS = (("predict_arrays", "predict_arrays (compiled)", "bare kernel (position covariances)"),
-                ("predict_arrays full_cov", "predict_arrays full_cov (compiled)",
-                 "bare kernel (full covariances)"),
-                ("predict", "predict (compiled)", "bare kernel (full covariances)"))
+def _median_round(per_round: list[dict[str, dict]]) -> dict[str, dict]:
+    """Per variant: the median over rounds of the wall and CPU medians [s], and of the ratio
+    of each to the bare kernel of its arithmetic (``ratio``, ``cpu_ratio``)."""
+    out = {}
+    for name in per_round[0]:
+        bare = "bare kernel (position covariances)" if "predict_arrays (" in name else \
+            "bare kernel (full covariances)"
+        out[name] = {key: statistics.median(r[name][key] for r in per_round)
+                     for key in ("median", "cpu_median")}
+        if not name.startswith("bare"):
+            out[name]["ratio"] = statistics.median(r[name]["median"] / r[bare]["median"]
+                                                   for r in per_round)
+            out[name]["cpu_ratio"] = statistics.median(
+                r[name]["cpu_median"] / r[bare]["cpu_median"] for r in per_round)
+    return out
 
 
 def print_ratios(res: dict) -> None:
-    """Markdown table of :func:`measure_ratios`."""
+    """Markdown tables of :func:`measure_ratios`."""
     if not res:
         print("numba not installed: no compiled path to measure")
         return
     hs = list(res["horizons"])
-    rows = []
-    for label, a, b in _RATIO_PAIRS:
-        for clock in ("median", "cpu_median"):
-            rows.append([f"{label} / bare ({'wall' if clock == 'median' else 'CPU'})"] + [
-                f"{res['horizons'][h][a][clock] / res['horizons'][h][b][clock]:.2f}x" for h in hs])
-    for name in ("predict_arrays (compiled)", "bare kernel (position covariances)"):
-        rows.append([f"{name}, wall / CPU"] + [
-            f"{res['horizons'][h][name]['median'] * 1e3:.3f} / "
-            f"{res['horizons'][h][name]['cpu_median'] * 1e3:.3f} ms" for h in hs])
-    print(markdown_table(["ratio of medians"] + [f"{h} steps" for h in hs], rows))
-    b = res["batch_100x200"]
-    print(f"\n100 pedestrians x 200 steps, predict_batch_arrays: {b['median'] * 1e3:.2f} ms wall, "
-          f"{b['cpu_median'] * 1e3:.2f} ms CPU (median of {b['runs']})")
-    print(f"load average before {res['load_before']}, after {res['load_after']}")
+    first = res["horizons"][hs[0]]
+    names = [n for n in first if n != "segment_steps" and not n.startswith("bare")]
+    rows = [[f"{n} / bare ({clock})"] + [
+        f"{res['horizons'][h][n][key]:.2f}x" for h in hs]
+        for n in names for clock, key in (("wall", "ratio"), ("CPU", "cpu_ratio"))]
+    print(markdown_table(["ratio (medians)"] + [f"{h} steps" for h in hs], rows))
+    rows = [[n] + [f"{res['horizons'][h][n]['median'] * 1e3:.3f} / "
+                   f"{res['horizons'][h][n]['cpu_median'] * 1e3:.3f} ms" for h in hs]
+            for n in first if n != "segment_steps"]
+    print("\n" + markdown_table(["wall / CPU (medians)"] + [f"{h} steps" for h in hs], rows))
+    for name, b in res["batch_100x200"].items():
+        print(f"\n100 pedestrians x 200 steps, {name}: {b['median'] * 1e3:.2f} ms wall, "
+              f"{b['cpu_median'] * 1e3:.2f} ms CPU (median of {b['runs']})")
+    print(f"\n{res['rounds']} round(s); load average before {res['load_before']}, "
+          f"after {res['load_after']}")
 
 
 def _batch_states() -> np.ndarray:
@@ -500,10 +544,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ratios", action="store_true",
                     help="only the array path against the bare kernels and the 100-pedestrian "
                          "batch (writes predictor_ratios.json)")
+    ap.add_argument("--rounds", type=int, default=1, help="--ratios: rounds (median of them)")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="--ratios: also time the prediction package of this copy of the "
+                         "repository, side by side (other_predictor)")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else args.runs
     if args.ratios:
-        res = measure_ratios(runs, max(20, runs // 20))
+        other = other_predictor(args.against) if args.against else None
+        res = measure_ratios(runs, max(20, runs // 20), args.rounds, other)
         print_ratios(res)
         print(f"wrote {write_json('predictor_ratios', {'machine': machine(), **res})}")
         return 0
