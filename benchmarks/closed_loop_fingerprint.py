@@ -39,13 +39,15 @@ def fingerprint_one(task: tuple[str, str, int]) -> tuple[str, dict[str, Any]]:
     from scenarios.spec import load_scenario
 
     name, predictor, seed = task
-    episode = run_episode(load_scenario(name), predictor, default_planner(), seed=seed,
-                          log_predictions=False)
-    metrics = {k: v for k, v in episode.metrics.to_dict().items()
-               if not any(word in k for word in TIMING_WORDS)}
+    episode = run_episode(load_scenario(name), predictor, default_planner(), seed=seed, log_predictions=False)
+    metrics = {
+        k: v for k, v in episode.metrics.to_dict().items() if not any(word in k for word in TIMING_WORDS)
+    }
     digest = hashlib.sha1(np.round(np.asarray(episode.ego), 6).tobytes()).hexdigest()[:16]
-    return f"{name}|{predictor}|{seed}", {"metrics": json.loads(json.dumps(metrics, default=str)),
-                                          "traj": digest}
+    return f"{name}|{predictor}|{seed}", {
+        "metrics": json.loads(json.dumps(metrics, default=str)),
+        "traj": digest,
+    }
 
 
 def library_names() -> list[str]:

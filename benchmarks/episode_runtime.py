@@ -36,10 +36,17 @@ from scenarios import load_scenario, run_episode  # noqa: E402
 from scenarios.closed_loop import default_planner  # noqa: E402
 from scenarios.episode import Episode  # noqa: E402
 
-CASES = {"empty intersection": "empty", "one crossing pedestrian": "crossing_straight",
-         "four pedestrians": "several_pedestrians"}
-GROUPS = {"planner": ("plan",), "prediction": ("predict",), "simulation": ("simulate",),
-          "rest": ("setup", "sense", "record", "render", "finish")}
+CASES = {
+    "empty intersection": "empty",
+    "one crossing pedestrian": "crossing_straight",
+    "four pedestrians": "several_pedestrians",
+}
+GROUPS = {
+    "planner": ("plan",),
+    "prediction": ("predict",),
+    "simulation": ("simulate",),
+    "rest": ("setup", "sense", "record", "render", "finish"),
+}
 """The reported parts of a step and the phases of ``Episode.timing`` each sums."""
 TARGET = 30.0
 """Real-time factor aimed at."""
@@ -51,8 +58,9 @@ def step_split(episodes: list[Episode]) -> dict[str, dict[str, float]]:
     steps = sum(len(ep.controls) for ep in episodes)
     out: dict[str, dict[str, float]] = {}
     for clock in ("wall_s", "cpu_s"):
-        parts = {g: sum(ep.timing[clock][p] for ep in episodes for p in phases)
-                 for g, phases in GROUPS.items()}
+        parts = {
+            g: sum(ep.timing[clock][p] for ep in episodes for p in phases) for g, phases in GROUPS.items()
+        }
         parts["total"] = sum(parts.values())
         parts["non-MPC"] = parts["total"] - parts["planner"]
         out[clock] = {k: 1e3 * v / steps for k, v in parts.items()}
@@ -64,18 +72,21 @@ def run_case(name: str, planner: Any, predictor: str, seeds: int) -> dict[str, A
     sc = load_scenario(name)
     sc = replace(sc, duration=20.0, ego=replace(sc.ego, goal_distance=85.0, ref_speed=6.0))
     run_episode(sc, predictor, planner, seed=0, log_predictions=False)  # warm-up
-    episodes = [run_episode(sc, predictor, planner, seed=s, log_predictions=False)
-                for s in range(seeds)]
+    episodes = [run_episode(sc, predictor, planner, seed=s, log_predictions=False) for s in range(seeds)]
     sim = [float(ep.t[-1]) for ep in episodes]
     wall = [sum(ep.timing["wall_s"].values()) for ep in episodes]
     cpu = [sum(ep.timing["cpu_s"].values()) for ep in episodes]
-    return {"scenario": name, "sim_time_s": sim, "wall_s": wall, "cpu_s": cpu,
-            "steps": [len(ep.controls) for ep in episodes],
-            "real_time_factor": [s / w for s, w in zip(sim, wall, strict=True)],
-            "real_time_factor_cpu": [s / c for s, c in zip(sim, cpu, strict=True)],
-            "solve_ms_median": statistics.median(1e3 * float(t) for ep in episodes
-                                                 for t in ep.solve_time),
-            "per_step_ms": step_split(episodes)}
+    return {
+        "scenario": name,
+        "sim_time_s": sim,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "steps": [len(ep.controls) for ep in episodes],
+        "real_time_factor": [s / w for s, w in zip(sim, wall, strict=True)],
+        "real_time_factor_cpu": [s / c for s, c in zip(sim, cpu, strict=True)],
+        "solve_ms_median": statistics.median(1e3 * float(t) for ep in episodes for t in ep.solve_time),
+        "per_step_ms": step_split(episodes),
+    }
 
 
 def tables(cases: dict[str, dict[str, Any]]) -> str:
@@ -86,13 +97,28 @@ def tables(cases: dict[str, dict[str, Any]]) -> str:
         wall, cpu = c["per_step_ms"]["wall_s"], c["per_step_ms"]["cpu_s"]
         rows.append([label, *(f"{wall[p]:.2f} / {cpu[p]:.2f}" for p in parts)])
     split = markdown_table(["case (ms per step, wall / CPU)", *parts], rows)
-    rows = [[label, f"{statistics.median(c['sim_time_s']):.1f} s",
-             f"{statistics.median(c['wall_s']):.2f} s",
-             f"{min(c['real_time_factor']):.1f}x - {max(c['real_time_factor']):.1f}x",
-             f"{statistics.median(c['real_time_factor_cpu']):.1f}x",
-             f"{c['solve_ms_median']:.2f} ms"] for label, c in cases.items()]
-    rtf = markdown_table(["case", "simulated", "wall (median)", "real-time factor (wall)",
-                          "real-time factor (CPU, median)", "MPC solve (median)"], rows)
+    rows = [
+        [
+            label,
+            f"{statistics.median(c['sim_time_s']):.1f} s",
+            f"{statistics.median(c['wall_s']):.2f} s",
+            f"{min(c['real_time_factor']):.1f}x - {max(c['real_time_factor']):.1f}x",
+            f"{statistics.median(c['real_time_factor_cpu']):.1f}x",
+            f"{c['solve_ms_median']:.2f} ms",
+        ]
+        for label, c in cases.items()
+    ]
+    rtf = markdown_table(
+        [
+            "case",
+            "simulated",
+            "wall (median)",
+            "real-time factor (wall)",
+            "real-time factor (CPU, median)",
+            "MPC solve (median)",
+        ],
+        rows,
+    )
     return f"{split}\n\n{rtf}"
 
 
@@ -102,12 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--predictor", default="lqr")
     args = ap.parse_args(argv)
     planner = default_planner()
-    cases = {label: run_case(name, planner, args.predictor, args.seeds)
-             for label, name in CASES.items()}
+    cases = {label: run_case(name, planner, args.predictor, args.seeds) for label, name in CASES.items()}
     out = {"machine": machine(), "predictor": args.predictor, "target": TARGET, "cases": cases}
-    print(f"Closed-loop episode runtime ({args.predictor}, {args.seeds} seeds, no rendering, "
-          f"{out['machine']['cpus']} cores; target >= {TARGET:g}x real time, "
-          f"<= {100 / TARGET:.1f} ms per step)\n")
+    print(
+        f"Closed-loop episode runtime ({args.predictor}, {args.seeds} seeds, no rendering, "
+        f"{out['machine']['cpus']} cores; target >= {TARGET:g}x real time, "
+        f"<= {100 / TARGET:.1f} ms per step)\n"
+    )
     print(tables(cases))
     print(f"\nwrote {write_json('episode_runtime', out)}")
     return 0

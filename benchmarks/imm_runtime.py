@@ -52,16 +52,17 @@ def measure(runs: int, batch_runs: int) -> dict:
     for xy in hist[:-1]:
         tracker.update(xy)
     tracker.update(X0)
-    out: dict[str, dict] = {"lqr": {}, "imm (stateless, 2 s history)": {},
-                            "imm (tracker predict)": {}}
+    out: dict[str, dict] = {"lqr": {}, "imm (stateless, 2 s history)": {}, "imm (tracker predict)": {}}
     for h in HORIZONS:
         out["lqr"][h] = time_calls(partial(lqr.predict, X0, horizon=h), runs)
         out["imm (stateless, 2 s history)"][h] = time_calls(
-            partial(imm.predict, X0, horizon=h, history=hist), runs)
+            partial(imm.predict, X0, horizon=h, history=hist), runs
+        )
         out["imm (tracker predict)"][h] = time_calls(partial(tracker.predict, h), runs)
         for key in out:
-            out[key][h]["branches"] = (lqr.predict(X0, horizon=h) if key == "lqr" else
-                                       imm.predict(X0, horizon=h, history=hist)).n_branches
+            out[key][h]["branches"] = (
+                lqr.predict(X0, horizon=h) if key == "lqr" else imm.predict(X0, horizon=h, history=hist)
+            ).n_branches
     out["imm (tracker update, one step)"] = time_calls(lambda: tracker.update(X0), runs)
     rng = np.random.default_rng(0)
     states = np.tile(X0, (100, 1))
@@ -69,9 +70,11 @@ def measure(runs: int, batch_runs: int) -> dict:
     states[:, 2] = rng.uniform(0.6, 1.8, 100)
     hists = [_history(s) for s in states]
     out["lqr, 100 pedestrians x 50 steps"] = time_calls(
-        lambda: lqr.predict_many(states, horizon=50), batch_runs, 2)
+        lambda: lqr.predict_many(states, horizon=50), batch_runs, 2
+    )
     out["imm, 100 pedestrians x 50 steps"] = time_calls(
-        lambda: imm.predict_many(states, horizon=50, histories=hists), batch_runs, 2)
+        lambda: imm.predict_many(states, horizon=50, histories=hists), batch_runs, 2
+    )
     return out
 
 
@@ -84,20 +87,34 @@ def main(argv: list[str] | None = None) -> int:
     res = measure(runs, max(5, runs // 10))
     rows: list[list[object]] = []
     for name in ("lqr", "imm (stateless, 2 s history)", "imm (tracker predict)"):
-        rows.append([name, *(f"{res[name][h]['median'] * 1e3:.3f} ms "
-                             f"({res[name][h]['branches']} br.)" for h in HORIZONS)])
+        rows.append(
+            [
+                name,
+                *(
+                    f"{res[name][h]['median'] * 1e3:.3f} ms ({res[name][h]['branches']} br.)"
+                    for h in HORIZONS
+                ),
+            ]
+        )
     for name in ("imm (stateless, 2 s history)", "imm (tracker predict)"):
-        rows.append([f"ratio {name} / lqr", *(
-            f"{res[name][h]['median'] / res['lqr'][h]['median']:.2f}x" for h in HORIZONS)])
+        rows.append(
+            [
+                f"ratio {name} / lqr",
+                *(f"{res[name][h]['median'] / res['lqr'][h]['median']:.2f}x" for h in HORIZONS),
+            ]
+        )
     print(f"IMM vs LQR prediction runtime, median of {runs} runs ({machine()['cpus']} cores)\n")
     print(markdown_table(["variant"] + [f"{h} steps" for h in HORIZONS], rows))
     upd = res["imm (tracker update, one step)"]["median"] * 1e6
     b_lqr = res["lqr, 100 pedestrians x 50 steps"]["median"] * 1e3
     b_imm = res["imm, 100 pedestrians x 50 steps"]["median"] * 1e3
-    print(f"\ntracker update (one step): {upd:.1f} us; 100 pedestrians x 50 steps: "
-          f"lqr {b_lqr:.2f} ms, imm {b_imm:.2f} ms ({b_imm / b_lqr:.2f}x)")
-    path = write_json("imm_runtime", {"machine": machine(), "x0": X0.tolist(),
-                                      "map": "paper_intersection", "results": res})
+    print(
+        f"\ntracker update (one step): {upd:.1f} us; 100 pedestrians x 50 steps: "
+        f"lqr {b_lqr:.2f} ms, imm {b_imm:.2f} ms ({b_imm / b_lqr:.2f}x)"
+    )
+    path = write_json(
+        "imm_runtime", {"machine": machine(), "x0": X0.tolist(), "map": "paper_intersection", "results": res}
+    )
     print(f"wrote {path}")
     return 0
 

@@ -63,10 +63,15 @@ def summary(res: ImportResult) -> dict[str, Any]:
     strips = {frozenset((e.start, e.end)): e for e in g.edges.values()}
     length = sum(g.geometry(e.id).length for e in strips.values())
     return {
-        "mode": res.mode, "nodes": len(g.nodes), "edges": len(g.edges), "strips": len(strips),
+        "mode": res.mode,
+        "nodes": len(g.nodes),
+        "edges": len(g.edges),
+        "strips": len(strips),
         "crosswalk_strips": sum(e.kind == "crosswalk" for e in strips.values()),
-        "strip_length_m": round(length, 1), "joins": res.build.n_joins,
-        "parts": len(g.connected_parts()), "dropped_parts": len(res.build.dropped),
+        "strip_length_m": round(length, 1),
+        "joins": res.build.n_joins,
+        "parts": len(g.connected_parts()),
+        "dropped_parts": len(res.build.dropped),
         "dropped_length_m": round(sum(p.length for p in res.build.dropped), 1),
         "counts": res.counts,
     }
@@ -82,16 +87,23 @@ def timed(path: Path, repeats: int) -> dict[str, Any]:
             t = time.perf_counter()
             results.append(run(path, explicit, "largest"))
             times.append(time.perf_counter() - t)
-        out[label] = {"times_s": times, "median_s": statistics.median(times), "min_s": min(times),
-                      **summary(results[-1])}
+        out[label] = {
+            "times_s": times,
+            "median_s": statistics.median(times),
+            "min_s": min(times),
+            **summary(results[-1]),
+        }
     return out
 
 
 def _strips(res: ImportResult, source: str) -> list[str]:
     g = res.graph
     ids = [e for e, s in res.build.sources.items() if source in s]
-    return [e for e in ids if g.edge(e).start < g.edge(e).end
-            or f"{g.edge(e).end}->{g.edge(e).start}" not in g.edges]
+    return [
+        e
+        for e in ids
+        if g.edge(e).start < g.edge(e).end or f"{g.edge(e).end}->{g.edge(e).start}" not in g.edges
+    ]
 
 
 def crosswalk_errors(lmap: Any, res: ImportResult) -> list[dict[str, Any]]:
@@ -106,9 +118,18 @@ def crosswalk_errors(lmap: Any, res: ImportResult) -> list[dict[str, Any]]:
         width = float(np.mean([res.graph.edge(e).width for e in ids]))
         ref_len = l2.geometry.length2d(ll)
         ref_w = polygon_area(np.array([[p.x, p.y] for p in ll.polygon2d()])) / ref_len
-        rows.append({"lanelet": ll.id, "strips": len(ids), "length_m": length, "ref_length_m": ref_len,
-                     "length_err": length / ref_len - 1, "width_m": width, "ref_width_m": ref_w,
-                     "width_err": width / ref_w - 1})
+        rows.append(
+            {
+                "lanelet": ll.id,
+                "strips": len(ids),
+                "length_m": length,
+                "ref_length_m": ref_len,
+                "length_err": length / ref_len - 1,
+                "width_m": width,
+                "ref_width_m": ref_w,
+                "width_err": width / ref_w - 1,
+            }
+        )
     return rows
 
 
@@ -120,13 +141,23 @@ def agreement(lmap: Any, curb: ImportResult) -> dict[str, Any]:
     b = np.array([g.geometry(e).p1 for e in g.edge_ids])
     out = {}
     for subtype in ("crosswalk", "walkway"):
-        pts = np.vstack([resample(np.array([[p.x, p.y] for p in ll.centerline]), 1.0)
-                         for ll in lmap.laneletLayer if ll.attributes["subtype"] == subtype])
+        pts = np.vstack(
+            [
+                resample(np.array([[p.x, p.y] for p in ll.centerline]), 1.0)
+                for ll in lmap.laneletLayer
+                if ll.attributes["subtype"] == subtype
+            ]
+        )
         d = points_segments_distance(pts, a, b)[0].min(axis=1)
         on = np.array([g.distance_to_map(p) == 0.0 for p in pts])
-        out[subtype] = {"points": len(pts), "median_m": float(np.median(d)),
-                        "p90_m": float(np.percentile(d, 90)), "max_m": float(d.max()),
-                        "share_within_1m": float(np.mean(d <= 1.0)), "share_on_strip": float(on.mean())}
+        out[subtype] = {
+            "points": len(pts),
+            "median_m": float(np.median(d)),
+            "p90_m": float(np.percentile(d, 90)),
+            "max_m": float(d.max()),
+            "share_within_1m": float(np.mean(d <= 1.0)),
+            "share_on_strip": float(on.mean()),
+        }
     return out
 
 
@@ -183,18 +214,26 @@ def figure(lmap: Any, explicit: ImportResult, curb: ImportResult, path: Path) ->
             ax.set_ylim(xy[:, 1].min() - 20, xy[:, 1].max() + 20)
             x0, x1, y0, y1 = ZOOM
             ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="tab:blue", lw=0.8)
-    axes[0].set_title(f"curbstone path (filled, {len(curb.graph.nodes)} nodes) and explicit path "
-                      f"(outlined, {len(explicit.graph.nodes)} nodes)", fontsize=10)
+    axes[0].set_title(
+        f"curbstone path (filled, {len(curb.graph.nodes)} nodes) and explicit path "
+        f"(outlined, {len(explicit.graph.nodes)} nodes)",
+        fontsize=10,
+    )
     axes[1].set_title("zoom: the roundabout (blue box)", fontsize=10)
-    handles = [Patch(fc="#c9c9c9", label="curbstone path: sidewalk"),
-               Patch(fc="#f2e6a0", label="curbstone path: crossing (markings)"),
-               Patch(fill=False, ec="#1a7f37", label="explicit path: walkway lanelet / area"),
-               Patch(fill=False, ec="#c0392b", label="explicit path: crosswalk"),
-               Line2D([], [], color="k", lw=0.4, label="curbstone"),
-               Patch(fc="#dfe8f7", label="road lanelet")]
+    handles = [
+        Patch(fc="#c9c9c9", label="curbstone path: sidewalk"),
+        Patch(fc="#f2e6a0", label="curbstone path: crossing (markings)"),
+        Patch(fill=False, ec="#1a7f37", label="explicit path: walkway lanelet / area"),
+        Patch(fill=False, ec="#c0392b", label="explicit path: crosswalk"),
+        Line2D([], [], color="k", lw=0.4, label="curbstone"),
+        Patch(fc="#dfe8f7", label="road lanelet"),
+    ]
     axes[1].legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.9)
-    fig.suptitle("Lanelet2 example map (Karlsruhe) imported as walk graphs, largest connected parts; "
-                 "UTM frame shifted to the first node [m]", fontsize=11)
+    fig.suptitle(
+        "Lanelet2 example map (Karlsruhe) imported as walk graphs, largest connected parts; "
+        "UTM frame shifted to the first node [m]",
+        fontsize=11,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -203,33 +242,93 @@ def figure(lmap: Any, explicit: ImportResult, curb: ImportResult, path: Path) ->
 
 
 def _time_rows(times: dict[str, Any]) -> list[list[Any]]:
-    return [[k, f"{v['median_s']:.2f} s", " / ".join(f"{t:.2f}" for t in v["times_s"]), v["nodes"],
-             v["strips"], v["crosswalk_strips"], f"{v['strip_length_m']:.0f} m", v["joins"],
-             f"{v['dropped_parts']} ({v['dropped_length_m']:.0f} m)"] for k, v in times.items()]
+    return [
+        [
+            k,
+            f"{v['median_s']:.2f} s",
+            " / ".join(f"{t:.2f}" for t in v["times_s"]),
+            v["nodes"],
+            v["strips"],
+            v["crosswalk_strips"],
+            f"{v['strip_length_m']:.0f} m",
+            v["joins"],
+            f"{v['dropped_parts']} ({v['dropped_length_m']:.0f} m)",
+        ]
+        for k, v in times.items()
+    ]
 
 
 def _error_rows(errors: list[dict[str, Any]]) -> list[list[Any]]:
-    return [[r["lanelet"], r["strips"], f"{r['length_m']:.2f}", f"{r['ref_length_m']:.2f}",
-             f"{100 * r['length_err']:+.1f} %", f"{r['width_m']:.2f}", f"{r['ref_width_m']:.2f}",
-             f"{100 * r['width_err']:+.1f} %"] for r in errors]
+    return [
+        [
+            r["lanelet"],
+            r["strips"],
+            f"{r['length_m']:.2f}",
+            f"{r['ref_length_m']:.2f}",
+            f"{100 * r['length_err']:+.1f} %",
+            f"{r['width_m']:.2f}",
+            f"{r['ref_width_m']:.2f}",
+            f"{100 * r['width_err']:+.1f} %",
+        ]
+        for r in errors
+    ]
 
 
 def _agree_rows(agree: dict[str, Any]) -> list[list[Any]]:
-    return [[k, v["points"], f"{v['median_m']:.2f} m", f"{v['p90_m']:.2f} m", f"{v['max_m']:.2f} m",
-             f"{100 * v['share_within_1m']:.0f} %", f"{100 * v['share_on_strip']:.0f} %"]
-            for k, v in agree.items()]
+    return [
+        [
+            k,
+            v["points"],
+            f"{v['median_m']:.2f} m",
+            f"{v['p90_m']:.2f} m",
+            f"{v['max_m']:.2f} m",
+            f"{100 * v['share_within_1m']:.0f} %",
+            f"{100 * v['share_on_strip']:.0f} %",
+        ]
+        for k, v in agree.items()
+    ]
 
 
 def _print(times: dict[str, Any], errors: list[dict[str, Any]], agree: dict[str, Any], repeats: int) -> None:
     print(f"lanelet2 example map import, {repeats} repeats ({machine()['cpus']} cores)\n")
-    print(markdown_table(["path", "median", "runs [s]", "nodes", "strips", "crosswalk strips",
-                          "length", "joins", "dropped parts"], _time_rows(times)))
+    print(
+        markdown_table(
+            [
+                "path",
+                "median",
+                "runs [s]",
+                "nodes",
+                "strips",
+                "crosswalk strips",
+                "length",
+                "joins",
+                "dropped parts",
+            ],
+            _time_rows(times),
+        )
+    )
     print("\ncrosswalk lanelets (explicit path, all parts kept)\n")
-    print(markdown_table(["lanelet", "strips", "length [m]", "lanelet2 [m]", "error", "width [m]",
-                          "area/length [m]", "error"], _error_rows(errors)))
+    print(
+        markdown_table(
+            [
+                "lanelet",
+                "strips",
+                "length [m]",
+                "lanelet2 [m]",
+                "error",
+                "width [m]",
+                "area/length [m]",
+                "error",
+            ],
+            _error_rows(errors),
+        )
+    )
     print("\nexplicit centre points (every 1 m) to the curbstone path (all parts kept)\n")
-    print(markdown_table(["lanelets", "points", "median", "p90", "max", "within 1 m", "on a strip"],
-                         _agree_rows(agree)))
+    print(
+        markdown_table(
+            ["lanelets", "points", "median", "p90", "max", "within 1 m", "on a strip"], _agree_rows(agree)
+        )
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,15 +348,28 @@ def main(argv: list[str] | None = None) -> int:
     agree = agreement(lmap, curb_all)
     all_parts = {"explicit": summary(explicit_all), "curbstone": summary(curb_all)}
     _print(times, errors, agree, args.repeats)
-    print("\nevery part kept: " + "; ".join(
-        f"{k}: {v['nodes']} nodes, {v['strips']} strips, {v['parts']} parts" for k, v in all_parts.items()))
+    print(
+        "\nevery part kept: "
+        + "; ".join(
+            f"{k}: {v['nodes']} nodes, {v['strips']} strips, {v['parts']} parts" for k, v in all_parts.items()
+        )
+    )
     if not args.no_figure:
         fig = figure(lmap, run(path, True, "largest"), run(path, False, "largest"), FIGURE)
         print(f"\nwrote {fig.relative_to(REPO)}")
     name = str(EXAMPLE) if args.map is None else str(path)
-    out = write_json("map_import", {"machine": machine(), "map": name, "repeats": args.repeats,
-                                    "import": times, "all_parts": all_parts, "crosswalks": errors,
-                                    "explicit_vs_curbstone": agree})
+    out = write_json(
+        "map_import",
+        {
+            "machine": machine(),
+            "map": name,
+            "repeats": args.repeats,
+            "import": times,
+            "all_parts": all_parts,
+            "crosswalks": errors,
+            "explicit_vs_curbstone": agree,
+        },
+    )
     print(f"wrote {out.relative_to(REPO)}")
     return 0
 

@@ -71,8 +71,14 @@ QP_SOLVERS = ("hpipm", "piqp", "osqp", "daqp", "qpoases")
 # crosswalk, one walking west over the second, spaced so that the car can slow, let the first
 # ones pass and go behind them
 PEDESTRIANS = [
-    (-5.0, -45.0, 1.3), (-7.0, -44.5, 1.3), (-9.5, -45.5, 1.4), (-12.0, -45.0, 1.3),
-    (18.0, -15.0, -1.3), (20.0, -15.5, -1.3), (22.5, -14.5, -1.4), (25.0, -15.0, -1.3),
+    (-5.0, -45.0, 1.3),
+    (-7.0, -44.5, 1.3),
+    (-9.5, -45.5, 1.4),
+    (-12.0, -45.0, 1.3),
+    (18.0, -15.0, -1.3),
+    (20.0, -15.5, -1.3),
+    (22.5, -14.5, -1.4),
+    (25.0, -15.0, -1.3),
 ]
 
 
@@ -97,8 +103,10 @@ def scene(steps: int) -> list[list[Prediction]]:
     """The predictions of every step (made before timing: not part of the planner's cost)."""
     peds = np.array([[p[0], p[1]] for p in PEDESTRIANS])
     vel = np.array([[p[2], 0.0] for p in PEDESTRIANS])
-    return [[pedestrian_prediction(p, v[0]) for p, v in zip(peds + vel * 0.1 * k, vel, strict=True)]
-            for k in range(steps)]
+    return [
+        [pedestrian_prediction(p, v[0]) for p, v in zip(peds + vel * 0.1 * k, vel, strict=True)]
+        for k in range(steps)
+    ]
 
 
 def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
@@ -200,38 +208,45 @@ TARGETS = {"median_ms": 2.5, "max_ms": 6.0, "x_ipopt": 20.0, "x_16_over_8": 1.5}
 
 def summary(rows: list[dict]) -> str:
     """The default ``rti`` planner against :data:`TARGETS` (N = 30 rows; medians of repeats)."""
+
     def median(solver: str, slots: int, field: str) -> float | None:
-        vals = [r[field] for r in rows if r["solver"] == solver and r["n_slots"] == slots
-                and r["horizon"] == 30]
+        vals = [
+            r[field] for r in rows if r["solver"] == solver and r["n_slots"] == slots and r["horizon"] == 30
+        ]
         return float(np.median(vals)) if vals else None
 
     out = []
     for m in sorted({r["n_slots"] for r in rows if r["solver"] == "rti" and r["horizon"] == 30}):
         med, mx, cpu = (median("rti", m, f) for f in ("median_ms", "max_ms", "cpu_median_ms"))
         ipopt = median("ipopt", m, "median_ms")
-        base, base_cpu = median("rti@baseline", m, "median_ms"), median("rti@baseline", m,
-                                                                      "cpu_median_ms")
-        line = (f"rti, {m} slots, N = 30: median {med:.2f} ms (target <= {TARGETS['median_ms']}), "
-                f"max {mx:.2f} ms (<= {TARGETS['max_ms']}), CPU median {cpu:.2f} ms")
+        base, base_cpu = median("rti@baseline", m, "median_ms"), median("rti@baseline", m, "cpu_median_ms")
+        line = (
+            f"rti, {m} slots, N = 30: median {med:.2f} ms (target <= {TARGETS['median_ms']}), "
+            f"max {mx:.2f} ms (<= {TARGETS['max_ms']}), CPU median {cpu:.2f} ms"
+        )
         if ipopt:
             line += f", {ipopt / med:.1f}x faster than IPOPT (>= {TARGETS['x_ipopt']:g})"
         if base and base_cpu:
-            line += (f", {base / med:.2f}x faster than the baseline ({base:.2f} ms; CPU "
-                     f"{base_cpu / cpu:.2f}x)")
+            line += f", {base / med:.2f}x faster than the baseline ({base:.2f} ms; CPU {base_cpu / cpu:.2f}x)"
         out.append(line)
     m8, m16 = median("rti", 8, "median_ms"), median("rti", 16, "median_ms")
     c8, c16 = median("rti", 8, "cpu_median_ms"), median("rti", 16, "cpu_median_ms")
     if m8 and m16 and c8 and c16:
-        out.append(f"16 slots / 8 slots: median {m16 / m8:.2f}x, CPU median {c16 / c8:.2f}x "
-                   f"(target <= {TARGETS['x_16_over_8']})")
+        out.append(
+            f"16 slots / 8 slots: median {m16 / m8:.2f}x, CPU median {c16 / c8:.2f}x "
+            f"(target <= {TARGETS['x_16_over_8']})"
+        )
     return "\n".join(out)
 
 
 def _same_loop(rows: list[dict]) -> str:
     """Whether ``rti`` and ``rti@baseline`` ended every case in the same state."""
     final = {(_key(r), r["solver"]): r["final_state"] for r in rows}
-    pairs = [(final[k, "rti"], final[k, "rti@baseline"]) for k, s in final if s == "rti"
-             and (k, "rti@baseline") in final]
+    pairs = [
+        (final[k, "rti"], final[k, "rti@baseline"])
+        for k, s in final
+        if s == "rti" and (k, "rti@baseline") in final
+    ]
     if not pairs:
         return ""
     same = sum(a == b for a, b in pairs)
@@ -241,13 +256,22 @@ def _same_loop(rows: list[dict]) -> str:
 def run_baseline(tree: str, n_slots: int, horizon: int, steps: int) -> dict:
     """:func:`run_case` of the default ``rti`` planner imported from the source tree ``tree``
     (a subprocess with ``tree`` first on the path)."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(tree).resolve()),
-                                                        os.environ.get("PYTHONPATH", "")])}
-    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); import mpc_solve_time as b; "
-            "print(json.dumps(b.run_case('rti', *map(int, sys.argv[2:]))))")
-    proc = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), str(n_slots),
-                           str(horizon), str(steps)], cwd=tree, env=env, capture_output=True,
-                          text=True, check=False)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(Path(tree).resolve()), os.environ.get("PYTHONPATH", "")]),
+    }
+    code = (
+        "import json, sys; sys.path.insert(0, sys.argv[1]); import mpc_solve_time as b; "
+        "print(json.dumps(b.run_case('rti', *map(int, sys.argv[2:]))))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(Path(__file__).parent), str(n_slots), str(horizon), str(steps)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"baseline run in {tree} failed: {proc.stderr.strip()[-500:]}")
     return {**json.loads(proc.stdout.strip().splitlines()[-1]), "solver": "rti@baseline"}
@@ -281,24 +305,37 @@ def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dic
     """Every QP solver on the same QP sequence (zero primal guess, the previous solution's
     multipliers shifted by one stage as dual guess); CPU time of the solve call alone."""
     ref_planner, data = capture_qps(n_slots, horizon, steps)
-    tight = _qp_of(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver="piqp",
-                             qp_options={"piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10}}))
+    tight = _qp_of(
+        MPCConfig(
+            horizon=horizon,
+            n_slots=n_slots,
+            n_discs=3,
+            qp_solver="piqp",
+            qp_options={"piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10}},
+        )
+    )
     ref = [np.asarray(tight.qp.call(d + tight.pad)[0]).ravel() for d in data]
     lay = ref_planner.layout
     iu = lay.u_idx[0, :2]  # the first input [a, delta]
     n_g = _qp_of(ref_planner.config).lbg.size
     rows = []
     for name in QP_SOLVERS:
-        cfg = MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver=name,
-                        qp_options={"error_on_fail": False})
+        cfg = MPCConfig(
+            horizon=horizon, n_slots=n_slots, n_discs=3, qp_solver=name, qp_options={"error_on_fail": False}
+        )
         qp = _qp_of(cfg).qp
         n_rows = n_g // horizon
         cpu, wall, its, errs, fails = [], [], [], [], 0
         for rep in range(repeats):
             lam_x, lam_a = ca.DM.zeros(lay.n_w), ca.DM.zeros(n_g)
             for j, d in enumerate(data):
-                args = d + [ca.DM.zeros(lay.n_w), _shift(lam_x, lay.stride),
-                            _shift(lam_a, n_rows), ca.DM(), ca.DM()]
+                args = d + [
+                    ca.DM.zeros(lay.n_w),
+                    _shift(lam_x, lay.stride),
+                    _shift(lam_a, n_rows),
+                    ca.DM(),
+                    ca.DM(),
+                ]
                 c0, t0 = time.process_time(), time.perf_counter()
                 x, _, lam_a, lam_x = qp.call(args)
                 cpu.append(time.process_time() - c0)
@@ -309,17 +346,30 @@ def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dic
                     its.append(int(st.get("iter_count", -1)))
                     errs.append(float(np.max(np.abs(np.asarray(x).ravel()[iu] - ref[j][iu]))))
         c, w = np.array(cpu) * 1e3, np.array(wall) * 1e3
-        rows.append({
-            "qp_solver": name, "n_slots": n_slots, "horizon": horizon, "n_qps": len(data),
-            "repeats": repeats, "cpu_median_ms": float(np.median(c)),
-            "cpu_p95_ms": float(np.percentile(c, 95)), "cpu_max_ms": float(np.max(c)),
-            "wall_median_ms": float(np.median(w)), "iter_median": float(np.median(its)),
-            "iter_max": int(np.max(its)), "failures": int(fails),
-            "max_du0_error": float(np.max(errs)), "median_du0_error": float(np.median(errs)),
-            "load_avg_1min": os.getloadavg()[0],
-        })
-        print(f"{name:>8} M={n_slots:<2} CPU median {rows[-1]['cpu_median_ms']:8.3f} ms  "
-              f"failures {fails}  max |du0 - ref| {rows[-1]['max_du0_error']:.1e}", flush=True)
+        rows.append(
+            {
+                "qp_solver": name,
+                "n_slots": n_slots,
+                "horizon": horizon,
+                "n_qps": len(data),
+                "repeats": repeats,
+                "cpu_median_ms": float(np.median(c)),
+                "cpu_p95_ms": float(np.percentile(c, 95)),
+                "cpu_max_ms": float(np.max(c)),
+                "wall_median_ms": float(np.median(w)),
+                "iter_median": float(np.median(its)),
+                "iter_max": int(np.max(its)),
+                "failures": int(fails),
+                "max_du0_error": float(np.max(errs)),
+                "median_du0_error": float(np.median(errs)),
+                "load_avg_1min": os.getloadavg()[0],
+            }
+        )
+        print(
+            f"{name:>8} M={n_slots:<2} CPU median {rows[-1]['cpu_median_ms']:8.3f} ms  "
+            f"failures {fails}  max |du0 - ref| {rows[-1]['max_du0_error']:.1e}",
+            flush=True,
+        )
     return rows
 
 
@@ -343,14 +393,18 @@ def _shift(lam: ca.DM, block: int) -> ca.DM:
 def qp_markdown(rows: list[dict]) -> str:
     """The QP solver comparison as a markdown table (``x hpipm``: CPU median over HPIPM's)."""
     hp = {r["n_slots"]: r["cpu_median_ms"] for r in rows if r["qp_solver"] == "hpipm"}
-    head = ("| QP solver | slots | QPs | CPU median ms | p95 ms | max ms | x slower than hpipm "
-            "| iters med/max | failures | max / median abs. error of u0 |\n"
-            "|---|---|---|---|---|---|---|---|---|---|\n")
+    head = (
+        "| QP solver | slots | QPs | CPU median ms | p95 ms | max ms | x slower than hpipm "
+        "| iters med/max | failures | max / median abs. error of u0 |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
+    )
     return head + "\n".join(
         f"| {r['qp_solver']} | {r['n_slots']} | {r['n_qps']} | {r['cpu_median_ms']:.2f} "
         f"| {r['cpu_p95_ms']:.2f} | {r['cpu_max_ms']:.2f} | {r['cpu_median_ms'] / hp[r['n_slots']]:.1f} "
         f"| {_iters(r)} | {r['failures']} "
-        f"| {r['max_du0_error']:.1e} / {r['median_du0_error']:.0e} |" for r in rows)
+        f"| {r['max_du0_error']:.1e} / {r['median_du0_error']:.0e} |"
+        for r in rows
+    )
 
 
 def _iters(row: dict) -> str:
@@ -361,14 +415,21 @@ def _iters(row: dict) -> str:
 def machine() -> dict:
     """CPU model, cores, software versions."""
     try:
-        model = next(line.split(":", 1)[1].strip() for line in
-                     subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-                     if line.startswith("Model name"))
+        model = next(
+            line.split(":", 1)[1].strip()
+            for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+            if line.startswith("Model name")
+        )
     except (OSError, StopIteration):
         model = platform.processor()
-    return {"cpus": os.cpu_count(), "model": model, "platform": platform.platform(),
-            "python": platform.python_version(), "casadi": ca.__version__,
-            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default")}
+    return {
+        "cpus": os.cpu_count(),
+        "model": model,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "casadi": ca.__version__,
+        "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -378,14 +439,21 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--slots", default=None, help="comma-separated slot counts (default 1,4,8,16)")
     ap.add_argument("--steps", type=int, default=150, help="receding-horizon steps (>= 100)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of each case, back to back")
-    ap.add_argument("--solvers", default="ipopt,fatrop,rti,rti+fatrop,failsafe",
-                    help=f"comma-separated subset of {','.join(SOLVERS)}")
-    ap.add_argument("--qp-compare", action="store_true",
-                    help=f"replay the default's QPs through {', '.join(QP_SOLVERS)}")
-    ap.add_argument("--baseline", default=None, metavar="DIR",
-                    help="also run the default rti planner of the source tree DIR (before/after)")
-    ap.add_argument("--out", default=None,
-                    help="JSON path (default results/mpc_solve_time[_quick|_qp].json)")
+    ap.add_argument(
+        "--solvers",
+        default="ipopt,fatrop,rti,rti+fatrop,failsafe",
+        help=f"comma-separated subset of {','.join(SOLVERS)}",
+    )
+    ap.add_argument(
+        "--qp-compare", action="store_true", help=f"replay the default's QPs through {', '.join(QP_SOLVERS)}"
+    )
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        metavar="DIR",
+        help="also run the default rti planner of the source tree DIR (before/after)",
+    )
+    ap.add_argument("--out", default=None, help="JSON path (default results/mpc_solve_time[_quick|_qp].json)")
     args = ap.parse_args(argv)
     if args.steps < 100:
         ap.error(f"--steps must be >= 100, got {args.steps}")
@@ -393,17 +461,33 @@ def main(argv: list[str] | None = None) -> None:
     unknown = [s for s in solvers if s not in SOLVERS]
     if unknown:
         ap.error(f"unknown solvers {unknown}; choose from {list(SOLVERS)}")
-    slots = ([int(s) for s in args.slots.split(",")] if args.slots
-             else [8] if args.quick or args.qp_compare else [1, 4, 8, 16])
+    slots = (
+        [int(s) for s in args.slots.split(",")]
+        if args.slots
+        else [8]
+        if args.quick or args.qp_compare
+        else [1, 4, 8, 16]
+    )
     horizons = [30] if args.quick or args.qp_compare else [20, 30, 50]
     if args.out is None:
-        name = ("mpc_solve_time_qp.json" if args.qp_compare else
-                "mpc_solve_time_quick.json" if args.quick else "mpc_solve_time.json")
+        name = (
+            "mpc_solve_time_qp.json"
+            if args.qp_compare
+            else "mpc_solve_time_quick.json"
+            if args.quick
+            else "mpc_solve_time.json"
+        )
         args.out = str(Path(__file__).parent / "results" / name)
-    meta = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "load_avg_start": os.getloadavg(), "quick": args.quick, "steps": args.steps,
-            "repeats": args.repeats, "codegen_env": os.environ.get("PEDMPC_CODEGEN", "unset"),
-            "baseline": args.baseline}
+    meta = {
+        "machine": machine(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "load_avg_start": os.getloadavg(),
+        "quick": args.quick,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "codegen_env": os.environ.get("PEDMPC_CODEGEN", "unset"),
+        "baseline": args.baseline,
+    }
     if args.qp_compare:
         rows = [r for m in slots for r in qp_compare(m, 30, args.steps, max(1, args.repeats))]
         table = qp_markdown(rows)
@@ -414,13 +498,18 @@ def main(argv: list[str] | None = None) -> None:
                 for rep in range(args.repeats):
                     # all solvers of a case back to back: comparable ratios
                     for s in solvers + (["rti@baseline"] if args.baseline else []):
-                        row = run_baseline(args.baseline, m, n, args.steps) \
-                            if s == "rti@baseline" else run_case(s, m, n, args.steps)
+                        row = (
+                            run_baseline(args.baseline, m, n, args.steps)
+                            if s == "rti@baseline"
+                            else run_case(s, m, n, args.steps)
+                        )
                         rows.append({**row, "repeat": rep})
-                        print(f"{s:>12} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
-                              f"max {row['max_ms']:7.2f} ms  CPU median {row['cpu_median_ms']:6.2f} ms  "
-                              f"fallbacks {row['fallbacks']}  load {row['load_avg_1min']:.1f}",
-                              flush=True)
+                        print(
+                            f"{s:>12} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
+                            f"max {row['max_ms']:7.2f} ms  CPU median {row['cpu_median_ms']:6.2f} ms  "
+                            f"fallbacks {row['fallbacks']}  load {row['load_avg_1min']:.1f}",
+                            flush=True,
+                        )
         table = markdown(rows) + "\n\n" + summary(rows) + _same_loop(rows)
     print()
     print(table)

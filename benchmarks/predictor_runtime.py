@@ -72,8 +72,22 @@ if HAVE_NUMBA:
     )
 
     @njit(cache=False, fastmath=False)
-    def _bare(reps, seg_edge, seg_len, seg_stop, seg_x0, seg_P0p, geo, table_of_edge, tables, ts,
-              full, out_m, out_c, out_f):
+    def _bare(
+        reps,
+        seg_edge,
+        seg_len,
+        seg_stop,
+        seg_x0,
+        seg_P0p,
+        geo,
+        table_of_edge,
+        tables,
+        ts,
+        full,
+        out_m,
+        out_c,
+        out_f,
+    ):
         """``reps`` times: every segment's means and covariances, step by step, into flat
         buffers (the library's step functions and tables; nothing else)."""
         Pp = np.empty((4, 4))
@@ -181,10 +195,15 @@ def time_side_by_side(variants: dict[str, Variant], warmup: int = 3) -> dict[str
     for name, ts in times.items():
         ts.sort()
         p95 = ts[min(len(ts) - 1, int(0.95 * len(ts)))]
-        out[name] = {"median": statistics.median(ts), "p95": p95,
-                     "min": ts[0], "mean": statistics.fmean(ts), "runs": len(ts),
-                     "cpu_median": statistics.median(cpu[name]) * 1e-9,
-                     "page_faults_per_call": faults[name] / len(ts)}
+        out[name] = {
+            "median": statistics.median(ts),
+            "p95": p95,
+            "min": ts[0],
+            "mean": statistics.fmean(ts),
+            "runs": len(ts),
+            "cpu_median": statistics.median(cpu[name]) * 1e-9,
+            "page_faults_per_call": faults[name] / len(ts),
+        }
     return out
 
 
@@ -193,14 +212,33 @@ def _segments(pred: LQRPredictor, h: int) -> dict[str, np.ndarray]:
     cfg, geo, tables, topo = pred._kernel_args(h)
     _, d, ts, cos_reversal, heading_consistent, _ = config(cfg)
     table_of_edge, _, succ_ptr, succ_idx = topology(topo, len(geo))
-    _, r_ped, r_edge, r_w, r_stop = locate_roots(X0[None].copy(), geo, succ_ptr, succ_idx, d,
-                                                  cos_reversal)
-    n, segi, segf = grow_segments(r_ped, r_edge, r_w, r_stop, np.tile(X0, (len(r_ped), 1)),
-                                  np.tile(pred.initial_cov.reshape(16), (len(r_ped), 1)), 1, h, d,
-                                  ts, geo, table_of_edge, tables, succ_ptr, succ_idx,
-                                  heading_consistent, 10**6)
-    return {"edge": segi[:n, 1].copy(), "len": segi[:n, 3] + 1, "stopped": segi[:n, 5] != 0,
-            "x0": segf[:n, 1:5].copy(), "P0p": segf[:n, 5:21].copy()}
+    _, r_ped, r_edge, r_w, r_stop = locate_roots(X0[None].copy(), geo, succ_ptr, succ_idx, d, cos_reversal)
+    n, segi, segf = grow_segments(
+        r_ped,
+        r_edge,
+        r_w,
+        r_stop,
+        np.tile(X0, (len(r_ped), 1)),
+        np.tile(pred.initial_cov.reshape(16), (len(r_ped), 1)),
+        1,
+        h,
+        d,
+        ts,
+        geo,
+        table_of_edge,
+        tables,
+        succ_ptr,
+        succ_idx,
+        heading_consistent,
+        10**6,
+    )
+    return {
+        "edge": segi[:n, 1].copy(),
+        "len": segi[:n, 3] + 1,
+        "stopped": segi[:n, 5] != 0,
+        "x0": segf[:n, 1:5].copy(),
+        "P0p": segf[:n, 5:21].copy(),
+    }
 
 
 def _bare_calls(pred: LQRPredictor, h: int, reps: int) -> tuple[dict[str, Variant], int]:
@@ -210,15 +248,22 @@ def _bare_calls(pred: LQRPredictor, h: int, reps: int) -> tuple[dict[str, Varian
     table_of_edge = topology(topo, len(geo))[0]
     rows = int(seg["len"].sum())
     om, oc, of = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 4, 4))
-    common = (seg["edge"], seg["len"], seg["stopped"], seg["x0"], seg["P0p"], geo, table_of_edge,
-              tables, float(cfg[2]))
+    common = (
+        seg["edge"],
+        seg["len"],
+        seg["stopped"],
+        seg["x0"],
+        seg["P0p"],
+        geo,
+        table_of_edge,
+        tables,
+        float(cfg[2]),
+    )
     dense = (seg["edge"], seg["len"], seg["P0p"], geo, table_of_edge, tables, of)
     return {
-        "bare kernel (position covariances)": (
-            lambda: _bare(reps, *common, False, om, oc, of), 0, None),
+        "bare kernel (position covariances)": (lambda: _bare(reps, *common, False, om, oc, of), 0, None),
         "bare kernel (full covariances)": (lambda: _bare(reps, *common, True, om, oc, of), 0, None),
-        "bare kernel (dense 4x4, covariances only)": (
-            lambda: _bare_dense(reps, *dense), 0, None),
+        "bare kernel (dense 4x4, covariances only)": (lambda: _bare_dense(reps, *dense), 0, None),
     }, rows
 
 
@@ -227,9 +272,15 @@ def _compiled_calls(fast: LQRPredictor, h: int, runs: int) -> dict[str, Variant]
         "predict (compiled)": (lambda: fast.predict(X0, horizon=h), runs, None),
         "predict_arrays (compiled)": (lambda: fast.predict_arrays(X0, horizon=h), runs, None),
         "predict_arrays full_cov (compiled)": (
-            lambda: fast.predict_arrays(X0, horizon=h, full_cov=True), runs, None),
+            lambda: fast.predict_arrays(X0, horizon=h, full_cov=True),
+            runs,
+            None,
+        ),
         "predict_arrays float32 (compiled)": (
-            lambda: fast.predict_arrays(X0, horizon=h, dtype=np.float32), runs, None),
+            lambda: fast.predict_arrays(X0, horizon=h, dtype=np.float32),
+            runs,
+            None,
+        ),
     }
 
 
@@ -237,13 +288,25 @@ def _numpy_calls(slow: LQRPredictor, relin: LQRPredictor, h: int, runs: int) -> 
     ncpu = os.cpu_count() or 1
     return {
         "predict (numpy, BLAS pinned per call)": (
-            lambda: slow.predict(X0, horizon=h), runs, lambda: set_blas_threads(None)),
+            lambda: slow.predict(X0, horizon=h),
+            runs,
+            lambda: set_blas_threads(None),
+        ),
         "predict (numpy, set_blas_threads(1))": (
-            lambda: slow.predict(X0, horizon=h), runs, lambda: set_blas_threads(1)),
+            lambda: slow.predict(X0, horizon=h),
+            runs,
+            lambda: set_blas_threads(1),
+        ),
         "predict (numpy, BLAS default threads, unpinned)": (
-            lambda: slow.predict(X0, horizon=h), max(5, runs // 20), lambda: set_blas_threads(ncpu)),
+            lambda: slow.predict(X0, horizon=h),
+            max(5, runs // 20),
+            lambda: set_blas_threads(ncpu),
+        ),
         "predict (relinearised)": (
-            lambda: relin.predict(X0, horizon=h), max(5, runs // 50), lambda: set_blas_threads(None)),
+            lambda: relin.predict(X0, horizon=h),
+            max(5, runs // 50),
+            lambda: set_blas_threads(None),
+        ),
     }
 
 
@@ -264,12 +327,14 @@ def measure_single(runs: int) -> tuple[dict, dict, dict]:
         res = {}
         if fast is not None:
             calls, rows = _bare_calls(fast, h, 1)
-            v = {**_compiled_calls(fast, h, runs),
-                 **{k: (fn, runs, None) for k, (fn, _, _) in calls.items()}}
+            v = {**_compiled_calls(fast, h, runs), **{k: (fn, runs, None) for k, (fn, _, _) in calls.items()}}
             res = time_side_by_side(v)
             pred = fast.predict(X0, horizon=h)
-            counts[h] = {"segment_steps": rows, "branches": pred.n_branches,
-                         "branch_steps": pred.n_branches * (h + 1)}
+            counts[h] = {
+                "segment_steps": rows,
+                "branches": pred.n_branches,
+                "branch_steps": pred.n_branches * (h + 1),
+            }
         res.update(time_side_by_side(_numpy_calls(slow, relin, h, runs)))
         set_blas_threads(None)
         for name, stats in res.items():
@@ -277,22 +342,40 @@ def measure_single(runs: int) -> tuple[dict, dict, dict]:
     return out, bare, counts
 
 
-def _batch_calls(fast: LQRPredictor | None, slow: LQRPredictor, states: np.ndarray, h: int,
-                 runs: int) -> dict[str, Variant]:
+def _batch_calls(
+    fast: LQRPredictor | None, slow: LQRPredictor, states: np.ndarray, h: int, runs: int
+) -> dict[str, Variant]:
     v: dict[str, Variant] = {}
     if fast is not None:
         ws = ArrayWorkspace()
-        v = {"predict_many (compiled)": (lambda: fast.predict_many(states, horizon=h), runs, None),
-             "predict_batch_arrays (compiled)": (
-                 lambda: fast.predict_batch_arrays(states, horizon=h), runs, None),
-             "predict_batch_arrays float32 (compiled)": (
-                 lambda: fast.predict_batch_arrays(states, horizon=h, dtype=np.float32), runs, None),
-             "predict_batch_arrays full_cov (compiled)": (
-                 lambda: fast.predict_batch_arrays(states, horizon=h, full_cov=True), runs, None),
-             "predict_batch_arrays, workspace (compiled)": (
-                 lambda: fast.predict_batch_arrays(states, horizon=h, workspace=ws), runs, None)}
+        v = {
+            "predict_many (compiled)": (lambda: fast.predict_many(states, horizon=h), runs, None),
+            "predict_batch_arrays (compiled)": (
+                lambda: fast.predict_batch_arrays(states, horizon=h),
+                runs,
+                None,
+            ),
+            "predict_batch_arrays float32 (compiled)": (
+                lambda: fast.predict_batch_arrays(states, horizon=h, dtype=np.float32),
+                runs,
+                None,
+            ),
+            "predict_batch_arrays full_cov (compiled)": (
+                lambda: fast.predict_batch_arrays(states, horizon=h, full_cov=True),
+                runs,
+                None,
+            ),
+            "predict_batch_arrays, workspace (compiled)": (
+                lambda: fast.predict_batch_arrays(states, horizon=h, workspace=ws),
+                runs,
+                None,
+            ),
+        }
     v["predict_many (numpy, BLAS pinned per call)"] = (
-        lambda: slow.predict_many(states, horizon=h), max(3, runs // 4), None)
+        lambda: slow.predict_many(states, horizon=h),
+        max(3, runs // 4),
+        None,
+    )
     return v
 
 
@@ -305,9 +388,11 @@ def measure_warm(runs: int, h: int = 200) -> dict:
     calls, _ = _bare_calls(fast, h, 1)
     v = {**_compiled_calls(fast, h, runs), **{k: (fn, runs, None) for k, (fn, _, _) in calls.items()}}
     out = {name: time_side_by_side({name: call})[name] for name, call in v.items()}
-    for a, b in (("predict_arrays (compiled)", "bare kernel (position covariances)"),
-                 ("predict_arrays full_cov (compiled)", "bare kernel (full covariances)"),
-                 ("predict (compiled)", "bare kernel (full covariances)")):
+    for a, b in (
+        ("predict_arrays (compiled)", "bare kernel (position covariances)"),
+        ("predict_arrays full_cov (compiled)", "bare kernel (full covariances)"),
+        ("predict (compiled)", "bare kernel (full covariances)"),
+    ):
         out[f"{a} / {b}"] = out[a]["median"] / out[b]["median"]
     return {"horizon": h, **out}
 
@@ -324,8 +409,10 @@ def measure_batch(runs: int, horizons: tuple[int, ...]) -> dict:
             out.setdefault(name, {})[h] = stats
         if fast is not None:
             arr = fast.predict_batch_arrays(states, horizon=h)
-            out.setdefault("_output", {})[h] = {"branches": arr.n_branches,
-                                               "bytes": int(arr.means.nbytes + arr.pos_covs.nbytes)}
+            out.setdefault("_output", {})[h] = {
+                "branches": arr.n_branches,
+                "bytes": int(arr.means.nbytes + arr.pos_covs.nbytes),
+            }
     return out
 
 
@@ -344,11 +431,17 @@ def measure_blas(runs: int) -> dict:
         with threadpool_limits(1, "blas"):
             pass
 
-    res = time_side_by_side({"per call (cached controller)": (pinned, runs, None),
-                             "threadpool_limits(1, 'blas') per call": (fresh, max(5, runs // 10),
-                                                                       None)})
-    info = [{k: d.get(k) for k in ("internal_api", "num_threads", "version")}
-            for d in threadpool_info() if d.get("user_api") == "blas"]
+    res = time_side_by_side(
+        {
+            "per call (cached controller)": (pinned, runs, None),
+            "threadpool_limits(1, 'blas') per call": (fresh, max(5, runs // 10), None),
+        }
+    )
+    info = [
+        {k: d.get(k) for k in ("internal_api", "num_threads", "version")}
+        for d in threadpool_info()
+        if d.get("user_api") == "blas"
+    ]
     return {"threadpoolctl": True, "libraries": info, **res}
 
 
@@ -373,69 +466,107 @@ def print_tables(results: dict, runs: int) -> None:
     rows.append(["paper RL (MATLAB, 100 samples)"] + [f"{PAPER_RL_S[h]} s" for h in HORIZONS])
     rl = results.get("rl")
     if rl:
-        for key, label in (("online_single_goal", "rl (ours, goal g, 100 samples)"),
-                           ("online_all_goals", "rl (ours, all goals, 100 samples each)")):
+        for key, label in (
+            ("online_single_goal", "rl (ours, goal g, 100 samples)"),
+            ("online_all_goals", "rl (ours, all goals, 100 samples each)"),
+        ):
             online = rl.get(key, {})
-            rows.append([label] + [f"{online[h]['median_ms']:.2f} ms" if h in online else "-"
-                                   for h in HORIZONS])
+            rows.append(
+                [label] + [f"{online[h]['median_ms']:.2f} ms" if h in online else "-" for h in HORIZONS]
+            )
         online, base = rl.get("online_single_goal", {}), lqr.get("predict (compiled)")
         if base:
-            rows.append(["ratio rl (goal g) / predict (compiled)"] + [
-                f"{online[h]['median_ms'] / 1e3 / base[h]['median']:.0f}x" if h in online else "-"
-                for h in HORIZONS])
-    print(f"Prediction runtime, median of up to {runs} runs, from x0 on paper_intersection "
-          f"({results['machine']['cpus']} cores), variants timed in turn\n")
+            rows.append(
+                ["ratio rl (goal g) / predict (compiled)"]
+                + [
+                    f"{online[h]['median_ms'] / 1e3 / base[h]['median']:.0f}x" if h in online else "-"
+                    for h in HORIZONS
+                ]
+            )
+    print(
+        f"Prediction runtime, median of up to {runs} runs, from x0 on paper_intersection "
+        f"({results['machine']['cpus']} cores), variants timed in turn\n"
+    )
     print(markdown_table(header, rows))
     if counts:
-        print("\nsegment-steps / branches / branch-steps per horizon: "
-              + ", ".join(f"{h}: {c['segment_steps']} / {c['branches']} / {c['branch_steps']}"
-                          for h, c in counts.items()))
+        print(
+            "\nsegment-steps / branches / branch-steps per horizon: "
+            + ", ".join(
+                f"{h}: {c['segment_steps']} / {c['branches']} / {c['branch_steps']}"
+                for h, c in counts.items()
+            )
+        )
     if rl and "value_iteration" in rl:
-        print("RL value iteration per goal [s]: "
-              + ", ".join(f"{g}: {v['time_s']:.2f}" for g, v in rl["value_iteration"].items()))
+        print(
+            "RL value iteration per goal [s]: "
+            + ", ".join(f"{g}: {v['time_s']:.2f}" for g, v in rl["value_iteration"].items())
+        )
     ratios = results.get("ratios", {})
     if ratios:
         rows = [[k] + [f"{v[h]:.2f}x" for h in HORIZONS] for k, v in ratios.items()]
         print("\n" + markdown_table(["ratio (medians)"] + [f"{h} steps" for h in HORIZONS], rows))
     warm = results.get("warm_loops", {})
     if warm:
-        print(f"\nEach in its own loop at {warm['horizon']} steps (warm caches): "
-              + ", ".join(f"{k}: {v['median'] * 1e3:.3f} ms" for k, v in warm.items()
-                          if isinstance(v, dict))
-              + "; " + ", ".join(f"{k}: {v:.2f}x" for k, v in warm.items() if isinstance(v, float)))
+        print(
+            f"\nEach in its own loop at {warm['horizon']} steps (warm caches): "
+            + ", ".join(f"{k}: {v['median'] * 1e3:.3f} ms" for k, v in warm.items() if isinstance(v, dict))
+            + "; "
+            + ", ".join(f"{k}: {v:.2f}x" for k, v in warm.items() if isinstance(v, float))
+        )
     batch = results.get("batch", {})
     hs = [h for h in HORIZONS if h in next(iter(batch.values()), {})]
     if batch:
-        rows = [[name] + [f"{per_h[h]['median'] * 1e3:.2f} ms "
-                          f"({per_h[h]['page_faults_per_call']:.0f})" for h in hs]
-                for name, per_h in batch.items() if not name.startswith("_")]
+        rows = [
+            [name]
+            + [f"{per_h[h]['median'] * 1e3:.2f} ms ({per_h[h]['page_faults_per_call']:.0f})" for h in hs]
+            for name, per_h in batch.items()
+            if not name.startswith("_")
+        ]
         print("\n100 pedestrians at once, median (minor page faults per call)\n")
         print(markdown_table(["variant"] + [f"{h} steps" for h in hs], rows))
     blas = results.get("blas", {})
     if blas.get("threadpoolctl"):
-        print("\nBLAS pin per call: "
-              + ", ".join(f"{k}: {v['median'] * 1e6:.1f} us" for k, v in blas.items()
-                          if isinstance(v, dict) and "median" in v))
+        print(
+            "\nBLAS pin per call: "
+            + ", ".join(
+                f"{k}: {v['median'] * 1e6:.1f} us"
+                for k, v in blas.items()
+                if isinstance(v, dict) and "median" in v
+            )
+        )
 
 
 def _ratios(lqr: dict, bare: dict) -> dict:
     """Medians of the predictions over the matching bare kernel, and numpy over compiled."""
-    pairs = {"predict / bare (full covariances)":
-                 ("predict (compiled)", "bare kernel (full covariances)"),
-             "predict_arrays / bare (position covariances)":
-                 ("predict_arrays (compiled)", "bare kernel (position covariances)"),
-             "predict_arrays full_cov / bare (full covariances)":
-                 ("predict_arrays full_cov (compiled)", "bare kernel (full covariances)"),
-             "predict (numpy, pinned per call) / predict_arrays (compiled)":
-                 ("predict (numpy, BLAS pinned per call)", "predict_arrays (compiled)"),
-             "predict (numpy, pinned per call) / predict (compiled)":
-                 ("predict (numpy, BLAS pinned per call)", "predict (compiled)"),
-             "predict (numpy, unpinned) / predict (numpy, pinned per call)":
-                 ("predict (numpy, BLAS default threads, unpinned)",
-                  "predict (numpy, BLAS pinned per call)")}
+    pairs = {
+        "predict / bare (full covariances)": ("predict (compiled)", "bare kernel (full covariances)"),
+        "predict_arrays / bare (position covariances)": (
+            "predict_arrays (compiled)",
+            "bare kernel (position covariances)",
+        ),
+        "predict_arrays full_cov / bare (full covariances)": (
+            "predict_arrays full_cov (compiled)",
+            "bare kernel (full covariances)",
+        ),
+        "predict (numpy, pinned per call) / predict_arrays (compiled)": (
+            "predict (numpy, BLAS pinned per call)",
+            "predict_arrays (compiled)",
+        ),
+        "predict (numpy, pinned per call) / predict (compiled)": (
+            "predict (numpy, BLAS pinned per call)",
+            "predict (compiled)",
+        ),
+        "predict (numpy, unpinned) / predict (numpy, pinned per call)": (
+            "predict (numpy, BLAS default threads, unpinned)",
+            "predict (numpy, BLAS pinned per call)",
+        ),
+    }
     both = {**lqr, **bare}
-    return {k: {h: both[a][h]["median"] / both[b][h]["median"] for h in HORIZONS}
-            for k, (a, b) in pairs.items() if a in both and b in both}
+    return {
+        k: {h: both[a][h]["median"] / both[b][h]["median"] for h in HORIZONS}
+        for k, (a, b) in pairs.items()
+        if a in both and b in both
+    }
 
 
 def other_predictor(tree: Path) -> Any:
@@ -469,20 +600,33 @@ def measure_ratios(runs: int, batch_runs: int, rounds: int = 1, other: Any = Non
     for h in HORIZONS:
         calls, rows = _bare_calls(fast, h, 1)
         v: dict[str, Variant] = {
-            **{k: (fn, runs, None) for k, (fn, _, _) in _compiled_calls(fast, h, runs).items()
-               if "float32" not in k},
-            **{k: (fn, runs, None) for k, (fn, _, _) in calls.items() if "dense" not in k}}
+            **{
+                k: (fn, runs, None)
+                for k, (fn, _, _) in _compiled_calls(fast, h, runs).items()
+                if "float32" not in k
+            },
+            **{k: (fn, runs, None) for k, (fn, _, _) in calls.items() if "dense" not in k},
+        }
         if other is not None:
-            v.update({f"other {k}": (fn, runs, None) for k, (fn, _, _)
-                      in _compiled_calls(other, h, runs).items() if "float32" not in k})
+            v.update(
+                {
+                    f"other {k}": (fn, runs, None)
+                    for k, (fn, _, _) in _compiled_calls(other, h, runs).items()
+                    if "float32" not in k
+                }
+            )
         per_round = [time_side_by_side(v, warmup=20) for _ in range(rounds)]
         out["horizons"][h] = {"segment_steps": rows, **_median_round(per_round)}
     states = _batch_states()
-    batch: dict[str, Variant] = {"predict_batch_arrays": (
-        lambda: fast.predict_batch_arrays(states, horizon=200), batch_runs, None)}
+    batch: dict[str, Variant] = {
+        "predict_batch_arrays": (lambda: fast.predict_batch_arrays(states, horizon=200), batch_runs, None)
+    }
     if other is not None:
         batch["other predict_batch_arrays"] = (
-            lambda: other.predict_batch_arrays(states, horizon=200), batch_runs, None)
+            lambda: other.predict_batch_arrays(states, horizon=200),
+            batch_runs,
+            None,
+        )
     out["batch_100x200"] = time_side_by_side(batch, warmup=3)
     out["load_after"] = os.getloadavg()
     return out
@@ -493,15 +637,19 @@ def _median_round(per_round: list[dict[str, dict]]) -> dict[str, dict]:
     of each to the bare kernel of its arithmetic (``ratio``, ``cpu_ratio``)."""
     out = {}
     for name in per_round[0]:
-        bare = "bare kernel (position covariances)" if "predict_arrays (" in name else \
-            "bare kernel (full covariances)"
-        out[name] = {key: statistics.median(r[name][key] for r in per_round)
-                     for key in ("median", "cpu_median")}
+        bare = (
+            "bare kernel (position covariances)"
+            if "predict_arrays (" in name
+            else "bare kernel (full covariances)"
+        )
+        out[name] = {
+            key: statistics.median(r[name][key] for r in per_round) for key in ("median", "cpu_median")
+        }
         if not name.startswith("bare"):
-            out[name]["ratio"] = statistics.median(r[name]["median"] / r[bare]["median"]
-                                                   for r in per_round)
+            out[name]["ratio"] = statistics.median(r[name]["median"] / r[bare]["median"] for r in per_round)
             out[name]["cpu_ratio"] = statistics.median(
-                r[name]["cpu_median"] / r[bare]["cpu_median"] for r in per_round)
+                r[name]["cpu_median"] / r[bare]["cpu_median"] for r in per_round
+            )
     return out
 
 
@@ -513,19 +661,29 @@ def print_ratios(res: dict) -> None:
     hs = list(res["horizons"])
     first = res["horizons"][hs[0]]
     names = [n for n in first if n != "segment_steps" and not n.startswith("bare")]
-    rows = [[f"{n} / bare ({clock})"] + [
-        f"{res['horizons'][h][n][key]:.2f}x" for h in hs]
-        for n in names for clock, key in (("wall", "ratio"), ("CPU", "cpu_ratio"))]
+    rows = [
+        [f"{n} / bare ({clock})"] + [f"{res['horizons'][h][n][key]:.2f}x" for h in hs]
+        for n in names
+        for clock, key in (("wall", "ratio"), ("CPU", "cpu_ratio"))
+    ]
     print(markdown_table(["ratio (medians)"] + [f"{h} steps" for h in hs], rows))
-    rows = [[n] + [f"{res['horizons'][h][n]['median'] * 1e3:.3f} / "
-                   f"{res['horizons'][h][n]['cpu_median'] * 1e3:.3f} ms" for h in hs]
-            for n in first if n != "segment_steps"]
+    rows = [
+        [n]
+        + [
+            f"{res['horizons'][h][n]['median'] * 1e3:.3f} / "
+            f"{res['horizons'][h][n]['cpu_median'] * 1e3:.3f} ms"
+            for h in hs
+        ]
+        for n in first
+        if n != "segment_steps"
+    ]
     print("\n" + markdown_table(["wall / CPU (medians)"] + [f"{h} steps" for h in hs], rows))
     for name, b in res["batch_100x200"].items():
-        print(f"\n100 pedestrians x 200 steps, {name}: {b['median'] * 1e3:.2f} ms wall, "
-              f"{b['cpu_median'] * 1e3:.2f} ms CPU (median of {b['runs']})")
-    print(f"\n{res['rounds']} round(s); load average before {res['load_before']}, "
-          f"after {res['load_after']}")
+        print(
+            f"\n100 pedestrians x 200 steps, {name}: {b['median'] * 1e3:.2f} ms wall, "
+            f"{b['cpu_median'] * 1e3:.2f} ms CPU (median of {b['runs']})"
+        )
+    print(f"\n{res['rounds']} round(s); load average before {res['load_before']}, after {res['load_after']}")
 
 
 def _batch_states() -> np.ndarray:
@@ -541,13 +699,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="runs per horizon (paper: 1000)")
     ap.add_argument("--quick", action="store_true", help="100 runs, for a smoke test")
-    ap.add_argument("--ratios", action="store_true",
-                    help="only the array path against the bare kernels and the 100-pedestrian "
-                         "batch (writes predictor_ratios.json)")
+    ap.add_argument(
+        "--ratios",
+        action="store_true",
+        help="only the array path against the bare kernels and the 100-pedestrian "
+        "batch (writes predictor_ratios.json)",
+    )
     ap.add_argument("--rounds", type=int, default=1, help="--ratios: rounds (median of them)")
-    ap.add_argument("--against", type=Path, default=None,
-                    help="--ratios: also time the prediction package of this copy of the "
-                         "repository, side by side (other_predictor)")
+    ap.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="--ratios: also time the prediction package of this copy of the "
+        "repository, side by side (other_predictor)",
+    )
     args = ap.parse_args(argv)
     runs = 100 if args.quick else args.runs
     if args.ratios:
@@ -557,11 +722,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {write_json('predictor_ratios', {'machine': machine(), **res})}")
         return 0
     lqr, bare, counts = measure_single(runs)
-    results = {"machine": {**machine(), "lscpu": _lscpu(), "blas": "pinned by the library"},
-               "x0": X0.tolist(), "map": "paper_intersection", "lqr": lqr, "bare_kernel": bare,
-               "segments": counts, "ratios": _ratios(lqr, bare),
-               "warm_loops": measure_warm(runs), "batch": measure_batch(max(5, runs // 50), HORIZONS),
-               "blas": measure_blas(runs)}
+    results = {
+        "machine": {**machine(), "lscpu": _lscpu(), "blas": "pinned by the library"},
+        "x0": X0.tolist(),
+        "map": "paper_intersection",
+        "lqr": lqr,
+        "bare_kernel": bare,
+        "segments": counts,
+        "ratios": _ratios(lqr, bare),
+        "warm_loops": measure_warm(runs),
+        "batch": measure_batch(max(5, runs // 50), HORIZONS),
+        "blas": measure_blas(runs),
+    }
     set_blas_threads(1)  # the RL baseline's numpy work, as before: one BLAS thread
     try:
         from rl_runtime import measure_rl  # noqa: PLC0415

@@ -48,12 +48,20 @@ def _time(fn: Callable[[], object], n_runs: int) -> dict[str, float]:
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return {"median_ms": 1e3 * statistics.median(ts), "min_ms": 1e3 * min(ts),
-            "mean_ms": 1e3 * statistics.fmean(ts), "n_runs": n_runs}
+    return {
+        "median_ms": 1e3 * statistics.median(ts),
+        "min_ms": 1e3 * min(ts),
+        "mean_ms": 1e3 * statistics.fmean(ts),
+        "n_runs": n_runs,
+    }
 
 
-def measure_rl(horizons: tuple[int, ...] = (50, 100, 150, 200), n_runs: int = 50,
-               n_samples: int = 100, alpha: float = 100.0) -> dict[str, Any]:
+def measure_rl(
+    horizons: tuple[int, ...] = (50, 100, 150, 200),
+    n_runs: int = 50,
+    n_samples: int = 100,
+    alpha: float = 100.0,
+) -> dict[str, Any]:
     """Measure the RL baseline's online and offline runtimes on the paper map.
 
     Parameters
@@ -85,8 +93,11 @@ def measure_rl(horizons: tuple[int, ...] = (50, 100, 150, 200), n_runs: int = 50
     vi_params = ValueIterationParams()
     params = RLParams(alpha=alpha, n_samples=n_samples)
     with tempfile.TemporaryDirectory() as cache:
-        out: dict[str, Any] = {"value_iteration": _offline(graph, grid, vi_params, cache),
-                               "online_single_goal": {}, "online_all_goals": {}}
+        out: dict[str, Any] = {
+            "value_iteration": _offline(graph, grid, vi_params, cache),
+            "online_single_goal": {},
+            "online_all_goals": {},
+        }
         single = RLPredictor(graph, goals={"g": GOAL}, params=params, cache_dir=cache)
         every = RLPredictor(graph, params=params, cache_dir=cache)
         t0 = time.perf_counter()
@@ -94,24 +105,33 @@ def measure_rl(horizons: tuple[int, ...] = (50, 100, 150, 200), n_runs: int = 50
         out["setup_all_goals_cached_s"] = time.perf_counter() - t0
     for H in horizons:
         out["online_single_goal"][H] = _time(partial(single.predict, X0, horizon=H), n_runs)
-        out["online_all_goals"][H] = _time(partial(every.predict, X0, horizon=H),
-                                           max(5, n_runs // 5))
+        out["online_all_goals"][H] = _time(partial(every.predict, X0, horizon=H), max(5, n_runs // 5))
     history = np.stack([np.full(50, -3.5), np.linspace(-16.5, -10.1, 50)], axis=1)
     out["goal_filter_ms"] = _time(partial(every.goal_posterior, X0, history), n_runs)["median_ms"]
     vi_times = [v["time_s"] for v in out["value_iteration"].values()]
-    out["value_iteration_summary"] = {"median_s": statistics.median(vi_times),
-                                      "max_s": max(vi_times), "grid_shape": list(grid.shape)}
+    out["value_iteration_summary"] = {
+        "median_s": statistics.median(vi_times),
+        "max_s": max(vi_times),
+        "grid_shape": list(grid.shape),
+    }
     out["targets"] = {"online_ms_at_200_steps_100_samples": 30.0, "value_iteration_s_per_goal": 1.0}
-    out["config"] = {"n_samples_per_goal": n_samples, "alpha": alpha, "ts": params.ts,
-                     "resolution_m": grid.resolution, "n_actions": vi_params.n_actions,
-                     "discount": vi_params.discount, "tol": vi_params.tol,
-                     "n_goals_all": len(every.goal_names)}
+    out["config"] = {
+        "n_samples_per_goal": n_samples,
+        "alpha": alpha,
+        "ts": params.ts,
+        "resolution_m": grid.resolution,
+        "n_actions": vi_params.n_actions,
+        "discount": vi_params.discount,
+        "tol": vi_params.tol,
+        "n_goals_all": len(every.goal_names),
+    }
     out["machine"] = _machine()
     return out
 
 
-def _offline(graph: WalkGraph, grid: SemanticGrid, vi_params: ValueIterationParams,
-             cache: str) -> dict[str, dict[str, Any]]:
+def _offline(
+    graph: WalkGraph, grid: SemanticGrid, vi_params: ValueIterationParams, cache: str
+) -> dict[str, dict[str, Any]]:
     """Value iteration of the goal ``g`` and of every arm-end goal into the (empty) ``cache``
     folder: goal -> ``time_s``, ``n_iter``, ``residual``."""
     from prediction.baselines.rl import arm_end_goals
@@ -126,25 +146,32 @@ def _offline(graph: WalkGraph, grid: SemanticGrid, vi_params: ValueIterationPara
 
 def _machine() -> dict[str, str]:
     """Python and numpy versions, platform and processor."""
-    return {"python": sys.version.split()[0], "numpy": np.__version__,
-            "platform": platform.platform(), "processor": platform.processor()}
+    return {
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+    }
 
 
 def markdown(res: dict[str, Any]) -> str:
     """The results as a markdown table (online) and a summary line (offline)."""
     hs = list(res["online_single_goal"])
-    lines = ["| horizon [steps] | " + " | ".join(str(h) for h in hs) + " |",
-             "|---|" + "---|" * len(hs)]
-    for key, label in (("online_single_goal", "RL, 1 goal x 100 samples"),
-                       ("online_all_goals", "RL, 8 goals x 100 samples")):
-        cells = [f"{res[key][h]['median_ms']:.1f} ms (min {res[key][h]['min_ms']:.1f})"
-                 for h in hs]
+    lines = ["| horizon [steps] | " + " | ".join(str(h) for h in hs) + " |", "|---|" + "---|" * len(hs)]
+    for key, label in (
+        ("online_single_goal", "RL, 1 goal x 100 samples"),
+        ("online_all_goals", "RL, 8 goals x 100 samples"),
+    ):
+        cells = [f"{res[key][h]['median_ms']:.1f} ms (min {res[key][h]['min_ms']:.1f})" for h in hs]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     vi = res["value_iteration_summary"]
-    lines += ["", f"Value iteration per goal ({vi['grid_shape'][0]} x {vi['grid_shape'][1]} "
-              f"cells, 24 actions): median {vi['median_s']:.2f} s, max {vi['max_s']:.2f} s "
-              f"(target <= 1 s); goal filter, 50 observations x 8 goals: "
-              f"{res['goal_filter_ms']:.2f} ms."]
+    lines += [
+        "",
+        f"Value iteration per goal ({vi['grid_shape'][0]} x {vi['grid_shape'][1]} "
+        f"cells, 24 actions): median {vi['median_s']:.2f} s, max {vi['max_s']:.2f} s "
+        f"(target <= 1 s); goal filter, 50 observations x 8 goals: "
+        f"{res['goal_filter_ms']:.2f} ms.",
+    ]
     return "\n".join(lines)
 
 

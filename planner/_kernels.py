@@ -44,8 +44,17 @@ def _min(a: float, b: float) -> float:
 
 
 @njit(cache=True)
-def arc_length(px: float, py: float, geo: np.ndarray, ends: np.ndarray, i0: int, i1: int,
-               lo: float, hi: float, masked: bool) -> float:
+def arc_length(
+    px: float,
+    py: float,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    i0: int,
+    i1: int,
+    lo: float,
+    hi: float,
+    masked: bool,
+) -> float:
     """Arc length [m] of the closest point of segments ``i0 .. i1 - 1`` to ``(px, py)``; with
     ``masked`` only segments overlapping ``[lo, hi]`` [m] count (none: the first segment's
     point, as ``argmin`` over an all-``inf`` row). Beyond the ends, the projection on the end
@@ -102,8 +111,15 @@ def segment_of(s: float, geo: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def project_points(p: np.ndarray, geo: np.ndarray, ends: np.ndarray, hints: np.ndarray,
-                   window: float, masked: bool, out: np.ndarray) -> None:
+def project_points(
+    p: np.ndarray,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    hints: np.ndarray,
+    window: float,
+    masked: bool,
+    out: np.ndarray,
+) -> None:
     """Arc lengths ``out (K,)`` of points ``p (K, 2)``; with ``masked`` only segments within
     ``window`` [m] of ``hints (K,)`` [m] (one entry: the same hint for all)."""
     n = geo.shape[0]
@@ -144,8 +160,16 @@ def window_segments(geo: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
 
 
 @njit(cache=True)
-def fill_reference(out: np.ndarray, guess: np.ndarray, s0: float, geo: np.ndarray,
-                   ends: np.ndarray, hint: float, window: float, v_ref: float) -> None:
+def fill_reference(
+    out: np.ndarray,
+    guess: np.ndarray,
+    s0: float,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    hint: float,
+    window: float,
+    v_ref: float,
+) -> None:
     """Per-step references ``out (N+1, 5)`` ``[x, y, psi, v, s]`` of guess states
     ``(N+1, >=3)``: step 0 at ``s0`` [m], the others projected on the segments within
     ``window`` [m] of ``hint`` [m], arc lengths made monotone, headings unwrapped to the
@@ -154,8 +178,7 @@ def fill_reference(out: np.ndarray, guess: np.ndarray, s0: float, geo: np.ndarra
     acc = s0
     out[0, 4] = s0
     for k in range(1, out.shape[0]):
-        acc = _max(acc, arc_length(guess[k, 0], guess[k, 1], geo, ends, i0, i1, 0.0, 0.0,
-                                   False))
+        acc = _max(acc, arc_length(guess[k, 0], guess[k, 1], geo, ends, i0, i1, 0.0, 0.0, False))
         out[k, 4] = acc
     for k in range(out.shape[0]):
         s = out[k, 4]
@@ -169,8 +192,14 @@ def fill_reference(out: np.ndarray, guess: np.ndarray, s0: float, geo: np.ndarra
 
 
 @njit(cache=True)
-def fill_slots(out: np.ndarray, centers: np.ndarray, semi_axes: np.ndarray, growth: np.ndarray,
-               params: np.ndarray, ego: np.ndarray) -> None:
+def fill_slots(
+    out: np.ndarray,
+    centers: np.ndarray,
+    semi_axes: np.ndarray,
+    growth: np.ndarray,
+    params: np.ndarray,
+    ego: np.ndarray,
+) -> None:
     """Slot parameters ``out (N, n_slots, 5)`` ``[cx, cy, E11, E12, E22]`` of steps ``1..N``:
     per step the tracks nearest to ``ego (N+1, >=2)`` (centre distance minus the grown major
     semi-axis; a stable order), the remaining slots parked.
@@ -194,15 +223,15 @@ def fill_slots(out: np.ndarray, centers: np.ndarray, semi_axes: np.ndarray, grow
             out[k, r, 4] = park
         for j in range(n_tracks):
             dist[j] = math.hypot(centers[j, k + 1, 0] - ex, centers[j, k + 1, 1] - ey) - (
-                semi_axes[j, k + 1, 0] + growth[j])
+                semi_axes[j, k + 1, 0] + growth[j]
+            )
             taken[j] = False
         for r in range(used):
             best = -1
             for j in range(n_tracks):
                 if taken[j]:
                     continue
-                if best < 0 or dist[j] < dist[best] or (
-                        dist[best] != dist[best] and dist[j] == dist[j]):
+                if best < 0 or dist[j] < dist[best] or (dist[best] != dist[best] and dist[j] == dist[j]):
                     best = j
             taken[best] = True
             out[k, r, 0] = centers[best, k + 1, 0]
@@ -212,9 +241,20 @@ def fill_slots(out: np.ndarray, centers: np.ndarray, semi_axes: np.ndarray, grow
 
 
 @njit(cache=True)
-def fill_params(p: np.ndarray, n_ref: int, guess: np.ndarray, z0: np.ndarray, s0: float,
-                geo: np.ndarray, ends: np.ndarray, consts: np.ndarray, centers: np.ndarray,
-                semi_axes: np.ndarray, growth: np.ndarray, params: np.ndarray) -> None:
+def fill_params(
+    p: np.ndarray,
+    n_ref: int,
+    guess: np.ndarray,
+    z0: np.ndarray,
+    s0: float,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    consts: np.ndarray,
+    centers: np.ndarray,
+    semi_axes: np.ndarray,
+    growth: np.ndarray,
+    params: np.ndarray,
+) -> None:
     """The solver parameters ``p = [z0, reference (N+1, 5), slots (N, n_slots, 5), left,
     right, s_stop]`` for guess states ``(N+1, >=3)``: see :func:`fill_reference` and
     :func:`fill_slots`; ``consts = [hint, window, v_ref, left, right, s_stop]``."""
@@ -222,18 +262,19 @@ def fill_params(p: np.ndarray, n_ref: int, guess: np.ndarray, z0: np.ndarray, s0
     n1 = guess.shape[0]
     for i in range(nz):
         p[i] = z0[i]
-    ref = p[nz: nz + n1 * n_ref].reshape((n1, n_ref))
+    ref = p[nz : nz + n1 * n_ref].reshape((n1, n_ref))
     fill_reference(ref, guess, s0, geo, ends, consts[0], consts[1], consts[2])
     n_slots = (p.shape[0] - nz - n1 * n_ref - 3) // (5 * (n1 - 1))
-    slots = p[nz + n1 * n_ref: p.shape[0] - 3].reshape((n1 - 1, n_slots, 5))
+    slots = p[nz + n1 * n_ref : p.shape[0] - 3].reshape((n1 - 1, n_slots, 5))
     fill_slots(slots, centers, semi_axes, growth, params, guess)
     for i in range(3):
         p[p.shape[0] - 3 + i] = consts[3 + i]
 
 
 @njit(cache=True)
-def min_ellipse_value(states: np.ndarray, offsets: np.ndarray, centers: np.ndarray,
-                      params: np.ndarray) -> float:
+def min_ellipse_value(
+    states: np.ndarray, offsets: np.ndarray, centers: np.ndarray, params: np.ndarray
+) -> float:
     """Smallest ``(p - c)^T E (p - c)`` over tracks ``centers (T, N+1, 2)``, ``params
     (T, N+1, 3)``, the discs at ``offsets`` [m] along the heading and steps ``1..N`` of
     ``states (N+1, 4)`` (``inf`` without tracks, NaN if any value is NaN)."""
@@ -246,8 +287,7 @@ def min_ellipse_value(states: np.ndarray, offsets: np.ndarray, centers: np.ndarr
             for j in range(centers.shape[0]):
                 dx = px - centers[j, k, 0]
                 dy = py - centers[j, k, 1]
-                q = params[j, k, 0] * dx * dx + 2.0 * params[j, k, 1] * dx * dy + \
-                    params[j, k, 2] * dy * dy
+                q = params[j, k, 0] * dx * dx + 2.0 * params[j, k, 1] * dx * dy + params[j, k, 2] * dy * dy
                 if q != q:
                     return q
                 if q < q_min:
@@ -256,10 +296,23 @@ def min_ellipse_value(states: np.ndarray, offsets: np.ndarray, centers: np.ndarr
 
 
 @njit(cache=True)
-def plan_faults(states: np.ndarray, controls: np.ndarray, steer_prev: float, vmax: np.ndarray,
-                geo: np.ndarray, ends: np.ndarray, hint: float, window: float, left: float,
-                right: float, two_b: float, s_stop: float, rate_step: float, dt: float,
-                out: np.ndarray) -> None:
+def plan_faults(
+    states: np.ndarray,
+    controls: np.ndarray,
+    steer_prev: float,
+    vmax: np.ndarray,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    hint: float,
+    window: float,
+    left: float,
+    right: float,
+    two_b: float,
+    s_stop: float,
+    rate_step: float,
+    dt: float,
+    out: np.ndarray,
+) -> None:
     """Constraint excesses of a finite plan ``states (N+1, 4)``, ``controls (N, 2)`` into
     ``out (4,)``: corridor exit [m], stop-condition excess ``s + v^2 / (2 b) - s_stop`` [m]
     (arc lengths within ``window`` of ``hint``), speed-bound excess [m/s] over ``vmax (N,)``
@@ -272,7 +325,8 @@ def plan_faults(states: np.ndarray, controls: np.ndarray, steer_prev: float, vma
         i = segment_of(s, geo)
         t = s - geo[i, S0]
         lat = -geo[i, SIN] * (px - (geo[i, AX] + t * geo[i, COS])) + geo[i, COS] * (
-            py - (geo[i, AY] + t * geo[i, SIN]))
+            py - (geo[i, AY] + t * geo[i, SIN])
+        )
         lat_hi = max(lat_hi, lat - left)
         lat_lo = max(lat_lo, -right - lat)
         s_win = arc_length(px, py, geo, ends, 0, n, hint - window, hint + window, True)
@@ -300,8 +354,16 @@ def all_finite(a: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def unpack_plan(w: np.ndarray, stride: int, nz: int, u_lo: np.ndarray, u_hi: np.ndarray,
-                with_states: bool, states: np.ndarray, controls: np.ndarray) -> None:
+def unpack_plan(
+    w: np.ndarray,
+    stride: int,
+    nz: int,
+    u_lo: np.ndarray,
+    u_hi: np.ndarray,
+    with_states: bool,
+    states: np.ndarray,
+    controls: np.ndarray,
+) -> None:
     """The plan of the stage-ordered variables ``w`` (stage ``k`` at ``k * stride``, its
     input at ``nz`` after its state): ``controls (N, 2)`` clipped to ``[u_lo, u_hi]`` and, if
     ``with_states``, ``states (N+1, 4)`` with the speeds of steps ``1..N`` raised to 0."""
@@ -319,9 +381,19 @@ def unpack_plan(w: np.ndarray, stride: int, nz: int, u_lo: np.ndarray, u_hi: np.
 
 
 @njit(cache=True)
-def check_plan(states: np.ndarray, controls: np.ndarray, offsets: np.ndarray,
-               centers: np.ndarray, params: np.ndarray, steer_prev: float, vmax: np.ndarray,
-               geo: np.ndarray, ends: np.ndarray, consts: np.ndarray, out: np.ndarray) -> None:
+def check_plan(
+    states: np.ndarray,
+    controls: np.ndarray,
+    offsets: np.ndarray,
+    centers: np.ndarray,
+    params: np.ndarray,
+    steer_prev: float,
+    vmax: np.ndarray,
+    geo: np.ndarray,
+    ends: np.ndarray,
+    consts: np.ndarray,
+    out: np.ndarray,
+) -> None:
     """Check a plan: ``out = [finite, min ellipse value, corridor, stop, speed, rate]`` (the
     rest left unset when not finite); see :func:`min_ellipse_value` and :func:`plan_faults`
     (``consts = [hint, window, left, right, 2 b, s_stop, rate_step, dt]``)."""
@@ -330,8 +402,23 @@ def check_plan(states: np.ndarray, controls: np.ndarray, offsets: np.ndarray,
         return
     out[0] = 1.0
     out[1] = min_ellipse_value(states, offsets, centers, params) if centers.shape[0] else np.inf
-    plan_faults(states, controls, steer_prev, vmax, geo, ends, consts[0], consts[1], consts[2],
-                consts[3], consts[4], consts[5], consts[6], consts[7], out[2:])
+    plan_faults(
+        states,
+        controls,
+        steer_prev,
+        vmax,
+        geo,
+        ends,
+        consts[0],
+        consts[1],
+        consts[2],
+        consts[3],
+        consts[4],
+        consts[5],
+        consts[6],
+        consts[7],
+        out[2:],
+    )
 
 
 @njit(cache=True)
@@ -350,9 +437,17 @@ def positions_finite(means: np.ndarray, covs: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def resample(means: np.ndarray, covs: np.ndarray, j0: np.ndarray, j1: np.ndarray,
-             w: np.ndarray, scale: np.ndarray, centers: np.ndarray, semi_axes: np.ndarray,
-             angles: np.ndarray) -> None:
+def resample(
+    means: np.ndarray,
+    covs: np.ndarray,
+    j0: np.ndarray,
+    j1: np.ndarray,
+    w: np.ndarray,
+    scale: np.ndarray,
+    centers: np.ndarray,
+    semi_axes: np.ndarray,
+    angles: np.ndarray,
+) -> None:
     """Branch positions and position covariances ``means (B, H+1, >=2)``, ``covs
     (B, H+1, >=2, >=2)`` interpolated between their steps ``j0`` and ``j1`` with weight ``w``
     of ``j1`` for each grid step, as ellipses: ``centers (B, N+1, 2)``, semi-axes ``scale *
@@ -378,9 +473,19 @@ def resample(means: np.ndarray, covs: np.ndarray, j0: np.ndarray, j1: np.ndarray
 
 
 @njit(cache=True)
-def resample_tracks(means: np.ndarray, covs: np.ndarray, j0: np.ndarray, j1: np.ndarray,
-                    w: np.ndarray, scale: np.ndarray, growth: np.ndarray, centers: np.ndarray,
-                    semi_axes: np.ndarray, angles: np.ndarray, params: np.ndarray) -> bool:
+def resample_tracks(
+    means: np.ndarray,
+    covs: np.ndarray,
+    j0: np.ndarray,
+    j1: np.ndarray,
+    w: np.ndarray,
+    scale: np.ndarray,
+    growth: np.ndarray,
+    centers: np.ndarray,
+    semi_axes: np.ndarray,
+    angles: np.ndarray,
+    params: np.ndarray,
+) -> bool:
     """:func:`resample` then :func:`shape_params` grown by ``growth (B,)`` [m], after
     :func:`positions_finite` (False, nothing written: a non-finite position or covariance)."""
     if not positions_finite(means, covs):
@@ -391,8 +496,7 @@ def resample_tracks(means: np.ndarray, covs: np.ndarray, j0: np.ndarray, j1: np.
 
 
 @njit(cache=True)
-def shape_params(semi_axes: np.ndarray, angles: np.ndarray, growth: np.ndarray,
-                 out: np.ndarray) -> None:
+def shape_params(semi_axes: np.ndarray, angles: np.ndarray, growth: np.ndarray, out: np.ndarray) -> None:
     """``(E11, E12, E22)`` ``out (T, K, 3)`` of ellipses ``semi_axes (T, K, 2)``, ``angles
     (T, K)`` grown by a disc of radius ``growth (T,)`` [m] (the trace-optimal outer
     Minkowski bound of :func:`prediction.gaussian.inflate_axes`, then

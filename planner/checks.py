@@ -115,13 +115,32 @@ class PlanChecker:
         track, then the corridor and the stop condition [m] (one projection of the plan serves
         both), speed bounds [m/s] and steering rate [rad/s]."""
         c, ref, out = self.config, at.reference, self._out
-        consts = np.array([at.s0 + 0.5 * self.reach, 0.5 * self.reach + 10.0, c.corridor_left,
-                           c.corridor_right, 2 * c.terminal_brake, at.s_stop,
-                           c.vehicle.steer_rate_max * c.dt, c.dt])
+        consts = np.array(
+            [
+                at.s0 + 0.5 * self.reach,
+                0.5 * self.reach + 10.0,
+                c.corridor_left,
+                c.corridor_right,
+                2 * c.terminal_brake,
+                at.s_stop,
+                c.vehicle.steer_rate_max * c.dt,
+                c.dt,
+            ]
+        )
         tracks = at.tracks
-        _kernels.check_plan(states, controls, self.offsets, tracks.centers,
-                            tracks.shape_params(self.radius), float(at.z0[5]), at.vmax, ref.geo,
-                            ref.ends, consts, out)
+        _kernels.check_plan(
+            states,
+            controls,
+            self.offsets,
+            tracks.centers,
+            tracks.shape_params(self.radius),
+            float(at.z0[5]),
+            at.vmax,
+            ref.geo,
+            ref.ends,
+            consts,
+            out,
+        )
         if out[0] == 0.0:
             return PlanCheck(states, controls, False, math.inf, math.nan, ())
         corridor = float(out[2])
@@ -140,6 +159,7 @@ class PlanChecker:
         if speed > c.bound_tolerance:
             faults.append(f"speed bound exceeded by {speed:.3g} m/s > tol {c.bound_tolerance:g} m/s")
         if rate > c.bound_tolerance:
-            faults.append(f"steering rate bound exceeded by {rate:.3g} rad/s > tol "
-                          f"{c.bound_tolerance:g} rad/s")
+            faults.append(
+                f"steering rate bound exceeded by {rate:.3g} rad/s > tol {c.bound_tolerance:g} rad/s"
+            )
         return tuple(faults)

@@ -126,8 +126,9 @@ def source_hash(source: str, compiler: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
-def compile_functions(name: str, functions: Sequence[ca.Function], *,
-                      directory: Path | None = None) -> Compiled:
+def compile_functions(
+    name: str, functions: Sequence[ca.Function], *, directory: Path | None = None
+) -> Compiled:
     """Compiled versions of ``functions`` (from the cache, or compiled now), or the originals
     with a note when that is not possible.
 
@@ -175,9 +176,13 @@ def _compile(source: str, compiler: str, lib: Path) -> str | None:
             src, out = Path(tmp) / f"{lib.stem}.c", Path(tmp) / lib.name
             src.write_text(source)
             _compile_count += 1
-            proc = subprocess.run([compiler, *CFLAGS, str(src), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True, timeout=COMPILE_TIMEOUT,
-                                  check=False)
+            proc = subprocess.run(
+                [compiler, *CFLAGS, str(src), "-o", str(out), "-lm"],
+                capture_output=True,
+                text=True,
+                timeout=COMPILE_TIMEOUT,
+                check=False,
+            )
             if proc.returncode != 0:
                 return f"{compiler} failed ({proc.returncode}): {proc.stderr.strip()[:300]}"
             os.replace(out, lib)
@@ -190,4 +195,3 @@ def _first(exc: BaseException) -> str:
     """First non-empty line of an exception's message."""
     lines = [s for s in str(exc).splitlines() if s.strip()]
     return lines[0] if lines else type(exc).__name__
-

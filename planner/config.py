@@ -33,8 +33,9 @@ QPSolver = Literal["hpipm", "piqp", "osqp", "daqp", "qpoases"]
 QP_SOLVERS: tuple[QPSolver, ...] = get_args(QPSolver)
 
 
-def check_real(name: str, value: object, *, lo: float = 0.0, hi: float = math.inf,
-               allow_lo: bool = False) -> float:
+def check_real(
+    name: str, value: object, *, lo: float = 0.0, hi: float = math.inf, allow_lo: bool = False
+) -> float:
     """A finite real configuration value (not a bool, not a string) in ``lo < value <= hi``
     (``lo <= value`` with ``allow_lo``).
 
@@ -44,8 +45,7 @@ def check_real(name: str, value: object, *, lo: float = 0.0, hi: float = math.in
         Naming the field, the admissible range and the value got.
     """
     if isinstance(value, bool) or not isinstance(value, Real):
-        raise ParameterError(f"{name} must be a real number, got {value!r} "
-                             f"({type(value).__name__})")
+        raise ParameterError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
     x = float(value)
     if not (math.isfinite(x) and (x >= lo if allow_lo else x > lo) and x <= hi):
         rng = f"{'[' if allow_lo else '('}{lo:g}, {hi:g}]"
@@ -92,7 +92,13 @@ class CostWeights:
 
     def __post_init__(self) -> None:
         for name in (
-            "lateral", "heading", "speed", "accel", "steer", "accel_rate", "steer_rate",
+            "lateral",
+            "heading",
+            "speed",
+            "accel",
+            "steer",
+            "accel_rate",
+            "steer_rate",
             "terminal",
         ):
             check_real(f"CostWeights.{name}", getattr(self, name), allow_lo=True)
@@ -234,20 +240,34 @@ class MPCConfig:
         """Chance-constraint level of each step ``0..N`` (shape ``(N+1,)``), see
         :func:`planner.constraints.step_confidences`."""
         return step_confidences(
-            self.horizon, confidence=self.confidence, horizon_risk=self.horizon_risk,
-            scheme=self.risk_scheme, far_confidence=self.far_confidence,
-            near_steps=self.near_steps)
+            self.horizon,
+            confidence=self.confidence,
+            horizon_risk=self.horizon_risk,
+            scheme=self.risk_scheme,
+            far_confidence=self.far_confidence,
+            near_steps=self.near_steps,
+        )
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("horizon", 2, 1000), ("n_slots", 1, 256), ("n_discs", 1, 16),
-                             ("max_iter", 1, 100_000), ("rti_max_iter", 1, 1000)):
+        for name, lo, hi in (
+            ("horizon", 2, 1000),
+            ("n_slots", 1, 256),
+            ("n_discs", 1, 16),
+            ("max_iter", 1, 100_000),
+            ("rti_max_iter", 1, 1000),
+        ):
             check_int(f"MPCConfig.{name}", getattr(self, name), lo, hi)
         check_real("MPCConfig.dt", self.dt, hi=10.0)
         self._check_choices()
         self._check_levels()
-        for name, upper in (("slack_penalty", 1e9), ("violation_tolerance", 1.0),
-                            ("corridor_tolerance", 1e3), ("stop_tolerance", 1e3),
-                            ("bound_tolerance", 1.0), ("max_heading_error", math.pi)):
+        for name, upper in (
+            ("slack_penalty", 1e9),
+            ("violation_tolerance", 1.0),
+            ("corridor_tolerance", 1e3),
+            ("stop_tolerance", 1e3),
+            ("bound_tolerance", 1.0),
+            ("max_heading_error", math.pi),
+        ):
             check_real(f"MPCConfig.{name}", getattr(self, name), hi=upper)
         for name in ("corridor_left", "corridor_right"):
             check_real(f"MPCConfig.{name}", getattr(self, name), hi=1e3, allow_lo=True)
@@ -267,8 +287,9 @@ class MPCConfig:
         if self.solver not in SOLVERS:
             raise ParameterError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         if not isinstance(self.qp_solver, str) or not self.qp_solver:
-            raise ParameterError(f"MPCConfig.qp_solver must be a CasADi conic plugin name, got "
-                                 f"{self.qp_solver!r}")
+            raise ParameterError(
+                f"MPCConfig.qp_solver must be a CasADi conic plugin name, got {self.qp_solver!r}"
+            )
         if self.rescue_solver is not None and self.rescue_solver not in RESCUE_SOLVERS:
             raise ParameterError(
                 f"MPCConfig.rescue_solver must be None, 'fatrop' or 'ipopt', got {self.rescue_solver!r}"
@@ -284,12 +305,13 @@ class MPCConfig:
         if not isinstance(self.verbose, bool):
             raise ParameterError(f"MPCConfig.verbose must be True or False, got {self.verbose!r}")
         if self.codegen is not None and not isinstance(self.codegen, bool):
-            raise ParameterError(f"MPCConfig.codegen must be True, False or None, got "
-                                 f"{self.codegen!r}")
+            raise ParameterError(f"MPCConfig.codegen must be True, False or None, got {self.codegen!r}")
         if self.qp_options is not None and not (
-                isinstance(self.qp_options, dict) and all(isinstance(k, str) for k in self.qp_options)):
-            raise ParameterError(f"MPCConfig.qp_options must be None or a dict with str keys, got "
-                                 f"{self.qp_options!r}")
+            isinstance(self.qp_options, dict) and all(isinstance(k, str) for k in self.qp_options)
+        ):
+            raise ParameterError(
+                f"MPCConfig.qp_options must be None or a dict with str keys, got {self.qp_options!r}"
+            )
 
     def _check_levels(self) -> None:
         """The chance-constraint levels, checked against the chance form."""
@@ -301,13 +323,15 @@ class MPCConfig:
         check_real("MPCConfig.near_horizon", self.near_horizon, hi=1e3, allow_lo=True)
         if self.far_confidence is not None:
             if self.horizon_risk is not None:
-                raise ParameterError(
-                    "MPCConfig.far_confidence cannot be combined with horizon_risk")
+                raise ParameterError("MPCConfig.far_confidence cannot be combined with horizon_risk")
             if self.far_confidence > self.confidence:
                 raise ParameterError(
                     f"MPCConfig.far_confidence ({self.far_confidence}) must not exceed "
-                    f"confidence ({self.confidence})")
+                    f"confidence ({self.confidence})"
+                )
         # fail at construction, not at the first solve, on a level the form cannot use
-        check_levels(self.step_levels(), self.chance_form,
-                     "MPCConfig.confidence / far_confidence / horizon_risk with chance_form "
-                     + repr(self.chance_form))
+        check_levels(
+            self.step_levels(),
+            self.chance_form,
+            "MPCConfig.confidence / far_confidence / horizon_risk with chance_form " + repr(self.chance_form),
+        )

@@ -43,9 +43,7 @@ RiskScheme = Literal["uniform", "linear"]
 RISK_SCHEMES: tuple[RiskScheme, ...] = get_args(RiskScheme)
 
 
-
-def risk_allocation(horizon_risk: float, n_steps: int, scheme: RiskScheme = "uniform"
-                    ) -> np.ndarray:
+def risk_allocation(horizon_risk: float, n_steps: int, scheme: RiskScheme = "uniform") -> np.ndarray:
     """Per-step risk levels ``delta_k`` whose sum is the whole-horizon risk bound.
 
     By Boole's inequality ``P(any step collides) <= sum_k P(step k collides) <= sum_k delta_k``,
@@ -82,8 +80,7 @@ def risk_allocation(horizon_risk: float, n_steps: int, scheme: RiskScheme = "uni
     return horizon_risk * (1.0 - 1e-6) * w / w.sum()
 
 
-def mahalanobis_radius(confidence: float | np.ndarray, form: ChanceForm = "halfplane"
-                       ) -> np.ndarray:
+def mahalanobis_radius(confidence: float | np.ndarray, form: ChanceForm = "halfplane") -> np.ndarray:
     """Scale ``k`` (in standard deviations) of the ellipse kept clear at ``confidence``.
 
     The planner keeps the ego body (grown by the pedestrian body) out of the ellipse
@@ -163,10 +160,11 @@ def step_confidences(
             raise ParameterError("far_confidence cannot be combined with horizon_risk")
         check_probability("far_confidence", far_confidence)
         if near_steps is None or not 0 <= int(near_steps):
-            raise ParameterError(f"near_steps must be an integer >= 0 with far_confidence, "
-                                 f"got {near_steps!r}")
+            raise ParameterError(
+                f"near_steps must be an integer >= 0 with far_confidence, got {near_steps!r}"
+            )
         levels = step_confidences(n_steps, confidence=confidence)
-        levels[int(near_steps) + 1:] = float(far_confidence)
+        levels[int(near_steps) + 1 :] = float(far_confidence)
         return levels
     if horizon_risk is None:
         check_probability("confidence", confidence)
@@ -199,12 +197,8 @@ class ObstacleArrays:
             check_shape("obstacles.shape_matrices", self.shape_matrices, (m, k, 2, 2)),
         )
         det = E[..., 0, 0] * E[..., 1, 1] - E[..., 0, 1] * E[..., 1, 0]
-        if np.any(E[..., 0, 0] <= 0) or np.any(det <= 0) or not np.allclose(
-            E[..., 0, 1], E[..., 1, 0]
-        ):
-            raise InputError(
-                "obstacles.shape_matrices must be symmetric positive definite 2x2 matrices"
-            )
+        if np.any(E[..., 0, 0] <= 0) or np.any(det <= 0) or not np.allclose(E[..., 0, 1], E[..., 1, 0]):
+            raise InputError("obstacles.shape_matrices must be symmetric positive definite 2x2 matrices")
         object.__setattr__(self, "centers", c)
         object.__setattr__(self, "shape_matrices", E)
 
@@ -239,8 +233,7 @@ class ObstacleTracks:
         return int(self.centers.shape[0])
 
     def __post_init__(self) -> None:
-        radii = np.zeros(self.centers.shape[0]) if self.radii is None else np.asarray(
-            self.radii, dtype=float)
+        radii = np.zeros(self.centers.shape[0]) if self.radii is None else np.asarray(self.radii, dtype=float)
         object.__setattr__(self, "radii", radii)
 
     @property
@@ -276,9 +269,12 @@ def _shape_params(semi_axes: np.ndarray, angles: np.ndarray, growth: np.ndarray)
     """``(E11, E12, E22)`` ``(T, K, 3)`` of ellipses ``semi_axes, angles`` grown by discs of
     radius ``growth`` ``(T, 1)`` [m] (see :func:`planner._kernels.shape_params`)."""
     out = np.empty(angles.shape + (3,))
-    _kernels.shape_params(np.ascontiguousarray(semi_axes, dtype=float),
-                          np.ascontiguousarray(angles, dtype=float),
-                          np.ascontiguousarray(growth[:, 0], dtype=float), out)
+    _kernels.shape_params(
+        np.ascontiguousarray(semi_axes, dtype=float),
+        np.ascontiguousarray(angles, dtype=float),
+        np.ascontiguousarray(growth[:, 0], dtype=float),
+        out,
+    )
     return out
 
 
@@ -324,8 +320,9 @@ def _check_radii(radii: object, n: int, per: str) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _interpolation(time_offset: float, dt: float, n_steps: int, ts: float, horizon: int
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _interpolation(
+    time_offset: float, dt: float, n_steps: int, ts: float, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps ``j0, j1`` of a prediction (step ``ts`` [s], ``horizon`` steps) around each grid
     time ``time_offset + k dt`` [s] and the weight ``w`` of ``j1`` (shared between calls: not
     to be modified)."""
@@ -336,8 +333,13 @@ def _interpolation(time_offset: float, dt: float, n_steps: int, ts: float, horiz
     return j0, j1, j - j0
 
 
-def _resample(items: list[tuple[Branch, float]], grid: tuple[np.ndarray, ...], scale: np.ndarray,
-              growth: np.ndarray | None, out: tuple[np.ndarray, ...]) -> None:
+def _resample(
+    items: list[tuple[Branch, float]],
+    grid: tuple[np.ndarray, ...],
+    scale: np.ndarray,
+    growth: np.ndarray | None,
+    out: tuple[np.ndarray, ...],
+) -> None:
     """Ellipses (centres, semi-axes, angles and, with ``growth``, the shape parameters grown by
     it: ``out``) of branches of one time grid, their means and position covariances
     interpolated linearly in time."""
@@ -355,8 +357,9 @@ def _resample(items: list[tuple[Branch, float]], grid: tuple[np.ndarray, ...], s
         check_finite("predicted covariances", covs[:, :, :2, :2])
 
 
-def _grouped(predictions: Sequence[Prediction], radii: np.ndarray
-             ) -> dict[tuple[float, int], list[tuple[Branch, float]]]:
+def _grouped(
+    predictions: Sequence[Prediction], radii: np.ndarray
+) -> dict[tuple[float, int], list[tuple[Branch, float]]]:
     """The branches with their body radii, grouped by time grid ``(ts, horizon)``."""
     groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}
     for i, (pred, radius) in enumerate(zip(predictions, radii.tolist(), strict=True)):
@@ -399,8 +402,9 @@ def tracks_from_predictions(
     confidences = check_shape("confidences", confidences, (n_steps + 1,))
     if scale is None:
         scale = mahalanobis_radius(confidences, chance_form)
-    radii = np.zeros(len(predictions)) if radii is None else _check_radii(
-        radii, len(predictions), "prediction")
+    radii = (
+        np.zeros(len(predictions)) if radii is None else _check_radii(radii, len(predictions), "prediction")
+    )
     groups = _grouped(predictions, radii)  # one pass per grid
     T = sum(len(items) for items in groups.values())
     if T == 0:
@@ -418,8 +422,7 @@ def tracks_from_predictions(
             _resample(items, grid, scale, None, (centers[rows], axes[rows], angles[rows]))
         else:  # the growth of ObstacleTracks.growth(inflate)
             growth = float(inflate) + np.asarray(rad)
-            _resample(items, grid, scale, growth,
-                      (centers[rows], axes[rows], angles[rows], params[rows]))
+            _resample(items, grid, scale, growth, (centers[rows], axes[rows], angles[rows], params[rows]))
         rad_all.extend(rad)
     tracks = ObstacleTracks(centers, axes, angles, np.asarray(rad_all))
     if params is not None and inflate is not None:
@@ -459,13 +462,18 @@ def as_obstacle_tracks(
         obstacles = [obstacles]
     if isinstance(obstacles, Sequence) and not isinstance(obstacles, str | bytes):
         return tracks_from_predictions(
-            list(obstacles), dt=dt, n_steps=n_steps, confidences=confidences,
-            time_offset=time_offset, radii=radii, chance_form=chance_form, scale=scale,
+            list(obstacles),
+            dt=dt,
+            n_steps=n_steps,
+            confidences=confidences,
+            time_offset=time_offset,
+            radii=radii,
+            chance_form=chance_form,
+            scale=scale,
             inflate=inflate,
         )
     raise InputError(
-        "obstacles must be None, an ObstacleArrays or a list of Prediction, "
-        f"got {type(obstacles).__name__}"
+        f"obstacles must be None, an ObstacleArrays or a list of Prediction, got {type(obstacles).__name__}"
     )
 
 
@@ -490,8 +498,7 @@ class SlotArrays:
     n_dropped: int
 
 
-def fill_slots(out: np.ndarray, tracks: ObstacleTracks, ego_positions: np.ndarray,
-               inflate: float) -> int:
+def fill_slots(out: np.ndarray, tracks: ObstacleTracks, ego_positions: np.ndarray, inflate: float) -> int:
     """Write the solver's slot parameters for steps ``1..N`` into ``out``: the nearest
     ellipses per step, the rest parked.
 
@@ -514,8 +521,14 @@ def fill_slots(out: np.ndarray, tracks: ObstacleTracks, ego_positions: np.ndarra
         Largest number of tracks left out at one step (0 when all fit).
     """
     n_slots = out.shape[1]
-    _kernels.fill_slots(out, tracks.centers, tracks.semi_axes, tracks.growth(inflate)[:, 0],
-                        tracks.shape_params(inflate), np.ascontiguousarray(ego_positions))
+    _kernels.fill_slots(
+        out,
+        tracks.centers,
+        tracks.semi_axes,
+        tracks.growth(inflate)[:, 0],
+        tracks.shape_params(inflate),
+        np.ascontiguousarray(ego_positions),
+    )
     return max(0, tracks.n_tracks - n_slots)
 
 
@@ -538,25 +551,23 @@ def assign_slots(
     out = np.empty((ego_positions.shape[0] - 1, n_slots, 5))
     n_dropped = fill_slots(out, tracks, ego_positions, inflate)
     active = np.zeros(out.shape[:2], dtype=bool)
-    active[:, :min(tracks.n_tracks, n_slots)] = True
+    active[:, : min(tracks.n_tracks, n_slots)] = True
     return SlotArrays(out[..., :2], out[..., 2:], active, n_dropped)
 
 
-def ellipse_values(
-    disc_positions: np.ndarray, tracks: ObstacleTracks, inflate: float
-) -> np.ndarray:
+def ellipse_values(disc_positions: np.ndarray, tracks: ObstacleTracks, inflate: float) -> np.ndarray:
     """``(p - c)^T E (p - c)`` for every track, step and disc: shape ``(T, K, n_discs)``.
 
     ``disc_positions`` is ``(K, n_discs, 2)`` on the same grid as the tracks.
     """
     if tracks.n_tracks == 0:
         return np.zeros((0,) + disc_positions.shape[:2])
-    return _quadratic(disc_positions[..., 0], disc_positions[..., 1], tracks.centers,
-                      tracks.shape_params(inflate))
+    return _quadratic(
+        disc_positions[..., 0], disc_positions[..., 1], tracks.centers, tracks.shape_params(inflate)
+    )
 
 
-def _quadratic(px: np.ndarray, py: np.ndarray, centers: np.ndarray, e: np.ndarray
-               ) -> np.ndarray:
+def _quadratic(px: np.ndarray, py: np.ndarray, centers: np.ndarray, e: np.ndarray) -> np.ndarray:
     """``(p - c)^T E (p - c)`` ``(T, K, D)`` of disc positions ``px, py`` ``(K, D)`` in
     ellipses ``centers`` ``(T, K, 2)``, ``e = (E11, E12, E22)`` ``(T, K, 3)``."""
     dx = px[None] - centers[:, :, None, 0]
@@ -565,12 +576,16 @@ def _quadratic(px: np.ndarray, py: np.ndarray, centers: np.ndarray, e: np.ndarra
     return e11 * dx * dx + 2.0 * e12 * dx * dy + e22 * dy * dy
 
 
-def min_ellipse_value(states: np.ndarray, offsets: np.ndarray, tracks: ObstacleTracks,
-                      inflate: float) -> float:
+def min_ellipse_value(
+    states: np.ndarray, offsets: np.ndarray, tracks: ObstacleTracks, inflate: float
+) -> float:
     """Smallest ``(p - c)^T E (p - c)`` over every track, disc and step ``1..N`` of
     ``states`` ``(N+1, 4)`` (discs at ``offsets`` [m] along the heading; ``inf`` without
     tracks)."""
     if tracks.n_tracks == 0:
         return math.inf
-    return float(_kernels.min_ellipse_value(np.ascontiguousarray(states, dtype=float), offsets,
-                                            tracks.centers, tracks.shape_params(inflate)))
+    return float(
+        _kernels.min_ellipse_value(
+            np.ascontiguousarray(states, dtype=float), offsets, tracks.centers, tracks.shape_params(inflate)
+        )
+    )

@@ -54,8 +54,10 @@ class FailSafePlanner:
 
     def __init__(self, config: MPCConfig) -> None:
         if config.far_confidence is None:
-            raise ParameterError("FailSafePlanner needs MPCConfig.far_confidence (the nominal "
-                                 "plan's level beyond near_horizon)")
+            raise ParameterError(
+                "FailSafePlanner needs MPCConfig.far_confidence (the nominal "
+                "plan's level beyond near_horizon)"
+            )
         self.config = config
         self.nominal = MPCPlanner(config)
         self.safe = MPCPlanner(replace(config, far_confidence=None))
@@ -79,9 +81,14 @@ class FailSafePlanner:
         self._safe_in_use = False
         self.n_rejected = 0
 
-    def braking_violation(self, plan: PlanResult, obstacles: object, *,
-                          time_offset: float = 0.0,
-                          obstacle_radii: Sequence[float] | np.ndarray | None = None) -> float:
+    def braking_violation(
+        self,
+        plan: PlanResult,
+        obstacles: object,
+        *,
+        time_offset: float = 0.0,
+        obstacle_radii: Sequence[float] | np.ndarray | None = None,
+    ) -> float:
         """Largest entry ``1 - (p - c)^T E (p - c)`` into the full-level ellipses (steps
         ``1..N``) of braking hard from the plan's step 1 along its path (0: none entered).
 
@@ -95,11 +102,17 @@ class FailSafePlanner:
         c = self.config
         N = c.horizon
         states, controls = plan.states, plan.controls
-        stop, _ = braking_plan(states[1], N - 1, c.dt, c.vehicle, last_states=states[1:],
-                               last_controls=controls[1:], steer_prev=float(controls[0, 1]))
+        stop, _ = braking_plan(
+            states[1],
+            N - 1,
+            c.dt,
+            c.vehicle,
+            last_states=states[1:],
+            last_controls=controls[1:],
+            steer_prev=float(controls[0, 1]),
+        )
         path = np.vstack([states[:1], stop])  # step k of the continuation is at time k dt
-        tracks = self.safe.obstacle_tracks(obstacles, time_offset=time_offset,
-                                           obstacle_radii=obstacle_radii)
+        tracks = self.safe.obstacle_tracks(obstacles, time_offset=time_offset, obstacle_radii=obstacle_radii)
         return self.safe.max_violation(path, tracks)
 
     def solve(
@@ -121,15 +134,22 @@ class FailSafePlanner:
         # shapes are programming errors; non-finite values give the nominal planner's flagged
         # braking fallback (a closed loop is never crashed by one bad measurement)
         x0 = check_shape("x0", np.asarray(x0, dtype=float), (4,))
-        u_last = self._last_u if u_prev is None else check_shape(
-            "u_prev", np.asarray(u_prev, dtype=float), (2,))
-        kw: dict[str, Any] = {"reference": reference, "u_prev": u_last, "stop_s": stop_s,
-                              "time_offset": time_offset, "speed_limit": speed_limit,
-                              "obstacle_radii": obstacle_radii}
+        u_last = (
+            self._last_u if u_prev is None else check_shape("u_prev", np.asarray(u_prev, dtype=float), (2,))
+        )
+        kw: dict[str, Any] = {
+            "reference": reference,
+            "u_prev": u_last,
+            "stop_s": stop_s,
+            "time_offset": time_offset,
+            "speed_limit": speed_limit,
+            "obstacle_radii": obstacle_radii,
+        }
         nominal = self.nominal.solve(x0, obstacles, **kw)
         if not nominal.used_fallback:
-            viol = self.braking_violation(nominal, obstacles, time_offset=time_offset,
-                                          obstacle_radii=obstacle_radii)
+            viol = self.braking_violation(
+                nominal, obstacles, time_offset=time_offset, obstacle_radii=obstacle_radii
+            )
             if viol <= self.config.violation_tolerance:
                 if self._safe_in_use:  # its warm start is stale from now on
                     self.safe.reset()
@@ -143,6 +163,9 @@ class FailSafePlanner:
         self._safe_in_use = True
         safe = self.safe.solve(x0, obstacles, **kw)
         self._last_u = safe.controls[0].copy()
-        return replace(safe, status=f"fail-safe rejected ({reason}): {safe.status}",
-                       solve_time_s=safe.solve_time_s + nominal.solve_time_s,
-                       iterations=safe.iterations + nominal.iterations)
+        return replace(
+            safe,
+            status=f"fail-safe rejected ({reason}): {safe.status}",
+            solve_time_s=safe.solve_time_s + nominal.solve_time_s,
+            iterations=safe.iterations + nominal.iterations,
+        )

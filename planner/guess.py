@@ -54,8 +54,7 @@ class WarmStart:
         if self._braking is not None:
             xs, us = self._braking
             self._braking = None
-            Z = np.hstack([np.vstack([xs[1:], xs[-1:]]),
-                           np.vstack([us, us[-1:], us[-1:]])[: N + 1]])
+            Z = np.hstack([np.vstack([xs[1:], xs[-1:]]), np.vstack([us, us[-1:], us[-1:]])[: N + 1]])
             U = np.zeros((N, N_INPUT))
             U[:, :NU] = np.vstack([us[1:], us[-1:]])
             Z[0] = z0
@@ -63,8 +62,7 @@ class WarmStart:
         return cold_guess(self.layout, self.dt, z0, reference, s0)
 
 
-def cold_guess(layout: Layout, dt: float, z0: np.ndarray, reference: ReferencePath, s0: float
-               ) -> np.ndarray:
+def cold_guess(layout: Layout, dt: float, z0: np.ndarray, reference: ReferencePath, s0: float) -> np.ndarray:
     """A run along the path from the arc length ``s0`` [m] at the current speed, inputs held.
 
     Parameters

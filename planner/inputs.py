@@ -29,8 +29,11 @@ def obstacle_fault(obstacles: object) -> str | None:
     all, which :func:`planner.constraints.as_obstacle_tracks` reports)."""
     if isinstance(obstacles, ObstacleArrays):
         arrays = (obstacles.centers, obstacles.shape_matrices)
-        return None if all(np.all(np.isfinite(a)) for a in arrays) else \
-            "obstacles (ObstacleArrays) hold non-finite values"
+        return (
+            None
+            if all(np.all(np.isfinite(a)) for a in arrays)
+            else "obstacles (ObstacleArrays) hold non-finite values"
+        )
     preds = [obstacles] if isinstance(obstacles, Prediction) else obstacles
     if not isinstance(preds, Sequence) or isinstance(preds, str | bytes):
         return None
@@ -54,8 +57,15 @@ def _first_nonfinite(name: str, arr: np.ndarray) -> str | None:
     return f"{name}[{bad[0]}] is {arr[bad[0]]}" if bad.size else None
 
 
-def input_fault(x0: np.ndarray, u_last: np.ndarray, obstacles: object, stop_s: float | None,
-                time_offset: float, speed_limit: float | None, radii: object) -> str | None:
+def input_fault(
+    x0: np.ndarray,
+    u_last: np.ndarray,
+    obstacles: object,
+    stop_s: float | None,
+    time_offset: float,
+    speed_limit: float | None,
+    radii: object,
+) -> str | None:
     """The first non-finite input of :meth:`planner.MPCPlanner.solve`, described for the
     fallback's status (None: every input is finite). Predictions are only checked when their
     resampling fails (see ``MPCPlanner.obstacle_tracks``): a walk over every branch costs a
@@ -64,8 +74,7 @@ def input_fault(x0: np.ndarray, u_last: np.ndarray, obstacles: object, stop_s: f
         fault = _first_nonfinite(name, arr)
         if fault is not None:
             return fault
-    for name, value in (("stop_s", stop_s), ("time_offset", time_offset),
-                        ("speed_limit", speed_limit)):
+    for name, value in (("stop_s", stop_s), ("time_offset", time_offset), ("speed_limit", speed_limit)):
         if nonfinite(value):
             return f"{name} is {value}"
     if radii is not None and not isinstance(radii, str):
@@ -78,9 +87,16 @@ def input_fault(x0: np.ndarray, u_last: np.ndarray, obstacles: object, stop_s: f
     return obstacle_fault(obstacles) if isinstance(obstacles, ObstacleArrays) else None
 
 
-def check_call(config: MPCConfig, x0: object, reference: object, u_prev: object,
-               stop_s: object, confidence: float | None, horizon_risk: float | None,
-               speed_limit: float | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+def check_call(
+    config: MPCConfig,
+    x0: object,
+    reference: object,
+    u_prev: object,
+    stop_s: object,
+    confidence: float | None,
+    horizon_risk: float | None,
+    speed_limit: float | None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Shapes and types of the arguments (programming errors raise; non-finite values are
     left to :func:`input_fault`).
 
@@ -104,8 +120,10 @@ def check_call(config: MPCConfig, x0: object, reference: object, u_prev: object,
     if confidence is None and horizon_risk is None:
         return x0, u_last, None
     levels = step_confidences(
-        config.horizon, confidence=config.confidence if confidence is None else confidence,
-        horizon_risk=horizon_risk, scheme=config.risk_scheme,
+        config.horizon,
+        confidence=config.confidence if confidence is None else confidence,
+        horizon_risk=horizon_risk,
+        scheme=config.risk_scheme,
     )
     check_levels(levels, config.chance_form, "solve(confidence=/horizon_risk=)")
     return x0, u_last, levels

@@ -67,9 +67,13 @@ class Layout:
         u_idx = np.array([k * stride + NZ + np.arange(N_INPUT) for k in range(N)])
         off_obs = NZ + (N + 1) * N_REF
         values = {
-            "stride": stride, "n_w": N * stride + NZ, "z_idx": z_idx, "u_idx": u_idx,
+            "stride": stride,
+            "n_w": N * stride + NZ,
+            "z_idx": z_idx,
+            "u_idx": u_idx,
             "speed_idx": z_idx[1:, 3],
-            "off_ref": NZ, "off_obs": off_obs,
+            "off_ref": NZ,
+            "off_obs": off_obs,
             "n_params": off_obs + N * N_SLOT * self.n_slots + N_GLOBAL,
             "n_path": 1 + self.n_slots * self.n_discs + 3,
         }
@@ -79,34 +83,34 @@ class Layout:
     def slot_block(self, p: np.ndarray) -> np.ndarray:
         """The slot parameters of ``p`` as a writable view ``(N, n_slots, 5)``."""
         end = self.off_obs + self.horizon * N_SLOT * self.n_slots
-        return p[self.off_obs: end].reshape(self.horizon, self.n_slots, N_SLOT)
+        return p[self.off_obs : end].reshape(self.horizon, self.n_slots, N_SLOT)
 
     def reference_block(self, p: np.ndarray) -> np.ndarray:
         """The reference parameters of ``p`` as a writable view ``(N+1, 5)``."""
-        return p[self.off_ref: self.off_obs].reshape(self.horizon + 1, N_REF)
+        return p[self.off_ref : self.off_obs].reshape(self.horizon + 1, N_REF)
 
     def states(self, w: np.ndarray) -> np.ndarray:
         """``[px, py, psi, v]`` of every step ``(N+1, 4)`` in ``w`` (a copy)."""
         N, s = self.horizon, self.stride
         out = np.empty((N + 1, NX))
         out[:N] = w[: N * s].reshape(N, s)[:, :NX]
-        out[N] = w[N * s: N * s + NX]
+        out[N] = w[N * s : N * s + NX]
         return out
 
     def controls(self, w: np.ndarray) -> np.ndarray:
         """``[a, delta]`` of every stage ``(N, 2)`` in ``w`` (a view)."""
         N, s = self.horizon, self.stride
-        return w[: N * s].reshape(N, s)[:, NZ: NZ + NU]
+        return w[: N * s].reshape(N, s)[:, NZ : NZ + NU]
 
     def shifted(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
         """``w`` one step on: stage ``k`` takes stage ``k + 1``'s variables, the last stage
         keeps its input and takes ``z_N``, ``z_N`` is kept, ``z_0 = z0``."""
         N, s = self.horizon, self.stride
         out = np.empty_like(w)
-        out[: (N - 1) * s] = w[s: N * s]
-        out[(N - 1) * s: (N - 1) * s + NZ] = w[N * s:]
-        out[(N - 1) * s + NZ: N * s] = w[(N - 1) * s + NZ: N * s]
-        out[N * s:] = w[N * s:]
+        out[: (N - 1) * s] = w[s : N * s]
+        out[(N - 1) * s : (N - 1) * s + NZ] = w[N * s :]
+        out[(N - 1) * s + NZ : N * s] = w[(N - 1) * s + NZ : N * s]
+        out[N * s :] = w[N * s :]
         out[:NZ] = z0
         return out
 

@@ -159,7 +159,9 @@ class MPCPlanner:
         self._policy = RetryPolicy(c.violation_tolerance, cold_restarts=c.solver == "rti")
         self._rescue = (
             MPCPlanner(replace(c, solver=c.rescue_solver, rescue_solver=None))
-            if c.rescue_solver is not None and self._qp_based else None)
+            if c.rescue_solver is not None and self._qp_based
+            else None
+        )
         self._params = np.zeros(self.layout.n_params)  # filled per solver run
         self._warm = WarmStart(self.layout, c.dt)
         self.reset()
@@ -170,8 +172,7 @@ class MPCPlanner:
         model = stage_model(c, self._offsets)
         rollout = casadi_step(c.dt, c.vehicle).mapaccum("rollout", c.horizon)
         if self._qp_based:
-            return QPIterations(c, self.layout, model, rollout, self._bounds, self._u_lo,
-                                self._u_hi)
+            return QPIterations(c, self.layout, model, rollout, self._bounds, self._u_lo, self._u_hi)
         return NLPSolver(c, self.layout, model, rollout)
 
     @property
@@ -263,14 +264,17 @@ class MPCPlanner:
             Both ``confidence`` and ``horizon_risk``, or a negative ``speed_limit``.
         """
         t_start = time.perf_counter()
-        x0, u_prev, levels = check_call(self.config, x0, reference, u_prev, stop_s, confidence,
-                                        horizon_risk, speed_limit)
+        x0, u_prev, levels = check_call(
+            self.config, x0, reference, u_prev, stop_s, confidence, horizon_risk, speed_limit
+        )
         u_last = self._last_u if u_prev is None else u_prev
         confidences = self._confidences if levels is None else levels
-        fault = input_fault(x0, u_last, obstacles, stop_s, time_offset, speed_limit,
-                            obstacle_radii)
-        tracks = None if fault is not None else self._obstacle_tracks(
-            obstacles, confidences, time_offset, obstacle_radii)
+        fault = input_fault(x0, u_last, obstacles, stop_s, time_offset, speed_limit, obstacle_radii)
+        tracks = (
+            None
+            if fault is not None
+            else self._obstacle_tracks(obstacles, confidences, time_offset, obstacle_radii)
+        )
         if isinstance(tracks, str):
             fault = tracks
         if fault is not None or not isinstance(tracks, ObstacleTracks):
@@ -278,21 +282,40 @@ class MPCPlanner:
         z0 = np.concatenate([x0, u_last])
         t_solver = time.perf_counter()
         at = self._situation(z0, tracks, reference, stop_s, speed_limit)
-        decision = self._decide(at, obstacles, {
-            "stop_s": stop_s, "time_offset": time_offset, "confidence": confidence,
-            "horizon_risk": horizon_risk, "speed_limit": speed_limit,
-            "obstacle_radii": obstacle_radii})
+        decision = self._decide(
+            at,
+            obstacles,
+            {
+                "stop_s": stop_s,
+                "time_offset": time_offset,
+                "confidence": confidence,
+                "horizon_risk": horizon_risk,
+                "speed_limit": speed_limit,
+                "obstacle_radii": obstacle_radii,
+            },
+        )
         solver_time = time.perf_counter() - t_solver
         return self._result(decision, at, confidences, t_start, solver_time)
 
-    def obstacle_tracks(self, obstacles: object, *, time_offset: float = 0.0,
-                        obstacle_radii: Sequence[float] | np.ndarray | None = None
-                        ) -> ObstacleTracks:
+    def obstacle_tracks(
+        self,
+        obstacles: object,
+        *,
+        time_offset: float = 0.0,
+        obstacle_radii: Sequence[float] | np.ndarray | None = None,
+    ) -> ObstacleTracks:
         """The obstacles of :meth:`solve` on the MPC grid at the config's levels."""
         return as_obstacle_tracks(
-            obstacles, dt=self.config.dt, n_steps=self.config.horizon,
-            confidences=self._confidences, time_offset=time_offset, radii=obstacle_radii,
-            chance_form=self.config.chance_form, scale=self._scale, inflate=self._radius)
+            obstacles,
+            dt=self.config.dt,
+            n_steps=self.config.horizon,
+            confidences=self._confidences,
+            time_offset=time_offset,
+            radii=obstacle_radii,
+            chance_form=self.config.chance_form,
+            scale=self._scale,
+            inflate=self._radius,
+        )
 
     def max_violation(self, states: np.ndarray, tracks: ObstacleTracks) -> float:
         """Largest ``1 - (p - c)^T E (p - c)`` of ``states`` ``(N+1, 4)`` over all tracks,
@@ -300,8 +323,13 @@ class MPCPlanner:
         return self._checker.violation(states, tracks)
 
     # ------------------------------------------------------------------ solve steps
-    def _obstacle_tracks(self, obstacles: object, confidences: np.ndarray, time_offset: float,
-                         radii: Sequence[float] | np.ndarray | None) -> ObstacleTracks | str:
+    def _obstacle_tracks(
+        self,
+        obstacles: object,
+        confidences: np.ndarray,
+        time_offset: float,
+        radii: Sequence[float] | np.ndarray | None,
+    ) -> ObstacleTracks | str:
         """The obstacles resampled onto the grid, or the first non-finite value among them
         (for the fallback's status) when the resampling rejects them for that.
 
@@ -314,17 +342,30 @@ class MPCPlanner:
         scale = self._scale if confidences is self._confidences else None
         try:
             return as_obstacle_tracks(
-                obstacles, dt=c.dt, n_steps=c.horizon, confidences=confidences,
-                time_offset=time_offset, radii=radii, chance_form=c.chance_form, scale=scale,
-                inflate=self._radius)
+                obstacles,
+                dt=c.dt,
+                n_steps=c.horizon,
+                confidences=confidences,
+                time_offset=time_offset,
+                radii=radii,
+                chance_form=c.chance_form,
+                scale=scale,
+                inflate=self._radius,
+            )
         except (InputError, ParameterError):
             fault = obstacle_fault(obstacles)
             if fault is None:
                 raise
             return fault
 
-    def _situation(self, z0: np.ndarray, tracks: ObstacleTracks, reference: ReferencePath,
-                   stop_s: float | None, speed_limit: float | None) -> Situation:
+    def _situation(
+        self,
+        z0: np.ndarray,
+        tracks: ObstacleTracks,
+        reference: ReferencePath,
+        stop_s: float | None,
+        speed_limit: float | None,
+    ) -> Situation:
         """The call's data shared by its solver runs: bounds, the current arc length."""
         vmax = self._bounds.speed_bounds(float(z0[3]), speed_limit)
         lbx, ubx = self._bounds.bounds(z0, vmax)
@@ -340,15 +381,18 @@ class MPCPlanner:
         if heading > c.max_heading_error:
             return Decision.refused(
                 f"infeasible: x0 faces against the reference (heading error {heading:.2f} rad "
-                f"> max_heading_error {c.max_heading_error:.2f} rad)")
+                f"> max_heading_error {c.max_heading_error:.2f} rad)"
+            )
         warm = self._warm.available
-        rescue = None if self._rescue is None else (
-            lambda best: self._rescued(best, at, obstacles, kw))
+        rescue = None if self._rescue is None else (lambda best: self._rescued(best, at, obstacles, kw))
         return self._policy.decide(
             lambda: self._attempt(self._warm.guess(at.z0, at.reference, at.s0), at),
             lambda: self._attempt(cold_guess(self.layout, c.dt, at.z0, at.reference, at.s0), at),
-            warm=warm, start_speed=float(at.z0[3]), reference_speed=at.reference.speed,
-            rescue=rescue)
+            warm=warm,
+            start_speed=float(at.z0[3]),
+            reference_speed=at.reference.speed,
+            rescue=rescue,
+        )
 
     def _heading_error(self, at: Situation) -> float:
         """Heading difference [rad] in ``[0, pi]`` of the current state to the path direction
@@ -371,8 +415,7 @@ class MPCPlanner:
             run = SolverRun(w0, False, f"solver error: {exc}".splitlines()[0], 0)
         return Attempt(run.w, run.ok, run.status, run.iterations, check(run.w), n_dropped)
 
-    def _run(self, w0: np.ndarray, at: Situation, acceptable: Callable[[np.ndarray], bool]
-             ) -> SolverRun:
+    def _run(self, w0: np.ndarray, at: Situation, acceptable: Callable[[np.ndarray], bool]) -> SolverRun:
         """One run of the solver from ``w0`` with the filled parameters."""
         if isinstance(self.solver, QPIterations):
             return self.solver.run(w0, self._params, at.vmax, acceptable)
@@ -384,12 +427,30 @@ class MPCPlanner:
         headings unwrapped to the guess's), the obstacle slots (nearest to the guess first),
         corridor and stop line; returns the most tracks left out at one step."""
         c, ref, reach, tracks = self.config, at.reference, self._checker.reach, at.tracks
-        consts = np.array([at.s0 + 0.5 * reach, 0.5 * reach + 10.0,
-                           min(ref.speed, c.vehicle.v_max), c.corridor_left, c.corridor_right,
-                           at.s_stop])
-        _kernels.fill_params(self._params, N_REF, guess, at.z0, at.s0, ref.geo, ref.ends, consts,
-                             tracks.centers, tracks.semi_axes, tracks.growth(self._radius)[:, 0],
-                             tracks.shape_params(self._radius))
+        consts = np.array(
+            [
+                at.s0 + 0.5 * reach,
+                0.5 * reach + 10.0,
+                min(ref.speed, c.vehicle.v_max),
+                c.corridor_left,
+                c.corridor_right,
+                at.s_stop,
+            ]
+        )
+        _kernels.fill_params(
+            self._params,
+            N_REF,
+            guess,
+            at.z0,
+            at.s0,
+            ref.geo,
+            ref.ends,
+            consts,
+            tracks.centers,
+            tracks.semi_axes,
+            tracks.growth(self._radius)[:, 0],
+            tracks.shape_params(self._radius),
+        )
         return max(0, tracks.n_tracks - c.n_slots)
 
     def _check_plan(self, w: np.ndarray, w0: np.ndarray, at: Situation) -> PlanCheck:
@@ -411,8 +472,9 @@ class MPCPlanner:
         xs[1:, 3] = np.maximum(xs[1:, 3], 0.0)
         return xs
 
-    def _rescued(self, best: Attempt, at: Situation, obstacles: object, kw: dict[str, Any]
-                 ) -> tuple[Attempt, int]:
+    def _rescued(
+        self, best: Attempt, at: Situation, obstacles: object, kw: dict[str, Any]
+    ) -> tuple[Attempt, int]:
         """The rescue solver's plan from a cold start (``best`` if it falls back too) and its
         iterations; ``kw`` are the remaining :meth:`solve` arguments."""
         rescue = self._rescue
@@ -425,11 +487,13 @@ class MPCPlanner:
             return best, r.iterations
         w = self.layout.assemble(*rescue.layout.stage_variables(rescue._warm.solution))
         plan = PlanCheck(r.states, r.controls, True, r.max_violation, r.corridor_violation, ())
-        return replace(best, w=w, ok=True, plan=plan,
-                       status=f"rescued by {rescue.config.solver}: {r.status}"), r.iterations
+        return replace(
+            best, w=w, ok=True, plan=plan, status=f"rescued by {rescue.config.solver}: {r.status}"
+        ), r.iterations
 
-    def _result(self, decision: Decision, at: Situation, confidences: np.ndarray,
-                t_start: float, solver_time: float) -> PlanResult:
+    def _result(
+        self, decision: Decision, at: Situation, confidences: np.ndarray, t_start: float, solver_time: float
+    ) -> PlanResult:
         """Adopt the accepted plan (the next warm start) or brake; the result."""
         best = decision.attempt
         if best is None or not decision.accepted:
@@ -444,16 +508,25 @@ class MPCPlanner:
             self._last_u = controls[0].copy()
         self._s_hint = at.s0
         return PlanResult(
-            success=decision.accepted, status=status, states=states, controls=controls,
-            solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time,
-            iterations=int(decision.iterations), max_violation=float(viol),
-            used_fallback=not decision.accepted, n_obstacles=at.tracks.n_tracks,
-            n_dropped=0 if best is None else best.n_dropped, corridor_violation=corridor,
-            confidences=confidences.copy(), solver=self.config.solver,
+            success=decision.accepted,
+            status=status,
+            states=states,
+            controls=controls,
+            solve_time_s=time.perf_counter() - t_start,
+            solver_time_s=solver_time,
+            iterations=int(decision.iterations),
+            max_violation=float(viol),
+            used_fallback=not decision.accepted,
+            n_obstacles=at.tracks.n_tracks,
+            n_dropped=0 if best is None else best.n_dropped,
+            corridor_violation=corridor,
+            confidences=confidences.copy(),
+            solver=self.config.solver,
         )
 
-    def _input_fallback(self, x0: np.ndarray, u_last: np.ndarray, fault: str,
-                        confidences: np.ndarray, t_start: float) -> PlanResult:
+    def _input_fallback(
+        self, x0: np.ndarray, u_last: np.ndarray, fault: str, confidences: np.ndarray, t_start: float
+    ) -> PlanResult:
         """The flagged braking fallback for a non-finite input (nothing is solved or checked:
         ``max_violation`` and ``corridor_violation`` are NaN). Non-finite entries of ``x0`` are
         taken from the last plan's prediction of the current state; without one, the speed is
@@ -464,10 +537,20 @@ class MPCPlanner:
         steer = float(u_last[1]) if np.isfinite(u_last[1]) else float(self._last_u[1])
         states, controls = self._fallback(start, steer)
         return PlanResult(
-            success=False, status=f"fallback: input: {fault}", states=states, controls=controls,
-            solve_time_s=time.perf_counter() - t_start, solver_time_s=0.0, iterations=0,
-            max_violation=math.nan, used_fallback=True, n_obstacles=0, n_dropped=0,
-            corridor_violation=math.nan, confidences=confidences.copy(), solver=self.config.solver,
+            success=False,
+            status=f"fallback: input: {fault}",
+            states=states,
+            controls=controls,
+            solve_time_s=time.perf_counter() - t_start,
+            solver_time_s=0.0,
+            iterations=0,
+            max_violation=math.nan,
+            used_fallback=True,
+            n_obstacles=0,
+            n_dropped=0,
+            corridor_violation=math.nan,
+            confidences=confidences.copy(),
+            solver=self.config.solver,
         )
 
     def _fallback(self, x0: np.ndarray, steer_prev: float) -> tuple[np.ndarray, np.ndarray]:
@@ -475,7 +558,10 @@ class MPCPlanner:
         ``x0``; the next call warm-starts from it."""
         c, last_s, last_u = self.config, self._last_states, self._last_controls
         states, controls = braking_plan(
-            x0, c.horizon, c.dt, c.vehicle,
+            x0,
+            c.horizon,
+            c.dt,
+            c.vehicle,
             last_states=None if last_s is None else last_s[1:],
             last_controls=None if last_u is None or len(last_u) < 2 else last_u[1:],
             steer_prev=steer_prev,
@@ -484,4 +570,3 @@ class MPCPlanner:
         self._last_states, self._last_controls = states, controls
         self._last_u = controls[0].copy()
         return states, controls
-

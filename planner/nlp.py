@@ -39,17 +39,16 @@ class _Rows:
 
 def _reference(layout: Layout, P: ca.SX, k: int) -> ca.SX:
     """Reference parameters ``[x, y, psi, v, s]`` of step ``k``."""
-    return P[layout.off_ref + k * N_REF: layout.off_ref + (k + 1) * N_REF]
+    return P[layout.off_ref + k * N_REF : layout.off_ref + (k + 1) * N_REF]
 
 
 def _slots(layout: Layout, P: ca.SX, k: int) -> ca.SX:
     """Slot parameters of stage ``k`` (the ellipses of step ``k + 1``)."""
     n = N_SLOT * layout.n_slots
-    return P[layout.off_obs + k * n: layout.off_obs + (k + 1) * n]
+    return P[layout.off_obs + k * n : layout.off_obs + (k + 1) * n]
 
 
-def transcription(config: MPCConfig, layout: Layout, model: StageModel
-                  ) -> tuple[dict, _Rows]:
+def transcription(config: MPCConfig, layout: Layout, model: StageModel) -> tuple[dict, _Rows]:
     """The NLP ``{"x", "p", "f", "g"}`` and its rows (bounds, equality flags)."""
     N, fatrop = layout.horizon, config.solver == "fatrop"
     P = ca.SX.sym("P", layout.n_params)
@@ -67,8 +66,12 @@ def transcription(config: MPCConfig, layout: Layout, model: StageModel
         if k == 0:
             rows.add(Z[0] - P[:NZ], [0.0] * NZ, [0.0] * NZ, True)
         xnext = nxt[:NX] if fatrop else Z[k + 1][:NX]
-        rows.add(model.path_g(xnext, Z[k], U[k], _reference(layout, P, k + 1),
-                              _slots(layout, P, k), P[-3:]), lo, hi, False)
+        rows.add(
+            model.path_g(xnext, Z[k], U[k], _reference(layout, P, k + 1), _slots(layout, P, k), P[-3:]),
+            lo,
+            hi,
+            False,
+        )
         res.append(model.r_stage(Z[k], U[k], _reference(layout, P, k)))
         slack_sum += ca.sum1(U[k][NU:])
     w.append(Z[N])
@@ -91,20 +94,29 @@ class NLPSolver:
 
     backend = "casadi nlpsol"
 
-    def __init__(self, config: MPCConfig, layout: Layout, model: StageModel,
-                 rollout: ca.Function) -> None:
+    def __init__(self, config: MPCConfig, layout: Layout, model: StageModel, rollout: ca.Function) -> None:
         self.config = config
         self.rollout_fn = rollout
         nlp, rows = transcription(config, layout, model)
         self.lbg, self.ubg = np.array(rows.lbg), np.array(rows.ubg)
         opts: dict = {"print_time": False, "expand": True}
         if config.solver == "ipopt":
-            opts.update({"ipopt.print_level": 5 if config.verbose else 0, "ipopt.sb": "yes",
-                         "ipopt.max_iter": config.max_iter})
+            opts.update(
+                {
+                    "ipopt.print_level": 5 if config.verbose else 0,
+                    "ipopt.sb": "yes",
+                    "ipopt.max_iter": config.max_iter,
+                }
+            )
         else:
-            opts.update({"structure_detection": "auto", "equality": rows.eq,
-                         "fatrop.print_level": 10 if config.verbose else 0,
-                         "fatrop.max_iter": config.max_iter})
+            opts.update(
+                {
+                    "structure_detection": "auto",
+                    "equality": rows.eq,
+                    "fatrop.print_level": 10 if config.verbose else 0,
+                    "fatrop.max_iter": config.max_iter,
+                }
+            )
         self.nlp = ca.nlpsol("mpc", config.solver, nlp, opts)
 
     def run(self, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> SolverRun:

@@ -62,9 +62,16 @@ class RetryPolicy:
     cold_restarts: bool
     stall_speed: float = STALL_SPEED
 
-    def decide(self, first: Callable[[], Attempt], cold: Callable[[], Attempt], *, warm: bool,
-               start_speed: float, reference_speed: float,
-               rescue: Callable[[Attempt], tuple[Attempt, int]] | None = None) -> Decision:
+    def decide(
+        self,
+        first: Callable[[], Attempt],
+        cold: Callable[[], Attempt],
+        *,
+        warm: bool,
+        start_speed: float,
+        reference_speed: float,
+        rescue: Callable[[Attempt], tuple[Attempt, int]] | None = None,
+    ) -> Decision:
         """Run ``first`` (from the warm start, or a cold guess when ``warm`` is False), then
         the restarts and the rescue as needed.
 
@@ -90,8 +97,9 @@ class RetryPolicy:
             iterations += n
         return Decision(best, iterations, best.accepted(self.tolerance), best.reason(self.tolerance))
 
-    def _restarted(self, best: Attempt, cold: Callable[[], Attempt], start_speed: float,
-                   reference_speed: float) -> tuple[Attempt, int]:
+    def _restarted(
+        self, best: Attempt, cold: Callable[[], Attempt], start_speed: float, reference_speed: float
+    ) -> tuple[Attempt, int]:
         """A cold restart when ``best`` is not accepted (the warm start may hold the iterate
         in a bad local minimum), or when it keeps a standing car standing though the path
         moves on (an RTI iterate can stay at that KKT point after the way has cleared: the
@@ -104,13 +112,14 @@ class RetryPolicy:
         if not self._stalled(best, start_speed, reference_speed):
             return best, 0
         restart = cold()
-        if restart.accepted(self.tolerance) and \
-                restart.states[-1, 3] > best.states[-1, 3] + self.stall_speed:
-            return replace(restart, status=f"standstill restart: {restart.status}"), \
-                restart.iterations
+        if restart.accepted(self.tolerance) and restart.states[-1, 3] > best.states[-1, 3] + self.stall_speed:
+            return replace(restart, status=f"standstill restart: {restart.status}"), restart.iterations
         return best, restart.iterations
 
     def _stalled(self, best: Attempt, start_speed: float, reference_speed: float) -> bool:
         """The car stands and its plan keeps it (nearly) standing though the reference moves."""
-        return bool(start_speed < self.stall_speed and best.states[-1, 3] < self.stall_speed
-                    and reference_speed > 2 * self.stall_speed)
+        return bool(
+            start_speed < self.stall_speed
+            and best.states[-1, 3] < self.stall_speed
+            and reference_speed > 2 * self.stall_speed
+        )

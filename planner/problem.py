@@ -63,7 +63,8 @@ def state_residuals(z: ca.SX, pref: ca.SX, lat: ca.SX, wts: CostWeights) -> ca.S
     progress rate: driving fast across the path earns nothing)."""
     sq = math.sqrt
     return ca.vertcat(
-        sq(wts.lateral) * lat, sq(wts.heading) * (z[2] - pref[2]),
+        sq(wts.lateral) * lat,
+        sq(wts.heading) * (z[2] - pref[2]),
         sq(wts.speed) * (z[3] * ca.cos(z[2] - pref[2]) - pref[3]),
     )
 
@@ -73,14 +74,15 @@ def input_residuals(z: ca.SX, u: ca.SX, wts: CostWeights, dt: float) -> ca.SX:
     (a unit quadratic regulariser)."""
     sq = math.sqrt
     return ca.vertcat(
-        sq(wts.accel) * u[0], sq(wts.steer) * u[1],
-        sq(wts.accel_rate) * (u[0] - z[4]) / dt, sq(wts.steer_rate) * (u[1] - z[5]) / dt,
+        sq(wts.accel) * u[0],
+        sq(wts.steer) * u[1],
+        sq(wts.accel_rate) * (u[0] - z[4]) / dt,
+        sq(wts.steer_rate) * (u[1] - z[5]) / dt,
         u[NU:],
     )
 
 
-def obstacle_rows(xn: ca.SX, pobs: ca.SX, s_obs: ca.SX, offsets: np.ndarray,
-                  n_slots: int) -> list[ca.SX]:
+def obstacle_rows(xn: ca.SX, pobs: ca.SX, s_obs: ca.SX, offsets: np.ndarray, n_slots: int) -> list[ca.SX]:
     """``(p_i - c_j)^T E_j (p_i - c_j) - 1 + s_obs`` for every slot ``j`` and disc ``i`` at
     offset ``offsets[i]`` [m] along the heading of ``xn``."""
     rows = []
@@ -93,8 +95,9 @@ def obstacle_rows(xn: ca.SX, pobs: ca.SX, s_obs: ca.SX, offsets: np.ndarray,
     return rows
 
 
-def road_rows(xn: ca.SX, lat: ca.SX, lon: ca.SX, pglob: ca.SX, s_road: ca.SX,
-              terminal_brake: float) -> list[ca.SX]:
+def road_rows(
+    xn: ca.SX, lat: ca.SX, lon: ca.SX, pglob: ca.SX, s_road: ca.SX, terminal_brake: float
+) -> list[ca.SX]:
     """Corridor left, corridor right and the stop condition [m], each ``>= 0`` when met."""
     return [
         pglob[0] + s_road - lat,
@@ -113,8 +116,7 @@ def path_constraints(config: MPCConfig, offsets: np.ndarray, z: ca.SX, u: ca.SX)
     lat, lon = lat_lon(xn, pref)
     s_obs, s_road = u[NU], u[NU + 1]
     g_obs = obstacle_rows(xn, pobs, s_obs, offsets, config.n_slots)
-    g = ca.vertcat(u[1] - z[5], *g_obs,
-                   *road_rows(xn, lat, lon, pglob, s_road, config.terminal_brake))
+    g = ca.vertcat(u[1] - z[5], *g_obs, *road_rows(xn, lat, lon, pglob, s_road, config.terminal_brake))
     return ca.Function("path_g", [xn, z, u, pref, pobs, pglob], [g])
 
 

@@ -55,8 +55,7 @@ class SolverRun:
     iterations: int
 
 
-def _stage_functions(config: MPCConfig, layout: Layout, model: StageModel
-                     ) -> tuple[ca.Function, ca.Function]:
+def _stage_functions(config: MPCConfig, layout: Layout, model: StageModel) -> tuple[ca.Function, ca.Function]:
     """Per-stage QP data, ``(z, u, z_next, pref, pref_next, pobs, pglob) -> (c, J, H,
     grad)``: the stage's rows (dynamics gap ``F(z, u) - z_next``, then the path constraints of
     step ``k + 1``) and their Jacobian in ``(z, u)`` only; the Gauss-Newton Hessian block
@@ -80,18 +79,19 @@ def _stage_functions(config: MPCConfig, layout: Layout, model: StageModel
     Jr = ca.jacobian(r, xu)
     penalty = ca.vertcat(ca.DM.zeros(NZ + NU), config.slack_penalty * ca.DM.ones(N_INPUT - NU))
     stage = ca.Function(
-        "qp_stage", [z, u, zn, pr, prn, po, pg],
-        [rows, J, ca.mtimes(Jr.T, Jr) + 1e-4 * ca.SX.eye(layout.stride),
-         ca.mtimes(Jr.T, r) + penalty])
+        "qp_stage",
+        [z, u, zn, pr, prn, po, pg],
+        [rows, J, ca.mtimes(Jr.T, Jr) + 1e-4 * ca.SX.eye(layout.stride), ca.mtimes(Jr.T, r) + penalty],
+    )
     rt = model.r_term(z, pr)
     Jt = ca.jacobian(rt, z)
-    term = ca.Function("qp_term", [z, pr],
-                       [ca.mtimes(Jt.T, Jt) + 1e-4 * ca.SX.eye(NZ), ca.mtimes(Jt.T, rt)])
+    term = ca.Function("qp_term", [z, pr], [ca.mtimes(Jt.T, Jt) + 1e-4 * ca.SX.eye(NZ), ca.mtimes(Jt.T, rt)])
     return stage, term
 
 
-def _bounds_expression(layout: Layout, template: BoundsTemplate, z0: ca.MX, vmax: ca.MX
-                       ) -> tuple[ca.MX, ca.MX]:
+def _bounds_expression(
+    layout: Layout, template: BoundsTemplate, z0: ca.MX, vmax: ca.MX
+) -> tuple[ca.MX, ca.MX]:
     """The variable bounds of :meth:`BoundsTemplate.bounds` as expressions of the initial
     state and the speed bounds of steps ``1..N`` (what varies between calls)."""
     lbx, ubx = template.lower.copy(), template.upper.copy()
@@ -113,8 +113,14 @@ def _gap_identity(layout: Layout) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(N * n_rows, layout.n_w, ri.tolist(), ci.tolist()), -1.0)
 
 
-def qp_data_function(config: MPCConfig, layout: Layout, model: StageModel,
-                     template: BoundsTemplate, lbg: np.ndarray, ubg: np.ndarray) -> ca.Function:
+def qp_data_function(
+    config: MPCConfig,
+    layout: Layout,
+    model: StageModel,
+    template: BoundsTemplate,
+    lbg: np.ndarray,
+    ubg: np.ndarray,
+) -> ca.Function:
     """``(w, p, vmax) -> (H, grad, A, lba, uba, lbx, ubx)``: the QP in the step ``dw`` at
     ``w`` (the conic solver's inputs; ``vmax`` the speed bounds of steps ``1..N``), in HPIPM's
     stage layout. Built from one stage function mapped over the horizon (small generated
@@ -123,12 +129,19 @@ def qp_data_function(config: MPCConfig, layout: Layout, model: StageModel,
     stage, term = _stage_functions(config, layout, model)
     W, P = ca.MX.sym("w", layout.n_w), ca.MX.sym("p", layout.n_params)
     body = ca.reshape(W[: N * s], s, N)
-    zN = W[N * s:]
-    refs = ca.reshape(P[layout.off_ref: layout.off_obs], N_REF, N + 1)
-    obs = ca.reshape(P[layout.off_obs: layout.n_params - 3], N_SLOT * config.n_slots, N)
+    zN = W[N * s :]
+    refs = ca.reshape(P[layout.off_ref : layout.off_obs], N_REF, N + 1)
+    obs = ca.reshape(P[layout.off_obs : layout.n_params - 3], N_SLOT * config.n_slots, N)
     stages = stage.map("qp_stages", "serial", N, [6], [])
-    rows, J, Hs, grads = stages(body[:NZ, :], body[NZ:, :], ca.horzcat(body[:NZ, 1:], zN),
-                                refs[:, :N], refs[:, 1:], obs, P[layout.n_params - 3:])
+    rows, J, Hs, grads = stages(
+        body[:NZ, :],
+        body[NZ:, :],
+        ca.horzcat(body[:NZ, 1:], zN),
+        refs[:, :N],
+        refs[:, 1:],
+        obs,
+        P[layout.n_params - 3 :],
+    )
     HN, gN = term(zN, refs[:, N])
     H = ca.diagcat(*ca.horzsplit(Hs, s), HN)
     A = ca.horzcat(ca.diagcat(*ca.horzsplit(J, s)), ca.MX(N * n_rows, NZ))
@@ -138,14 +151,22 @@ def qp_data_function(config: MPCConfig, layout: Layout, model: StageModel,
     lbx, ubx = _bounds_expression(layout, template, P[:NZ], vmax)
     g = ca.vec(rows)
     # bounds of the step, finite and moderate (HPIPM stalls with 1e9 for infinity)
-    bounds = [ca.fmax(ca.DM(lbg) - g, -QP_BOUND), ca.fmin(ca.DM(ubg) - g, QP_BOUND),
-              ca.fmax(lbx - W, -QP_BOUND), ca.fmin(ubx - W, QP_BOUND)]
-    return ca.Function("qp_data", [W, P, vmax], [H, grad, A + eye, *bounds],
-                       ["w", "p", "vmax"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+    bounds = [
+        ca.fmax(ca.DM(lbg) - g, -QP_BOUND),
+        ca.fmin(ca.DM(ubg) - g, QP_BOUND),
+        ca.fmax(lbx - W, -QP_BOUND),
+        ca.fmin(ubx - W, QP_BOUND),
+    ]
+    return ca.Function(
+        "qp_data",
+        [W, P, vmax],
+        [H, grad, A + eye, *bounds],
+        ["w", "p", "vmax"],
+        ["h", "g", "a", "lba", "uba", "lbx", "ubx"],
+    )
 
 
-def project_function(layout: Layout, rollout: ca.Function, u_lo: np.ndarray, u_hi: np.ndarray
-                     ) -> ca.Function:
+def project_function(layout: Layout, rollout: ca.Function, u_lo: np.ndarray, u_hi: np.ndarray) -> ca.Function:
     """``(w, dw, p) -> (w_new, max |dw|, |dw|^2)``: the inputs of ``w + dw`` clipped to their
     bounds, the states replaced by the model's rollout of them from the initial state ``z0 =
     p[:6]`` (the previous-input states by the inputs), the slacks kept."""
@@ -156,12 +177,12 @@ def project_function(layout: Layout, rollout: ca.Function, u_lo: np.ndarray, u_h
     body = ca.reshape(W[: N * s] + dW[: N * s], s, N)
     lo = ca.repmat(ca.DM(u_lo), 1, N)
     hi = ca.repmat(ca.DM(u_hi), 1, N)
-    controls = ca.fmin(ca.fmax(body[NZ: NZ + NU, :], lo), hi)
+    controls = ca.fmin(ca.fmax(body[NZ : NZ + NU, :], lo), hi)
     states = ca.vertcat(rollout(z0[:NX], controls), controls)  # z_1 .. z_N
-    new = ca.vertcat(ca.horzcat(z0, states[:, : N - 1]), controls, body[NZ + NU:, :])
-    return ca.Function("rti_project", [W, dW, P],
-                       [ca.vertcat(ca.vec(new), states[:, N - 1]), ca.norm_inf(dW),
-                        ca.sumsqr(dW)])
+    new = ca.vertcat(ca.horzcat(z0, states[:, : N - 1]), controls, body[NZ + NU :, :])
+    return ca.Function(
+        "rti_project", [W, dW, P], [ca.vertcat(ca.vec(new), states[:, N - 1]), ca.norm_inf(dW), ca.sumsqr(dW)]
+    )
 
 
 def conic_options(config: MPCConfig, layout: Layout) -> dict:
@@ -170,12 +191,24 @@ def conic_options(config: MPCConfig, layout: Layout) -> dict:
     c, N = config, layout.horizon
     opts: dict = {"error_on_fail": True}  # a failed QP raises: no stats() per call
     if c.qp_solver == "hpipm":
-        opts.update({"N": N, "nx": [NZ] * (N + 1), "nu": [N_INPUT] * N + [0],
-                     "ng": [layout.n_path] * N + [0], "inf": QP_BOUND,
-                     "hpipm": dict(HPIPM_OPTIONS)})
+        opts.update(
+            {
+                "N": N,
+                "nx": [NZ] * (N + 1),
+                "nu": [N_INPUT] * N + [0],
+                "ng": [layout.n_path] * N + [0],
+                "inf": QP_BOUND,
+                "hpipm": dict(HPIPM_OPTIONS),
+            }
+        )
     elif c.qp_solver == "osqp":  # tighter than its defaults (1e-3): RTI steps need ~1e-5
-        opts["osqp"] = {"verbose": c.verbose, "eps_abs": 1e-5, "eps_rel": 1e-5,
-                        "max_iter": 20000, "polish": True}
+        opts["osqp"] = {
+            "verbose": c.verbose,
+            "eps_abs": 1e-5,
+            "eps_rel": 1e-5,
+            "max_iter": 20000,
+            "polish": True,
+        }
     elif c.qp_solver == "qpoases":
         opts.update({"printLevel": "high" if c.verbose else "none", "sparse": True})
     for key, value in (c.qp_options or {}).items():
@@ -233,15 +266,25 @@ class QPIterations:
         ..."``).
     """
 
-    def __init__(self, config: MPCConfig, layout: Layout, model: StageModel,
-                 rollout: ca.Function, template: BoundsTemplate, u_lo: np.ndarray,
-                 u_hi: np.ndarray) -> None:
+    def __init__(
+        self,
+        config: MPCConfig,
+        layout: Layout,
+        model: StageModel,
+        rollout: ca.Function,
+        template: BoundsTemplate,
+        u_lo: np.ndarray,
+        u_hi: np.ndarray,
+    ) -> None:
         self.config = config
         lo, hi = path_bounds(layout.n_path, config.vehicle.steer_rate_max, config.dt)
         self.lbg = np.tile([0.0] * NZ + lo, layout.horizon)
         self.ubg = np.tile([0.0] * NZ + hi, layout.horizon)
-        fns = [qp_data_function(config, layout, model, template, self.lbg, self.ubg),
-               project_function(layout, rollout, u_lo, u_hi), rollout]
+        fns = [
+            qp_data_function(config, layout, model, template, self.lbg, self.ubg),
+            project_function(layout, rollout, u_lo, u_hi),
+            rollout,
+        ]
         # the QP solver first: a plugin that cannot be loaded fails before any compiling
         self.qp = conic(config, layout, fns[0].sparsity_out(0), fns[0].sparsity_out(2))
         self.pad = [ca.DM()] * (self.qp.n_in() - fns[0].n_out())  # default inputs
@@ -251,13 +294,13 @@ class QPIterations:
             fns = [built.functions[f.name()] for f in fns]
             self.backend = built.note
             if not built.compiled and config.codegen:
-                warnings.warn(f"MPCConfig(codegen=True): {built.note}", RuntimeWarning,
-                              stacklevel=4)
+                warnings.warn(f"MPCConfig(codegen=True): {built.note}", RuntimeWarning, stacklevel=4)
         self.data_fn, self.project_fn, self.rollout_fn = fns
         self.max_steps = config.rti_max_iter if config.solver == "rti" else config.max_iter
 
-    def run(self, w0: np.ndarray, p: np.ndarray, vmax: np.ndarray,
-            acceptable: Callable[[np.ndarray], bool]) -> SolverRun:
+    def run(
+        self, w0: np.ndarray, p: np.ndarray, vmax: np.ndarray, acceptable: Callable[[np.ndarray], bool]
+    ) -> SolverRun:
         """SQP steps from ``w0`` with parameters ``p`` and speed bounds ``vmax`` [m/s]; RTI
         stops at the first ``acceptable`` iterate, both at a step below
         :data:`STEP_TOLERANCE`."""
@@ -269,19 +312,16 @@ class QPIterations:
             try:
                 dw = self.qp.call(self.data_fn.call([w_dm, p_dm, v_dm]) + self.pad)[0]
             except RuntimeError as exc:  # error_on_fail: the QP solver did not succeed
-                return SolverRun(w, False, f"QP failed ({self.config.qp_solver}: "
-                                 f"{self._status(exc)})", it)
+                return SolverRun(w, False, f"QP failed ({self.config.qp_solver}: {self._status(exc)})", it)
             w_dm, step, sq = self.project_fn.call([w_dm, dw, p_dm])
             if not math.isfinite(float(sq)):
-                return SolverRun(w, False, f"QP failed ({self.config.qp_solver}: non-finite "
-                                 "step)", it)
+                return SolverRun(w, False, f"QP failed ({self.config.qp_solver}: non-finite step)", it)
             w = np.array(w_dm.nonzeros())
             if float(step) < STEP_TOLERANCE:
                 return SolverRun(w, True, "converged", it)
             if rti and acceptable(w):
                 return SolverRun(w, True, "rti step", it)
-        return SolverRun(w, True, "rti step" if rti else "max_iter (QP steps not converged)",
-                         self.max_steps)
+        return SolverRun(w, True, "rti step" if rti else "max_iter (QP steps not converged)", self.max_steps)
 
     def _status(self, exc: RuntimeError) -> str:
         """The failed QP solver's return status (or the error's first line)."""

@@ -63,12 +63,21 @@ class ReferencePath:
         s = np.concatenate([[0.0], np.cumsum(ds)])
         headings = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
         l2 = np.einsum("ij,ij->i", seg, seg)
-        geo = np.column_stack([pts[:-1], seg, l2, np.sqrt(l2), s[:-1], s[1:], np.cos(headings),
-                               np.sin(headings), headings])
-        ends = np.array([math.cos(headings[0]), math.sin(headings[0]), math.cos(headings[-1]),
-                         math.sin(headings[-1]), s[-1], *pts[0], *pts[-1]])
-        for name, value in (("points", pts), ("s", s), ("headings", headings), ("geo", geo),
-                            ("ends", ends)):
+        geo = np.column_stack(
+            [pts[:-1], seg, l2, np.sqrt(l2), s[:-1], s[1:], np.cos(headings), np.sin(headings), headings]
+        )
+        ends = np.array(
+            [
+                math.cos(headings[0]),
+                math.sin(headings[0]),
+                math.cos(headings[-1]),
+                math.sin(headings[-1]),
+                s[-1],
+                *pts[0],
+                *pts[-1],
+            ]
+        )
+        for name, value in (("points", pts), ("s", s), ("headings", headings), ("geo", geo), ("ends", ends)):
             object.__setattr__(self, name, value)
 
     @property
@@ -96,8 +105,9 @@ class ReferencePath:
         t = s - self.s[i]
         return self.points[i, 0] + t * self.geo[i, COS], self.points[i, 1] + t * self.geo[i, SIN], i
 
-    def project(self, p: np.ndarray, s_hint: np.ndarray | float | None = None,
-                window: float = 15.0) -> np.ndarray:
+    def project(
+        self, p: np.ndarray, s_hint: np.ndarray | float | None = None, window: float = 15.0
+    ) -> np.ndarray:
         """Arc length [m] of the closest path point to each point ``p`` ``(..., 2)``.
 
         With ``s_hint`` only segments within ``window`` [m] of the hint are searched, which
@@ -113,8 +123,7 @@ class ReferencePath:
         else:
             hints = np.ascontiguousarray(np.broadcast_to(np.asarray(s_hint, float), p.shape[:-1]).ravel())
         out = np.empty(flat.shape[0])
-        _kernels.project_points(flat, self.geo, self.ends, hints, float(window),
-                                s_hint is not None, out)
+        _kernels.project_points(flat, self.geo, self.ends, hints, float(window), s_hint is not None, out)
         return out.reshape(p.shape[:-1])
 
     def lateral_error(self, p: np.ndarray) -> np.ndarray:
@@ -125,16 +134,19 @@ class ReferencePath:
         _kernels.lateral_offsets(flat, self.geo, self.ends, out)
         return out.reshape(p.shape[:-1])
 
-    def project_point(self, xy: np.ndarray, s_hint: float | None = None, window: float = 15.0
-                      ) -> float:
+    def project_point(self, xy: np.ndarray, s_hint: float | None = None, window: float = 15.0) -> float:
         """:meth:`project` of one point ``xy`` ``(2,)`` [m] (no arrays made)."""
         x, y = float(xy[0]), float(xy[1])
         if s_hint is None:
-            return float(_kernels.arc_length(x, y, self.geo, self.ends, 0, len(self.headings),
-                                             0.0, 0.0, False))
+            return float(
+                _kernels.arc_length(x, y, self.geo, self.ends, 0, len(self.headings), 0.0, 0.0, False)
+            )
         h = float(s_hint)
-        return float(_kernels.arc_length(x, y, self.geo, self.ends, 0, len(self.headings),
-                                         h - window, h + window, True))
+        return float(
+            _kernels.arc_length(
+                x, y, self.geo, self.ends, 0, len(self.headings), h - window, h + window, True
+            )
+        )
 
     def window_segments(self, s_hint: float, window: float) -> tuple[int, int]:
         """Segments ``i0 .. i1 - 1`` within ``window`` [m] of the arc length ``s_hint`` [m]
@@ -162,9 +174,14 @@ def _arc(center: np.ndarray, radius: float, a0: float, a1: float, spacing: float
     return center + radius * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
 
 
-def _route_points(half: float, right_turn_radius: float, left_turn_radius: float,
-                  approach_length: float, exit_length: float, spacing: float
-                  ) -> dict[str, np.ndarray]:
+def _route_points(
+    half: float,
+    right_turn_radius: float,
+    left_turn_radius: float,
+    approach_length: float,
+    exit_length: float,
+    spacing: float,
+) -> dict[str, np.ndarray]:
     """Vertices [m] of the three routes (see :func:`intersection_paths`; ``half`` is half the
     lane width)."""
     outer_r = right_turn_radius + half
@@ -219,9 +236,12 @@ def intersection_paths(
         Return coordinates in highway-env's y-down frame.
     """
     for name, val in (
-        ("lane_width", lane_width), ("right_turn_radius", right_turn_radius),
-        ("left_turn_radius", left_turn_radius), ("approach_length", approach_length),
-        ("exit_length", exit_length), ("spacing", spacing),
+        ("lane_width", lane_width),
+        ("right_turn_radius", right_turn_radius),
+        ("left_turn_radius", left_turn_radius),
+        ("approach_length", approach_length),
+        ("exit_length", exit_length),
+        ("spacing", spacing),
     ):
         check_positive(name, val)
     half = 0.5 * lane_width
@@ -229,8 +249,7 @@ def intersection_paths(
         raise ParameterError(
             f"right_turn_radius must exceed lane_width / 2 = {half} m, got {right_turn_radius}"
         )
-    routes = _route_points(half, right_turn_radius, left_turn_radius, approach_length,
-                           exit_length, spacing)
+    routes = _route_points(half, right_turn_radius, left_turn_radius, approach_length, exit_length, spacing)
     out = {}
     for name, pts in routes.items():
         if y_down:

@@ -57,14 +57,19 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         for name in (
-            "length", "width", "lf", "lr", "accel_max", "brake_max", "steer_max",
-            "steer_rate_max", "v_max",
+            "length",
+            "width",
+            "lf",
+            "lr",
+            "accel_max",
+            "brake_max",
+            "steer_max",
+            "steer_rate_max",
+            "v_max",
         ):
             check_positive(f"VehicleParams.{name}", getattr(self, name))
         if self.steer_max >= math.pi / 2:
-            raise ParameterError(
-                f"VehicleParams.steer_max must be below pi/2 rad, got {self.steer_max!r}"
-            )
+            raise ParameterError(f"VehicleParams.steer_max must be below pi/2 rad, got {self.steer_max!r}")
 
     def disc_offsets(self, n_discs: int) -> np.ndarray:
         """Longitudinal offsets [m] of ``n_discs`` equal discs covering the body rectangle."""
@@ -79,9 +84,7 @@ class VehicleParams:
         return float(math.hypot(0.5 * self.length / n_discs, 0.5 * self.width))
 
 
-_NP = SimpleNamespace(
-    sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, stack=lambda xs: np.array(xs)
-)
+_NP = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, stack=lambda xs: np.array(xs))
 _CA = SimpleNamespace(sin=ca.sin, cos=ca.cos, tan=ca.tan, atan=ca.atan, stack=lambda xs: ca.vertcat(*xs))
 
 
@@ -94,9 +97,7 @@ def bicycle_rhs(x: Any, u: Any, params: VehicleParams, m: SimpleNamespace) -> An
     psi, v = x[2], x[3]
     a, delta = u[0], u[1]
     beta = m.atan(params.lr / (params.lf + params.lr) * m.tan(delta))
-    return m.stack(
-        [v * m.cos(psi + beta), v * m.sin(psi + beta), v * m.sin(beta) / params.lr, a]
-    )
+    return m.stack([v * m.cos(psi + beta), v * m.sin(psi + beta), v * m.sin(beta) / params.lr, a])
 
 
 def _rk4(x: Any, u: Any, dt: float, params: VehicleParams, m: SimpleNamespace) -> Any:

@@ -58,12 +58,22 @@ except ImportError:  # pragma: no cover
         return wrap
 
 
-GEO_COLUMNS = ("p0x", "p0y", "cos", "sin", "length", "heading", "v_ref", "has_succ", "dir_x",
-               "dir_y", "half_width")
+GEO_COLUMNS = (
+    "p0x",
+    "p0y",
+    "cos",
+    "sin",
+    "length",
+    "heading",
+    "v_ref",
+    "has_succ",
+    "dir_x",
+    "dir_y",
+    "half_width",
+)
 """Columns of the edge array ``geo`` of the kernels (angles [rad], lengths [m], speed [m/s])."""
 
-CFG_FIELDS = ("horizon", "switch_distance", "ts", "cos_reversal", "heading_consistent",
-              "max_branches")
+CFG_FIELDS = ("horizon", "switch_distance", "ts", "cos_reversal", "heading_consistent", "max_branches")
 """Entries of the kernels' ``cfg`` array."""
 
 # columns of the int64 segment table ``segi`` and of the float table ``segf``
@@ -95,14 +105,14 @@ def topology(topo, n_edges):
     """``topo`` unpacked (views): ``table_of_edge (E,)``, ``rank (E,)``, ``succ_ptr (E+1,)``
     and ``succ_idx`` (the successors of edge ``e`` are ``succ_idx[succ_ptr[e]:succ_ptr[e+1]]``)."""
     E = n_edges
-    return topo[:E], topo[E:2 * E], topo[2 * E:3 * E + 1], topo[3 * E + 1:]
+    return topo[:E], topo[E : 2 * E], topo[2 * E : 3 * E + 1], topo[3 * E + 1 :]
 
 
-def pack_topology(table_of_edge: np.ndarray, rank: np.ndarray, succ_ptr: np.ndarray,
-                  succ_idx: np.ndarray) -> np.ndarray:
+def pack_topology(
+    table_of_edge: np.ndarray, rank: np.ndarray, succ_ptr: np.ndarray, succ_idx: np.ndarray
+) -> np.ndarray:
     """The ``topo`` array of :func:`topology` (numpy)."""
-    return np.ascontiguousarray(np.concatenate([table_of_edge, rank, succ_ptr, succ_idx]),
-                                dtype=np.int64)
+    return np.ascontiguousarray(np.concatenate([table_of_edge, rank, succ_ptr, succ_idx]), dtype=np.int64)
 
 
 def kernel_tables(powers: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -210,8 +220,11 @@ def _keep_roots(x, nh, hits, keep, handing, along, geo, succ_ptr, succ_idx, d, c
             e = hits[q]
             for p in range(succ_ptr[e], succ_ptr[e + 1]):
                 j = succ_idx[p]
-                if (not _contains(hits, nh, j) and not _contains(keep, nk, j)
-                        and math.cos(x[3] - geo[j, 5]) > cos_reversal):
+                if (
+                    not _contains(hits, nh, j)
+                    and not _contains(keep, nk, j)
+                    and math.cos(x[3] - geo[j, 5]) > cos_reversal
+                ):
                     keep[nk] = j
                     nk += 1
     if nk == 0:
@@ -229,8 +242,7 @@ def _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal):
         for k in range(4):
             if not math.isfinite(states[i, k]):
                 code = NOT_FINITE
-    status, r_ped, r_edge, r_w, r_stop = locate_roots(states, geo, succ_ptr, succ_idx, d,
-                                                      cos_reversal)
+    status, r_ped, r_edge, r_w, r_stop = locate_roots(states, geo, succ_ptr, succ_idx, d, cos_reversal)
     for i in range(status.shape[0]):
         if code == DONE and status[i] != 0:
             code = OFF_MAP
@@ -248,10 +260,12 @@ def _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal):
 @njit(cache=True, fastmath=False, inline="always")
 def _row(Phi, P0p, a):
     """Row ``a`` of ``Phi @ P0p`` (4 scalars)."""
-    return (Phi[a, 0] * P0p[0, 0] + Phi[a, 1] * P0p[1, 0] + Phi[a, 2] * P0p[2, 0] + Phi[a, 3] * P0p[3, 0],
-            Phi[a, 0] * P0p[0, 1] + Phi[a, 1] * P0p[1, 1] + Phi[a, 2] * P0p[2, 1] + Phi[a, 3] * P0p[3, 1],
-            Phi[a, 0] * P0p[0, 2] + Phi[a, 1] * P0p[1, 2] + Phi[a, 2] * P0p[2, 2] + Phi[a, 3] * P0p[3, 2],
-            Phi[a, 0] * P0p[0, 3] + Phi[a, 1] * P0p[1, 3] + Phi[a, 2] * P0p[2, 3] + Phi[a, 3] * P0p[3, 3])
+    return (
+        Phi[a, 0] * P0p[0, 0] + Phi[a, 1] * P0p[1, 0] + Phi[a, 2] * P0p[2, 0] + Phi[a, 3] * P0p[3, 0],
+        Phi[a, 0] * P0p[0, 1] + Phi[a, 1] * P0p[1, 1] + Phi[a, 2] * P0p[2, 1] + Phi[a, 3] * P0p[3, 1],
+        Phi[a, 0] * P0p[0, 2] + Phi[a, 1] * P0p[1, 2] + Phi[a, 2] * P0p[2, 2] + Phi[a, 3] * P0p[3, 2],
+        Phi[a, 0] * P0p[0, 3] + Phi[a, 1] * P0p[1, 3] + Phi[a, 2] * P0p[2, 3] + Phi[a, 3] * P0p[3, 3],
+    )
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -371,8 +385,7 @@ def _switch_step(x, stopped, g, tab, ts, d, last):
     L = g[4]
     succ = g[7] > 0.5
     if succ:
-        first = _first_candidate(abs(e0), abs(e1), abs(e2), abs(e3), ar0, vr, ts, L - d, tab,
-                                 last)
+        first = _first_candidate(abs(e0), abs(e1), abs(e2), abs(e3), ar0, vr, ts, L - d, tab, last)
     else:
         first = _first_candidate(0.0, 0.0, 0.0, 0.0, ar0, vr, ts, L, tab, last)
     for st in range(first, last + 1):
@@ -406,8 +419,25 @@ def _first_candidate(a0, a1, a2, a3, ar0, vr, ts, thr, tab, last):
 
 
 @njit(cache=True, fastmath=False)
-def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts, geo, table_of_edge,
-                  tables, succ_ptr, succ_idx, heading_consistent, max_branches):
+def grow_segments(
+    r_ped,
+    r_edge,
+    r_w,
+    r_stop,
+    r_x0,
+    r_P0,
+    n_ped,
+    horizon,
+    d,
+    ts,
+    geo,
+    table_of_edge,
+    tables,
+    succ_ptr,
+    succ_idx,
+    heading_consistent,
+    max_branches,
+):
     """Grow the segment trees of all roots (breadth-first queue; children after parents).
 
     A segment whose mean comes within ``d`` [m] of its edge's end hands over to every successor
@@ -442,20 +472,37 @@ def grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d, ts,
         e = segi[j, EDGE]
         tv = table_of_edge[e]
         g = geo[e]
-        stop, hit = _switch_step(segf[j, 1:5], segi[j, STOPPED] != 0, g, tables[tv], ts, d,
-                                 horizon - segi[j, K0])
+        stop, hit = _switch_step(
+            segf[j, 1:5], segi[j, STOPPED] != 0, g, tables[tv], ts, d, horizon - segi[j, K0]
+        )
         _path_frame(segf[j, 5:21], g[2], g[3], P0p)
         segi[j, END] = stop
         if hit:
-            lo, hi, n_split, child_stopped = _split(segi[j, PED], e, g, succ_ptr, n_branch,
-                                                    max_branches)
+            lo, hi, n_split, child_stopped = _split(segi[j, PED], e, g, succ_ptr, n_branch, max_branches)
             if n + hi - lo > cap:
                 cap = 2 * (n + hi - lo)
                 segi = _grow2(segi, cap)
                 segf = _grow2(segf, cap)
-            _add_children(segi, segf, j, n, stop, P0p, geo, tables[tv, 0, stop],
-                          tables[tv, 1, stop], ts, succ_idx, lo, hi, n_split, child_stopped,
-                          heading_consistent, Pp, P_stop)
+            _add_children(
+                segi,
+                segf,
+                j,
+                n,
+                stop,
+                P0p,
+                geo,
+                tables[tv, 0, stop],
+                tables[tv, 1, stop],
+                ts,
+                succ_idx,
+                lo,
+                hi,
+                n_split,
+                child_stopped,
+                heading_consistent,
+                Pp,
+                P_stop,
+            )
             n += hi - lo
         for k in range(16):
             segf[j, 5 + k] = P0p[k // 4, k % 4]
@@ -511,8 +558,26 @@ def _root_table(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cap):
 
 
 @njit(cache=True, fastmath=False)
-def _add_children(segi, segf, j, n, stop, P0p, geo, Phi, N, ts, succ_idx, lo, hi, n_split,
-                  child_stopped, heading_consistent, Pp, P_stop):
+def _add_children(
+    segi,
+    segf,
+    j,
+    n,
+    stop,
+    P0p,
+    geo,
+    Phi,
+    N,
+    ts,
+    succ_idx,
+    lo,
+    hi,
+    n_split,
+    child_stopped,
+    heading_consistent,
+    Pp,
+    P_stop,
+):
     """Rows ``n .. n + hi - lo`` of the tables: the children of segment ``j`` from its step
     ``stop`` (``Phi = A_K^stop``, ``N`` the noise sum; ``P0p`` its start covariance in the
     path frame): successors ``succ_idx[lo:hi]`` (each ``1 / n_split`` of its weight), or the
@@ -640,8 +705,9 @@ def _branch_order(chains, segi, seq, seqlen, n_ped, rank):
     for b in range(n_leaf):
         ped = segi[chains[b, 0], PED]
         q = fill[ped]
-        while q > offsets[ped] and _seq_less(seq[b], seqlen[b], seq[order[q - 1]],
-                                             seqlen[order[q - 1]], rank):
+        while q > offsets[ped] and _seq_less(
+            seq[b], seqlen[b], seq[order[q - 1]], seqlen[order[q - 1]], rank
+        ):
             order[q] = order[q - 1]
             q -= 1
         order[q] = b
@@ -672,8 +738,7 @@ def branch_index(n_seg, segi, segf, n_ped, rank):
     dmax = 1
     for b in range(n_leaf):
         dmax = max(dmax, seqlen[b])
-    return offsets, weights, _rows(seq, order, dmax), _rows(sw, order, dmax), _rows(chains, order,
-                                                                                   depth)
+    return offsets, weights, _rows(seq, order, dmax), _rows(sw, order, dmax), _rows(chains, order, depth)
 
 
 @njit(cache=True, fastmath=False)
@@ -734,13 +799,29 @@ def fill_branches(chains, segi, segf, cfg, geo, tables, topo, means, cov, full_c
                 _copy_flat(cov.reshape(cov.size), src, dst, n, 16 if full_cov else 4)
             else:
                 owner[sid] = b
-                _fill_segment(sid, b, first, end, segi, segf, geo, table_of_edge, tables, ts,
-                              means, cov, full_cov, Pp, P0p)
+                _fill_segment(
+                    sid,
+                    b,
+                    first,
+                    end,
+                    segi,
+                    segf,
+                    geo,
+                    table_of_edge,
+                    tables,
+                    ts,
+                    means,
+                    cov,
+                    full_cov,
+                    Pp,
+                    P0p,
+                )
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _fill_segment(sid, b, first, end, segi, segf, geo, table_of_edge, tables, ts, means, cov,
-                  full_cov, Pp, P0p):
+def _fill_segment(
+    sid, b, first, end, segi, segf, geo, table_of_edge, tables, ts, means, cov, full_cov, Pp, P0p
+):
     """Steps ``first..end-1`` of segment ``sid`` into branch ``b`` of :func:`fill_branches`'
     outputs (``Pp``, ``P0p``: scratch)."""
     k0 = segi[sid, K0]
@@ -785,9 +866,25 @@ def _tree_index(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables,
     (:func:`branch_index`) and ``chains, segi, segf`` (:func:`fill_branches`)."""
     horizon, d, ts, _, heading_consistent, max_branches = config(cfg)
     table_of_edge, rank, succ_ptr, succ_idx = topology(topo, geo.shape[0])
-    n_seg, segi, segf = grow_segments(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, horizon, d,
-                                      ts, geo, table_of_edge, tables, succ_ptr, succ_idx,
-                                      heading_consistent, max_branches)
+    n_seg, segi, segf = grow_segments(
+        r_ped,
+        r_edge,
+        r_w,
+        r_stop,
+        r_x0,
+        r_P0,
+        n_ped,
+        horizon,
+        d,
+        ts,
+        geo,
+        table_of_edge,
+        tables,
+        succ_ptr,
+        succ_idx,
+        heading_consistent,
+        max_branches,
+    )
     offsets, weights, edges, switches, chains = branch_index(n_seg, segi, segf, n_ped, rank)
     return offsets, weights, edges, switches, chains, segi, segf
 
@@ -815,11 +912,19 @@ def index_states(states, P0s, cfg, geo, tables, topo):
     """
     code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0 = _roots_of(states, P0s, cfg, geo, topo)
     if code != DONE:
-        return (code, np.zeros(1, np.int64), np.empty(0), np.empty((0, 1), np.int64),
-                np.empty((0, 1), np.int64), np.empty((0, 1), np.int64), np.empty((0, 6), np.int64),
-                np.empty((0, SEGF_WIDTH)))
+        return (
+            code,
+            np.zeros(1, np.int64),
+            np.empty(0),
+            np.empty((0, 1), np.int64),
+            np.empty((0, 1), np.int64),
+            np.empty((0, 1), np.int64),
+            np.empty((0, 6), np.int64),
+            np.empty((0, SEGF_WIDTH)),
+        )
     offsets, weights, edges, switches, chains, segi, segf = _tree_index(
-        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo)
+        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo
+    )
     return code, offsets, weights, edges, switches, chains, segi, segf
 
 
@@ -829,7 +934,8 @@ def index_roots(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables,
     pedestrian, edge, weight, whether the reference is stopped, start mean ``r_x0 (r, 4)`` and
     covariance ``r_P0 (r, 16)``; ``code`` is :data:`DONE`."""
     offsets, weights, edges, switches, chains, segi, segf = _tree_index(
-        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables, topo)
+        r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cfg, geo, tables, topo
+    )
     return DONE, offsets, weights, edges, switches, chains, segi, segf
 
 
@@ -851,7 +957,8 @@ def predict_filled(states, P0s, cfg, geo, tables, topo, full_cov, fill_limit):
     code, r_ped, r_edge, r_w, r_stop, r_x0, r_P0 = _roots_of(states, P0s, cfg, geo, topo)
     if code == DONE:
         offsets, weights, edges, switches, chains, segi, segf = _tree_index(
-            r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo)
+            r_ped, r_edge, r_w, r_stop, r_x0, r_P0, states.shape[0], cfg, geo, tables, topo
+        )
         B = weights.shape[0]
         if B * S * (20 if full_cov else 8) * 8 <= fill_limit:
             means = np.empty((B, S, 4))
@@ -859,5 +966,12 @@ def predict_filled(states, P0s, cfg, geo, tables, topo, full_cov, fill_limit):
             fill_branches(chains, segi, segf, cfg, geo, tables, topo, means, cov, full_cov)
             return code, offsets, weights, edges, switches, means, cov
         code = TOO_LARGE
-    return (code, np.zeros(1, np.int64), np.empty(0), np.empty((0, 1), np.int64),
-            np.empty((0, 1), np.int64), np.empty((0, S, 4)), np.empty((0, S, 2, 2)))
+    return (
+        code,
+        np.zeros(1, np.int64),
+        np.empty(0),
+        np.empty((0, 1), np.int64),
+        np.empty((0, 1), np.int64),
+        np.empty((0, S, 4)),
+        np.empty((0, S, 2, 2)),
+    )

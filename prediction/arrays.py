@@ -82,28 +82,57 @@ class PredictionArrays:
     def __post_init__(self) -> None:
         B, S = self.means.shape[0], self.horizon + 1
         if self.means.shape != (B, S, 4) or self.pos_covs.shape != (B, S, 2, 2):
-            raise InputError(f"means/pos_covs must have shapes (B, {S}, 4) and (B, {S}, 2, 2), got "
-                             f"{self.means.shape} and {self.pos_covs.shape}")
+            raise InputError(
+                f"means/pos_covs must have shapes (B, {S}, 4) and (B, {S}, 2, 2), got "
+                f"{self.means.shape} and {self.pos_covs.shape}"
+            )
         if self.covs is not None and self.covs.shape != (B, S, 4, 4):
             raise InputError(f"covs must have shape ({B}, {S}, 4, 4), got {self.covs.shape}")
-        if (self.weights.shape != (B,) or self.edges.shape[0] != B
-                or self.switch_steps.shape != self.edges.shape or int(self.offsets[-1]) != B):
+        if (
+            self.weights.shape != (B,)
+            or self.edges.shape[0] != B
+            or self.switch_steps.shape != self.edges.shape
+            or int(self.offsets[-1]) != B
+        ):
             raise InputError(f"weights, edges, switch_steps and offsets must describe {B} branches")
         if self.modes and len(self.modes) != B:
             raise InputError(f"modes must be empty or have {B} entries, got {len(self.modes)}")
 
     @classmethod
-    def trusted(cls, ts: float, horizon: int, means: np.ndarray, pos_covs: np.ndarray,
-                weights: np.ndarray, edges: np.ndarray, switch_steps: np.ndarray,
-                offsets: np.ndarray, edge_ids: tuple[str, ...], covs: np.ndarray | None,
-                modes: tuple[str, ...] = ()) -> PredictionArrays:
+    def trusted(
+        cls,
+        ts: float,
+        horizon: int,
+        means: np.ndarray,
+        pos_covs: np.ndarray,
+        weights: np.ndarray,
+        edges: np.ndarray,
+        switch_steps: np.ndarray,
+        offsets: np.ndarray,
+        edge_ids: tuple[str, ...],
+        covs: np.ndarray | None,
+        modes: tuple[str, ...] = (),
+    ) -> PredictionArrays:
         """Construct without the shape checks (for producers that build consistent arrays,
         such as the compiled predictor)."""
         self = object.__new__(cls)
-        object.__setattr__(self, "__dict__", {
-            "ts": ts, "horizon": horizon, "means": means, "pos_covs": pos_covs,
-            "weights": weights, "edges": edges, "switch_steps": switch_steps,
-            "offsets": offsets, "edge_ids": edge_ids, "covs": covs, "modes": modes})
+        object.__setattr__(
+            self,
+            "__dict__",
+            {
+                "ts": ts,
+                "horizon": horizon,
+                "means": means,
+                "pos_covs": pos_covs,
+                "weights": weights,
+                "edges": edges,
+                "switch_steps": switch_steps,
+                "offsets": offsets,
+                "edge_ids": edge_ids,
+                "covs": covs,
+                "modes": modes,
+            },
+        )
         return self
 
     # ------------------------------------------------------------------ shape
@@ -150,11 +179,18 @@ class PredictionArrays:
         edges = self.edges[sl]
         depth = max(1, int((edges >= 0).sum(axis=1).max())) if len(edges) else 1
         return PredictionArrays(
-            self.ts, self.horizon, self.means[sl], self.pos_covs[sl], self.weights[sl],
-            edges[:, :depth], self.switch_steps[sl, :depth],
+            self.ts,
+            self.horizon,
+            self.means[sl],
+            self.pos_covs[sl],
+            self.weights[sl],
+            edges[:, :depth],
+            self.switch_steps[sl, :depth],
             np.array([0, sl.stop - sl.start], np.int64),
-            self.edge_ids, None if self.covs is None else self.covs[sl],
-            self.modes[sl] if self.modes else ())
+            self.edge_ids,
+            None if self.covs is None else self.covs[sl],
+            self.modes[sl] if self.modes else (),
+        )
 
     # ------------------------------------------------------------------ ellipses
     def ellipses(self, confidence: float = 0.99) -> EllipseArrays:
@@ -163,10 +199,14 @@ class PredictionArrays:
         :meth:`Prediction.ellipses`). Centres and semi-axes [m], angles [rad]."""
         chi2_quantile(confidence)  # validates
         axes, angles = ellipse_axes(self.pos_covs, confidence)
-        return EllipseArrays(confidence=float(confidence), centers=self.means[:, :, :2].copy(),
-                             semi_axes=axes, angles=angles,
-                             shape_matrices=shape_matrix_from_axes(axes, angles),
-                             weights=self.weights.copy())
+        return EllipseArrays(
+            confidence=float(confidence),
+            centers=self.means[:, :, :2].copy(),
+            semi_axes=axes,
+            angles=angles,
+            shape_matrices=shape_matrix_from_axes(axes, angles),
+            weights=self.weights.copy(),
+        )
 
     def shape_matrices(self, confidence: float = 0.99, inflate: float = 0.0) -> np.ndarray:
         """Shape matrices ``E (B, H+1, 2, 2)`` [1/m^2] of the ``confidence`` ellipses, optionally
@@ -197,12 +237,20 @@ class PredictionArrays:
         ids = self.edge_ids
         modes = self.modes[lo:hi] if self.modes else ("",) * (hi - lo)
         branches = []
-        for b, (row, sw, w) in enumerate(zip(self.edges[lo:hi].tolist(),
-                                             self.switch_steps[lo:hi].tolist(),
-                                             self.weights[lo:hi].tolist(), strict=True)):
+        for b, (row, sw, w) in enumerate(
+            zip(
+                self.edges[lo:hi].tolist(),
+                self.switch_steps[lo:hi].tolist(),
+                self.weights[lo:hi].tolist(),
+                strict=True,
+            )
+        ):
             n = row.index(-1) if -1 in row else len(row)
-            branches.append(Branch.trusted(tuple([ids[k] for k in row[:n]]), means[b], covs[b],
-                                           tuple(sw[1:n]), w, modes[b]))
+            branches.append(
+                Branch.trusted(
+                    tuple([ids[k] for k in row[:n]]), means[b], covs[b], tuple(sw[1:n]), w, modes[b]
+                )
+            )
         return Prediction.trusted(self.ts, self.horizon, tuple(branches))
 
     def to_predictions(self) -> list[Prediction]:
@@ -215,8 +263,14 @@ class PredictionArrays:
         return cls.from_predictions([prediction], edge_ids)
 
     @classmethod
-    def from_predictions(cls, predictions: Sequence[Prediction], edge_ids: Sequence[str] = (),
-                         *, ts: float | None = None, horizon: int | None = None) -> PredictionArrays:
+    def from_predictions(
+        cls,
+        predictions: Sequence[Prediction],
+        edge_ids: Sequence[str] = (),
+        *,
+        ts: float | None = None,
+        horizon: int | None = None,
+    ) -> PredictionArrays:
         """Pack predictions of several pedestrians (same ``ts`` and ``horizon``).
 
         Parameters
@@ -238,8 +292,9 @@ class PredictionArrays:
         ts0, h0 = preds[0].ts, preds[0].horizon
         for p in preds:
             if p.ts != ts0 or p.horizon != h0:
-                raise InputError(f"predictions must share ts and horizon: got ({p.ts}, {p.horizon}) "
-                                 f"and ({ts0}, {h0})")
+                raise InputError(
+                    f"predictions must share ts and horizon: got ({p.ts}, {p.horizon}) and ({ts0}, {h0})"
+                )
         ids = list(edge_ids)
         index = {e: i for i, e in enumerate(ids)}
         branches = [b for p in preds for b in p.branches]
@@ -254,13 +309,23 @@ class PredictionArrays:
                 edges[r, j] = index[e]
             if b.edges:
                 sw[r, 0] = 0
-                sw[r, 1:len(b.edges)] = b.switch_steps[: len(b.edges) - 1]
+                sw[r, 1 : len(b.edges)] = b.switch_steps[: len(b.edges) - 1]
         covs = np.stack([b.covs for b in branches]).astype(np.float64, copy=False)
         modes = tuple(b.mode for b in branches)
         offsets = np.cumsum([0] + [p.n_branches for p in preds]).astype(np.int64)
-        return cls(float(ts0), int(h0), np.stack([b.means for b in branches]).astype(np.float64, copy=False),
-                   covs[:, :, :2, :2], np.array([b.weight for b in branches], dtype=np.float64), edges, sw,
-                   offsets, tuple(ids), covs, modes if any(modes) else ())
+        return cls(
+            float(ts0),
+            int(h0),
+            np.stack([b.means for b in branches]).astype(np.float64, copy=False),
+            covs[:, :, :2, :2],
+            np.array([b.weight for b in branches], dtype=np.float64),
+            edges,
+            sw,
+            offsets,
+            tuple(ids),
+            covs,
+            modes if any(modes) else (),
+        )
 
     def astype(self, dtype: object, *, full_cov: bool | None = None) -> PredictionArrays:
         """A copy in ``dtype`` (float64 or float32); ``full_cov=False`` drops the full
@@ -271,9 +336,19 @@ class PredictionArrays:
             raise ParameterError("full_cov=True needs full covariances, and these arrays have none")
         covs = self.covs.astype(dt) if keep and self.covs is not None else None
         pos = covs[:, :, :2, :2] if covs is not None else np.ascontiguousarray(self.pos_covs, dtype=dt)
-        return PredictionArrays(self.ts, self.horizon, self.means.astype(dt), pos, self.weights.copy(),
-                                self.edges.copy(), self.switch_steps.copy(), self.offsets.copy(),
-                                self.edge_ids, covs, self.modes)
+        return PredictionArrays(
+            self.ts,
+            self.horizon,
+            self.means.astype(dt),
+            pos,
+            self.weights.copy(),
+            self.edges.copy(),
+            self.switch_steps.copy(),
+            self.offsets.copy(),
+            self.edge_ids,
+            covs,
+            self.modes,
+        )
 
     @staticmethod
     def concatenate(parts: Sequence[PredictionArrays]) -> PredictionArrays:
@@ -300,11 +375,18 @@ class PredictionArrays:
         counts = np.concatenate([p.branch_counts for p in parts])
         modes = sum((p.modes or ("",) * p.n_branches for p in parts), ())
         return PredictionArrays(
-            first.ts, first.horizon, np.concatenate([p.means for p in parts]),
+            first.ts,
+            first.horizon,
+            np.concatenate([p.means for p in parts]),
             covs[:, :, :2, :2] if covs is not None else np.concatenate([p.pos_covs for p in parts]),
-            np.concatenate([p.weights for p in parts]), np.concatenate(edges), np.concatenate(sw),
-            np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), tuple(ids), covs,
-            modes if any(modes) else ())
+            np.concatenate([p.weights for p in parts]),
+            np.concatenate(edges),
+            np.concatenate(sw),
+            np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            tuple(ids),
+            covs,
+            modes if any(modes) else (),
+        )
 
 
 class ArrayWorkspace:
@@ -341,12 +423,21 @@ class ArrayWorkspace:
         return sum(b.nbytes for b in self._buffers.values())
 
 
-def _empty(ts: float, horizon: int, edge_ids: tuple[str, ...],
-           dtype: np.dtype = _FLOATS[0], full_cov: bool = False) -> PredictionArrays:
+def _empty(
+    ts: float, horizon: int, edge_ids: tuple[str, ...], dtype: np.dtype = _FLOATS[0], full_cov: bool = False
+) -> PredictionArrays:
     """A prediction of no pedestrian."""
     S = horizon + 1
     covs = np.empty((0, S, 4, 4), dtype) if full_cov else None
-    return PredictionArrays(ts, horizon, np.empty((0, S, 4), dtype),
-                            covs[:, :, :2, :2] if covs is not None else np.empty((0, S, 2, 2), dtype),
-                            np.empty(0), np.full((0, 1), -1, np.int64), np.full((0, 1), -1, np.int64),
-                            np.zeros(1, np.int64), edge_ids, covs)
+    return PredictionArrays(
+        ts,
+        horizon,
+        np.empty((0, S, 4), dtype),
+        covs[:, :, :2, :2] if covs is not None else np.empty((0, S, 2, 2), dtype),
+        np.empty(0),
+        np.full((0, 1), -1, np.int64),
+        np.full((0, 1), -1, np.int64),
+        np.zeros(1, np.int64),
+        edge_ids,
+        covs,
+    )

@@ -67,13 +67,27 @@ class Branch:
     mode: str = ""
 
     @classmethod
-    def trusted(cls, edges: tuple[str, ...], means: np.ndarray, covs: np.ndarray,
-                switch_steps: tuple[int, ...], weight: float, mode: str = "") -> Branch:
+    def trusted(
+        cls,
+        edges: tuple[str, ...],
+        means: np.ndarray,
+        covs: np.ndarray,
+        switch_steps: tuple[int, ...],
+        weight: float,
+        mode: str = "",
+    ) -> Branch:
         """Construct without the dataclass machinery (same object; for producers of many
         branches, e.g. :meth:`prediction.arrays.PredictionArrays.to_prediction`)."""
         self = object.__new__(cls)
-        self.__dict__.update(edges=edges, means=means, covs=covs, switch_steps=switch_steps,
-                             weight=weight, samples=None, mode=mode)
+        self.__dict__.update(
+            edges=edges,
+            means=means,
+            covs=covs,
+            switch_steps=switch_steps,
+            weight=weight,
+            samples=None,
+            mode=mode,
+        )
         return self
 
     @property
@@ -198,9 +212,7 @@ class Prediction:
         returned unchanged rather than empty (a mismatch is the evaluation's business).
         """
         taken = tuple(edges_taken)
-        keep = [
-            b for b in self.branches if b.edges[: len(taken)] == taken[: len(b.edges)]
-        ]
+        keep = [b for b in self.branches if b.edges[: len(taken)] == taken[: len(b.edges)]]
         if not keep or len(keep) == len(self.branches):
             return self
         total = sum(b.weight for b in keep)
@@ -238,9 +250,7 @@ class Predictor(Protocol):
     name: str
     ts: float
 
-    def predict(
-        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-    ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """Predict ``horizon`` steps from ``state = [x, y, v, theta]``."""
         ...
 
@@ -279,15 +289,27 @@ class ArrayPredictor(BatchPredictor, Protocol):
     """
 
     def predict_arrays(
-        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+        self,
+        state: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        full_cov: bool = False,
+        dtype: Any = np.float64,
+        workspace: ArrayWorkspace | None = None,
     ) -> PredictionArrays:
         """Predict ``horizon`` steps of one pedestrian as packed arrays."""
         ...
 
     def predict_batch_arrays(
-        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+        self,
+        states: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        full_cov: bool = False,
+        dtype: Any = np.float64,
+        workspace: ArrayWorkspace | None = None,
     ) -> PredictionArrays:
         """Predict ``horizon`` steps of every row of ``states`` as one packed structure."""
         ...
@@ -300,13 +322,13 @@ class _LoopBatch:
         self.predictor = predictor
         self.name, self.ts = predictor.name, predictor.ts
 
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-                ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """The wrapped predictor's ``predict``."""
         return self.predictor.predict(state, horizon=horizon, cov0=cov0)
 
-    def predict_many(self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-                     ) -> list[Prediction]:
+    def predict_many(
+        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+    ) -> list[Prediction]:
         """``predict`` of every row of ``states`` (``cov0``: ``(n, 4, 4)``, ``(4, 4)`` or
         None)."""
         states = np.asarray(states, dtype=float)

@@ -75,13 +75,21 @@ class FallbackPredictor:
         ``primary`` and ``fallback`` have different ``ts``.
     """
 
-    def __init__(self, primary: Any, fallback: Any, *, name: str | None = None,
-                 catch: tuple[type[Exception], ...] = CANNOT_PREDICT) -> None:
+    def __init__(
+        self,
+        primary: Any,
+        fallback: Any,
+        *,
+        name: str | None = None,
+        catch: tuple[type[Exception], ...] = CANNOT_PREDICT,
+    ) -> None:
         ts_f = float(fallback.ts)
         ts_p = float(getattr(primary, "ts", ts_f))
         if abs(ts_p - ts_f) > 1e-12:
-            raise ParameterError(f"the fallback predictor has ts = {ts_f:g} s, the primary "
-                                 f"{ts_p:g} s: expected the same sampling time")
+            raise ParameterError(
+                f"the fallback predictor has ts = {ts_f:g} s, the primary "
+                f"{ts_p:g} s: expected the same sampling time"
+            )
         self.primary, self.fallback, self.catch = primary, fallback, tuple(catch)
         self.name = name or str(getattr(primary, "name", type(primary).__name__))
         self.ts = ts_p
@@ -89,8 +97,14 @@ class FallbackPredictor:
             self.history_s = float(primary.history_s)
         self.n_fallback = 0
 
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-                history: np.ndarray | None = None) -> Prediction:
+    def predict(
+        self,
+        state: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        history: np.ndarray | None = None,
+    ) -> Prediction:
         """``primary.predict`` (given ``cov0`` and ``history`` when it takes them), else
         ``fallback.predict`` (given ``cov0``; its own default covariance when None).
 
@@ -114,8 +128,14 @@ class FallbackPredictor:
             self.n_fallback += 1
             return self.fallback.predict(state, horizon=horizon, **kw)
 
-    def predict_many(self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-                     histories: Sequence[np.ndarray | None] | None = None) -> list[Prediction]:
+    def predict_many(
+        self,
+        states: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        histories: Sequence[np.ndarray | None] | None = None,
+    ) -> list[Prediction]:
         """One batched ``primary.predict_many`` call when every state can be predicted by it;
         otherwise :meth:`predict` state by state (the same per-state predictions).
 
@@ -130,8 +150,7 @@ class FallbackPredictor:
         states = np.asarray(states, float)
         if hasattr(self.primary, "predict_many"):
             kw: dict[str, Any] = {} if cov0 is None else {"cov0": cov0}
-            if histories is not None and accepts_keyword(self.primary, "predict_many",
-                                                         "histories"):
+            if histories is not None and accepts_keyword(self.primary, "predict_many", "histories"):
                 kw["histories"] = histories
             try:
                 return list(self.primary.predict_many(states, horizon=horizon, **kw))
@@ -141,17 +160,25 @@ class FallbackPredictor:
         c = np.asarray(cov0, float) if cov0 is not None else None
         covs = [None] * n if c is None else [c] * n if c.ndim == 2 else list(c)
         hist = [None] * n if histories is None else list(histories)
-        return [self.predict(s, horizon=horizon, cov0=ci, history=h)
-                for s, ci, h in zip(states, covs, hist, strict=True)]
+        return [
+            self.predict(s, horizon=horizon, cov0=ci, history=h)
+            for s, ci, h in zip(states, covs, hist, strict=True)
+        ]
 
     def __repr__(self) -> str:
-        return (f"FallbackPredictor({self.primary!r}, fallback={self.fallback!r}, "
-                f"n_fallback={self.n_fallback})")
+        return (
+            f"FallbackPredictor({self.primary!r}, fallback={self.fallback!r}, n_fallback={self.n_fallback})"
+        )
 
 
-def with_cv_fallback(primary: Any, *, ts: float, accel_noise: float = 0.3,
-                     initial_cov: np.ndarray | None = None,
-                     name: str | None = None) -> FallbackPredictor:
+def with_cv_fallback(
+    primary: Any,
+    *,
+    ts: float,
+    accel_noise: float = 0.3,
+    initial_cov: np.ndarray | None = None,
+    name: str | None = None,
+) -> FallbackPredictor:
     """``primary`` with the constant-velocity predictor as its fallback.
 
     Parameters

@@ -106,8 +106,11 @@ def shape_matrix_from_axes(
         A disc radius [m] (e.g. an ego disc): the result then contains the Minkowski sum of the
         ellipse and the disc (see :func:`inflate_axes`).
     """
-    ax = inflate_axes(semi_axes, inflate) if np.any(np.asarray(inflate) != 0) else np.asarray(
-        semi_axes, dtype=float)
+    ax = (
+        inflate_axes(semi_axes, inflate)
+        if np.any(np.asarray(inflate) != 0)
+        else np.asarray(semi_axes, dtype=float)
+    )
     ax = np.maximum(ax, 1e-9)
     ca, sa = np.cos(angle), np.sin(angle)
     i1 = 1.0 / ax[..., 0] ** 2

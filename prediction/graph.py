@@ -146,9 +146,7 @@ class WalkGraph:
             raise MapError(f"{where}: duplicate edge id")
         for role, node in (("start", e.start), ("end", e.end)):
             if node not in self._nodes:
-                raise MapError(
-                    f"{where}: unknown {role} node '{node}' (known: {sorted(self._nodes)})"
-                )
+                raise MapError(f"{where}: unknown {role} node '{node}' (known: {sorted(self._nodes)})")
         try:
             check_positive("width", e.width)
             check_positive("v_ref", e.v_ref)

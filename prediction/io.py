@@ -58,8 +58,14 @@ def prediction_to_dict(pred: Prediction, *, confidence: float = 0.99, predictor:
 def prediction_from_dict(data: dict[str, Any]) -> Prediction:
     """Inverse of :func:`prediction_to_dict` (ellipses are recomputed on demand)."""
     branches = tuple(
-        Branch(tuple(b["edges"]), np.array(b["means"]), np.array(b["covs"]),
-               tuple(b["switch_steps"]), float(b["weight"]), mode=str(b.get("mode", "")))
+        Branch(
+            tuple(b["edges"]),
+            np.array(b["means"]),
+            np.array(b["covs"]),
+            tuple(b["switch_steps"]),
+            float(b["weight"]),
+            mode=str(b.get("mode", "")),
+        )
         for b in data["branches"]
     )
     return Prediction(float(data["ts"]), int(data["horizon"]), branches)

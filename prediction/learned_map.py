@@ -118,11 +118,15 @@ class LearnParams:
         if not 0 < self.angle_tol < 90:
             raise ParameterError(f"angle_tol must be in (0, 90) deg, got {self.angle_tol!r}")
         if not 0 < self.min_support < 1 or not 0 <= self.min_direction_share < 1:
-            raise ParameterError("min_support must be in (0, 1) and min_direction_share in [0, 1), "
-                                 f"got {self.min_support!r} and {self.min_direction_share!r}")
+            raise ParameterError(
+                "min_support must be in (0, 1) and min_direction_share in [0, 1), "
+                f"got {self.min_support!r} and {self.min_direction_share!r}"
+            )
         if self.max_lines < 1 or not 0 < self.width_percentile <= 100:
-            raise ParameterError(f"max_lines must be >= 1 and width_percentile in (0, 100], got "
-                                 f"{self.max_lines!r} and {self.width_percentile!r}")
+            raise ParameterError(
+                f"max_lines must be >= 1 and width_percentile in (0, 100], got "
+                f"{self.max_lines!r} and {self.width_percentile!r}"
+            )
         for name in ("width_range", "v_ref_range"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
@@ -135,8 +139,9 @@ def _params(params: LearnParams | None, overrides: dict[str, Any]) -> LearnParam
     base = params or LearnParams()
     unknown = sorted(set(overrides) - {f.name for f in fields(LearnParams)})
     if unknown:
-        raise ParameterError(f"learn_walk_graph: unknown parameters {unknown}; known: "
-                             f"{[f.name for f in fields(LearnParams)]}")
+        raise ParameterError(
+            f"learn_walk_graph: unknown parameters {unknown}; known: {[f.name for f in fields(LearnParams)]}"
+        )
     return replace(base, **overrides).check()
 
 
@@ -233,16 +238,22 @@ def _strip_segments(samples: _Samples, pieces: _Pieces, p: LearnParams) -> list[
     DataError when no line explains ``min_support`` of the moving samples."""
     labels = _find_lines(samples, pieces, p)
     n_min = p.min_support * len(samples.speed)
-    segments = [seg for lab in range(labels.max() + 1)
-                for seg in _line_segments(_piece_samples(labels == lab, samples), 0.5 * n_min, p)]
+    segments = [
+        seg
+        for lab in range(labels.max() + 1)
+        for seg in _line_segments(_piece_samples(labels == lab, samples), 0.5 * n_min, p)
+    ]
     if not segments:
-        raise DataError(f"learn_walk_graph: no straight walking line explains {p.min_support:.1%} "
-                        f"of the {len(samples.speed)} moving samples; lower min_support")
+        raise DataError(
+            f"learn_walk_graph: no straight walking line explains {p.min_support:.1%} "
+            f"of the {len(samples.speed)} moving samples; lower min_support"
+        )
     return segments
 
 
-def map_fit_report(graph: WalkGraph, tracks: Sequence[Track], *, min_speed: float = 0.3,
-                   chunk: int = 20000) -> dict[str, float | int]:
+def map_fit_report(
+    graph: WalkGraph, tracks: Sequence[Track], *, min_speed: float = 0.3, chunk: int = 20000
+) -> dict[str, float | int]:
     """How well a map fits tracks: the share of moving samples on a strip with agreeing heading.
 
     Parameters
@@ -289,8 +300,7 @@ def _moving_runs(track: Track, min_speed: float) -> list[slice]:
 def _collect(tracks: Sequence[Track], p: LearnParams) -> tuple[_Samples, _Pieces]:
     """Moving samples and near-straight pieces of all tracks (sorted by track id)."""
     if len(tracks) == 0:
-        raise DataError("learn_walk_graph: no tracks given; pass at least one Track with moving "
-                        "samples")
+        raise DataError("learn_walk_graph: no tracks given; pass at least one Track with moving samples")
     xy, speed, heading, piece, b, w = [], [], [], [], [], []
     a: list[np.ndarray] = []  # piece start points [m]; its length numbers the pieces
     n = 0
@@ -301,7 +311,7 @@ def _collect(tracks: Sequence[Track], p: LearnParams) -> tuple[_Samples, _Pieces
             verts = douglas_peucker_indices(pts, p.simplify_tol)
             for i, j in zip(verts[:-1], verts[1:], strict=True):
                 if math.hypot(*(pts[j] - pts[i])) >= p.min_piece:
-                    lab[i:j + 1] = len(a)
+                    lab[i : j + 1] = len(a)
                     a.append(pts[i])
                     b.append(pts[j])
                     w.append(j + 1 - i)
@@ -311,13 +321,18 @@ def _collect(tracks: Sequence[Track], p: LearnParams) -> tuple[_Samples, _Pieces
             piece.append(lab)
             n += len(pts)
     if n < MIN_MOVING_SAMPLES:
-        raise DataError(f"learn_walk_graph: found {n} moving samples (speed >= {p.min_speed} m/s) in "
-                        f"{len(tracks)} tracks; at least {MIN_MOVING_SAMPLES} are needed")
+        raise DataError(
+            f"learn_walk_graph: found {n} moving samples (speed >= {p.min_speed} m/s) in "
+            f"{len(tracks)} tracks; at least {MIN_MOVING_SAMPLES} are needed"
+        )
     if not a:
-        raise DataError(f"learn_walk_graph: no straight walking piece of at least {p.min_piece} m "
-                        f"among {n} moving samples; the tracks are too short or too erratic")
-    samples = _Samples(np.concatenate(xy), np.concatenate(speed), np.concatenate(heading),
-                       np.concatenate(piece))
+        raise DataError(
+            f"learn_walk_graph: no straight walking piece of at least {p.min_piece} m "
+            f"among {n} moving samples; the tracks are too short or too erratic"
+        )
+    samples = _Samples(
+        np.concatenate(xy), np.concatenate(speed), np.concatenate(heading), np.concatenate(piece)
+    )
     return samples, _Pieces(np.array(a), np.array(b), np.array(w, float))
 
 
@@ -334,8 +349,9 @@ def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, u
 
 
-def _support(c: np.ndarray, u: np.ndarray, pieces: _Pieces, p: LearnParams,
-             lat_tol: float | None = None) -> np.ndarray:
+def _support(
+    c: np.ndarray, u: np.ndarray, pieces: _Pieces, p: LearnParams, lat_tol: float | None = None
+) -> np.ndarray:
     """Pieces supporting the lines through ``c (K, 2)`` along ``u (K, 2)``: direction within
     ``angle_tol`` either way, both ends within ``lat_tol`` (default ``cell``) [m]; bool (K, P)."""
     tol = p.cell if lat_tol is None else lat_tol
@@ -362,11 +378,15 @@ def _find_lines(samples: _Samples, pieces: _Pieces, p: LearnParams) -> np.ndarra
     lines = _consensus(samples, pieces, p)
     for _ in range(2):
         lab = _assign(lines, pieces, p)
-        lines = [_fit_line(_piece_samples(lab == i, samples)) for i in range(len(lines))
-                 if pieces.w[lab == i].sum() >= n_min]
+        lines = [
+            _fit_line(_piece_samples(lab == i, samples))
+            for i in range(len(lines))
+            if pieces.w[lab == i].sum() >= n_min
+        ]
     lab = _merge_parallel(_assign(lines, pieces, p), samples, p)
-    lines = [_fit_line(_piece_samples(lab == i, samples)) for i in range(lab.max() + 1)
-             if (lab == i).any()]  # a label emptied by the merge has no line
+    lines = [
+        _fit_line(_piece_samples(lab == i, samples)) for i in range(lab.max() + 1) if (lab == i).any()
+    ]  # a label emptied by the merge has no line
     lab = _assign(lines, pieces, p, 0.5 * p.width_range[1])
     keep = [i for i in range(len(lines)) if pieces.w[lab == i].sum() >= n_min]
     remap = np.full(len(lines) + 1, -1)
@@ -374,8 +394,7 @@ def _find_lines(samples: _Samples, pieces: _Pieces, p: LearnParams) -> np.ndarra
     return remap[lab]
 
 
-def _consensus(samples: _Samples, pieces: _Pieces, p: LearnParams
-               ) -> list[tuple[np.ndarray, np.ndarray]]:
+def _consensus(samples: _Samples, pieces: _Pieces, p: LearnParams) -> list[tuple[np.ndarray, np.ndarray]]:
     """Sequential consensus search: the line proposed by a long piece that the most moving
     samples (of pieces not yet taken) support, refitted twice; repeated until a line would
     explain less than ``min_support`` of the samples or ``max_lines`` are found."""
@@ -404,8 +423,9 @@ def _consensus(samples: _Samples, pieces: _Pieces, p: LearnParams
     return lines
 
 
-def _assign(lines: list[tuple[np.ndarray, np.ndarray]], pieces: _Pieces, p: LearnParams,
-            lat_tol: float | None = None) -> np.ndarray:
+def _assign(
+    lines: list[tuple[np.ndarray, np.ndarray]], pieces: _Pieces, p: LearnParams, lat_tol: float | None = None
+) -> np.ndarray:
     """Label of the supporting line (tolerance ``lat_tol``, default ``cell``) with the smallest
     summed end-point offset, per piece (-1: none)."""
     if not lines:
@@ -422,8 +442,12 @@ def _merge_parallel(lab: np.ndarray, samples: _Samples, p: LearnParams) -> np.nd
     first, until no pair merges; returns relabelled pieces."""
     while lab.max() >= 1:
         groups = [_piece_samples(lab == i, samples) for i in range(lab.max() + 1)]
-        costs = [(off, i, j) for i in range(len(groups)) for j in range(i + 1, len(groups))
-                 if (off := _merge_offset(groups[i], groups[j], p)) is not None]
+        costs = [
+            (off, i, j)
+            for i in range(len(groups))
+            for j in range(i + 1, len(groups))
+            if (off := _merge_offset(groups[i], groups[j], p)) is not None
+        ]
         if not costs:
             break
         _, i, j = min(costs)
@@ -496,8 +520,9 @@ def _line_segments(pts: np.ndarray, min_samples: float, p: LearnParams) -> list[
     return out
 
 
-def _crossings(segments: list[_Segment], cell: float, angle_tol: float
-               ) -> list[tuple[int, int, float, float]]:
+def _crossings(
+    segments: list[_Segment], cell: float, angle_tol: float
+) -> list[tuple[int, int, float, float]]:
     """Crossings ``(i, j, t_i, t_j)`` of pairs of strips (``t`` [m] along each from ``p0``),
     allowing each to be extended by ``cell`` plus the other's half width; near-parallel pairs
     (within ``angle_tol`` [deg]) do not cross."""
@@ -540,8 +565,9 @@ def _snap(points: np.ndarray, cell: float) -> np.ndarray:
     return lab
 
 
-def _junctions(segments: list[_Segment], cell: float, angle_tol: float
-               ) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
+def _junctions(
+    segments: list[_Segment], cell: float, angle_tol: float
+) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
     """Nodes (N, 2) [m] and undirected strips ``(node_a, node_b, width)`` from straight strips:
     split at crossings, ends extended to crossings just beyond them, close points snapped."""
     pts = [s.p0 for s in segments] + [s.p1 for s in segments]
@@ -561,8 +587,9 @@ def _junctions(segments: list[_Segment], cell: float, angle_tol: float
     used = sorted({k for st in stops for _, k in st})  # dropped ends take no part in snapping
     cluster = _snap(np.array([pts[k] for k in used]), cell)
     lab = {k: int(c) for k, c in zip(used, cluster, strict=True)}
-    nodes = np.array([np.mean([pts[k] for k in used if lab[k] == c], axis=0)
-                      for c in range(cluster.max() + 1)])
+    nodes = np.array(
+        [np.mean([pts[k] for k in used if lab[k] == c], axis=0) for c in range(cluster.max() + 1)]
+    )
     best: dict[tuple[int, int], float] = {}
     for i, s in enumerate(segments):
         seq = [lab[k] for _, k in sorted(stops[i])]
@@ -580,8 +607,7 @@ def _unit(s: _Segment) -> np.ndarray:
     return d / np.hypot(*d)
 
 
-def _prune_stubs(nodes: np.ndarray, strips: list[tuple[int, int, float]]
-                 ) -> list[tuple[int, int, float]]:
+def _prune_stubs(nodes: np.ndarray, strips: list[tuple[int, int, float]]) -> list[tuple[int, int, float]]:
     """Drop dangling strips (one end on no other strip) shorter than their half width: the
     overshoot of a strip past a crossing, covered by the crossing strip or by the end extension
     of the strip it continues."""
@@ -597,8 +623,7 @@ def _prune_stubs(nodes: np.ndarray, strips: list[tuple[int, int, float]]
     return out if out else strips
 
 
-def _on_strip(xy: np.ndarray, a: np.ndarray, b: np.ndarray, width: float
-              ) -> tuple[np.ndarray, np.ndarray]:
+def _on_strip(xy: np.ndarray, a: np.ndarray, b: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     """Mask of the samples inside the strip ``a -> b`` (extended by half a width at both ends,
     as :meth:`WalkGraph.on_strip_mask`) and the strip's unit direction."""
     u = (b - a) / np.hypot(*(b - a))
@@ -616,8 +641,9 @@ def _coverage(nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: 
     return int(inside.sum())
 
 
-def _link_parts(nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples,
-                p: LearnParams) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
+def _link_parts(
+    nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples, p: LearnParams
+) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
     """Make the strips connected: the part covering the most moving samples is the main part;
     the other part with a node closest to a main strip (or the reverse) is linked to it by a
     connector strip while that distance is at most ``max_link``; parts further away are
@@ -639,8 +665,9 @@ def _link_parts(nodes: np.ndarray, strips: list[tuple[int, int, float]], samples
     return nodes[used], [(new[u], new[v], w) for u, v, w in strips]
 
 
-def _closest_link(nodes: np.ndarray, strips: list[tuple[int, int, float]], in_main: np.ndarray,
-                  lab: np.ndarray) -> tuple[float, int, int] | None:
+def _closest_link(
+    nodes: np.ndarray, strips: list[tuple[int, int, float]], in_main: np.ndarray, lab: np.ndarray
+) -> tuple[float, int, int] | None:
     """``(distance [m], node, strip)`` of the closest pair of a node and a strip in different
     parts, one of them in the main part (``in_main``: bool per node); None if there is none."""
     best = None
@@ -658,8 +685,9 @@ def _closest_link(nodes: np.ndarray, strips: list[tuple[int, int, float]], in_ma
     return best
 
 
-def _connect(nodes: np.ndarray, strips: list[tuple[int, int, float]], k: int, i: int,
-             samples: _Samples, p: LearnParams) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
+def _connect(
+    nodes: np.ndarray, strips: list[tuple[int, int, float]], k: int, i: int, samples: _Samples, p: LearnParams
+) -> tuple[np.ndarray, list[tuple[int, int, float]]]:
     """Link node ``k`` to strip ``i``. Its foot point on the strip is replaced by the strip's
     nearer end node if within ``cell`` of it, else becomes a new node splitting the strip. If
     ``k`` itself lies within ``cell`` of the strip it is merged into that node (an end node) or
@@ -674,13 +702,13 @@ def _connect(nodes: np.ndarray, strips: list[tuple[int, int, float]], k: int, i:
     if close and near_end is not None:
         return nodes, _merge_nodes(strips, k, near_end)
     if close:
-        strips[i:i + 1] = [(min(u, k), max(u, k), w), (min(k, v), max(k, v), w)]
+        strips[i : i + 1] = [(min(u, k), max(u, k), w), (min(k, v), max(k, v), w)]
         return nodes, strips
     target = near_end
     if target is None:
         target = len(nodes)
         nodes = np.vstack([nodes, foot])
-        strips[i:i + 1] = [(u, target, w), (v, target, w)]
+        strips[i : i + 1] = [(u, target, w), (v, target, w)]
     a, b = nodes[k], nodes[target]
     axis = (b - a) / np.hypot(*(b - a))
     along = np.abs(np.cos(samples.heading) * axis[0] + np.sin(samples.heading) * axis[1])
@@ -690,8 +718,7 @@ def _connect(nodes: np.ndarray, strips: list[tuple[int, int, float]], k: int, i:
     return nodes, strips + [(min(k, target), max(k, target), width)]
 
 
-def _merge_nodes(strips: list[tuple[int, int, float]], old: int, new: int
-                 ) -> list[tuple[int, int, float]]:
+def _merge_nodes(strips: list[tuple[int, int, float]], old: int, new: int) -> list[tuple[int, int, float]]:
     """Strips with node ``old`` replaced by ``new`` (duplicates keep the widest, loops dropped)."""
     best: dict[tuple[int, int], float] = {}
     for u, v, w in strips:
@@ -718,21 +745,24 @@ def _snap_parts(n: int, strips: list[tuple[int, int, float]]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- directed graph
-def _flows(nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples
-           ) -> list[tuple[np.ndarray, np.ndarray]]:
+def _flows(
+    nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Speeds [m/s] of the moving samples on each strip walking ``a -> b`` and ``b -> a``
     (heading within 45 deg of the strip's axis)."""
     out = []
     for u, v, w in strips:
         inside, d = _on_strip(samples.xy, nodes[u], nodes[v], w)
         c = np.cos(samples.heading) * d[0] + np.sin(samples.heading) * d[1]
-        out.append((samples.speed[inside & (c >= _DIRECTION_COS)],
-                    samples.speed[inside & (c <= -_DIRECTION_COS)]))
+        out.append(
+            (samples.speed[inside & (c >= _DIRECTION_COS)], samples.speed[inside & (c <= -_DIRECTION_COS)])
+        )
     return out
 
 
-def _directions(strips: list[tuple[int, int, float]], flows: list[tuple[np.ndarray, np.ndarray]],
-                share: float) -> list[list[bool]]:
+def _directions(
+    strips: list[tuple[int, int, float]], flows: list[tuple[np.ndarray, np.ndarray]], share: float
+) -> list[list[bool]]:
     """Which directions ``[a -> b, b -> a]`` every strip gets: those walked by at least ``share``
     of its samples (the busier one always; both if no sample walks it), then
     :func:`_ensure_continuations`."""
@@ -748,8 +778,9 @@ def _directions(strips: list[tuple[int, int, float]], flows: list[tuple[np.ndarr
     return _ensure_continuations(strips, dirs, busy)
 
 
-def _ensure_continuations(strips: list[tuple[int, int, float]], dirs: list[list[bool]],
-                          busy: list[int]) -> list[list[bool]]:
+def _ensure_continuations(
+    strips: list[tuple[int, int, float]], dirs: list[list[bool]], busy: list[int]
+) -> list[list[bool]]:
     """Add directions until every edge arriving at a junction node (two or more strips) can
     leave it along another strip (no U-turn needed): the busiest other strip gets the missing
     outward direction."""
@@ -770,8 +801,9 @@ def _ensure_continuations(strips: list[tuple[int, int, float]], dirs: list[list[
         dirs[j][0 if strips[j][0] == node else 1] = True
 
 
-def _build_graph(nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples,
-                 p: LearnParams, name: str) -> WalkGraph:
+def _build_graph(
+    nodes: np.ndarray, strips: list[tuple[int, int, float]], samples: _Samples, p: LearnParams, name: str
+) -> WalkGraph:
     """The directed :class:`WalkGraph`: node names ``N01, N02, ...`` sorted by position, edge
     ``v_ref`` the median speed of its samples (of the strip's if none), widths and coordinates
     rounded to cm."""
@@ -782,14 +814,16 @@ def _build_graph(nodes: np.ndarray, strips: list[tuple[int, int, float]], sample
     dirs = _directions(strips, flows, p.min_direction_share)
     edges = []
     for (u, v, w), (fwd, bwd), (df, db) in sorted(
-            zip(strips, flows, dirs, strict=True), key=lambda s: (names[s[0][0]], names[s[0][1]])):
+        zip(strips, flows, dirs, strict=True), key=lambda s: (names[s[0][0]], names[s[0][1]])
+    ):
         both = np.concatenate([fwd, bwd])
         for go, a, b, spd in ((df, u, v, fwd), (db, v, u, bwd)):
             if go:
                 ref = np.median(spd) if spd.size else (np.median(both) if both.size else 1.3)
                 vref = round(float(np.clip(ref, *p.v_ref_range)), 2)
-                edges.append(Edge(f"{names[a]}->{names[b]}", names[a], names[b],
-                                  round(float(w), 2), vref, p.kind))
+                edges.append(
+                    Edge(f"{names[a]}->{names[b]}", names[a], names[b], round(float(w), 2), vref, p.kind)
+                )
     used = sorted({n for e in edges for n in (e.start, e.end)})
     inv = {v: k for k, v in names.items()}
     node_objs = [Node(n, float(nodes[inv[n], 0]), float(nodes[inv[n], 1])) for n in used]

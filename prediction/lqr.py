@@ -102,12 +102,14 @@ class _Roots(NamedTuple):
     @classmethod
     def of(cls, segs: list[_Segment]) -> _Roots:
         """The roots ``segs`` as arrays."""
-        return cls(np.array([s.ped for s in segs], dtype=np.int64),
-                   np.array([s.edge for s in segs], dtype=np.int64),
-                   np.array([s.weight for s in segs], dtype=float),
-                   np.array([s.stopped for s in segs], dtype=np.bool_),
-                   np.array([s.x0 for s in segs], dtype=float).reshape(-1, 4),
-                   np.array([s.P0 for s in segs], dtype=float).reshape(-1, 16))
+        return cls(
+            np.array([s.ped for s in segs], dtype=np.int64),
+            np.array([s.edge for s in segs], dtype=np.int64),
+            np.array([s.weight for s in segs], dtype=float),
+            np.array([s.stopped for s in segs], dtype=np.bool_),
+            np.array([s.x0 for s in segs], dtype=float).reshape(-1, 4),
+            np.array([s.P0 for s in segs], dtype=float).reshape(-1, 16),
+        )
 
 
 class _Level(NamedTuple):
@@ -148,8 +150,15 @@ def _out_options(full_cov: bool, dtype: Any, workspace: ArrayWorkspace | None) -
     return _Out(bool(full_cov), dt, workspace, INLINE_FILL_BYTES if inline else -1)
 
 
-_FLOAT_NAMES: tuple[Any, ...] = (np.float64, np.float32, "float64", "float32", float,
-                                 np.dtype(np.float64), np.dtype(np.float32))
+_FLOAT_NAMES: tuple[Any, ...] = (
+    np.float64,
+    np.float32,
+    "float64",
+    "float32",
+    float,
+    np.dtype(np.float64),
+    np.dtype(np.float32),
+)
 _OUTS: dict[tuple[bool, Any], _Out] = {}
 _OUTS.update({(f, t): _out_options(f, t, None) for f in (False, True) for t in _FLOAT_NAMES})
 _FULL64 = _OUTS[True, np.float64]
@@ -198,8 +207,9 @@ _COS_REVERSAL = math.cos(math.radians(135.0))
 """A successor more than 135 deg from the pedestrian's heading would reverse it (a U-turn)."""
 
 
-def _check_options(graph: object, model: object, off_map: object, backend: object,
-                   heading_consistent: bool) -> None:
+def _check_options(
+    graph: object, model: object, off_map: object, backend: object, heading_consistent: bool
+) -> None:
     """The constructor's argument checks (see :class:`LQRPredictor`)."""
     if not isinstance(graph, WalkGraph):
         raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
@@ -296,13 +306,10 @@ class LQRPredictor(Predictor):
         arr = graph.arrays()
         self._p0, self._dir, self._len = arr["p0"], arr["direction"], arr["length"]
         self._heading = hd = arr["heading"]
-        self._vref = (
-            np.full_like(arr["v_ref"], self.params.v_ref) if self.params.v_ref else arr["v_ref"]
-        )
+        self._vref = np.full_like(arr["v_ref"], self.params.v_ref) if self.params.v_ref else arr["v_ref"]
         self._ids = ids = graph.edge_ids
         u_turn = self.params.allow_u_turn
-        self._succ = [[graph.edge_index(s.id) for s in graph.successors(i, allow_u_turn=u_turn)]
-                      for i in ids]
+        self._succ = [[graph.edge_index(s.id) for s in graph.successors(i, allow_u_turn=u_turn)] for i in ids]
         self._has_succ = np.array([bool(s) for s in self._succ])
         # (E, 6): p0x, p0y, cos, sin, length, heading
         self._edata = np.column_stack([self._p0, np.cos(hd), np.sin(hd), self._len, hd])
@@ -322,14 +329,17 @@ class LQRPredictor(Predictor):
         (the table of each edge, the rank of each edge id, i.e. the branch order, and the
         successors in CSR form; :func:`prediction._kernel.topology`), the default start
         covariance, and caches per horizon."""
-        self._geo = np.ascontiguousarray(np.column_stack(
-            [self._edata, self._vref, self._has_succ.astype(float), self._dir, half_width]))
+        self._geo = np.ascontiguousarray(
+            np.column_stack([self._edata, self._vref, self._has_succ.astype(float), self._dir, half_width])
+        )
         self._ids_t = tuple(self._ids)
         order = np.argsort(np.array(self._ids, dtype=object), kind="stable")
         self._topo = pack_topology(
-            self._table_of_edge, np.argsort(order),
-            np.cumsum([0] + [len(x) for x in self._succ]), np.array(
-                [j for x in self._succ for j in x], dtype=np.int64))
+            self._table_of_edge,
+            np.argsort(order),
+            np.cumsum([0] + [len(x) for x in self._succ]),
+            np.array([j for x in self._succ for j in x], dtype=np.int64),
+        )
         self._P0s = np.array(self.initial_cov, dtype=float).reshape(1, 16)  # writeable: one type
         # per horizon (and per horizon bucket, keyed -bucket): the tables of every speed
         self._kernel_tables: dict[int, np.ndarray] = {}
@@ -338,9 +348,7 @@ class LQRPredictor(Predictor):
         self._plans: dict[tuple[int, bool], tuple] = {}
 
     # ------------------------------------------------------------------ public API
-    def predict(
-        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-    ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """Predict ``horizon`` steps of a pedestrian at ``state = [x, y, v, theta]``.
 
         Parameters
@@ -372,9 +380,11 @@ class LQRPredictor(Predictor):
                 arr = self._single(x, horizon, self._P0s, _FULL64) if x.shape == (4,) else None
             if arr is not None:  # None: off the map or not finite (handled below)
                 return arr.to_prediction(0)
-        return self.predict_many(np.asarray(state, float)[None] if np.ndim(state) == 1 else
-                                 _bad_state(state), horizon=horizon,
-                                 cov0=None if cov0 is None else np.asarray(cov0, float)[None])[0]
+        return self.predict_many(
+            np.asarray(state, float)[None] if np.ndim(state) == 1 else _bad_state(state),
+            horizon=horizon,
+            cov0=None if cov0 is None else np.asarray(cov0, float)[None],
+        )[0]
 
     def predict_many(
         self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
@@ -403,8 +413,14 @@ class LQRPredictor(Predictor):
         return self._grow(segs, horizon, delegated)
 
     def predict_arrays(
-        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+        self,
+        state: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        full_cov: bool = False,
+        dtype: Any = np.float64,
+        workspace: ArrayWorkspace | None = None,
     ) -> PredictionArrays:
         """:meth:`predict` as packed arrays (no per-branch Python object; the planner's path).
 
@@ -444,21 +460,39 @@ class LQRPredictor(Predictor):
         if cov0 is None and workspace is None and dtype is np.float64 and type(horizon) is int:
             plan = self._plans.get((horizon, full_cov))
             if plan is not None:  # the steps of _hot, inlined (the planner's hot path)
-                x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(
-                    state, dtype=float)
+                x = (
+                    state.copy()
+                    if type(state) is np.ndarray and state.dtype is _F8
+                    else np.array(state, dtype=float)
+                )
                 if x.shape == (4,):
                     code, offsets, weights, edges, switches, means, cov = predict_filled(
-                        x[None], self._P0s, *plan)
+                        x[None], self._P0s, *plan
+                    )
                     if code == DONE:
                         return PredictionArrays.trusted(
-                            self.ts, horizon, means, cov[:, :, :2, :2] if full_cov else cov,
-                            weights, edges, switches, offsets, self._ids_t,
-                            cov if full_cov else None)
+                            self.ts,
+                            horizon,
+                            means,
+                            cov[:, :, :2, :2] if full_cov else cov,
+                            weights,
+                            edges,
+                            switches,
+                            offsets,
+                            self._ids_t,
+                            cov if full_cov else None,
+                        )
         return self._one_arrays(state, horizon, cov0, full_cov, dtype, workspace)
 
     def predict_batch_arrays(
-        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-        full_cov: bool = False, dtype: Any = np.float64, workspace: ArrayWorkspace | None = None,
+        self,
+        states: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        full_cov: bool = False,
+        dtype: Any = np.float64,
+        workspace: ArrayWorkspace | None = None,
     ) -> PredictionArrays:
         """:meth:`predict_many` as one packed structure (pedestrian ``i``: rows
         ``offsets[i]:offsets[i+1]``).
@@ -490,7 +524,11 @@ class LQRPredictor(Predictor):
         return self._arrays(states, covs0, horizon, out)
 
     def predict_rooted(
-        self, states: np.ndarray, roots: list[list[tuple[str, float]]], *, horizon: int,
+        self,
+        states: np.ndarray,
+        roots: list[list[tuple[str, float]]],
+        *,
+        horizon: int,
         cov0: np.ndarray,
     ) -> list[Prediction | None]:
         """Predict from given root edges instead of locating the states (for predictors that
@@ -522,18 +560,22 @@ class LQRPredictor(Predictor):
         segs: list[list[_Segment]] = [[] for _ in roots]
         weights = [w for r in roots for _, w in r]
         for j, (i, k) in enumerate(zip(ped.tolist(), edge.tolist(), strict=True)):
-            segs[i].append(_Segment(i, k, 0, x0[j], P0[j], weights[j],
-                                    stopped=self._dead_end_passed(k, states[i])))
+            segs[i].append(
+                _Segment(i, k, 0, x0[j], P0[j], weights[j], stopped=self._dead_end_passed(k, states[i]))
+            )
         empty: dict[int, Prediction | None] = {i: None for i, r in enumerate(segs) if not r}
         return self._grow(segs, horizon, empty)
 
-    def _grow(self, roots: list[list[_Segment]], horizon: int,
-              delegated: dict[int, Prediction | None] | dict[int, Prediction]) -> list:
+    def _grow(
+        self,
+        roots: list[list[_Segment]],
+        horizon: int,
+        delegated: dict[int, Prediction | None] | dict[int, Prediction],
+    ) -> list:
         """Grow every pedestrian's segment tree (compiled, fast numpy or step-by-step path)."""
         n = len(roots)
         if self._uses_kernel():
-            arr = self._kernel_arrays(_Roots.of([s for r in roots for s in r]), n, horizon,
-                                      _FULL64)
+            arr = self._kernel_arrays(_Roots.of([s for r in roots for s in r]), n, horizon, _FULL64)
             return [delegated[i] if i in delegated else arr.to_prediction(i) for i in range(n)]
         if self.model == "reference" and not self._stepwise:
             with _blas_single_thread():
@@ -542,8 +584,10 @@ class LQRPredictor(Predictor):
             for r in roots:
                 self._grow_stepwise(r, horizon, relinearise=self.model == "relinearised")
             means, covs = _pack_segments(roots, horizon)
-        return [delegated[i] if i in delegated else self._assemble(roots[i], horizon, means, covs)
-                for i in range(n)]
+        return [
+            delegated[i] if i in delegated else self._assemble(roots[i], horizon, means, covs)
+            for i in range(n)
+        ]
 
     # ------------------------------------------------------------------ array path
     def _uses_kernel(self) -> bool:
@@ -561,8 +605,9 @@ class LQRPredictor(Predictor):
             check_psd("cov0", c)
         return cov0
 
-    def _arrays(self, states: np.ndarray, covs0: np.ndarray | None, horizon: int, out: _Out
-                ) -> PredictionArrays:
+    def _arrays(
+        self, states: np.ndarray, covs0: np.ndarray | None, horizon: int, out: _Out
+    ) -> PredictionArrays:
         """Packed prediction of validated ``states (n, 4)``."""
         n = states.shape[0]
         if n == 0:
@@ -572,17 +617,23 @@ class LQRPredictor(Predictor):
         if not self._uses_kernel():
             preds = self.predict_many(states, horizon=horizon, cov0=covs0)
             return PredictionArrays.from_predictions(preds, self._ids_t).astype(
-                out.dtype, full_cov=out.full_cov)
+                out.dtype, full_cov=out.full_cov
+            )
         arr, delegated = self._kernel_run(states, covs0, horizon, out)
         if not delegated:
             return arr
         # off-map states predicted by the delegate, spliced in pedestrian order
-        parts = [PredictionArrays.from_prediction(delegated[i], self._ids_t)
-                 if i in delegated else arr.pedestrian(i) for i in range(n)]
+        parts = [
+            PredictionArrays.from_prediction(delegated[i], self._ids_t)
+            if i in delegated
+            else arr.pedestrian(i)
+            for i in range(n)
+        ]
         return PredictionArrays.concatenate(parts).astype(out.dtype, full_cov=out.full_cov)
 
-    def _one_arrays(self, state: Any, horizon: Any, cov0: Any, full_cov: Any, dtype: Any,
-                    workspace: Any) -> PredictionArrays:
+    def _one_arrays(
+        self, state: Any, horizon: Any, cov0: Any, full_cov: Any, dtype: Any, workspace: Any
+    ) -> PredictionArrays:
         """:meth:`predict_arrays` with every argument checked (the general path)."""
         x = np.array(state, dtype=float)  # a writeable copy (read-only arrays would compile anew)
         if x.shape != (4,):
@@ -611,21 +662,20 @@ class LQRPredictor(Predictor):
         if plan is None:
             return None
         # a writeable C-ordered float64 copy (other array types would compile anew)
-        x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(
-            state, dtype=float)
+        x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(state, dtype=float)
         if x.shape != (4,):
             return None
         res = predict_filled(x[None], self._P0s, *plan)
         return self._packed(res, horizon, plan[-2]) if res[0] == DONE else None
 
-    def _single(self, x: np.ndarray, horizon: int, P0s: np.ndarray, out: _Out
-                ) -> PredictionArrays | None:
+    def _single(self, x: np.ndarray, horizon: int, P0s: np.ndarray, out: _Out) -> PredictionArrays | None:
         """One compiled prediction of one state ``x (4,)``; None when the state is off the map
         or not finite (the general path handles these)."""
         return self._compiled(x[None], P0s, horizon, out)
 
-    def _compiled(self, states: np.ndarray, P0s: np.ndarray, horizon: int, out: _Out
-                  ) -> PredictionArrays | None:
+    def _compiled(
+        self, states: np.ndarray, P0s: np.ndarray, horizon: int, out: _Out
+    ) -> PredictionArrays | None:
         """Compiled prediction of ``states (m, 4)`` (float64, C order, writeable) with start
         covariances ``P0s (m, 16)``: outputs filled in the kernel when small enough
         (``out.fill_limit``), else allocated here. None when a state is off the map or not
@@ -640,8 +690,9 @@ class LQRPredictor(Predictor):
         res = index_states(states, P0s, *args)
         return self._fill(res, horizon, out) if res[0] == DONE else None
 
-    def _python_roots(self, states: np.ndarray, covs0: np.ndarray, horizon: int
-                      ) -> tuple[list[list[_Segment]], dict[int, Prediction]]:
+    def _python_roots(
+        self, states: np.ndarray, covs0: np.ndarray, horizon: int
+    ) -> tuple[list[list[_Segment]], dict[int, Prediction]]:
         """Root segments per state (:meth:`_initial_segments`); a state on no strip follows the
         off-map policy: error, nearest strip, or the delegate predictor's prediction."""
         segs: list[list[_Segment]] = []
@@ -662,8 +713,17 @@ class LQRPredictor(Predictor):
         horizon; also prepares :meth:`_hot` for this horizon)."""
         args = self._kernel_args_cache.get(horizon)
         if args is None:
-            cfg = np.array([horizon, self.params.switch_distance, self.params.ts, _COS_REVERSAL,
-                            self.heading_consistent, self.params.max_branches], dtype=float)
+            cfg = np.array(
+                [
+                    horizon,
+                    self.params.switch_distance,
+                    self.params.ts,
+                    _COS_REVERSAL,
+                    self.heading_consistent,
+                    self.params.max_branches,
+                ],
+                dtype=float,
+            )
             args = (cfg, self._geo, self._kernel_tables_for(horizon), self._topo)
             self._kernel_args_cache[horizon] = args
         if self._uses_kernel() and (horizon, False) not in self._plans:
@@ -671,8 +731,9 @@ class LQRPredictor(Predictor):
                 self._plans[horizon, full] = args + (full, INLINE_FILL_BYTES)
         return args
 
-    def _kernel_run(self, states: np.ndarray, covs0: np.ndarray, horizon: int, out: _Out
-                    ) -> tuple[PredictionArrays, dict[int, Prediction]]:
+    def _kernel_run(
+        self, states: np.ndarray, covs0: np.ndarray, horizon: int, out: _Out
+    ) -> tuple[PredictionArrays, dict[int, Prediction]]:
         """Compiled prediction of validated ``states``: ``(arrays, delegated)``, ``delegated``
         holding the off-map states' predictions by the off-map policy (no rows in
         ``arrays``)."""
@@ -686,8 +747,7 @@ class LQRPredictor(Predictor):
         roots = _Roots.of([s for r in segs for s in r])
         return self._kernel_arrays(roots, len(states), horizon, out), delegated
 
-    def _kernel_arrays(self, roots: _Roots, n_ped: int, horizon: int, out: _Out
-                       ) -> PredictionArrays:
+    def _kernel_arrays(self, roots: _Roots, n_ped: int, horizon: int, out: _Out) -> PredictionArrays:
         """Grow the trees of ``roots`` with the compiled kernels into packed arrays."""
         res = index_roots(*roots, n_ped, *self._kernel_args(horizon))
         return self._fill(res, horizon, out)
@@ -696,10 +756,21 @@ class LQRPredictor(Predictor):
         """Packed arrays from a :func:`~prediction._kernel.predict_filled` result."""
         _, offsets, weights, edges, switches, means, cov = res
         if full_cov:
-            return PredictionArrays.trusted(self.ts, horizon, means, cov[:, :, :2, :2], weights,
-                                            edges, switches, offsets, self._ids_t, cov)
-        return PredictionArrays.trusted(self.ts, horizon, means, cov, weights, edges, switches,
-                                        offsets, self._ids_t, None)
+            return PredictionArrays.trusted(
+                self.ts,
+                horizon,
+                means,
+                cov[:, :, :2, :2],
+                weights,
+                edges,
+                switches,
+                offsets,
+                self._ids_t,
+                cov,
+            )
+        return PredictionArrays.trusted(
+            self.ts, horizon, means, cov, weights, edges, switches, offsets, self._ids_t, None
+        )
 
     def _fill(self, res: tuple, horizon: int, out: _Out) -> PredictionArrays:
         """Packed arrays from an :func:`~prediction._kernel.index_states` result, allocated here
@@ -710,8 +781,7 @@ class LQRPredictor(Predictor):
         means = new(shape + (4,), out.dtype)
         cov = new(shape + ((4, 4) if out.full_cov else (2, 2)), out.dtype)
         fill_branches(chains, segi, segf, *self._kernel_args(horizon), means, cov, out.full_cov)
-        return self._packed((DONE, offsets, weights, edges, switches, means, cov), horizon,
-                            out.full_cov)
+        return self._packed((DONE, offsets, weights, edges, switches, means, cov), horizon, out.full_cov)
 
     def _kernel_tables_for(self, horizon: int) -> np.ndarray:
         """``tables (speeds, S, 9, 4)`` for ``horizon``: ``A_K^s``, the noise sums and the
@@ -723,8 +793,9 @@ class LQRPredictor(Predictor):
             tabs = self._kernel_tables.get(-bucket)
             if tabs is None:
                 dyns = [edge_dynamics(v, self.params, horizon) for v in self._speeds]
-                tabs = kernel_tables(np.stack([dy.powers for dy in dyns]),
-                                     np.stack([dy.noise_sums for dy in dyns]))
+                tabs = kernel_tables(
+                    np.stack([dy.powers for dy in dyns]), np.stack([dy.noise_sums for dy in dyns])
+                )
                 self._kernel_tables[-bucket] = tabs
             self._kernel_tables[horizon] = tabs
         return tabs
@@ -744,8 +815,11 @@ class LQRPredictor(Predictor):
         handing = [i for i in idx if remaining[i] <= d and any(j in idx for j in self._succ[i])]
         keep = [i for i in idx if i not in handing]
         for i in handing:
-            keep.extend(j for j in self._succ[i] if j not in idx and j not in keep
-                        and math.cos(state[3] - self._heading[j]) > _COS_REVERSAL)
+            keep.extend(
+                j
+                for j in self._succ[i]
+                if j not in idx and j not in keep and math.cos(state[3] - self._heading[j]) > _COS_REVERSAL
+            )
         keep = keep or idx[:1]
         w = 1.0 / len(keep)
         return [
@@ -757,8 +831,9 @@ class LQRPredictor(Predictor):
         along = (x[:2] - self._p0[e]) @ self._dir[e]
         return (not self._succ[e]) and along >= self._len[e]
 
-    def _children(self, seg: _Segment, k: int, x: np.ndarray, P: np.ndarray,
-                  n_branches: dict[int, int]) -> list[_Segment]:
+    def _children(
+        self, seg: _Segment, k: int, x: np.ndarray, P: np.ndarray, n_branches: dict[int, int]
+    ) -> list[_Segment]:
         """Segments that continue ``seg`` from step ``k`` (its switch or stop step).
 
         ``n_branches`` counts each pedestrian's branches; a split that would take it past
@@ -779,8 +854,14 @@ class LQRPredictor(Predictor):
         for j in succ:
             xj, Pj = x, P
             if self.heading_consistent:
-                xj, Pj = switch_state(x, P, self._heading[seg.edge], float(self._vref[seg.edge]),
-                                      self._heading[j], float(self._vref[j]))
+                xj, Pj = switch_state(
+                    x,
+                    P,
+                    self._heading[seg.edge],
+                    float(self._vref[seg.edge]),
+                    self._heading[j],
+                    float(self._vref[j]),
+                )
             out.append(_Segment(seg.ped, j, k, xj, Pj, w, False, seg))
         return out
 
@@ -820,9 +901,14 @@ class LQRPredictor(Predictor):
             queue, batched = self._grow_level(queue, batched, horizon, n_branches, levels)
         return self._evaluate_segments(levels, horizon)
 
-    def _grow_level(self, queue: list[_Segment], batched: list[_Segment], horizon: int,
-                    n_branches: dict[int, int], levels: list[_Level]
-                    ) -> tuple[list[_Segment], list[_Segment]]:
+    def _grow_level(
+        self,
+        queue: list[_Segment],
+        batched: list[_Segment],
+        horizon: int,
+        n_branches: dict[int, int],
+        levels: list[_Level],
+    ) -> tuple[list[_Segment], list[_Segment]]:
         """One tree level: every segment's end step (:meth:`_level_ends`, batched per
         reference speed, appended to ``levels``), then the children of those that switch.
 
@@ -846,8 +932,13 @@ class LQRPredictor(Predictor):
                 nxt.extend(seg.children)
         return nxt, [child for segs in groups.values() for seg in segs for child in seg.children]
 
-    def _level_ends(self, v_edge: float, segs: list[_Segment], horizon: int,
-                    switches: dict[int, tuple[int, np.ndarray, np.ndarray]]) -> _Level:
+    def _level_ends(
+        self,
+        v_edge: float,
+        segs: list[_Segment],
+        horizon: int,
+        switches: dict[int, tuple[int, np.ndarray, np.ndarray]],
+    ) -> _Level:
         """End steps of segments ``segs`` of reference speed ``v_edge`` [m/s] (``seg.end``):
         where the mean comes within the switch distance of the edge's end or (dead end) the
         reference reaches the end node, at the latest at the horizon. The switching ones get
@@ -866,14 +957,16 @@ class LQRPredictor(Predictor):
         along0 = rx * c + ry * sn
         v_r = np.where(stopped, 0.0, v_edge)
         along_r0 = np.where(stopped, L, along0)
-        e0 = np.stack([along0 - along_r0, c * ry - sn * rx, x0[:, 2] - v_r,
-                       wrap_angle(x0[:, 3] - hd)], axis=1)
+        e0 = np.stack(
+            [along0 - along_r0, c * ry - sn * rx, x0[:, 2] - v_r, wrap_angle(x0[:, 3] - hd)], axis=1
+        )
         ref = along_r0[:, None] + v_r[:, None] * (np.arange(S) * self.params.ts)
         along = ref + e0 @ tab.along_table[:, :S]
         last = horizon - k0
         rel = np.arange(S)
-        cond = np.where(self._has_succ[e][:, None],
-                        along >= (L - self.params.switch_distance)[:, None], ref >= L[:, None])
+        cond = np.where(
+            self._has_succ[e][:, None], along >= (L - self.params.switch_distance)[:, None], ref >= L[:, None]
+        )
         cond &= (rel >= 1) & (rel <= last[:, None])
         cond[stopped] = False
         hit = cond.any(axis=1)
@@ -883,29 +976,40 @@ class LQRPredictor(Predictor):
             seg.end = end
         if hit.any():
             h = np.flatnonzero(hit)
-            x_k, P_k = self._switch_moments(tab, e[h], first[h], e0[h], ref[h, first[h]], v_r[h],
-                                            P0p[h])
+            x_k, P_k = self._switch_moments(tab, e[h], first[h], e0[h], ref[h, first[h]], v_r[h], P0p[h])
             for j, i in enumerate(h.tolist()):
                 switches[id(segs[i])] = (int(first[i]), x_k[j], P_k[j])
         return _Level(v_edge, segs, e0, P0p, along_r0, v_r, e)
 
-    def _switch_moments(self, tab: _PathTables, e: np.ndarray, k: np.ndarray, e0: np.ndarray,
-                        ref_k: np.ndarray, v_r: np.ndarray, P0p: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
+    def _switch_moments(
+        self,
+        tab: _PathTables,
+        e: np.ndarray,
+        k: np.ndarray,
+        e0: np.ndarray,
+        ref_k: np.ndarray,
+        v_r: np.ndarray,
+        P0p: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """World mean ``(h, 4)`` and covariance ``(h, 4, 4)`` at relative steps ``k`` of
         segments on edges ``e`` (path-frame start errors ``e0``, start covariances ``P0p``,
         reference along-track position ``ref_k`` [m] at ``k`` and speed ``v_r`` [m/s])."""
         p0x, p0y, c, sn, _, hd = self._edata[e].T
         err_k = np.einsum("mij,mj->mi", tab.powers[k], e0)
         along_k = ref_k + err_k[:, 0]
-        x_k = np.stack([p0x + c * along_k - sn * err_k[:, 1],
-                        p0y + sn * along_k + c * err_k[:, 1],
-                        v_r + err_k[:, 2], hd + err_k[:, 3]], axis=1)
+        x_k = np.stack(
+            [
+                p0x + c * along_k - sn * err_k[:, 1],
+                p0y + sn * along_k + c * err_k[:, 1],
+                v_r + err_k[:, 2],
+                hd + err_k[:, 3],
+            ],
+            axis=1,
+        )
         Pk = np.einsum("mi,imj->mj", P0p, tab.kron_cube[:, k]) + tab.noise_vec[k]
         return x_k, np.einsum("mi,mij->mj", Pk, self._rot[e]).reshape(-1, 4, 4)
 
-    def _evaluate_segments(self, levels: list[_Level], horizon: int
-                           ) -> tuple[np.ndarray, np.ndarray]:
+    def _evaluate_segments(self, levels: list[_Level], horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """Phase 2 of :meth:`_grow_fast`: every segment's whole mean and covariance sequence,
         one batch per reference speed; sets ``seg.row``."""
         S = horizon + 1
@@ -919,8 +1023,9 @@ class LQRPredictor(Predictor):
         row = 0
         for v_edge, parts in by_speed.items():
             tab = self._tables(v_edge, horizon)
-            e0, P0p, along_r0, v_r, e = (np.concatenate([getattr(p, f) for p in parts])
-                                         for f in ("e0", "P0p", "along_r0", "v_r", "e"))
+            e0, P0p, along_r0, v_r, e = (
+                np.concatenate([getattr(p, f) for p in parts]) for f in ("e0", "P0p", "along_r0", "v_r", "e")
+            )
             m = len(e)
             rows = slice(row, row + m)
             for j, seg in enumerate(seg for p in parts for seg in p.segs):
@@ -955,8 +1060,9 @@ class LQRPredictor(Predictor):
                 s.children = self._children(s, s.k0 + stop_at, x, P, n_branches)
                 queue.extend(s.children)
 
-    def _step_segment(self, s: _Segment, horizon: int, relinearise: bool
-                      ) -> tuple[int | None, np.ndarray, np.ndarray]:
+    def _step_segment(
+        self, s: _Segment, horizon: int, relinearise: bool
+    ) -> tuple[int | None, np.ndarray, np.ndarray]:
         """Step segment ``s`` from its start until it switches (or stops on a dead end) or
         reaches the horizon; sets ``s.means``/``s.covs``. Returns the switch step (None at the
         horizon) and the mean and covariance there."""
@@ -984,24 +1090,30 @@ class LQRPredictor(Predictor):
                 T[:2, :2] = [[c, sn], [-sn, c]]
                 AK = T.T @ edge_dynamics(float(self._vref[e]), self.params, 1).A_K @ T
                 ar1 = ar + v_r * ts
-                x = np.array([self._p0[e][0] + c * ar1, self._p0[e][1] + sn * ar1, v_r,
-                              self._heading[e]]) + AK @ err
+                x = (
+                    np.array([self._p0[e][0] + c * ar1, self._p0[e][1] + sn * ar1, v_r, self._heading[e]])
+                    + AK @ err
+                )
             P = AK @ P @ AK.T + self.params.W
             P = 0.5 * (P + P.T)
             means.append(x)
             covs.append(P)
             if s.stopped:
                 continue
-            if (L - (x[:2] - self._p0[e]) @ u <= self.params.switch_distance if self._succ[e]
-                    else along_r0 + v_r * ts * k >= L):
+            if (
+                L - (x[:2] - self._p0[e]) @ u <= self.params.switch_distance
+                if self._succ[e]
+                else along_r0 + v_r * ts * k >= L
+            ):
                 stop_at = k
                 break
         s.means, s.covs = np.array(means), np.array(covs)
         return stop_at, x, P
 
     # ------------------------------------------------------------------ output
-    def _assemble(self, roots: list[_Segment], horizon: int, means: np.ndarray,
-                  covs: np.ndarray) -> Prediction:
+    def _assemble(
+        self, roots: list[_Segment], horizon: int, means: np.ndarray, covs: np.ndarray
+    ) -> Prediction:
         """Gather each leaf's chain of segments into flat per-branch arrays (one fancy index)."""
         S = horizon + 1
         leaves: list[_Segment] = []
@@ -1041,15 +1153,16 @@ class LQRPredictor(Predictor):
                 if edges:
                     switches.append(int(seg.k0))
                 edges.append(eid)
-            branches.append(Branch(tuple(edges), bm[b], bc[b], tuple(switches),
-                                   chain[-1].weight))
+            branches.append(Branch(tuple(edges), bm[b], bc[b], tuple(switches), chain[-1].weight))
         return self._prediction(branches, horizon)
 
     def _prediction(self, branches: list[Branch], horizon: int) -> Prediction:
         """Normalise the weights, order the branches by edge sequence, wrap them up."""
         total = sum(b.weight for b in branches)
-        out = [Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total)
-               for b in sorted(branches, key=lambda br: br.edges)]
+        out = [
+            Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total)
+            for b in sorted(branches, key=lambda br: br.edges)
+        ]
         return Prediction(self.ts, horizon, tuple(out))
 
     def __repr__(self) -> str:
@@ -1106,8 +1219,9 @@ def _path_tables(dyn: EdgeDynamics) -> _PathTables:
     kron = 0.5 * (kron + kron.transpose(0, 1, 2, 4, 3))
     kron = 0.5 * (kron + kron.transpose(1, 0, 2, 3, 4))
     along_table = Phi[:, 0, :].T.copy()  # (4, S): along-track row of A_K^s
-    return _PathTables(mean_table, kron.reshape(16, S * 16).copy(), dyn.noise_sums.reshape(S, 16),
-                       along_table, Phi)
+    return _PathTables(
+        mean_table, kron.reshape(16, S * 16).copy(), dyn.noise_sums.reshape(S, 16), along_table, Phi
+    )
 
 
 def _relinearised_gain(x: np.ndarray, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1124,8 +1238,7 @@ def _relinearised_gain(x: np.ndarray, params: ModelParams) -> tuple[np.ndarray, 
 
 
 @lru_cache(maxsize=4096)
-def _heading_free_gain(v: float, ts: float, q: float, r: float
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _heading_free_gain(v: float, ts: float, q: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZOH linearisation at speed ``v`` [m/s], heading 0, and its LQR gain (cached on what it
     depends on: ``ts`` [s] and the weights ``Q = q I4``, ``R = r I2``)."""
     Ac, Bc = unicycle_jacobians(v, 0.0)
@@ -1140,19 +1253,22 @@ MAX_HEADING_ERROR = math.pi / 2
 beyond, and past ``pi`` the wrapped error would reverse the lateral direction)."""
 
 
-def heading_consistent_state(x: np.ndarray, P: np.ndarray, heading: float, v_ref: float
-                             ) -> tuple[np.ndarray, np.ndarray]:
+def heading_consistent_state(
+    x: np.ndarray, P: np.ndarray, heading: float, v_ref: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The state (and covariance) from which the model linearised about a strip of heading
     ``heading`` and speed ``v_ref`` starts with the true velocity ``v [cos theta, sin theta]``:
     ``[x, y, v cos(dth), heading + v sin(dth) / v_ref]``, ``dth = theta - heading``, the last
     term capped at :data:`MAX_HEADING_ERROR` (its derivative then 0)."""
-    out, Pn = heading_consistent_states(np.asarray(x, float)[None], np.asarray(P, float)[None],
-                                        np.array([heading]), np.array([v_ref]))
+    out, Pn = heading_consistent_states(
+        np.asarray(x, float)[None], np.asarray(P, float)[None], np.array([heading]), np.array([v_ref])
+    )
     return out[0], Pn[0]
 
 
-def heading_consistent_states(x: np.ndarray, P: np.ndarray, heading: np.ndarray,
-                              v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def heading_consistent_states(
+    x: np.ndarray, P: np.ndarray, heading: np.ndarray, v_ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`heading_consistent_state` of many rows: ``x (r, 4)``, ``P (r, 4, 4)``,
     ``heading (r,)`` [rad], ``v_ref (r,)`` [m/s]; the covariance is mapped through the Jacobian
     of the state map."""
@@ -1172,8 +1288,9 @@ def heading_consistent_states(x: np.ndarray, P: np.ndarray, heading: np.ndarray,
     return out, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
 
-def switch_state(x: np.ndarray, P: np.ndarray, heading_from: float, v_from: float,
-                 heading_to: float, v_to: float) -> tuple[np.ndarray, np.ndarray]:
+def switch_state(
+    x: np.ndarray, P: np.ndarray, heading_from: float, v_from: float, heading_to: float, v_to: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Hand a heading-consistent state over from one strip's linearisation to the next.
 
     ``x = [x, y, v, theta]`` in the linearised semantics of the strip left (along-strip speed
@@ -1187,8 +1304,7 @@ def switch_state(x: np.ndarray, P: np.ndarray, heading_from: float, v_from: floa
     vel = x[2] * u1 + v_from * float(wrap_angle(x[3] - heading_from)) * n1
     lat = (vel @ n2) / v_to
     free = float(abs(lat) <= MAX_HEADING_ERROR)  # beyond it the lateral speed is capped
-    out = np.array([x[0], x[1], vel @ u2,
-                    heading_to + min(max(lat, -MAX_HEADING_ERROR), MAX_HEADING_ERROR)])
+    out = np.array([x[0], x[1], vel @ u2, heading_to + min(max(lat, -MAX_HEADING_ERROR), MAX_HEADING_ERROR)])
     J = np.eye(4)
     J[2, 2], J[2, 3] = u1 @ u2, v_from * (n1 @ u2)
     J[3, 2], J[3, 3] = free * (u1 @ n2) / v_to, free * v_from * (n1 @ n2) / v_to

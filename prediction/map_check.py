@@ -69,14 +69,19 @@ class MapCheckReport:
     def format_table(self) -> str:
         """A plain-text summary and the per-strip table."""
         d = self.off_distance_m
-        lines = [f"map {self.map_name!r}: {self.n_moving} moving samples of {self.n_tracks} "
-                 f"tracks, {self.on_map_share:.1%} on a strip with heading agreement",
-                 f"off-map distance to the nearest strip [m]: p50 {d['p50']:.2f}, "
-                 f"p90 {d['p90']:.2f}, p99 {d['p99']:.2f}, max {d['max']:.2f}", "",
-                 f"{'strip':28s} {'kind':10s} {'width':>6s} {'length':>7s} {'fwd':>7s} "
-                 f"{'back':>7s} {'share':>6s}"]
-        lines += [f"{s.strip:28s} {s.kind:10s} {s.width:6.2f} {s.length:7.2f} {s.forward:7d} "
-                  f"{s.backward:7d} {s.share:6.1%}" for s in self.strips]
+        lines = [
+            f"map {self.map_name!r}: {self.n_moving} moving samples of {self.n_tracks} "
+            f"tracks, {self.on_map_share:.1%} on a strip with heading agreement",
+            f"off-map distance to the nearest strip [m]: p50 {d['p50']:.2f}, "
+            f"p90 {d['p90']:.2f}, p99 {d['p99']:.2f}, max {d['max']:.2f}",
+            "",
+            f"{'strip':28s} {'kind':10s} {'width':>6s} {'length':>7s} {'fwd':>7s} {'back':>7s} {'share':>6s}",
+        ]
+        lines += [
+            f"{s.strip:28s} {s.kind:10s} {s.width:6.2f} {s.length:7.2f} {s.forward:7d} "
+            f"{s.backward:7d} {s.share:6.1%}"
+            for s in self.strips
+        ]
         unused = [s.strip for s in self.strips if s.forward + s.backward == 0]
         if unused:
             lines.append(f"unused strips: {', '.join(unused)}")
@@ -84,8 +89,7 @@ class MapCheckReport:
 
 
 def _moving_states(tracks: Sequence, min_speed: float) -> np.ndarray:
-    parts = [tr.states[np.isfinite(tr.states).all(axis=1) & (tr.speed >= min_speed)]
-             for tr in tracks]
+    parts = [tr.states[np.isfinite(tr.states).all(axis=1) & (tr.speed >= min_speed)] for tr in tracks]
     return np.concatenate(parts) if parts else np.zeros((0, 4))
 
 
@@ -115,13 +119,22 @@ def _usage(graph: WalkGraph, edge: np.ndarray) -> tuple[StripUsage, ...]:
         if eid in done:
             continue
         e = graph.edge(eid)
-        rev = next((j for j, r in enumerate(ids) if r not in done and j != i
-                    and graph.is_reverse(eid, r)), None)
+        rev = next(
+            (j for j, r in enumerate(ids) if r not in done and j != i and graph.is_reverse(eid, r)), None
+        )
         done.update({eid} | ({ids[rev]} if rev is not None else set()))
         back = int(counts[rev]) if rev is not None else 0
-        out.append(StripUsage(f"{e.start}-{e.end}", e.kind, float(e.width),
-                              float(graph.geometry(eid).length), int(counts[i]), back,
-                              (int(counts[i]) + back) / total))
+        out.append(
+            StripUsage(
+                f"{e.start}-{e.end}",
+                e.kind,
+                float(e.width),
+                float(graph.geometry(eid).length),
+                int(counts[i]),
+                back,
+                (int(counts[i]) + back) / total,
+            )
+        )
     return tuple(sorted(out, key=lambda s: (-(s.forward + s.backward), s.strip)))
 
 
@@ -144,15 +157,25 @@ def map_check(graph: WalkGraph, tracks: Sequence, *, min_speed: float = 0.3) -> 
     """
     states = _moving_states(tracks, min_speed)
     if len(states) == 0:
-        raise DataError(f"map check: no finite sample at or above min_speed = {min_speed} m/s in "
-                        f"{len(tracks)} tracks")
+        raise DataError(
+            f"map check: no finite sample at or above min_speed = {min_speed} m/s in {len(tracks)} tracks"
+        )
     edge = np.empty(len(states), int)
     dist = np.empty(len(states))
     for i in range(0, len(states), CHUNK):
-        edge[i:i + CHUNK], dist[i:i + CHUNK] = _assign(graph, states[i:i + CHUNK])
+        edge[i : i + CHUNK], dist[i : i + CHUNK] = _assign(graph, states[i : i + CHUNK])
     off = dist[edge < 0]
-    pct = (dict(zip(("p50", "p90", "p99"), np.percentile(off, [50, 90, 99]).tolist(), strict=True))
-           | {"max": float(off.max())} if off.size else
-           dict.fromkeys(("p50", "p90", "p99", "max"), float("nan")))
-    return MapCheckReport(graph.name, len(tracks), len(states), float((edge >= 0).mean()),
-                          {k: float(v) for k, v in pct.items()}, _usage(graph, edge))
+    pct = (
+        dict(zip(("p50", "p90", "p99"), np.percentile(off, [50, 90, 99]).tolist(), strict=True))
+        | {"max": float(off.max())}
+        if off.size
+        else dict.fromkeys(("p50", "p90", "p99", "max"), float("nan"))
+    )
+    return MapCheckReport(
+        graph.name,
+        len(tracks),
+        len(states),
+        float((edge >= 0).mean()),
+        {k: float(v) for k, v in pct.items()},
+        _usage(graph, edge),
+    )

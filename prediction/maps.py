@@ -137,8 +137,10 @@ def four_way_intersection(
             if o > 0:
                 xn = f"X_{arm}_{side_name}"
                 nodes[xn] = (cx + along[0] * o, cy + along[1] * o)
-                strips += [(corner, xn, "sidewalk", g.sidewalk_width),
-                           (xn, end, "sidewalk", g.sidewalk_width)]
+                strips += [
+                    (corner, xn, "sidewalk", g.sidewalk_width),
+                    (xn, end, "sidewalk", g.sidewalk_width),
+                ]
             else:
                 strips.append((corner, end, "sidewalk", g.sidewalk_width))
         a, b = _SIDE_NAMES[arm]
@@ -217,8 +219,9 @@ def get_map(name_or_path: str | Path) -> WalkGraph:
     path = Path(key)
     if path.suffix in (".json", ".toml"):
         return load_map(path)
-    raise MapError(f"unknown map '{key}': built-in maps are {builtin_map_names()}, or give a "
-                   ".json/.toml map file path")
+    raise MapError(
+        f"unknown map '{key}': built-in maps are {builtin_map_names()}, or give a .json/.toml map file path"
+    )
 
 
 # ---------------------------------------------------------------------------- file format
@@ -232,16 +235,30 @@ def map_to_dict(graph: WalkGraph) -> dict[str, Any]:
         if eid in done:
             continue
         rev = next(
-            (r for r in edges.values() if r.start == e.end and r.end == e.start
-             and r.width == e.width and r.v_ref == e.v_ref and r.kind == e.kind
-             and r.id == f"{e.end}->{e.start}" and r.id not in done),
+            (
+                r
+                for r in edges.values()
+                if r.start == e.end
+                and r.end == e.start
+                and r.width == e.width
+                and r.v_ref == e.v_ref
+                and r.kind == e.kind
+                and r.id == f"{e.end}->{e.start}"
+                and r.id not in done
+            ),
             None,
         )
         done.add(eid)
         if rev is not None:
             done.add(rev.id)
-        strip = {"from": e.start, "to": e.end, "kind": e.kind, "width": e.width,
-                 "v_ref": e.v_ref, "bidirectional": rev is not None}
+        strip = {
+            "from": e.start,
+            "to": e.end,
+            "kind": e.kind,
+            "width": e.width,
+            "v_ref": e.v_ref,
+            "bidirectional": rev is not None,
+        }
         if e.id != f"{e.start}->{e.end}":
             strip["id"] = e.id
         strips.append(strip)
@@ -269,8 +286,7 @@ def _node_list(data: dict[str, Any]) -> list[Node]:
     return [Node(n["name"], float(n["x"]), float(n["y"])) for n in raw]
 
 
-def map_from_dict(data: dict[str, Any], *, default_name: str = "map",
-                  source: str | None = None) -> WalkGraph:
+def map_from_dict(data: dict[str, Any], *, default_name: str = "map", source: str | None = None) -> WalkGraph:
     """Build a graph from a map-file dictionary (see the module docstring for the format).
 
     The dictionary is first checked against the shipped JSON Schema (:func:`map_schema`):
@@ -298,8 +314,13 @@ def map_from_dict(data: dict[str, Any], *, default_name: str = "map",
         what = f"map '{data.get('name', default_name)}'" if isinstance(data, dict) else "map"
     check(data, map_schema(), what=what, error=MapError)
     name = str(data.get("name", default_name))
-    defaults = {"width": 2.0, "v_ref": DEFAULT_V_REF, "kind": "sidewalk", "bidirectional": True,
-                **data.get("defaults", {})}
+    defaults = {
+        "width": 2.0,
+        "v_ref": DEFAULT_V_REF,
+        "kind": "sidewalk",
+        "bidirectional": True,
+        **data.get("defaults", {}),
+    }
     nodes = _node_list(data)
     edges = []
     for s in data["strips"]:
@@ -310,8 +331,9 @@ def map_from_dict(data: dict[str, Any], *, default_name: str = "map",
         if kw["bidirectional"]:
             edges.append(Edge(f"{b}->{a}", b, a, width, v_ref, kind))
     try:
-        return WalkGraph(nodes, edges, name=name,
-                         allow_disconnected=bool(data.get("allow_disconnected", False)))
+        return WalkGraph(
+            nodes, edges, name=name, allow_disconnected=bool(data.get("allow_disconnected", False))
+        )
     except MapError as exc:
         if source is None:
             raise
@@ -356,8 +378,11 @@ def _toml_value(v: Any) -> str:
 
 
 def _to_toml(data: dict[str, Any]) -> str:
-    lines = [f"{k} = {_toml_value(data[k])}" for k in ("schema", "name", "description",
-                                                       "allow_disconnected") if k in data]
+    lines = [
+        f"{k} = {_toml_value(data[k])}"
+        for k in ("schema", "name", "description", "allow_disconnected")
+        if k in data
+    ]
     lines += ["", "[nodes]"]
     lines += [f"{json.dumps(k)} = {_toml_value(v)}" for k, v in data["nodes"].items()]
     for s in data["strips"]:

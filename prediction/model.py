@@ -105,13 +105,20 @@ class ModelParams:
     def noise_isotropic(self) -> bool:
         """True when ``W`` is invariant under rotations of the position (fast path valid)."""
         W = self.W
-        return bool(abs(W[0, 0] - W[1, 1]) < 1e-15 and abs(W[0, 1]) < 1e-15
-                    and np.allclose(W[:2, 2:], 0.0))
+        return bool(abs(W[0, 0] - W[1, 1]) < 1e-15 and abs(W[0, 1]) < 1e-15 and np.allclose(W[:2, 2:], 0.0))
 
     def key(self) -> tuple:
         """Hashable identity (for caches)."""
-        return (self.ts, self.q, self.r, self.W.tobytes(), self.switch_distance, self.v_ref,
-                self.allow_u_turn, self.max_branches)
+        return (
+            self.ts,
+            self.q,
+            self.r,
+            self.W.tobytes(),
+            self.switch_distance,
+            self.v_ref,
+            self.allow_u_turn,
+            self.max_branches,
+        )
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, ModelParams) and self.key() == other.key()

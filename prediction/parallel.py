@@ -45,8 +45,9 @@ class TaskExecutor(Protocol):
 
     serial: bool
 
-    def map_unordered(self, fn: TaskFn, items: Sequence[Any], *,
-                      shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def map_unordered(
+        self, fn: TaskFn, items: Sequence[Any], *, shared: Any = None
+    ) -> Iterator[tuple[int, Any]]:
         """``(i, fn(items[i], shared))`` for every item, as each task finishes (any order).
 
         The first task that raises stops the others and its exception is raised here; a
@@ -55,8 +56,7 @@ class TaskExecutor(Protocol):
         ...
 
 
-def map_ordered(executor: TaskExecutor, fn: TaskFn, items: Sequence[Any], *,
-                shared: Any = None) -> list[Any]:
+def map_ordered(executor: TaskExecutor, fn: TaskFn, items: Sequence[Any], *, shared: Any = None) -> list[Any]:
     """``[fn(item, shared) for item in items]`` on ``executor``, in item order."""
     out: list[Any] = [None] * len(items)
     for i, result in executor.map_unordered(fn, items, shared=shared):
@@ -70,8 +70,9 @@ class SerialExecutor:
     serial = True
     workers = 1
 
-    def map_unordered(self, fn: TaskFn, items: Sequence[Any], *,
-                      shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def map_unordered(
+        self, fn: TaskFn, items: Sequence[Any], *, shared: Any = None
+    ) -> Iterator[tuple[int, Any]]:
         """``(i, fn(items[i], shared))`` in item order."""
         for i, item in enumerate(items):
             yield i, fn(item, shared)
@@ -119,19 +120,25 @@ class ProcessExecutor:
     def __init__(self, workers: int) -> None:
         self.workers = max(1, int(workers))
 
-    def map_unordered(self, fn: TaskFn, items: Sequence[Any], *,
-                      shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def map_unordered(
+        self, fn: TaskFn, items: Sequence[Any], *, shared: Any = None
+    ) -> Iterator[tuple[int, Any]]:
         """``(i, fn(items[i], shared))`` as each task finishes."""
         if not items:
             return
         methods = multiprocessing.get_all_start_methods()
         context = multiprocessing.get_context("fork" if "fork" in methods else None)
-        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=context,
-                                   initializer=_init_worker, initargs=(shared,))
+        pool = ProcessPoolExecutor(
+            max_workers=min(self.workers, len(items)),
+            mp_context=context,
+            initializer=_init_worker,
+            initargs=(shared,),
+        )
         finished = False
         try:
-            futures: dict[Future, int] = {pool.submit(_pool_call, fn, item): i
-                                          for i, item in enumerate(items)}
+            futures: dict[Future, int] = {
+                pool.submit(_pool_call, fn, item): i for i, item in enumerate(items)
+            }
             while futures:
                 done, _ = wait(set(futures), return_when=FIRST_COMPLETED)
                 for fut in done:

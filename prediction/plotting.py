@@ -40,8 +40,9 @@ def _axes(ax: Any) -> Any:
     return ax
 
 
-def plot_map(graph: WalkGraph, ax: Any = None, *, show_nodes: bool = True,
-             show_switch_distance: float | None = None) -> Any:
+def plot_map(
+    graph: WalkGraph, ax: Any = None, *, show_nodes: bool = True, show_switch_distance: float | None = None
+) -> Any:
     """Draw the walking strips (filled by kind), centre lines and nodes; returns the axes.
 
     Parameters
@@ -54,8 +55,7 @@ def plot_map(graph: WalkGraph, ax: Any = None, *, show_nodes: bool = True,
     ax = _axes(ax)
     for e, poly in strips(graph):
         g = graph.geometry(e.id)
-        ax.add_patch(Polygon(poly, closed=True, fc=STRIP_COLOURS.get(e.kind, "#dddddd"),
-                             ec="none", zorder=0))
+        ax.add_patch(Polygon(poly, closed=True, fc=STRIP_COLOURS.get(e.kind, "#dddddd"), ec="none", zorder=0))
         ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.8, zorder=1)
     if show_nodes:
         xy = np.array([n.xy for n in graph.nodes.values()])
@@ -69,9 +69,17 @@ def plot_map(graph: WalkGraph, ax: Any = None, *, show_nodes: bool = True,
     return ax
 
 
-def plot_prediction(pred: Prediction, ax: Any = None, *, confidence: float = 0.99,
-                    every: int = 10, colour: str = "tab:red", mean_colour: str = "tab:blue",
-                    label: str | None = None, mark_switches: bool = True) -> Any:
+def plot_prediction(
+    pred: Prediction,
+    ax: Any = None,
+    *,
+    confidence: float = 0.99,
+    every: int = 10,
+    colour: str = "tab:red",
+    mean_colour: str = "tab:blue",
+    label: str | None = None,
+    mark_switches: bool = True,
+) -> Any:
     """Draw every branch's mean path and its ``confidence`` ellipses every ``every`` steps."""
     from matplotlib.patches import Ellipse
 
@@ -81,13 +89,22 @@ def plot_prediction(pred: Prediction, ax: Any = None, *, confidence: float = 0.9
         if b.samples is not None:
             for smp in b.samples[: min(len(b.samples), 100)]:
                 ax.plot(smp[:, 0], smp[:, 1], color="gold", lw=0.3, alpha=0.5, zorder=2)
-        ax.plot(b.means[:, 0], b.means[:, 1], color=mean_colour, lw=1.2, zorder=4,
-                label=label if i == 0 else None)
+        ax.plot(
+            b.means[:, 0], b.means[:, 1], color=mean_colour, lw=1.2, zorder=4, label=label if i == 0 else None
+        )
         for k in range(every, pred.horizon + 1, every):
-            ax.add_patch(Ellipse(ell.centers[i, k], 2 * ell.semi_axes[i, k, 0],
-                                 2 * ell.semi_axes[i, k, 1],
-                                 angle=float(np.degrees(ell.angles[i, k])), fill=False,
-                                 ec=colour, lw=0.6, zorder=3))
+            ax.add_patch(
+                Ellipse(
+                    ell.centers[i, k],
+                    2 * ell.semi_axes[i, k, 0],
+                    2 * ell.semi_axes[i, k, 1],
+                    angle=float(np.degrees(ell.angles[i, k])),
+                    fill=False,
+                    ec=colour,
+                    lw=0.6,
+                    zorder=3,
+                )
+            )
         if mark_switches and b.switch_steps:
             sw = b.means[list(b.switch_steps), :2]
             ax.plot(sw[:, 0], sw[:, 1], "k*", ms=5, zorder=5)
@@ -97,8 +114,15 @@ def plot_prediction(pred: Prediction, ax: Any = None, *, confidence: float = 0.9
     return ax
 
 
-def plot_tracks(tracks: Any, ax: Any = None, *, max_tracks: int = 3000, color: str = "#1f77b4",
-                lw: float = 0.4, alpha: float = 0.5) -> Any:
+def plot_tracks(
+    tracks: Any,
+    ax: Any = None,
+    *,
+    max_tracks: int = 3000,
+    color: str = "#1f77b4",
+    lw: float = 0.4,
+    alpha: float = 0.5,
+) -> Any:
     """Draw pedestrian tracks as thin lines over a map; returns the axes.
 
     Parameters

@@ -98,11 +98,11 @@ class PredictorOptions:
         ts = check_positive("ts", self.ts)
         check_positive("cv_accel_noise", self.cv_accel_noise, allow_zero=True)
         if self.off_map not in OFF_MAP_POLICIES:
-            raise ParameterError(f"off_map must be one of {OFF_MAP_POLICIES}, got "
-                                 f"{self.off_map!r}")
+            raise ParameterError(f"off_map must be one of {OFF_MAP_POLICIES}, got {self.off_map!r}")
         if self.params is not None and abs(float(self.params.ts) - ts) > 1e-12:
-            raise ParameterError(f"params.ts = {self.params.ts:g} s but ts = {ts:g} s: "
-                                 f"expected the same sampling time")
+            raise ParameterError(
+                f"params.ts = {self.params.ts:g} s but ts = {ts:g} s: expected the same sampling time"
+            )
         for name in ("lqr_initial_cov", "cv_initial_cov"):
             value = getattr(self, name)
             if value is not None:
@@ -158,9 +158,13 @@ class PredictorRegistry:
         A duplicate name or description, or no spec.
     """
 
-    def __init__(self, specs: Iterable[PredictorSpec], *,
-                 options_type: type[PredictorOptions] = PredictorOptions,
-                 error: type[Exception] = ParameterError) -> None:
+    def __init__(
+        self,
+        specs: Iterable[PredictorSpec],
+        *,
+        options_type: type[PredictorOptions] = PredictorOptions,
+        error: type[Exception] = ParameterError,
+    ) -> None:
         self._specs: dict[str, PredictorSpec] = {}
         for spec in specs:
             if spec.name in self._specs:
@@ -170,8 +174,10 @@ class PredictorRegistry:
             raise ParameterError("a predictor registry needs at least one predictor, got none")
         descriptions = [s.description for s in self._specs.values()]
         if len(set(descriptions)) != len(descriptions):
-            raise ParameterError("predictor descriptions must be unique, got "
-                                 f"{sorted(d for d in descriptions if descriptions.count(d) > 1)}")
+            raise ParameterError(
+                "predictor descriptions must be unique, got "
+                f"{sorted(d for d in descriptions if descriptions.count(d) > 1)}"
+            )
         self.options_type = options_type
         self.error = error
 
@@ -192,8 +198,7 @@ class PredictorRegistry:
         try:
             return self._specs[name]
         except (KeyError, TypeError):
-            raise self.error(f"unknown predictor {name!r}: choose from "
-                             f"{', '.join(self._specs)}") from None
+            raise self.error(f"unknown predictor {name!r}: choose from {', '.join(self._specs)}") from None
 
     def help_text(self) -> str:
         """The names for a help text: ``"lqr, ..., imm or rl"``."""
@@ -204,19 +209,23 @@ class PredictorRegistry:
         """One ``name: description`` line per predictor."""
         return "\n".join(f"{s.name}: {s.description}" for s in self._specs.values())
 
-    def extended(self, specs: Iterable[PredictorSpec], *,
-                 options_type: type[PredictorOptions] | None = None,
-                 error: type[Exception] | None = None) -> PredictorRegistry:
+    def extended(
+        self,
+        specs: Iterable[PredictorSpec],
+        *,
+        options_type: type[PredictorOptions] | None = None,
+        error: type[Exception] | None = None,
+    ) -> PredictorRegistry:
         """A new table: this one with ``specs`` added at the end, a spec whose name is already
         here replacing that entry in place (this table is not changed)."""
         table = dict(self._specs)
         for spec in specs:
             table[spec.name] = spec
-        return PredictorRegistry(table.values(), options_type=options_type or self.options_type,
-                                 error=error or self.error)
+        return PredictorRegistry(
+            table.values(), options_type=options_type or self.options_type, error=error or self.error
+        )
 
-    def make(self, name: str, graph: WalkGraph | None, *,
-             options: PredictorOptions | None = None) -> Any:
+    def make(self, name: str, graph: WalkGraph | None, *, options: PredictorOptions | None = None) -> Any:
         """Build predictor ``name`` on ``graph`` with ``options`` (default: the defaults).
 
         Raises
@@ -228,8 +237,9 @@ class PredictorRegistry:
         spec = self.spec(name)
         if spec.needs_map and graph is None:
             free = [s.name for s in self._specs.values() if not s.needs_map]
-            raise self.error(f"predictor {name!r} needs a map (graph); without one: "
-                             f"{', '.join(free) or 'none'}")
+            raise self.error(
+                f"predictor {name!r} needs a map (graph); without one: {', '.join(free) or 'none'}"
+            )
         return spec.factory(graph, self._options(options))
 
     def _options(self, options: PredictorOptions | None) -> PredictorOptions:
@@ -238,8 +248,7 @@ class PredictorRegistry:
         if isinstance(options, self.options_type):
             return options
         if not isinstance(options, PredictorOptions):
-            raise ParameterError(f"options must be PredictorOptions, got "
-                                 f"{type(options).__name__}")
+            raise ParameterError(f"options must be PredictorOptions, got {type(options).__name__}")
         return self.options_type(**{f.name: getattr(options, f.name) for f in fields(options)})
 
 
@@ -266,14 +275,18 @@ def _lqr_factory(name: str, model: str) -> Factory:
         from prediction.fallback import with_cv_fallback
         from prediction.lqr import LQRPredictor
 
-        lqr = LQRPredictor(_required_map(graph), o.lqr_params(), model=model,  # type: ignore[arg-type]
-                           off_map="nearest" if o.off_map == "nearest" else "error",
-                           initial_cov=o.lqr_initial_cov, name=name)
+        lqr = LQRPredictor(
+            _required_map(graph),
+            o.lqr_params(),
+            model=model,  # type: ignore[arg-type]
+            off_map="nearest" if o.off_map == "nearest" else "error",
+            initial_cov=o.lqr_initial_cov,
+            name=name,
+        )
         if o.off_map != "fallback":
             return lqr
         # the fallback starts from the LQR's own state covariance (the same state estimate)
-        return with_cv_fallback(lqr, ts=o.ts, accel_noise=o.cv_accel_noise,
-                                initial_cov=lqr.initial_cov)
+        return with_cv_fallback(lqr, ts=o.ts, accel_noise=o.cv_accel_noise, initial_cov=lqr.initial_cov)
 
     return build
 
@@ -289,8 +302,12 @@ def _imm(graph: WalkGraph | None, o: PredictorOptions) -> Any:
 
     ip = imm_params(o.imm_set)
     g = _required_map(graph)
-    return IMMPredictor(g, ip if abs(ip.ts - o.ts) < 1e-12 else ip.resampled(o.ts),
-                        turn_priors=imm_turn_priors(o.imm_set, g), name="imm")
+    return IMMPredictor(
+        g,
+        ip if abs(ip.ts - o.ts) < 1e-12 else ip.resampled(o.ts),
+        turn_priors=imm_turn_priors(o.imm_set, g),
+        name="imm",
+    )
 
 
 def _rl(graph: WalkGraph | None, o: PredictorOptions) -> Any:
@@ -299,24 +316,44 @@ def _rl(graph: WalkGraph | None, o: PredictorOptions) -> Any:
     rl = rl_baseline(_required_map(graph), float(o.ts))
     if o.off_map == "error":
         return rl
-    return with_cv_fallback(rl, ts=o.ts, accel_noise=o.cv_accel_noise,
-                            initial_cov=o.cv_initial_cov, name="rl")
+    return with_cv_fallback(
+        rl, ts=o.ts, accel_noise=o.cv_accel_noise, initial_cov=o.cv_initial_cov, name="rl"
+    )
 
 
-PREDICTORS = PredictorRegistry((
-    PredictorSpec("lqr", "branching LQR on the walk graph (the paper's reference model)", True,
-                  _lqr_factory("lqr", "reference")),
-    PredictorSpec("lqr-relinearised", "branching LQR relinearised about the predicted mean "
-                  "at every step (the paper's comparison variant; slow)", True,
-                  _lqr_factory("lqr-relinearised", "relinearised")),
-    PredictorSpec("cv", "constant velocity with white-noise acceleration (no map)", False, _cv),
-    PredictorSpec("imm", "multi-mode predictor (graph, free, standing, starting) with mode "
-                  "weights from the observed past (shipped parameter set imm_set)", True, _imm),
-    PredictorSpec("rl", "the paper's planning-based RL baseline (value iteration on the "
-                  "rasterised map, goal weights from the observed past; first build on a map "
-                  "takes minutes)",
-                  True, _rl),
-))
+PREDICTORS = PredictorRegistry(
+    (
+        PredictorSpec(
+            "lqr",
+            "branching LQR on the walk graph (the paper's reference model)",
+            True,
+            _lqr_factory("lqr", "reference"),
+        ),
+        PredictorSpec(
+            "lqr-relinearised",
+            "branching LQR relinearised about the predicted mean "
+            "at every step (the paper's comparison variant; slow)",
+            True,
+            _lqr_factory("lqr-relinearised", "relinearised"),
+        ),
+        PredictorSpec("cv", "constant velocity with white-noise acceleration (no map)", False, _cv),
+        PredictorSpec(
+            "imm",
+            "multi-mode predictor (graph, free, standing, starting) with mode "
+            "weights from the observed past (shipped parameter set imm_set)",
+            True,
+            _imm,
+        ),
+        PredictorSpec(
+            "rl",
+            "the paper's planning-based RL baseline (value iteration on the "
+            "rasterised map, goal weights from the observed past; first build on a map "
+            "takes minutes)",
+            True,
+            _rl,
+        ),
+    )
+)
 """The predictors of every context (the closed loop extends it)."""
 
 
@@ -325,8 +362,7 @@ def predictor_names() -> tuple[str, ...]:
     return PREDICTORS.names()
 
 
-def make_predictor(name: str, graph: WalkGraph | None, *,
-                   options: PredictorOptions | None = None) -> Any:
+def make_predictor(name: str, graph: WalkGraph | None, *, options: PredictorOptions | None = None) -> Any:
     """Predictor ``name`` of :data:`PREDICTORS` on ``graph`` (see :meth:`PredictorRegistry.make`).
 
     Raises

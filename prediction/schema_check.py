@@ -23,11 +23,30 @@ from typing import Any
 
 from prediction.errors import PedmpcError
 
-KNOWN_KEYWORDS = frozenset({
-    "$schema", "$id", "$defs", "$ref", "title", "description", "type", "const", "enum",
-    "required", "properties", "additionalProperties", "minProperties", "items", "minItems",
-    "maxItems", "minLength", "minimum", "maximum", "oneOf",
-})
+KNOWN_KEYWORDS = frozenset(
+    {
+        "$schema",
+        "$id",
+        "$defs",
+        "$ref",
+        "title",
+        "description",
+        "type",
+        "const",
+        "enum",
+        "required",
+        "properties",
+        "additionalProperties",
+        "minProperties",
+        "items",
+        "minItems",
+        "maxItems",
+        "minLength",
+        "minimum",
+        "maximum",
+        "oneOf",
+    }
+)
 MAX_REPORTED = 5
 
 
@@ -70,8 +89,7 @@ def _type_ok(value: Any, kind: str) -> bool:
     if kind == "integer":
         return isinstance(value, int) and not isinstance(value, bool)
     if kind == "number":
-        return (isinstance(value, int | float) and not isinstance(value, bool)
-                and math.isfinite(value))
+        return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
     raise SchemaError(f"unsupported type {kind!r}")
 
 
@@ -121,12 +139,12 @@ def _scalar_errors(value: Any, schema: dict[str, Any], path: str) -> list[str]:
     return out
 
 
-def _object_errors(root: dict[str, Any], value: dict[str, Any], schema: dict[str, Any],
-                   path: str) -> list[str]:
+def _object_errors(
+    root: dict[str, Any], value: dict[str, Any], schema: dict[str, Any], path: str
+) -> list[str]:
     where = path or "(top level)"
     props = schema.get("properties", {})
-    out = [f"{where}: missing required key {k!r}" for k in schema.get("required", ())
-           if k not in value]
+    out = [f"{where}: missing required key {k!r}" for k in schema.get("required", ()) if k not in value]
     if len(value) < schema.get("minProperties", 0):
         out.append(f"{where}: must not be empty")
     extra = schema.get("additionalProperties", True)
@@ -141,8 +159,9 @@ def _object_errors(root: dict[str, Any], value: dict[str, Any], schema: dict[str
     return out
 
 
-def _array_errors(root: dict[str, Any], value: list[Any] | tuple[Any, ...], schema: dict[str, Any],
-                  path: str) -> list[str]:
+def _array_errors(
+    root: dict[str, Any], value: list[Any] | tuple[Any, ...], schema: dict[str, Any], path: str
+) -> list[str]:
     out = []
     n = len(value)
     if n < schema.get("minItems", 0) or n > schema.get("maxItems", math.inf):
@@ -202,6 +221,5 @@ def check(data: Any, schema: dict[str, Any], *, what: str, error: type[Exception
     """
     problems = validate(data, schema)
     if problems:
-        more = (f" (and {len(problems) - MAX_REPORTED} more)"
-                if len(problems) > MAX_REPORTED else "")
+        more = f" (and {len(problems) - MAX_REPORTED} more)" if len(problems) > MAX_REPORTED else ""
         raise error(f"{what}: " + "; ".join(problems[:MAX_REPORTED]) + more)

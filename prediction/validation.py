@@ -41,9 +41,7 @@ def check_finite(name: str, value: object) -> np.ndarray:
     arr = as_float_array(name, value)
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))
-        raise InputError(
-            f"{name} contains non-finite values (NaN or inf) at index {tuple(bad[0])}: {arr}"
-        )
+        raise InputError(f"{name} contains non-finite values (NaN or inf) at index {tuple(bad[0])}: {arr}")
     return arr
 
 

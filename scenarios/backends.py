@@ -143,8 +143,7 @@ def _run_serial(fn: TaskFn, tasks: Iterable[Task], record: Record, stop: threadi
         record(fn(task))
 
 
-def _run_pool(fn: TaskFn, tasks: Iterable[Task], workers: int, record: Record,
-              stop: threading.Event) -> None:
+def _run_pool(fn: TaskFn, tasks: Iterable[Task], workers: int, record: Record, stop: threading.Event) -> None:
     """Run ``tasks`` on ``workers`` processes (at most :data:`IN_FLIGHT_PER_CPU` per worker
     submitted at a time), recording rows as they come back.
 
@@ -175,8 +174,7 @@ def _run_pool(fn: TaskFn, tasks: Iterable[Task], workers: int, record: Record,
         close_pool(pool, terminate=not finished)
 
 
-def _fill(in_flight: dict[Any, Any], it: Iterator[Any], limit: int,
-          submit: Callable[[Any], Any]) -> None:
+def _fill(in_flight: dict[Any, Any], it: Iterator[Any], limit: int, submit: Callable[[Any], Any]) -> None:
     """Submit tasks from ``it`` until ``limit`` are in flight (or ``it`` is exhausted)."""
     while len(in_flight) < limit:
         task = next(it, None)
@@ -197,9 +195,11 @@ def import_ray(option: str = "--backend ray") -> Any:
     try:
         import ray
     except ImportError:
-        raise BackendError(f"{option} needs Ray, which is not installed: pip install "
-                           f"'{CLUSTER_EXTRA}' (the optional extra 'cluster': "
-                           f"{RAY_REQUIREMENT}; 'ray[default]' adds the dashboard)") from None
+        raise BackendError(
+            f"{option} needs Ray, which is not installed: pip install "
+            f"'{CLUSTER_EXTRA}' (the optional extra 'cluster': "
+            f"{RAY_REQUIREMENT}; 'ray[default]' adds the dashboard)"
+        ) from None
     return ray
 
 
@@ -233,16 +233,19 @@ class RayCluster:
 
     def describe(self, address: str | None) -> str:
         """One line for the command's log."""
-        where = {"started": "a local Ray started for this run",
-                 "connected": f"the Ray cluster at {address}",
-                 "initialized": "the Ray already initialized in this process"}[self.origin]
+        where = {
+            "started": "a local Ray started for this run",
+            "connected": f"the Ray cluster at {address}",
+            "initialized": "the Ray already initialized in this process",
+        }[self.origin]
         board = f"; dashboard {self.dashboard}" if self.dashboard else ""
         return f"ray: {where}: {self.cpus} CPUs on {self.nodes} node(s){board}"
 
 
 @contextlib.contextmanager
-def connect_ray(address: str | None = None, workers: int | None = None, *,
-                option: str = "--address") -> Iterator[RayCluster]:
+def connect_ray(
+    address: str | None = None, workers: int | None = None, *, option: str = "--address"
+) -> Iterator[RayCluster]:
     """Connect to Ray for a run: the cluster at ``address``, or a local Ray with ``workers``
     CPUs (``address`` None) shut down at the end. A Ray already initialized in this process
     (``ray.init`` by the caller) is used as it is and left running.
@@ -267,11 +270,16 @@ def connect_ray(address: str | None = None, workers: int | None = None, *,
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if address is None:
             raise BackendError(f"--backend ray: cannot start a local Ray ({text})") from None
-        raise BackendError(f"{option} {address}: cannot reach a Ray cluster ({text}); start "
-                           "one with 'ray start --head' or give its address") from None
+        raise BackendError(
+            f"{option} {address}: cannot reach a Ray cluster ({text}); start "
+            "one with 'ray start --head' or give its address"
+        ) from None
     try:
-        yield _cluster(ray, origin="started" if address is None else "connected",
-                       dashboard=getattr(context, "dashboard_url", "") or "")
+        yield _cluster(
+            ray,
+            origin="started" if address is None else "connected",
+            dashboard=getattr(context, "dashboard_url", "") or "",
+        )
     finally:
         with contextlib.suppress(Exception):
             ray.shutdown()
@@ -325,10 +333,14 @@ class WorkerStats:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
-        return {"tasks": self.tasks, "worker_processes": len(self.processes),
-                "planner_builds": self.planner_builds, "setup_s": round(self.setup_s, 3),
-                "first_task_s": [round(t, 2) for t in self.first_task_s],
-                "task_s": round(self.task_s, 1)}
+        return {
+            "tasks": self.tasks,
+            "worker_processes": len(self.processes),
+            "planner_builds": self.planner_builds,
+            "setup_s": round(self.setup_s, 3),
+            "first_task_s": [round(t, 2) for t in self.first_task_s],
+            "task_s": round(self.task_s, 1),
+        }
 
 
 class RayExecutor:
@@ -355,10 +367,16 @@ class RayExecutor:
     name = "ray"
     serial = False
 
-    def __init__(self, *, address: str | None = None, workers: int | None = None,
-                 in_flight: int | None = None, task_fn: TaskFn | None = None,
-                 shared: Mapping[str, Any] | None = None,
-                 announce: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        address: str | None = None,
+        workers: int | None = None,
+        in_flight: int | None = None,
+        task_fn: TaskFn | None = None,
+        shared: Mapping[str, Any] | None = None,
+        announce: Callable[[str], None] | None = None,
+    ) -> None:
         self.address, self.workers, self.in_flight = address, workers, in_flight
         self.task_fn, self.shared, self.announce = task_fn, dict(shared or {}), announce
         self.stats = WorkerStats()
@@ -372,16 +390,23 @@ class RayExecutor:
             self.cluster = cluster
             if self.announce:
                 self.announce(cluster.describe(self.address))
-            remote = ray.remote(max_retries=MAX_RETRIES, num_cpus=1,
-                                runtime_env={"env_vars": dict(WORKER_ENV)})(_ray_task)
+            remote = ray.remote(
+                max_retries=MAX_RETRIES, num_cpus=1, runtime_env={"env_vars": dict(WORKER_ENV)}
+            )(_ray_task)
             shared = [put_private(ray, self.shared)] if self.shared else []
             limit = self.in_flight or IN_FLIGHT_PER_CPU * cluster.cpus
             fn = self.task_fn or _default_task_fn()
-            self._loop(ray, lambda t: remote.remote(fn, t, shared), iter(tasks), limit, record,
-                       stop)
+            self._loop(ray, lambda t: remote.remote(fn, t, shared), iter(tasks), limit, record, stop)
 
-    def _loop(self, ray: Any, submit: Callable[[Task], Any], it: Iterator[Task], limit: int,
-              record: Record, stop: threading.Event) -> None:
+    def _loop(
+        self,
+        ray: Any,
+        submit: Callable[[Task], Any],
+        it: Iterator[Task],
+        limit: int,
+        record: Record,
+        stop: threading.Event,
+    ) -> None:
         """Keep ``limit`` tasks in flight; record results as they come; cancel on a stop."""
         in_flight: dict[Any, Task] = {}
         try:
@@ -461,9 +486,14 @@ def _ray_task(fn: TaskFn, task: Task, shared: Sequence[Any]) -> tuple[dict[str, 
     before = len(sweep._WORKER_PLANNERS)
     row = fn(task)
     _TASKS_RUN[0] += 1
-    return row, {"pid": os.getpid(), "node": _node_id(), "setup_s": t1 - t0,
-                 "run_s": time.perf_counter() - t1, "first": _TASKS_RUN[0] == 1,
-                 "planner_builds": len(sweep._WORKER_PLANNERS) - before}
+    return row, {
+        "pid": os.getpid(),
+        "node": _node_id(),
+        "setup_s": t1 - t0,
+        "run_s": time.perf_counter() - t1,
+        "first": _TASKS_RUN[0] == 1,
+        "planner_builds": len(sweep._WORKER_PLANNERS) - before,
+    }
 
 
 def _node_id() -> str:
@@ -533,8 +563,7 @@ def _install_rl_cache(files: Mapping[str, bytes]) -> None:
             os.replace(tmp, target)
 
 
-_INSTALLERS: dict[str, Callable[[Any], None]] = {"replays": _install_replays,
-                                                "rl_cache": _install_rl_cache}
+_INSTALLERS: dict[str, Callable[[Any], None]] = {"replays": _install_replays, "rl_cache": _install_rl_cache}
 
 
 def shared_data(scenarios: Iterable[Scenario], predictors: Iterable[str]) -> dict[str, Any]:
@@ -554,8 +583,9 @@ def shared_data(scenarios: Iterable[Scenario], predictors: Iterable[str]) -> dic
         from scenarios.replays import replay_candidates
 
         with contextlib.suppress(ScenarioError, OSError):
-            out["replays"] = {d: {"candidates": replay_candidates(d), "road_x": dut_road_x()}
-                              for d in datasets}
+            out["replays"] = {
+                d: {"candidates": replay_candidates(d), "road_x": dut_road_x()} for d in datasets
+            }
     if "rl" in set(predictors):
         files = _rl_cache_files()
         if files:
@@ -619,15 +649,22 @@ class RayMapExecutor:
     name = "ray"
     serial = False
 
-    def __init__(self, *, address: str | None = None, workers: int | None = None,
-                 in_flight: int | None = None, announce: Callable[[str], None] | None = None,
-                 option: str = "--address") -> None:
+    def __init__(
+        self,
+        *,
+        address: str | None = None,
+        workers: int | None = None,
+        in_flight: int | None = None,
+        announce: Callable[[str], None] | None = None,
+        option: str = "--address",
+    ) -> None:
         self.address, self.workers, self.in_flight = address, workers, in_flight
         self.announce, self.option = announce, option
         self.cluster: RayCluster | None = None
 
-    def map_unordered(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], *,
-                      shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def map_unordered(
+        self, fn: Callable[[Any, Any], Any], items: Sequence[Any], *, shared: Any = None
+    ) -> Iterator[tuple[int, Any]]:
         """``(i, fn(items[i], shared))`` as each Ray task finishes."""
         if not items:
             return
@@ -636,16 +673,19 @@ class RayMapExecutor:
             self.cluster = cluster
             if self.announce:
                 self.announce(cluster.describe(self.address))
-            remote = ray.remote(max_retries=MAX_RETRIES, num_cpus=1,
-                                runtime_env={"env_vars": dict(WORKER_ENV)})(_ray_call)
+            remote = ray.remote(
+                max_retries=MAX_RETRIES, num_cpus=1, runtime_env={"env_vars": dict(WORKER_ENV)}
+            )(_ray_call)
             refs_shared = [put_private(ray, shared)] if shared is not None else []
             limit = self.in_flight or IN_FLIGHT_PER_CPU * cluster.cpus
-            yield from _ray_results(ray, lambda pair: remote.remote(fn, pair[1], refs_shared),
-                                    iter(enumerate(items)), limit)
+            yield from _ray_results(
+                ray, lambda pair: remote.remote(fn, pair[1], refs_shared), iter(enumerate(items)), limit
+            )
 
 
-def _ray_results(ray: Any, submit: Callable[[tuple[int, Any]], Any],
-                 it: Iterator[tuple[int, Any]], limit: int) -> Iterator[tuple[int, Any]]:
+def _ray_results(
+    ray: Any, submit: Callable[[tuple[int, Any]], Any], it: Iterator[tuple[int, Any]], limit: int
+) -> Iterator[tuple[int, Any]]:
     """Keep ``limit`` tasks in flight; yield ``(index, result)`` as they finish; cancel the
     tasks in flight on an error, Ctrl-C or when the consumer stops early."""
     in_flight: dict[Any, tuple[int, Any]] = {}
@@ -667,9 +707,15 @@ def _ray_results(ray: Any, submit: Callable[[tuple[int, Any]], Any],
         raise
 
 
-def ray_map(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, shared: Any = None,
-            address: str | None = None, workers: int | None = None,
-            option: str = "address") -> list[Any]:
+def ray_map(
+    fn: Callable[[Any, Any], Any],
+    items: Sequence[Any],
+    *,
+    shared: Any = None,
+    address: str | None = None,
+    workers: int | None = None,
+    option: str = "address",
+) -> list[Any]:
     """``[fn(item, shared) for item in items]`` as Ray tasks, in item order
     (:class:`RayMapExecutor`)."""
     from prediction.parallel import map_ordered
@@ -691,8 +737,9 @@ def _get(ray: Any, ref: Any) -> Any:
         raise KeyboardInterrupt from None
     except ray.exceptions.RayError as exc:
         lines = str(exc).strip().splitlines()
-        raise BackendError(f"a Ray task failed {MAX_RETRIES + 1} times ({type(exc).__name__}: "
-                           f"{lines[0] if lines else ''})") from None
+        raise BackendError(
+            f"a Ray task failed {MAX_RETRIES + 1} times ({type(exc).__name__}: {lines[0] if lines else ''})"
+        ) from None
 
 
 # ---------------------------------------------------------------------------- choice
@@ -712,9 +759,15 @@ def check_backend(backend: str, address: str | None = None) -> None:
         import_ray()
 
 
-def make_executor(backend: str = "local", *, workers: int = 1, address: str | None = None,
-                  shared: Mapping[str, Any] | None = None, task_fn: TaskFn | None = None,
-                  announce: Callable[[str], None] | None = None) -> Executor:
+def make_executor(
+    backend: str = "local",
+    *,
+    workers: int = 1,
+    address: str | None = None,
+    shared: Mapping[str, Any] | None = None,
+    task_fn: TaskFn | None = None,
+    announce: Callable[[str], None] | None = None,
+) -> Executor:
     """The executor of ``backend`` (``local`` or ``ray``), checked (:func:`check_backend`).
 
     ``workers`` is the pool size (local) or the local Ray's CPUs (ray without ``address``).
@@ -722,12 +775,16 @@ def make_executor(backend: str = "local", *, workers: int = 1, address: str | No
     check_backend(backend, address)
     if backend == "local":
         return LocalExecutor(workers, task_fn=task_fn)
-    return RayExecutor(address=address, workers=workers, shared=shared, task_fn=task_fn,
-                       announce=announce)
+    return RayExecutor(address=address, workers=workers, shared=shared, task_fn=task_fn, announce=announce)
 
 
-def map_executor(backend: str = "local", *, workers: int = 1, address: str | None = None,
-                 announce: Callable[[str], None] | None = None) -> TaskExecutor:
+def map_executor(
+    backend: str = "local",
+    *,
+    workers: int = 1,
+    address: str | None = None,
+    announce: Callable[[str], None] | None = None,
+) -> TaskExecutor:
     """The :class:`prediction.parallel.TaskExecutor` of ``backend`` for the evaluation and the
     fold fits, checked (:func:`check_backend`).
 

@@ -21,8 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pedmpc", description="Pedestrian-aware motion planning: prediction and MPC."
     )
     parser.add_argument("--version", action="version", version=f"pedmpc {_version()}")
-    parser.add_argument("--debug", action="store_true",
-                        help="show the full traceback of an error instead of one line")
+    parser.add_argument(
+        "--debug", action="store_true", help="show the full traceback of an error instead of one line"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"scenarios.commands.{name}").register(sub)
@@ -65,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: say so, keep the traceback one flag away
         if args.debug:
             raise
-        print(f"pedmpc {args.command}: internal error ({type(exc).__name__}: {_one_line(exc)}); "
-              "rerun with --debug for the traceback and please report it", file=sys.stderr)
+        print(
+            f"pedmpc {args.command}: internal error ({type(exc).__name__}: {_one_line(exc)}); "
+            "rerun with --debug for the traceback and please report it",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -52,10 +52,24 @@ from scenarios.spec import Scenario
 if TYPE_CHECKING:
     from planner.constraints import ChanceForm
 
-__all__ = ["PATH_MARGIN_BEHIND", "PHASES", "TRACK_MARGIN", "VEHICLE_RANGE", "Episode",
-           "EpisodeMetrics", "PhaseTimer", "check_expectations", "closed_loop_predictor",
-           "default_planner", "ego_clearance", "ego_route", "episode_metrics", "episode_tracks",
-           "load_episode", "run_episode"]
+__all__ = [
+    "PATH_MARGIN_BEHIND",
+    "PHASES",
+    "TRACK_MARGIN",
+    "VEHICLE_RANGE",
+    "Episode",
+    "EpisodeMetrics",
+    "PhaseTimer",
+    "check_expectations",
+    "closed_loop_predictor",
+    "default_planner",
+    "ego_clearance",
+    "ego_route",
+    "episode_metrics",
+    "episode_tracks",
+    "load_episode",
+    "run_episode",
+]
 
 PATH_MARGIN_BEHIND = 5.0  # [m] of reference path behind the ego's start
 TRACK_MARGIN = 4.0
@@ -96,12 +110,18 @@ def ego_route(scenario: Scenario) -> tuple[Any, float]:
     ego = scenario.ego
     approach = ego.start_distance + PATH_MARGIN_BEHIND
     paths = intersection_paths(
-        lane_width=LANE_WIDTH, right_turn_radius=RIGHT_TURN_RADIUS,
-        left_turn_radius=LEFT_TURN_RADIUS, approach_length=approach,
-        exit_length=ego.goal_distance + 60.0, speed=ego.ref_speed,
+        lane_width=LANE_WIDTH,
+        right_turn_radius=RIGHT_TURN_RADIUS,
+        left_turn_radius=LEFT_TURN_RADIUS,
+        approach_length=approach,
+        exit_length=ego.goal_distance + 60.0,
+        speed=ego.ref_speed,
     )
-    box = {"straight": 2 * BOX_HALF, "right": 0.5 * math.pi * RIGHT_TURN_RADIUS,
-           "left": 0.5 * math.pi * LEFT_TURN_RADIUS}[ego.route]
+    box = {
+        "straight": 2 * BOX_HALF,
+        "right": 0.5 * math.pi * RIGHT_TURN_RADIUS,
+        "left": 0.5 * math.pi * LEFT_TURN_RADIUS,
+    }[ego.route]
     return paths[ego.route], approach + box + ego.goal_distance
 
 
@@ -146,13 +166,18 @@ def episode_tracks(scenario: Scenario, seed: int) -> PedestrianTracks:
     """The true pedestrian tracks of ``scenario``'s episode ``seed`` (what :func:`run_episode`
     simulates, whatever the predictor and planner), covering ``duration + TRACK_MARGIN`` s."""
     return spawn_pedestrians(
-        scenario.pedestrians, walk_graph(), _episode_rngs(seed)[0],
-        duration=scenario.duration + TRACK_MARGIN, dt=scenario.sim_dt, seed=int(seed),
+        scenario.pedestrians,
+        walk_graph(),
+        _episode_rngs(seed)[0],
+        duration=scenario.duration + TRACK_MARGIN,
+        dt=scenario.sim_dt,
+        seed=int(seed),
     )
 
 
-def closed_loop_predictor(predictor: Any, tracks: PedestrianTracks, dt: float, *,
-                          confidence: float, chance_form: ChanceForm) -> Any:
+def closed_loop_predictor(
+    predictor: Any, tracks: PedestrianTracks, dt: float, *, confidence: float, chance_form: ChanceForm
+) -> Any:
     """The predictor an episode runs, reset when it has ``reset`` (a tracking predictor
     forgets the previous episode).
 
@@ -176,19 +201,21 @@ def closed_loop_predictor(predictor: Any, tracks: PedestrianTracks, dt: float, *
 
     wrap = False
     if isinstance(predictor, str):
-        predictor = make_predictor(predictor, walk_graph(), tracks=tracks, ts=dt,
-                                   confidence=confidence, chance_form=chance_form)
+        predictor = make_predictor(
+            predictor, walk_graph(), tracks=tracks, ts=dt, confidence=confidence, chance_form=chance_form
+        )
     else:
-        wrap = not (hasattr(predictor, "observe")
-                    or isinstance(predictor, OraclePredictor | FallbackPredictor))
+        wrap = not (
+            hasattr(predictor, "observe") or isinstance(predictor, OraclePredictor | FallbackPredictor)
+        )
     if callable(getattr(predictor, "reset", None)):
         predictor.reset()
-    return with_cv_fallback(predictor, ts=float(getattr(predictor, "ts", dt))) if wrap \
-        else predictor
+    return with_cv_fallback(predictor, ts=float(getattr(predictor, "ts", dt))) if wrap else predictor
 
 
-def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
-             horizon: int) -> list[Prediction]:
+def _predict(
+    predictor: Any, states: np.ndarray, ids: list[int], time_s: float, horizon: int
+) -> list[Prediction]:
     """Predictions of the pedestrians ``ids`` measured at ``states`` ``(n, 4)`` at ``time_s``
     [s]: the oracle's true futures, a tracker fed then asked by id, or the states predicted."""
     if not ids:
@@ -198,8 +225,10 @@ def _predict(predictor: Any, states: np.ndarray, ids: list[int], time_s: float,
     if hasattr(predictor, "observe"):  # a tracking predictor: observe, then predict
         predictor.observe(ids, states, time_s)
         preds = predictor.predict_ids(ids, horizon=horizon)
-        return [p if p is not None else predictor.predict(s, horizon=horizon)
-                for p, s in zip(preds, states, strict=True)]
+        return [
+            p if p is not None else predictor.predict(s, horizon=horizon)
+            for p, s in zip(preds, states, strict=True)
+        ]
     if hasattr(predictor, "predict_many"):
         return list(predictor.predict_many(states, horizon=horizon))
     return [predictor.predict(s, horizon=horizon) for s in states]
@@ -263,16 +292,27 @@ def _context(scenario: Scenario, predictor: Any, planner: Any, seed: int) -> _Co
     min_level = float(np.min(pc.step_levels()[1:]))
     dt = scenario.dt
     tracks = episode_tracks(scenario, seed)
-    predictor = closed_loop_predictor(predictor, tracks, dt, confidence=min_level,
-                                      chance_form=pc.chance_form)
+    predictor = closed_loop_predictor(predictor, tracks, dt, confidence=min_level, chance_form=pc.chance_form)
     pred_ts = float(getattr(predictor, "ts", dt))
     pred_h = max(1, int(math.ceil(pc.horizon * pc.dt / pred_ts - 1e-9)))
     path, goal_s = ego_route(scenario)
     n_steps = int(round(scenario.duration / dt))
     idx = tracks.indices_at(dt * np.arange(n_steps + 1))
-    return _Context(scenario, planner, predictor, tracks, path, goal_s, noise_rng, pred_h, pred_ts,
-                    min_level, n_steps, np.ascontiguousarray(tracks.states[:, idx].swapaxes(0, 1)),
-                    np.ascontiguousarray(tracks.active[:, idx].T))
+    return _Context(
+        scenario,
+        planner,
+        predictor,
+        tracks,
+        path,
+        goal_s,
+        noise_rng,
+        pred_h,
+        pred_ts,
+        min_level,
+        n_steps,
+        np.ascontiguousarray(tracks.states[:, idx].swapaxes(0, 1)),
+        np.ascontiguousarray(tracks.active[:, idx].T),
+    )
 
 
 def _sense(ctx: _Context, k: int, ego: np.ndarray) -> tuple[list[int], np.ndarray]:
@@ -300,15 +340,27 @@ def _car_obstacles(ctx: _Context, vehicles: np.ndarray, ego: np.ndarray) -> list
     present = np.flatnonzero(vehicles[:, 0] > 0)
     if not present.size:
         return []
-    near = present[np.hypot(vehicles[present, 1] - ego[0], vehicles[present, 2] - ego[1])
-                   < VEHICLE_RANGE]
-    return [vehicle_prediction(vehicles[i, 1:], horizon=ctx.pred_h, ts=ctx.pred_ts,
-                               confidence=ctx.min_level, chance_form=ctx.planner.config.chance_form)
-            for i in near]
+    near = present[np.hypot(vehicles[present, 1] - ego[0], vehicles[present, 2] - ego[1]) < VEHICLE_RANGE]
+    return [
+        vehicle_prediction(
+            vehicles[i, 1:],
+            horizon=ctx.pred_h,
+            ts=ctx.pred_ts,
+            confidence=ctx.min_level,
+            chance_form=ctx.planner.config.chance_form,
+        )
+        for i in near
+    ]
 
 
-def _plan(ctx: _Context, rec: EpisodeRecorder, k: int, ego: np.ndarray,
-          obstacles: list[Prediction], radii: list[float]) -> tuple[float, float]:
+def _plan(
+    ctx: _Context,
+    rec: EpisodeRecorder,
+    k: int,
+    ego: np.ndarray,
+    obstacles: list[Prediction],
+    radii: list[float],
+) -> tuple[float, float]:
     """Solve the planner at step ``k`` (a braking plan if it raises), record the plan and its
     statistics, and return the control ``(a, delta)`` [m/s^2, rad]."""
     from planner import braking_plan
@@ -316,45 +368,67 @@ def _plan(ctx: _Context, rec: EpisodeRecorder, k: int, ego: np.ndarray,
     n_plan = ctx.n_plan
     t_plan = time.perf_counter()
     try:
-        result = ctx.planner.solve(ego, obstacles, reference=ctx.path,
-                                   speed_limit=ctx.scenario.ego.ref_speed, obstacle_radii=radii)
+        result = ctx.planner.solve(
+            ego, obstacles, reference=ctx.path, speed_limit=ctx.scenario.ego.ref_speed, obstacle_radii=radii
+        )
     except (RuntimeError, ValueError) as exc:  # never let the planner end the run
         config = ctx.planner.config
         plan, controls = braking_plan(ego, n_plan - 1, config.dt, config.vehicle)
         a, delta = (float(u) for u in controls[0])
-        rec.plan(k, (a, delta), plan, fallback=True, max_violation=math.nan,
-                 status=f"planner error: {exc}", iterations=0, n_dropped=0,
-                 solve_time=time.perf_counter() - t_plan)
+        rec.plan(
+            k,
+            (a, delta),
+            plan,
+            fallback=True,
+            max_violation=math.nan,
+            status=f"planner error: {exc}",
+            iterations=0,
+            n_dropped=0,
+            solve_time=time.perf_counter() - t_plan,
+        )
         return a, delta
     a, delta = (float(u) for u in result.control)
-    rec.plan(k, (a, delta), result.states[:n_plan], fallback=bool(result.used_fallback),
-             max_violation=float(result.max_violation), status=str(result.status),
-             iterations=int(result.iterations), n_dropped=int(result.n_dropped),
-             solve_time=result.solve_time_s)
+    rec.plan(
+        k,
+        (a, delta),
+        result.states[:n_plan],
+        fallback=bool(result.used_fallback),
+        max_violation=float(result.max_violation),
+        status=str(result.status),
+        iterations=int(result.iterations),
+        n_dropped=int(result.n_dropped),
+        solve_time=result.solve_time_s,
+    )
     return a, delta
 
 
-def _record_state(ctx: _Context, rec: EpisodeRecorder, k: int, ego: np.ndarray,
-                  vehicles: np.ndarray, crashed: bool, s_hint: float | None) -> tuple[float, bool]:
+def _record_state(
+    ctx: _Context,
+    rec: EpisodeRecorder,
+    k: int,
+    ego: np.ndarray,
+    vehicles: np.ndarray,
+    crashed: bool,
+    s_hint: float | None,
+) -> tuple[float, bool]:
     """Record the state after ``k`` steps: the ego ``[x, y, psi, v]`` with its arc length and
     pedestrian clearances, the other cars ``(8, 5)`` and the crash flag; returns the arc length
     [m] and whether the episode is over (goal passed, crash or pedestrian touched)."""
     s = float(ctx.path.project(ego[:2], s_hint=s_hint))
-    clear = np.where(ctx.ped_active[k],
-                     ego_clearance(ego, ctx.ped_states[k, :, :2], ctx.tracks.radius), np.inf)
+    clear = np.where(
+        ctx.ped_active[k], ego_clearance(ego, ctx.ped_states[k, :, :2], ctx.tracks.radius), np.inf
+    )
     rec.state(k, ego, s, clear, vehicles, crashed)
     done = s >= ctx.goal_s or crashed or bool(len(clear) and np.min(clear) <= 0.0)
     return s, done
 
 
-def _run_steps(ctx: _Context, env: Any, rec: EpisodeRecorder, timer: PhaseTimer,
-               frame_callback: Any) -> None:
+def _run_steps(ctx: _Context, env: Any, rec: EpisodeRecorder, timer: PhaseTimer, frame_callback: Any) -> None:
     """The policy steps from the env's reset state until the goal, a collision or the end."""
     base = env.unwrapped
     observe = base.observation_type
     ego = observe.observe_ego()
-    s, _ = _record_state(ctx, rec, 0, ego, observe.observe_vehicles(), bool(base.vehicle.crashed),
-                         None)
+    s, _ = _record_state(ctx, rec, 0, ego, observe.observe_vehicles(), bool(base.vehicle.crashed), None)
     radius = ctx.tracks.radius
     timer.lap("record")
     for k in range(ctx.n_steps):
@@ -426,11 +500,19 @@ def run_episode(
     finally:
         env.close()
     episode = rec.episode(
-        scenario=scenario.name, predictor=str(getattr(ctx.predictor, "name",
-                                                      type(ctx.predictor).__name__)),
-        seed=seed, dt=scenario.dt, goal_s=ctx.goal_s, route_points=ctx.path.points,
-        tracks=ctx.tracks, ped_states=ctx.ped_states, ped_active=ctx.ped_active,
-        pred_horizon=ctx.pred_h, wall_time_s=0.0, timing={})
+        scenario=scenario.name,
+        predictor=str(getattr(ctx.predictor, "name", type(ctx.predictor).__name__)),
+        seed=seed,
+        dt=scenario.dt,
+        goal_s=ctx.goal_s,
+        route_points=ctx.path.points,
+        tracks=ctx.tracks,
+        ped_states=ctx.ped_states,
+        ped_active=ctx.ped_active,
+        pred_horizon=ctx.pred_h,
+        wall_time_s=0.0,
+        timing={},
+    )
     timer.lap("finish")
     episode.timing = timer.totals()
     episode.wall_time_s = time.perf_counter() - wall0

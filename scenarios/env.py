@@ -75,14 +75,19 @@ SPEED_BOUND = float(Vehicle.MAX_SPEED)
 """Largest observed car speed magnitude [m/s] (highway-env's ``Vehicle.MAX_SPEED``, 40 m/s)."""
 PEDESTRIAN_SPEED_BOUND = 10.0
 """Largest observed pedestrian speed [m/s] (walkers stay below 3 m/s; replays are clipped)."""
-REWARD_WEIGHTS = {"progress": 1.0, "goal": 10.0, "collision": -100.0, "jerk": -0.01,
-                  "steering_rate": -0.1}
+REWARD_WEIGHTS = {"progress": 1.0, "goal": 10.0, "collision": -100.0, "jerk": -0.01, "steering_rate": -0.1}
 """Default ``config["pedmpc"]["reward"]``: the reward is ``sum(weight * term)`` over the terms
 of :meth:`PedestrianIntersectionEnv._rewards` (``progress`` [-] in [-1, 1], ``goal`` and
 ``collision`` in {0, 1}, ``jerk`` [m/s^3], ``steering_rate`` [rad/s]); weights per unit."""
-PEDMPC_DEFAULTS = {"ego_start_distance": 35.0, "ego_speed": 8.0, "ego_ref_speed": 8.0,
-                   "ego_goal_distance": 20.0, "vehicles": [], "max_pedestrians": 16,
-                   "continuous_heading": False}
+PEDMPC_DEFAULTS = {
+    "ego_start_distance": 35.0,
+    "ego_speed": 8.0,
+    "ego_ref_speed": 8.0,
+    "ego_goal_distance": 20.0,
+    "vehicles": [],
+    "max_pedestrians": 16,
+    "continuous_heading": False,
+}
 """Default ``config["pedmpc"]`` (besides ``reward``), see :class:`PedestrianIntersectionEnv`."""
 
 
@@ -107,8 +112,7 @@ def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> Any:
     if render_mode == "rgb_array":
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
     config = {**config, "pedmpc": {"continuous_heading": True, **config.get("pedmpc", {})}}
-    return gym.make(register_env(), config=config, render_mode=render_mode,
-                    disable_env_checker=True)
+    return gym.make(register_env(), config=config, render_mode=render_mode, disable_env_checker=True)
 
 
 def to_hw(xy: np.ndarray) -> np.ndarray:
@@ -137,17 +141,21 @@ def resolve_scenario(value: Any) -> Scenario | None:
     if isinstance(value, str | Path):
         return load_scenario(value)
     if isinstance(value, dict):
-        return scenario_from_dict({"schema": SCHEMA, **value},
-                                  default_name=str(value.get("name", "scenario")))
-    raise ParameterError(f"config['scenario'] must be a library name, a .toml path, a scenario dict "
-                         f"or a Scenario, got {type(value).__name__}")
+        return scenario_from_dict(
+            {"schema": SCHEMA, **value}, default_name=str(value.get("name", "scenario"))
+        )
+    raise ParameterError(
+        f"config['scenario'] must be a library name, a .toml path, a scenario dict "
+        f"or a Scenario, got {type(value).__name__}"
+    )
 
 
 def scenario_env_config(scenario: Scenario) -> dict[str, Any]:
     """``scenario.to_env_config()`` plus the ego's reference speed and goal distance."""
     config = scenario.to_env_config()
-    config["pedmpc"].update(ego_ref_speed=scenario.ego.ref_speed,
-                            ego_goal_distance=scenario.ego.goal_distance)
+    config["pedmpc"].update(
+        ego_ref_speed=scenario.ego.ref_speed, ego_goal_distance=scenario.ego.goal_distance
+    )
     return config
 
 
@@ -161,14 +169,23 @@ def merge_pedmpc(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]
     """
     unknown = set(update) - set(PEDMPC_DEFAULTS) - {"reward"}
     if unknown:
-        raise ParameterError(f"unknown config['pedmpc'] keys {sorted(unknown)}; allowed: "
-                             f"{sorted([*PEDMPC_DEFAULTS, 'reward'])}")
+        raise ParameterError(
+            f"unknown config['pedmpc'] keys {sorted(unknown)}; allowed: "
+            f"{sorted([*PEDMPC_DEFAULTS, 'reward'])}"
+        )
     reward = {**base.get("reward", REWARD_WEIGHTS), **update.get("reward", {})}
-    bad = {k: v for k, v in reward.items() if k not in REWARD_WEIGHTS
-           or isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)}
+    bad = {
+        k: v
+        for k, v in reward.items()
+        if k not in REWARD_WEIGHTS
+        or isinstance(v, bool)
+        or not isinstance(v, numbers.Real)
+        or not math.isfinite(v)
+    }
     if bad:
-        raise ParameterError(f"config['pedmpc']['reward'] takes finite weights for "
-                             f"{sorted(REWARD_WEIGHTS)}, got {bad}")
+        raise ParameterError(
+            f"config['pedmpc']['reward'] takes finite weights for {sorted(REWARD_WEIGHTS)}, got {bad}"
+        )
     return {**base, **update, "reward": {k: float(v) for k, v in reward.items()}}
 
 
@@ -203,8 +220,7 @@ class EgoProgress:
     speed: float
     accel: float = 0.0
     steering: float = 0.0
-    terms: dict[str, float] = dataclasses.field(
-        default_factory=lambda: dict.fromkeys(REWARD_WEIGHTS, 0.0))
+    terms: dict[str, float] = dataclasses.field(default_factory=lambda: dict.fromkeys(REWARD_WEIGHTS, 0.0))
     collision: bool = False
     goal: bool = False
     off_map: bool = False
@@ -352,8 +368,9 @@ class PedestrianObservation(ObservationType):
     turn's heading goes past ``pi`` without a jump (what :func:`make_env` gives a planner).
     """
 
-    def __init__(self, env: Any, max_pedestrians: int = 16, continuous_heading: bool = False,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, env: Any, max_pedestrians: int = 16, continuous_heading: bool = False, **kwargs: Any
+    ) -> None:
         super().__init__(env)
         self.max_pedestrians = int(max_pedestrians)
         self.continuous_heading = bool(continuous_heading)
@@ -361,27 +378,36 @@ class PedestrianObservation(ObservationType):
         pi = math.inf if self.continuous_heading else math.pi
         self._bounds = {
             "ego": (np.array([-e, -e, -pi, -v]), np.array([e, e, pi, v])),
-            "pedestrians": (np.tile([0.0, -e, -e, 0.0, -pi], (self.max_pedestrians, 1)),
-                            np.tile([1.0, e, e, vp, pi], (self.max_pedestrians, 1))),
-            "vehicles": (np.tile([0.0, -e, -e, -pi, -v], (MAX_VEHICLES, 1)),
-                         np.tile([1.0, e, e, pi, v], (MAX_VEHICLES, 1))),
+            "pedestrians": (
+                np.tile([0.0, -e, -e, 0.0, -pi], (self.max_pedestrians, 1)),
+                np.tile([1.0, e, e, vp, pi], (self.max_pedestrians, 1)),
+            ),
+            "vehicles": (
+                np.tile([0.0, -e, -e, -pi, -v], (MAX_VEHICLES, 1)),
+                np.tile([1.0, e, e, pi, v], (MAX_VEHICLES, 1)),
+            ),
         }
 
     def space(self) -> spaces.Space:
         """Dict space with ``ego (4,)``, ``pedestrians (P, 5)`` and ``vehicles (8, 5)``."""
-        return spaces.Dict({k: spaces.Box(lo, hi, dtype=np.float64)
-                            for k, (lo, hi) in self._bounds.items()})
+        return spaces.Dict({k: spaces.Box(lo, hi, dtype=np.float64) for k, (lo, hi) in self._bounds.items()})
 
     def observe(self) -> dict[str, np.ndarray]:
         """The current observation (see the class docstring)."""
-        return {"ego": self.observe_ego(), "pedestrians": self.observe_pedestrians(),
-                "vehicles": self.observe_vehicles()}
+        return {
+            "ego": self.observe_ego(),
+            "pedestrians": self.observe_pedestrians(),
+            "vehicles": self.observe_vehicles(),
+        }
 
     def observe_ego(self) -> np.ndarray:
         """The observation's ``ego`` entry ``[x, y, psi, v]`` (a new array)."""
         ego = self.env.vehicle
-        state = np.zeros(4) if ego is None else np.array(
-            [ego.position[0], -ego.position[1], -ego.heading, ego.speed])
+        state = (
+            np.zeros(4)
+            if ego is None
+            else np.array([ego.position[0], -ego.position[1], -ego.heading, ego.speed])
+        )
         if not self.continuous_heading:
             state[2] = wrap_angle(state[2])
         return np.clip(state, *self._bounds["ego"])
@@ -436,16 +462,18 @@ class PedestrianIntersectionEnv(IntersectionEnv):
     def default_config(cls) -> dict:
         """highway-env's intersection config with this env's defaults (``docs/env.md``)."""
         config = super().default_config()
-        config.update({
-            "simulation_frequency": 20,
-            "policy_frequency": 10,
-            "initial_vehicle_count": 0,
-            "spawn_probability": 0.0,
-            "destination": "o2",
-            "action": {"type": "ContinuousAction"},
-            "scenario": None,
-            "pedmpc": {**PEDMPC_DEFAULTS, "vehicles": [], "reward": dict(REWARD_WEIGHTS)},
-        })
+        config.update(
+            {
+                "simulation_frequency": 20,
+                "policy_frequency": 10,
+                "initial_vehicle_count": 0,
+                "spawn_probability": 0.0,
+                "destination": "o2",
+                "action": {"type": "ContinuousAction"},
+                "scenario": None,
+                "pedmpc": {**PEDMPC_DEFAULTS, "vehicles": [], "reward": dict(REWARD_WEIGHTS)},
+            }
+        )
         return config
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
@@ -469,8 +497,7 @@ class PedestrianIntersectionEnv(IntersectionEnv):
             self._base_scenario = resolve_scenario(update["scenario"])
             if self._base_scenario is not None:
                 base = scenario_env_config(self._base_scenario)
-                update = {**base, **update,
-                          "pedmpc": {**base["pedmpc"], **update.get("pedmpc", {})}}
+                update = {**base, **update, "pedmpc": {**base["pedmpc"], **update.get("pedmpc", {})}}
         if "pedmpc" in update:
             update["pedmpc"] = merge_pedmpc(self.config["pedmpc"], update["pedmpc"])
         super().configure(update)
@@ -494,8 +521,7 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self.scenario = self._episode_scenario()
         self.episode_seed = None
         if tracks is None and self.scenario is not None:
-            self.episode_seed = int(seed) if seed is not None else \
-                int(self.np_random.integers(2**31 - 1))
+            self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
             tracks = episode_tracks(self.scenario, self.episode_seed)
         self.tracks = tracks
         return super().reset(seed=seed, options=options or None)
@@ -505,8 +531,10 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         sc = self._base_scenario
         if sc is None:
             return None
-        changes: dict[str, Any] = {"duration": float(self.config["duration"]),
-                                   "simulation_frequency": int(self.config["simulation_frequency"])}
+        changes: dict[str, Any] = {
+            "duration": float(self.config["duration"]),
+            "simulation_frequency": int(self.config["simulation_frequency"]),
+        }
         changes = {k: v for k, v in changes.items() if v != getattr(sc, k)}
         return dataclasses.replace(sc, **changes) if changes else sc
 
@@ -514,7 +542,8 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         super().define_spaces()
         cfg = self.config["pedmpc"]
         self.observation_type = PedestrianObservation(
-            self, cfg.get("max_pedestrians", 16), bool(cfg.get("continuous_heading", False)))
+            self, cfg.get("max_pedestrians", 16), bool(cfg.get("continuous_heading", False))
+        )
         self.observation_space = self.observation_type.space()
 
     @property
@@ -564,13 +593,18 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         cfg = self.config["pedmpc"]
         dest = self.config["destination"]
         if dest not in ROUTE_OF_DESTINATION:
-            raise ParameterError(f"config['destination'] must be one of "
-                                 f"{sorted(ROUTE_OF_DESTINATION)} (the ego's exit), got {dest!r}")
-        key = (ROUTE_OF_DESTINATION[dest], float(cfg["ego_start_distance"]),
-               float(cfg["ego_ref_speed"]), float(cfg["ego_goal_distance"]))
+            raise ParameterError(
+                f"config['destination'] must be one of "
+                f"{sorted(ROUTE_OF_DESTINATION)} (the ego's exit), got {dest!r}"
+            )
+        key = (
+            ROUTE_OF_DESTINATION[dest],
+            float(cfg["ego_start_distance"]),
+            float(cfg["ego_ref_speed"]),
+            float(cfg["ego_goal_distance"]),
+        )
         if key not in self._route_cache:
-            ego = EgoSpec(route=key[0], start_distance=key[1], ref_speed=key[2],
-                          goal_distance=key[3])
+            ego = EgoSpec(route=key[0], start_distance=key[1], ref_speed=key[2], goal_distance=key[3])
             self._route_cache[key] = ego_route(Scenario(ego=ego))
         return self._route_cache[key]
 
@@ -594,14 +628,24 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         collision = bool(ego.crashed) or clearance <= 0.0
         goal = s >= goal_s
         ref_step = float(self.config["pedmpc"]["ego_ref_speed"]) * dt
-        terms = {"progress": float(np.clip((s - prev.s) / ref_step, -1.0, 1.0)),
-                 "goal": float(goal and not prev.goal), "collision": float(collision),
-                 "jerk": abs(accel - prev.accel) / dt,
-                 "steering_rate": abs(steering - prev.steering) / dt}
-        self._progress = EgoProgress(s=s, speed=speed, accel=accel, steering=steering,
-                                     terms=terms, collision=collision, goal=goal,
-                                     off_map=bool(np.any(np.abs(xy) > MAP_EXTENT)),
-                                     min_clearance=clearance)
+        terms = {
+            "progress": float(np.clip((s - prev.s) / ref_step, -1.0, 1.0)),
+            "goal": float(goal and not prev.goal),
+            "collision": float(collision),
+            "jerk": abs(accel - prev.accel) / dt,
+            "steering_rate": abs(steering - prev.steering) / dt,
+        }
+        self._progress = EgoProgress(
+            s=s,
+            speed=speed,
+            accel=accel,
+            steering=steering,
+            terms=terms,
+            collision=collision,
+            goal=goal,
+            off_map=bool(np.any(np.abs(xy) > MAP_EXTENT)),
+            min_clearance=clearance,
+        )
 
     def _min_clearance(self, pose: np.ndarray) -> float:
         """Smallest clearance [m] between the ego body at ``pose`` ``[x, y, psi]`` and the
@@ -619,10 +663,15 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         return {
             "time": self._k / self.config["policy_frequency"],
             "crashed": bool(ego is not None and ego.crashed),
-            "collision": p.collision, "pedestrian_hit": any(q.crashed for q in self.pedestrians),
-            "goal_reached": p.goal, "off_map": p.off_map, "route_s": p.s,
-            "goal_s": float(self._ego_route()[1]), "min_clearance": p.min_clearance,
-            "rewards": dict(p.terms), "reward_components": self._reward_components(),
+            "collision": p.collision,
+            "pedestrian_hit": any(q.crashed for q in self.pedestrians),
+            "goal_reached": p.goal,
+            "off_map": p.off_map,
+            "route_s": p.s,
+            "goal_s": float(self._ego_route()[1]),
+            "min_clearance": p.min_clearance,
+            "rewards": dict(p.terms),
+            "reward_components": self._reward_components(),
             "episode_seed": self.episode_seed,
         }
 
@@ -688,16 +737,23 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         operations); any other action type gets them from highway-env itself.
         """
         at = self.action_type
-        if not (type(at) is ContinuousAction and at.clip and at.longitudinal and at.lateral
-                and at.speed_range is None and math.isfinite(acceleration)
-                and math.isfinite(steering)):
+        if not (
+            type(at) is ContinuousAction
+            and at.clip
+            and at.longitudinal
+            and at.lateral
+            and at.speed_range is None
+            and math.isfinite(acceleration)
+            and math.isfinite(steering)
+        ):
             at.act(self.apply_control(acceleration, steering))
             return
         (lo_a, hi_a), (lo_d, hi_d) = at.acceleration_range, at.steering_range
         a_n = min(max(2 * (acceleration - lo_a) / (hi_a - lo_a) - 1, -1.0), 1.0)
         d_n = min(max(2 * (-steering - lo_d) / (hi_d - lo_d) - 1, -1.0), 1.0)  # mirrored frame
-        at.controlled_vehicle.act({"acceleration": _lmap(a_n, at.acceleration_range),
-                                   "steering": _lmap(d_n, at.steering_range)})
+        at.controlled_vehicle.act(
+            {"acceleration": _lmap(a_n, at.acceleration_range), "steering": _lmap(d_n, at.steering_range)}
+        )
         at.last_action = np.array([a_n, d_n])
 
     def _place_pedestrians(self, time: float) -> None:
@@ -725,8 +781,12 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         for origin, destination, longitudinal, speed in cfg.get("vehicles", []):
             o, d = ARM_INDEX[origin], ARM_INDEX[destination]
             lane = self.road.network.get_lane((f"o{o}", f"ir{o}", 0))
-            car = vehicle_type(self.road, lane.position(float(longitudinal), 0.0),
-                               heading=lane.heading_at(float(longitudinal)), speed=float(speed))
+            car = vehicle_type(
+                self.road,
+                lane.position(float(longitudinal), 0.0),
+                heading=lane.heading_at(float(longitudinal)),
+                speed=float(speed),
+            )
             car.plan_route_to(f"o{d}")
             car.randomize_behavior()
             self.road.vehicles.append(car)
@@ -734,7 +794,9 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         s0 = ego_lane.length - float(cfg.get("ego_start_distance", 35.0))
         ego_class = self.action_type.vehicle_class
         ego = (EgoVehicle if ego_class is Vehicle else ego_class)(
-            self.road, ego_lane.position(s0, 0.0), heading=ego_lane.heading_at(s0),
+            self.road,
+            ego_lane.position(s0, 0.0),
+            heading=ego_lane.heading_at(s0),
             speed=float(cfg.get("ego_speed", 8.0)),
         )
         ego.act({"acceleration": 0.0, "steering": 0.0})
@@ -789,9 +851,12 @@ class _PedestrianViewer(EnvViewer):
         RoadGraphics.display(self.env.road, surface)
         _draw_walkways(surface)
         _draw_pedestrians(self.env.pedestrians, surface)
-        RoadGraphics.display_traffic(self.env.road, surface,
-                                     simulation_frequency=self.env.config["simulation_frequency"],
-                                     offscreen=self.offscreen)
+        RoadGraphics.display_traffic(
+            self.env.road,
+            surface,
+            simulation_frequency=self.env.config["simulation_frequency"],
+            offscreen=self.offscreen,
+        )
         if not self.offscreen:
             import pygame
 
@@ -814,10 +879,8 @@ def _draw_walkways(surface: Any) -> None:
             n = np.array([-u[1], u[0]]) * e.width / 2
             for s in np.arange(0.5, g.length, 1.0):
                 c0 = g.p0 + u * s
-                stripe = [c0 + n * 0.9, c0 + n * 0.9 + u * 0.5, c0 - n * 0.9 + u * 0.5,
-                          c0 - n * 0.9]
-                pygame.draw.polygon(surface, (250, 250, 250),
-                                    [surface.pos2pix(*to_hw(p)) for p in stripe])
+                stripe = [c0 + n * 0.9, c0 + n * 0.9 + u * 0.5, c0 - n * 0.9 + u * 0.5, c0 - n * 0.9]
+                pygame.draw.polygon(surface, (250, 250, 250), [surface.pos2pix(*to_hw(p)) for p in stripe])
 
 
 def _draw_pedestrians(pedestrians: list[Pedestrian], surface: Any) -> None:
@@ -826,13 +889,27 @@ def _draw_pedestrians(pedestrians: list[Pedestrian], surface: Any) -> None:
     for p in pedestrians:
         if p.active:
             colour = (220, 40, 40) if p.crashed else (30, 90, 200)
-            pygame.draw.circle(surface, colour, surface.pos2pix(*p.position),
-                               max(2, surface.pix(p.radius)))
+            pygame.draw.circle(surface, colour, surface.pos2pix(*p.position), max(2, surface.pix(p.radius)))
 
 
 register_env()
 
-__all__ = ["ENV_ID", "MAP_EXTENT", "PEDESTRIAN_SPEED_BOUND", "REWARD_WEIGHTS", "SPEED_BOUND",
-           "EgoProgress", "EgoVehicle", "Pedestrian", "PedestrianIntersectionEnv", "PedestrianObservation",
-           "make_env", "merge_pedmpc", "register_env", "resolve_scenario", "scenario_env_config",
-           "to_hw", "wrap_angle"]
+__all__ = [
+    "ENV_ID",
+    "MAP_EXTENT",
+    "PEDESTRIAN_SPEED_BOUND",
+    "REWARD_WEIGHTS",
+    "SPEED_BOUND",
+    "EgoProgress",
+    "EgoVehicle",
+    "Pedestrian",
+    "PedestrianIntersectionEnv",
+    "PedestrianObservation",
+    "make_env",
+    "merge_pedmpc",
+    "register_env",
+    "resolve_scenario",
+    "scenario_env_config",
+    "to_hw",
+    "wrap_angle",
+]

@@ -183,10 +183,32 @@ class Episode:
     extra: dict[str, Any] = field(default_factory=dict)
     timing: dict[str, dict[str, float]] = field(default_factory=dict)
 
-    _ARRAYS = ("route_points", "t", "ego", "s", "controls", "plans", "solve_time", "fallback",
-               "max_violation", "iterations", "n_dropped", "ped_states", "ped_active",
-               "ped_observed", "ped_radius", "clearance", "vehicles", "crashed", "pred_step",
-               "pred_ped", "pred_weight", "pred_centers", "pred_axes", "pred_angles")
+    _ARRAYS = (
+        "route_points",
+        "t",
+        "ego",
+        "s",
+        "controls",
+        "plans",
+        "solve_time",
+        "fallback",
+        "max_violation",
+        "iterations",
+        "n_dropped",
+        "ped_states",
+        "ped_active",
+        "ped_observed",
+        "ped_radius",
+        "clearance",
+        "vehicles",
+        "crashed",
+        "pred_step",
+        "pred_ped",
+        "pred_weight",
+        "pred_centers",
+        "pred_axes",
+        "pred_angles",
+    )
 
     @property
     def metrics(self) -> EpisodeMetrics:
@@ -200,10 +222,18 @@ class Episode:
             p = p.with_suffix(".npz")
         p.parent.mkdir(parents=True, exist_ok=True)
         meta = {
-            "schema": "pedmpc-episode/1", "scenario": self.scenario, "predictor": self.predictor,
-            "seed": self.seed, "dt": self.dt, "goal_s": self.goal_s, "status": self.status,
-            "ped_behaviours": self.ped_behaviours, "wall_time_s": self.wall_time_s,
-            "extra": self.extra, "timing": self.timing, "metrics": self.metrics.to_dict(),
+            "schema": "pedmpc-episode/1",
+            "scenario": self.scenario,
+            "predictor": self.predictor,
+            "seed": self.seed,
+            "dt": self.dt,
+            "goal_s": self.goal_s,
+            "status": self.status,
+            "ped_behaviours": self.ped_behaviours,
+            "wall_time_s": self.wall_time_s,
+            "extra": self.extra,
+            "timing": self.timing,
+            "metrics": self.metrics.to_dict(),
         }
         arrays = {k: getattr(self, k) for k in self._ARRAYS}
         np.savez_compressed(p, meta=np.array(json.dumps(meta)), **arrays)
@@ -221,13 +251,19 @@ def load_episode(path: str | Path) -> Episode:
             raise ValueError(f"'{p}' is not a pedmpc episode (schema {meta.get('schema')!r})")
         # logs written before the solver iterations and dropped tracks were recorded
         k_steps = len(data["controls"])
-        arrays = {k: data[k] if k in data.files else np.zeros(k_steps, int)
-                  for k in Episode._ARRAYS}
+        arrays = {k: data[k] if k in data.files else np.zeros(k_steps, int) for k in Episode._ARRAYS}
     return Episode(
-        scenario=meta["scenario"], predictor=meta["predictor"], seed=int(meta["seed"]),
-        dt=float(meta["dt"]), goal_s=float(meta["goal_s"]), status=list(meta["status"]),
-        ped_behaviours=list(meta["ped_behaviours"]), wall_time_s=float(meta["wall_time_s"]),
-        extra=dict(meta.get("extra", {})), timing=dict(meta.get("timing", {})), **arrays,
+        scenario=meta["scenario"],
+        predictor=meta["predictor"],
+        seed=int(meta["seed"]),
+        dt=float(meta["dt"]),
+        goal_s=float(meta["goal_s"]),
+        status=list(meta["status"]),
+        ped_behaviours=list(meta["ped_behaviours"]),
+        wall_time_s=float(meta["wall_time_s"]),
+        extra=dict(meta.get("extra", {})),
+        timing=dict(meta.get("timing", {})),
+        **arrays,
     )
 
 
@@ -247,10 +283,15 @@ def episode_metrics(ep: Episode) -> EpisodeMetrics:
         min_clearance_per_pedestrian=per_ped,
         goal_reached=goal,
         time_to_goal=float(ep.t[k_goal]) if goal else math.nan,
-        max_decel=max_decel, max_jerk=max_jerk, rms_jerk=rms_jerk, min_speed=min_speed,
+        max_decel=max_decel,
+        max_jerk=max_jerk,
+        rms_jerk=rms_jerk,
+        min_speed=min_speed,
         stop_time=stop_time,
-        solve_ms_mean=float(ms.mean()), solve_ms_median=float(np.median(ms)),
-        solve_ms_p95=float(np.percentile(ms, 95)), solve_ms_max=float(ms.max()),
+        solve_ms_mean=float(ms.mean()),
+        solve_ms_median=float(np.median(ms)),
+        solve_ms_p95=float(np.percentile(ms, 95)),
+        solve_ms_max=float(ms.max()),
         fallback_count=int(ep.fallback.sum()),
         n_steps=len(ep.controls),
         wall_time_s=float(ep.wall_time_s),
@@ -273,8 +314,13 @@ def _comfort(ep: Episode, k_goal: int) -> tuple[float, float, float, float, floa
     v = ep.ego[: k_goal + 1, 3]
     acc = np.diff(ep.ego[:, 3]) / dt if len(ep.t) > 1 else np.zeros(1)
     jerk = np.diff(acc) / dt if len(acc) > 1 else np.zeros(1)
-    return (float(max(0.0, -acc.min())), float(np.abs(jerk).max()),
-            float(np.sqrt(np.mean(jerk**2))), float(v.min()), float(np.sum(v < 0.5) * dt))
+    return (
+        float(max(0.0, -acc.min())),
+        float(np.abs(jerk).max()),
+        float(np.sqrt(np.mean(jerk**2))),
+        float(v.min()),
+        float(np.sum(v < 0.5) * dt),
+    )
 
 
 def check_expectations(metrics: EpisodeMetrics, expect: Expectations) -> list[str]:
@@ -290,8 +336,7 @@ def check_expectations(metrics: EpisodeMetrics, expect: Expectations) -> list[st
         elif metrics.time_to_goal > expect.goal_within:
             fails.append(f"goal reached at {metrics.time_to_goal:.1f} s > {expect.goal_within} s")
     if expect.min_speed is not None and metrics.min_speed < expect.min_speed:
-        fails.append(f"speed dropped to {metrics.min_speed:.2f} m/s < {expect.min_speed} m/s "
-                     "(needless stop)")
+        fails.append(f"speed dropped to {metrics.min_speed:.2f} m/s < {expect.min_speed} m/s (needless stop)")
     if expect.max_decel is not None and metrics.max_decel > expect.max_decel + 1e-6:
         fails.append(f"max deceleration {metrics.max_decel:.2f} m/s^2 > {expect.max_decel}")
     return fails
@@ -317,8 +362,9 @@ class EpisodeRecorder:
         Keep every prediction's 99 % ellipses.
     """
 
-    def __init__(self, n_steps: int, n_pedestrians: int, n_plan: int, *,
-                 log_predictions: bool = True) -> None:
+    def __init__(
+        self, n_steps: int, n_pedestrians: int, n_plan: int, *, log_predictions: bool = True
+    ) -> None:
         k1, p = n_steps + 1, n_pedestrians
         self.ego = np.zeros((k1, 4))
         self.s = np.zeros(k1)
@@ -338,8 +384,9 @@ class EpisodeRecorder:
         self.log_predictions = log_predictions
         self._preds: list[tuple[int, int, float, np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def state(self, k: int, ego: np.ndarray, s: float, clearance: np.ndarray,
-              vehicles: np.ndarray, crashed: bool) -> None:
+    def state(
+        self, k: int, ego: np.ndarray, s: float, clearance: np.ndarray, vehicles: np.ndarray, crashed: bool
+    ) -> None:
         """The state after ``k`` steps: ego ``[x, y, psi, v]``, its arc length [m], the
         pedestrian clearances ``(P,)`` [m], the other cars ``(8, 5)`` and the crash flag."""
         self.ego[k] = ego
@@ -360,12 +407,23 @@ class EpisodeRecorder:
         for i, pr in zip(ids, preds, strict=True):
             ell = pr.ellipses(0.99)
             for b in range(pr.n_branches):
-                self._preds.append((k, i, float(ell.weights[b]), ell.centers[b],
-                                    ell.semi_axes[b], ell.angles[b]))
+                self._preds.append(
+                    (k, i, float(ell.weights[b]), ell.centers[b], ell.semi_axes[b], ell.angles[b])
+                )
 
-    def plan(self, k: int, control: tuple[float, float], plan: np.ndarray, *, fallback: bool,
-             max_violation: float, status: str, iterations: int, n_dropped: int,
-             solve_time: float) -> None:
+    def plan(
+        self,
+        k: int,
+        control: tuple[float, float],
+        plan: np.ndarray,
+        *,
+        fallback: bool,
+        max_violation: float,
+        status: str,
+        iterations: int,
+        n_dropped: int,
+        solve_time: float,
+    ) -> None:
         """Step ``k``'s applied control ``(a, delta)``, planned states and solver statistics."""
         self.controls[k] = control
         self.plans[k] = plan
@@ -381,16 +439,33 @@ class EpisodeRecorder:
         """Step, pedestrian, weight, centres, semi-axes and angles of the logged branches."""
         if not self._preds:
             h1 = horizon + 1
-            return (np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros((0, h1, 2)),
-                    np.zeros((0, h1, 2)), np.zeros((0, h1)))
-        step, ped, weight, centres, axes, angles = (np.array(x) for x in zip(*self._preds,
-                                                                              strict=True))
+            return (
+                np.zeros(0, int),
+                np.zeros(0, int),
+                np.zeros(0),
+                np.zeros((0, h1, 2)),
+                np.zeros((0, h1, 2)),
+                np.zeros((0, h1)),
+            )
+        step, ped, weight, centres, axes, angles = (np.array(x) for x in zip(*self._preds, strict=True))
         return step.astype(int), ped.astype(int), weight, centres, axes, angles
 
-    def episode(self, *, scenario: str, predictor: str, seed: int, dt: float, goal_s: float,
-                route_points: np.ndarray, tracks: PedestrianTracks, ped_states: np.ndarray,
-                ped_active: np.ndarray, pred_horizon: int, wall_time_s: float,
-                timing: dict[str, dict[str, float]]) -> Episode:
+    def episode(
+        self,
+        *,
+        scenario: str,
+        predictor: str,
+        seed: int,
+        dt: float,
+        goal_s: float,
+        route_points: np.ndarray,
+        tracks: PedestrianTracks,
+        ped_states: np.ndarray,
+        ped_active: np.ndarray,
+        pred_horizon: int,
+        wall_time_s: float,
+        timing: dict[str, dict[str, float]],
+    ) -> Episode:
         """The :class:`Episode` of the :attr:`steps` steps recorded.
 
         ``ped_states`` ``(>= K+1, P, 4)`` and ``ped_active`` ``(>= K+1, P)`` are the true
@@ -400,19 +475,38 @@ class EpisodeRecorder:
         k, k1 = self.steps, self.steps + 1
         p_step, p_ped, p_weight, p_centres, p_axes, p_angles = self._prediction_arrays(pred_horizon)
         return Episode(
-            scenario=scenario, predictor=predictor, seed=int(seed), dt=dt, goal_s=float(goal_s),
-            route_points=route_points.copy(), t=dt * np.arange(k1), ego=self.ego[:k1],
-            s=self.s[:k1], controls=self.controls[:k], plans=self.plans[:k],
-            solve_time=self.solve_time[:k], fallback=self.fallback[:k],
-            max_violation=self.max_violation[:k], iterations=self.iterations[:k],
-            n_dropped=self.n_dropped[:k], status=self.status,
+            scenario=scenario,
+            predictor=predictor,
+            seed=int(seed),
+            dt=dt,
+            goal_s=float(goal_s),
+            route_points=route_points.copy(),
+            t=dt * np.arange(k1),
+            ego=self.ego[:k1],
+            s=self.s[:k1],
+            controls=self.controls[:k],
+            plans=self.plans[:k],
+            solve_time=self.solve_time[:k],
+            fallback=self.fallback[:k],
+            max_violation=self.max_violation[:k],
+            iterations=self.iterations[:k],
+            n_dropped=self.n_dropped[:k],
+            status=self.status,
             ped_states=np.ascontiguousarray(ped_states[:k1]),
             ped_active=np.ascontiguousarray(ped_active[:k1]),
-            ped_observed=self.observed[:k1], ped_radius=tracks.radius.copy(),
-            ped_behaviours=list(tracks.behaviours), clearance=self.clearance[:k1],
-            vehicles=self.vehicles[:k1], crashed=self.crashed[:k1],
-            pred_step=p_step, pred_ped=p_ped, pred_weight=p_weight, pred_centers=p_centres,
-            pred_axes=p_axes, pred_angles=p_angles, wall_time_s=wall_time_s,
+            ped_observed=self.observed[:k1],
+            ped_radius=tracks.radius.copy(),
+            ped_behaviours=list(tracks.behaviours),
+            clearance=self.clearance[:k1],
+            vehicles=self.vehicles[:k1],
+            crashed=self.crashed[:k1],
+            pred_step=p_step,
+            pred_ped=p_ped,
+            pred_weight=p_weight,
+            pred_centers=p_centres,
+            pred_axes=p_axes,
+            pred_angles=p_angles,
+            wall_time_s=wall_time_s,
             extra={"pedestrian_sources": list(tracks.sources)} if any(tracks.sources) else {},
             timing=timing,
         )

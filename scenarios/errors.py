@@ -49,8 +49,7 @@ class ScenarioFieldError(ScenarioError):
 
     def located(self, where: str) -> ScenarioFieldError:
         """The same error with ``where`` (file and table) in front of its message."""
-        return ScenarioFieldError(f"{where}: {self}", key=self.key, expected=self.expected,
-                                  got=self.got)
+        return ScenarioFieldError(f"{where}: {self}", key=self.key, expected=self.expected, got=self.got)
 
 
 class _Rejected(Exception):
@@ -72,6 +71,7 @@ def _is_number(value: Any) -> bool:
 def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     def fmt(x: float) -> str:
         return f"{x:g}"
+
     return f"{'(' if lo_open else '['}{fmt(lo)}, {fmt(hi)}{')' if hi_open else ']'}"
 
 
@@ -286,8 +286,9 @@ Checker = Number | Integer | Flag | Text | TextList | NumberList | PointList | I
 def field_error(owner: str, key: str, expected: str, value: Any) -> ScenarioFieldError:
     """The error for field ``key`` of ``owner`` (e.g. ``"pedestrian"``) holding ``value``."""
     got = describe(value)
-    return ScenarioFieldError(f"{owner} {key} must be {expected}, got {got}", key=key,
-                              expected=expected, got=got)
+    return ScenarioFieldError(
+        f"{owner} {key} must be {expected}, got {got}", key=key, expected=expected, got=got
+    )
 
 
 def check_fields(obj: Any, owner: str, checks: Mapping[str, Checker]) -> None:

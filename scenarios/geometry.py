@@ -124,8 +124,9 @@ def body_corners(poses: np.ndarray, vehicle: VehicleParams = EGO_VEHICLE) -> np.
     return np.stack([x, y], axis=-1)
 
 
-def body_clearance(pose: np.ndarray, points: np.ndarray, radii: np.ndarray,
-                   vehicle: VehicleParams = EGO_VEHICLE) -> np.ndarray:
+def body_clearance(
+    pose: np.ndarray, points: np.ndarray, radii: np.ndarray, vehicle: VehicleParams = EGO_VEHICLE
+) -> np.ndarray:
     """Distance [m] from the body rectangle at ``pose`` to discs.
 
     Parameters

@@ -65,8 +65,14 @@ def _taken(folder: Path, names: Iterable[str]) -> list[str]:
     return sorted(n for n in names if (folder / n).exists())
 
 
-def prepare_output_dir(given: str | Path | None, command: str, names: Iterable[str], *,
-                       overwrite: bool = False, option: str = "--out") -> Path:
+def prepare_output_dir(
+    given: str | Path | None,
+    command: str,
+    names: Iterable[str],
+    *,
+    overwrite: bool = False,
+    option: str = "--out",
+) -> Path:
     """The folder a command will write ``names`` into, created and checked for writing.
 
     Parameters
@@ -99,8 +105,10 @@ def prepare_output_dir(given: str | Path | None, command: str, names: Iterable[s
         _make_writable_dir(folder, option)
         taken = _taken(folder, names)
         if taken and not overwrite:
-            raise OutputError(f"{option} {folder}: already holds {', '.join(taken)}; pass "
-                              f"--overwrite to replace them or choose another folder")
+            raise OutputError(
+                f"{option} {folder}: already holds {', '.join(taken)}; pass "
+                f"--overwrite to replace them or choose another folder"
+            )
         return folder
     base = default_output_dir(command)
     for k in range(1, MAX_NUMBERED_FOLDERS + 1):
@@ -109,13 +117,20 @@ def prepare_output_dir(given: str | Path | None, command: str, names: Iterable[s
             continue
         _make_writable_dir(folder, option)
         return folder
-    raise OutputError(f"{option}: {MAX_NUMBERED_FOLDERS} numbered folders {base}-N exist; "
-                      "clean up out/ or pass --out")
+    raise OutputError(
+        f"{option}: {MAX_NUMBERED_FOLDERS} numbered folders {base}-N exist; clean up out/ or pass --out"
+    )
 
 
-def prepare_output_file(given: str | Path | None, command: str, default_name: str, *,
-                        overwrite: bool = False, option: str = "--out",
-                        suffixes: tuple[str, ...] = ()) -> Path:
+def prepare_output_file(
+    given: str | Path | None,
+    command: str,
+    default_name: str,
+    *,
+    overwrite: bool = False,
+    option: str = "--out",
+    suffixes: tuple[str, ...] = (),
+) -> Path:
     """The file a command will write, its folder created and checked for writing.
 
     ``given`` None writes ``default_name`` in the default folder (a fresh numbered one when it
@@ -145,8 +160,11 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
     temporary file is removed and ``target`` is left as it was.
     """
     target = Path(target)
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent if str(target.parent) else ".",
-                                    prefix=f".{target.stem}.pedmpc-tmp-", suffix=target.suffix)
+    fd, tmp_name = tempfile.mkstemp(
+        dir=target.parent if str(target.parent) else ".",
+        prefix=f".{target.stem}.pedmpc-tmp-",
+        suffix=target.suffix,
+    )
     os.close(fd)
     tmp = Path(tmp_name)
     umask = os.umask(0)

@@ -99,8 +99,10 @@ class PedestrianSpec:
 
     def __post_init__(self) -> None:
         if not type(self).kind:
-            raise ScenarioError("PedestrianSpec is the base of WalkerSpec, TrackReplaySpec and "
-                                "DatasetReplaySpec: build one of those, or pedestrian_spec(**table)")
+            raise ScenarioError(
+                "PedestrianSpec is the base of WalkerSpec, TrackReplaySpec and "
+                "DatasetReplaySpec: build one of those, or pedestrian_spec(**table)"
+            )
         check_fields(self, "pedestrian", field_checks(type(self)))
         self._check()
 
@@ -186,8 +188,7 @@ class WalkerSpec(PedestrianSpec):
     pause_duration: tuple[float, float] = checked((0.5, 2.0), Interval(0.0, 120.0, unit="s"))
     stop_at: float | None = checked(None, Number(0.0, PATH_BOUND, unit="m", optional=True))
     stop_duration: float = checked(0.0, Number(0.0, 120.0, unit="s"))
-    turn_back_at: float | None = checked(None, Number(0.0, PATH_BOUND, lo_open=True, unit="m",
-                                                      optional=True))
+    turn_back_at: float | None = checked(None, Number(0.0, PATH_BOUND, lo_open=True, unit="m", optional=True))
     count: int = checked(1, Integer(1, MAX_GROUP))
     spacing: float = checked(1.0, Number(0.0, 10.0, unit="m"))
     lateral_spacing: float = checked(0.6, Number(0.0, 5.0, unit="m"))
@@ -195,23 +196,30 @@ class WalkerSpec(PedestrianSpec):
     def _check(self) -> None:
         n_sources = int(bool(self.route)) + int(bool(self.waypoints))
         if n_sources != 1:
-            raise ScenarioError("a walker needs exactly one of 'route' (node names) or "
-                                f"'waypoints' ([x, y] list), got {n_sources}")
+            raise ScenarioError(
+                "a walker needs exactly one of 'route' (node names) or "
+                f"'waypoints' ([x, y] list), got {n_sources}"
+            )
         if self.route and len(self.route) < 2:
             raise ScenarioError(f"a route needs at least 2 nodes, got {list(self.route)}")
-        if self.waypoints and (len(self.waypoints) < 2 or any(
-                a == b for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True))):
-            raise ScenarioError("waypoints need at least 2 points [[x, y], ...], consecutive "
-                                f"points distinct, got {list(self.waypoints)}")
+        if self.waypoints and (
+            len(self.waypoints) < 2
+            or any(a == b for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True))
+        ):
+            raise ScenarioError(
+                "waypoints need at least 2 points [[x, y], ...], consecutive "
+                f"points distinct, got {list(self.waypoints)}"
+            )
         if self.delay_max is not None:
             if self.delay_max < self.delay:
                 raise ScenarioError(
-                    f"pedestrian delay_max must be >= delay ({self.delay} s), got "
-                    f"{self.delay_max!r}"
+                    f"pedestrian delay_max must be >= delay ({self.delay} s), got {self.delay_max!r}"
                 )
             if self.delay_std > 0:
-                raise ScenarioError("pedestrian delay_max (uniform delay) and delay_std (normal "
-                                    "delay) exclude each other: set one")
+                raise ScenarioError(
+                    "pedestrian delay_max (uniform delay) and delay_std (normal "
+                    "delay) exclude each other: set one"
+                )
 
     @property
     def latest_start(self) -> tuple[str, float]:
@@ -287,8 +295,9 @@ def _check_dataset(dataset: str) -> None:
 
 def _check_track_lengths(track_t: tuple[float, ...], track_xy: tuple[Any, ...]) -> None:
     if len(track_t) != len(track_xy):
-        raise ScenarioError(f"replay track_t has {len(track_t)} samples but track_xy has "
-                            f"{len(track_xy)}: they must match")
+        raise ScenarioError(
+            f"replay track_t has {len(track_t)} samples but track_xy has {len(track_xy)}: they must match"
+        )
 
 
 # --------------------------------------------------------------------------- the table
@@ -305,8 +314,12 @@ _TABLE_CHECKS = _table_checks()
 PEDESTRIAN_KEYS = frozenset(_TABLE_CHECKS)
 """The keys a ``[[pedestrians]]`` table may hold (the fields of every kind)."""
 _DEFAULTS = {f.name: f.default for kind in KINDS for f in fields(kind)}
-_SOURCES = {"route": WalkerSpec, "waypoints": WalkerSpec, "track_t": TrackReplaySpec,
-            "dataset": DatasetReplaySpec}
+_SOURCES = {
+    "route": WalkerSpec,
+    "waypoints": WalkerSpec,
+    "track_t": TrackReplaySpec,
+    "dataset": DatasetReplaySpec,
+}
 """The key that makes a table a walker, a track replay or a dataset replay."""
 
 
@@ -332,8 +345,7 @@ def pedestrian_spec(**table: Any) -> PedestrianSpec:
     """
     unknown = set(table) - PEDESTRIAN_KEYS
     if unknown:
-        raise ScenarioError(f"unknown pedestrian keys {sorted(unknown)}; allowed: "
-                            f"{sorted(PEDESTRIAN_KEYS)}")
+        raise ScenarioError(f"unknown pedestrian keys {sorted(unknown)}; allowed: {sorted(PEDESTRIAN_KEYS)}")
     values = _normalised(table)
     kind = _kind(values)
     _check_foreign_keys(kind, values)
@@ -363,26 +375,23 @@ def _kind(values: Mapping[str, Any]) -> type[PedestrianSpec]:
     return _SOURCES[sources[0]]
 
 
-def _set_keys(kind: type[PedestrianSpec], values: Mapping[str, Any],
-              skip: tuple[str, ...]) -> list[str]:
+def _set_keys(kind: type[PedestrianSpec], values: Mapping[str, Any], skip: tuple[str, ...]) -> list[str]:
     """The keys of ``kind`` (but ``skip``) whose values differ from their defaults."""
-    return [f.name for f in own_fields(kind)
-            if f.name not in skip and values[f.name] != f.default]
+    return [f.name for f in own_fields(kind) if f.name not in skip and values[f.name] != f.default]
 
 
 def _check_foreign_keys(kind: type[PedestrianSpec], values: Mapping[str, Any]) -> None:
     """No key of one kind is set on a table of another: it would be ignored."""
     replay_only = _set_keys(DatasetReplaySpec, values, skip=("dataset",))
     if replay_only and kind is not DatasetReplaySpec:
-        raise ScenarioError(f"pedestrian keys {replay_only} only apply to a dataset replay "
-                            "(set 'dataset')")
+        raise ScenarioError(f"pedestrian keys {replay_only} only apply to a dataset replay (set 'dataset')")
     if kind is WalkerSpec:
         return
     if values["count"] != 1:
-        raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got "
-                            f"{values['count']!r}")
+        raise ScenarioError(f"a replayed pedestrian is one person: count must be 1, got {values['count']!r}")
     walker_only = _set_keys(WalkerSpec, values, skip=("route", "waypoints", "count"))
     if walker_only:
         raise ScenarioError(
             f"pedestrian keys {walker_only} apply to walkers (route or waypoints), not "
-            "to replays (use cross_time for those)")
+            "to replays (use cross_time for those)"
+        )

@@ -41,10 +41,24 @@ from scenarios.pedestrian_specs import (
     pedestrian_spec,
 )
 
-__all__ = ["BEHAVIOURS", "MAX_GROUP", "PATH_BOUND", "PEDESTRIAN_KEYS", "WALK_SPEED_RANGE",
-           "WORLD_BOUND", "DatasetReplaySpec", "PedestrianSpec", "PedestrianTracks",
-           "TrackReplaySpec", "WalkerSpec", "check_path_positions", "empty_tracks",
-           "pedestrian_spec", "route_polyline", "spawn_pedestrians"]
+__all__ = [
+    "BEHAVIOURS",
+    "MAX_GROUP",
+    "PATH_BOUND",
+    "PEDESTRIAN_KEYS",
+    "WALK_SPEED_RANGE",
+    "WORLD_BOUND",
+    "DatasetReplaySpec",
+    "PedestrianSpec",
+    "PedestrianTracks",
+    "TrackReplaySpec",
+    "WalkerSpec",
+    "check_path_positions",
+    "empty_tracks",
+    "pedestrian_spec",
+    "route_polyline",
+    "spawn_pedestrians",
+]
 
 
 @dataclass(frozen=True)
@@ -112,8 +126,7 @@ class PedestrianTracks:
 def empty_tracks(duration: float, dt: float) -> PedestrianTracks:
     """Tracks with no pedestrian on the grid of ``duration`` [s] and step ``dt`` [s]."""
     n = int(round(duration / dt)) + 1
-    return PedestrianTracks(dt * np.arange(n), np.zeros((0, n, 4)), np.zeros((0, n), bool),
-                            np.zeros(0), ())
+    return PedestrianTracks(dt * np.arange(n), np.zeros((0, n, 4)), np.zeros((0, n), bool), np.zeros(0), ())
 
 
 def _route_points(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
@@ -130,9 +143,7 @@ def _route_points(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
     edges = graph.edges
     for name in spec.route:
         if name not in nodes:
-            raise ScenarioError(
-                f"route node '{name}' is not in map '{graph.name}' (known: {sorted(nodes)})"
-            )
+            raise ScenarioError(f"route node '{name}' is not in map '{graph.name}' (known: {sorted(nodes)})")
     for a, b in zip(spec.route[:-1], spec.route[1:], strict=True):
         if f"{a}->{b}" not in edges:
             raise ScenarioError(
@@ -184,10 +195,11 @@ def check_path_positions(spec: WalkerSpec, graph: WalkGraph) -> np.ndarray:
     pts = route_polyline(spec, graph)
     walked = float(_arclength(pts)[-1])
     path = "along its path" + (" walked to turn_back_at and back" if spec.turn_back_at else "")
-    checks = (("turn_back_at", spec.turn_back_at, Number(0.0, length, lo_open=True, unit="m"),
-               "along its path"),
-              ("start_s", spec.start_s, Number(0.0, walked, hi_open=True, unit="m"), path),
-              ("stop_at", spec.stop_at, Number(0.0, walked, unit="m"), path))
+    checks = (
+        ("turn_back_at", spec.turn_back_at, Number(0.0, length, lo_open=True, unit="m"), "along its path"),
+        ("start_s", spec.start_s, Number(0.0, walked, hi_open=True, unit="m"), path),
+        ("stop_at", spec.stop_at, Number(0.0, walked, unit="m"), path),
+    )
     for key, value, check, where in checks:
         if value is not None and not check.accepts(value):
             raise field_error("pedestrian", key, f"{check.expected} ({where})", value)
@@ -240,21 +252,27 @@ def _ou(rng: np.random.Generator, n: int, std: float, tau: float, dt: float) -> 
 
 
 def _walker(
-    spec: WalkerSpec, pts: np.ndarray, member: int, group_speed: float,
-    rng: np.random.Generator, t: np.ndarray,
+    spec: WalkerSpec,
+    pts: np.ndarray,
+    member: int,
+    group_speed: float,
+    rng: np.random.Generator,
+    t: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Positions ``(T, 2)`` and active flags ``(T,)`` of one walker."""
     dt = float(t[1] - t[0])
     n = len(t)
     s_pts = _arclength(pts)
-    s = spec.start_s - member * spec.spacing + rng.normal(0.0, spec.start_s_std) if \
-        spec.start_s_std > 0 else spec.start_s - member * spec.spacing
+    s = (
+        spec.start_s - member * spec.spacing + rng.normal(0.0, spec.start_s_std)
+        if spec.start_s_std > 0
+        else spec.start_s - member * spec.spacing
+    )
     s = float(np.clip(s, 0.0, s_pts[-1]))
     if spec.delay_max is not None:
         delay = float(rng.uniform(spec.delay, spec.delay_max))
     else:
-        delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0
-                                       else 0.0))
+        delay = max(0.0, spec.delay + (rng.normal(0.0, spec.delay_std) if spec.delay_std > 0 else 0.0))
     speed = np.maximum(0.1, group_speed + _ou(rng, n, spec.speed_noise, 2.0, dt))
     lateral = _ou(rng, n, spec.lateral_std, 3.0, dt)
     lateral += (member - (spec.count - 1) / 2) * spec.lateral_spacing
@@ -268,8 +286,16 @@ def _walker(
     return centre + lateral[:, None] * normal, active
 
 
-def _walk(spec: WalkerSpec, s: float, s_end: float, delay: float, speed: np.ndarray,
-          pauses: np.ndarray, pause_len: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _walk(
+    spec: WalkerSpec,
+    s: float,
+    s_end: float,
+    delay: float,
+    speed: np.ndarray,
+    pauses: np.ndarray,
+    pause_len: np.ndarray,
+    t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Distances along the polyline ``(T,)`` [m] and active flags ``(T,)`` of a walker starting
     at ``s`` [m] after ``delay`` [s], walking at ``speed`` [m/s] per sample, pausing where
     ``pauses`` for ``pause_len`` [s], stopping at ``stop_at`` and leaving at ``s_end`` [m]."""
@@ -294,7 +320,7 @@ def _walk(spec: WalkerSpec, s: float, s_end: float, delay: float, speed: np.ndar
                 s = s_new
                 if s >= s_end:
                     s = s_end
-                    active[k + 1:] = False
+                    active[k + 1 :] = False
         s_hist[k] = s
     return s_hist, active
 
@@ -333,15 +359,19 @@ def _replay_states(tt: np.ndarray, xy: np.ndarray, t: np.ndarray, heading0: floa
     episode has its recorded speed from its first sample on."""
     tt = np.asarray(tt, float)
     xy = np.asarray(xy, float)
-    vel_tt = np.gradient(xy, tt, axis=0) if len(tt) > 2 else np.repeat(
-        ((xy[-1] - xy[0]) / (tt[-1] - tt[0]))[None], len(tt), axis=0)
+    vel_tt = (
+        np.gradient(xy, tt, axis=0)
+        if len(tt) > 2
+        else np.repeat(((xy[-1] - xy[0]) / (tt[-1] - tt[0]))[None], len(tt), axis=0)
+    )
     pos = np.stack([np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])], axis=-1)
     vel = np.stack([np.interp(t, tt, vel_tt[:, 0]), np.interp(t, tt, vel_tt[:, 1])], axis=-1)
     return _states_from_velocity(pos, vel, heading0)
 
 
-def _dataset_track(spec: DatasetReplaySpec, rng: np.random.Generator, seed: int | None,
-                   ordinal: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
+def _dataset_track(
+    spec: DatasetReplaySpec, rng: np.random.Generator, seed: int | None, ordinal: int = 0
+) -> tuple[np.ndarray, np.ndarray, str]:
     """Times, world positions and id of the recorded crossing a dataset replay plays
     (``ordinal``: how many dataset replays of the scenario come before this one)."""
     from scenarios.replays import place_track, replay_candidates
@@ -349,8 +379,10 @@ def _dataset_track(spec: DatasetReplaySpec, rng: np.random.Generator, seed: int 
     candidates = replay_candidates(spec.dataset)
     if spec.track_index is not None:
         if spec.track_index >= len(candidates):
-            raise ScenarioError(f"track_index {spec.track_index} is out of range: '{spec.dataset}' "
-                                f"has {len(candidates)} crossing tracks")
+            raise ScenarioError(
+                f"track_index {spec.track_index} is out of range: '{spec.dataset}' "
+                f"has {len(candidates)} crossing tracks"
+            )
         index = spec.track_index
     elif seed is not None:
         index = (int(seed) + ordinal) % len(candidates)
@@ -362,8 +394,6 @@ def _dataset_track(spec: DatasetReplaySpec, rng: np.random.Generator, seed: int 
     track = candidates[index]
     tt, xy = place_track(track, crosswalk=spec.crosswalk, cross_time=cross_time, flip=spec.flip)
     return tt, xy, track.id
-
-
 
 
 def _source_label(spec: WalkerSpec) -> str:
@@ -385,8 +415,9 @@ class _Tracks:
     labels: list[str]
     sources: list[str]
 
-    def add(self, states: np.ndarray, active: np.ndarray, radius: float, label: str,
-            source: str = "") -> None:
+    def add(
+        self, states: np.ndarray, active: np.ndarray, radius: float, label: str, source: str = ""
+    ) -> None:
         self.states.append(states)
         self.active.append(active)
         self.radius.append(radius)
@@ -394,17 +425,22 @@ class _Tracks:
         self.sources.append(source)
 
 
-def _add_replay(out: _Tracks, track_t: np.ndarray, track_xy: np.ndarray, radius: float,
-                source: str) -> None:
+def _add_replay(out: _Tracks, track_t: np.ndarray, track_xy: np.ndarray, radius: float, source: str) -> None:
     """One replayed pedestrian: present from its first to its last sample."""
     t = out.t
     heading0 = math.atan2(*(np.subtract(track_xy[1], track_xy[0])[::-1]))
-    out.add(_replay_states(track_t, track_xy, t, heading0),
-            (t >= track_t[0] - 1e-9) & (t <= track_t[-1] + 1e-9), radius, "replay", source)
+    out.add(
+        _replay_states(track_t, track_xy, t, heading0),
+        (t >= track_t[0] - 1e-9) & (t <= track_t[-1] + 1e-9),
+        radius,
+        "replay",
+        source,
+    )
 
 
-def _add_walkers(out: _Tracks, spec: WalkerSpec, graph: WalkGraph, rng: np.random.Generator,
-                 number: int) -> None:
+def _add_walkers(
+    out: _Tracks, spec: WalkerSpec, graph: WalkGraph, rng: np.random.Generator, number: int
+) -> None:
     """The ``count`` members of a walker spec (the ``number``-th spec, from 1, for messages)."""
     try:
         pts = check_path_positions(spec, graph)
@@ -461,8 +497,10 @@ def spawn_pedestrians(
         from 1); a non-finite or non-positive ``dt``, or a ``duration`` below it.
     """
     if not (math.isfinite(dt) and dt > 0 and math.isfinite(duration) and duration >= dt):
-        raise ScenarioError(f"dt must be finite and > 0 s and duration finite and >= dt, got "
-                            f"duration {duration!r} and dt {dt!r}")
+        raise ScenarioError(
+            f"dt must be finite and > 0 s and duration finite and >= dt, got "
+            f"duration {duration!r} and dt {dt!r}"
+        )
     n = int(round(duration / dt)) + 1
     out = _Tracks(dt * np.arange(n), dt, [], [], [], [], [])
     n_dataset = 0
@@ -476,9 +514,14 @@ def spawn_pedestrians(
         elif isinstance(spec, WalkerSpec):
             _add_walkers(out, spec, graph, rng, i + 1)
         else:
-            raise ScenarioError(f"pedestrian #{i + 1}: not a pedestrian spec kind, got "
-                                f"{type(spec).__name__}")
+            raise ScenarioError(f"pedestrian #{i + 1}: not a pedestrian spec kind, got {type(spec).__name__}")
     if not out.states:
         return empty_tracks(duration, dt)
-    return PedestrianTracks(out.t, np.stack(out.states), np.stack(out.active),
-                            np.array(out.radius), tuple(out.labels), tuple(out.sources))
+    return PedestrianTracks(
+        out.t,
+        np.stack(out.states),
+        np.stack(out.active),
+        np.array(out.radius),
+        tuple(out.labels),
+        tuple(out.sources),
+    )

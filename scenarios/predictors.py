@@ -58,14 +58,20 @@ class StaticPredictor:
     name : str
     """
 
-    def __init__(self, ts: float = 0.1, radius: float = 0.3, *, confidence: float = 0.99,
-                 chance_form: ChanceForm = "halfplane", name: str = "none") -> None:
+    def __init__(
+        self,
+        ts: float = 0.1,
+        radius: float = 0.3,
+        *,
+        confidence: float = 0.99,
+        chance_form: ChanceForm = "halfplane",
+        name: str = "none",
+    ) -> None:
         self.ts = float(ts)
         self.name = name
         self._var = (radius / float(mahalanobis_radius(confidence, chance_form))) ** 2
 
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-                ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """``horizon + 1`` copies of ``state`` with a constant isotropic position covariance."""
         x = check_state("state", state)
         means = np.repeat(x[None], horizon + 1, axis=0)
@@ -91,8 +97,9 @@ class OraclePredictor:
         Position std of the returned (near-deterministic) Gaussians [m].
     """
 
-    def __init__(self, tracks: PedestrianTracks, ts: float = 0.1, *, sigma: float = 0.02,
-                 name: str = "oracle") -> None:
+    def __init__(
+        self, tracks: PedestrianTracks, ts: float = 0.1, *, sigma: float = 0.02, name: str = "oracle"
+    ) -> None:
         self.tracks = tracks
         self.ts = float(ts)
         self.sigma = float(sigma)
@@ -106,11 +113,9 @@ class OraclePredictor:
 
     def predict_tracks(self, ids: Sequence[int], time: float, *, horizon: int) -> list[Prediction]:
         """True futures of pedestrians ``ids`` from ``time`` [s]."""
-        return [self._prediction(self.tracks.future(i, time, horizon, self.ts), horizon)
-                for i in ids]
+        return [self._prediction(self.tracks.future(i, time, horizon, self.ts), horizon) for i in ids]
 
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-                ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """The true future of the track sample nearest to ``state`` (position)."""
         x = check_state("state", state)
         d = np.hypot(*(self.tracks.states[..., :2] - x[:2]).transpose(2, 0, 1))
@@ -150,8 +155,7 @@ class TrackingPredictor:
         """Predictions of the observed pedestrians ``ids`` (None: never observed)."""
         return self.bank.predict(list(ids), horizon)
 
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-                ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """Stateless prediction from a state alone (no history: prior mode weights)."""
         return self.predictor.predict(state, horizon=horizon, cov0=cov0)
 
@@ -185,19 +189,30 @@ def _static(graph: WalkGraph | None, o: ClosedLoopOptions) -> StaticPredictor:
 
 def _oracle(graph: WalkGraph | None, o: ClosedLoopOptions) -> OraclePredictor:
     if o.tracks is None:
-        raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks "
-                            "(tracks=)")
+        raise ScenarioError("the oracle predictor needs the episode's pedestrian tracks (tracks=)")
     return OraclePredictor(o.tracks, o.ts)
 
 
-CLOSED_LOOP_PREDICTORS = PREDICTORS.extended((
-    PredictorSpec("imm", "multi-mode predictor (shipped parameter set imm_set) run as one "
-                  "recursive tracker per pedestrian, fed every step", True, _tracking_imm),
-    PredictorSpec("none", "no prediction: a static 0.3 m disc at the observed position", False,
-                  _static),
-    PredictorSpec("oracle", "the true future positions from the simulation (a reference, "
-                  "needs the episode's tracks)", False, _oracle),
-), options_type=ClosedLoopOptions, error=ScenarioError)
+CLOSED_LOOP_PREDICTORS = PREDICTORS.extended(
+    (
+        PredictorSpec(
+            "imm",
+            "multi-mode predictor (shipped parameter set imm_set) run as one "
+            "recursive tracker per pedestrian, fed every step",
+            True,
+            _tracking_imm,
+        ),
+        PredictorSpec("none", "no prediction: a static 0.3 m disc at the observed position", False, _static),
+        PredictorSpec(
+            "oracle",
+            "the true future positions from the simulation (a reference, needs the episode's tracks)",
+            False,
+            _oracle,
+        ),
+    ),
+    options_type=ClosedLoopOptions,
+    error=ScenarioError,
+)
 """The closed loop's predictors: :data:`prediction.registry.PREDICTORS` with ``imm`` run as a
 tracker, plus ``none`` and ``oracle``."""
 
@@ -205,9 +220,15 @@ PREDICTOR_NAMES = CLOSED_LOOP_PREDICTORS.names()
 """The names of :data:`CLOSED_LOOP_PREDICTORS`, in table order."""
 
 
-def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | None = None,
-                   ts: float = 0.1, confidence: float = 0.99,
-                   chance_form: ChanceForm = "halfplane") -> object:
+def make_predictor(
+    name: str,
+    graph: WalkGraph,
+    *,
+    tracks: PedestrianTracks | None = None,
+    ts: float = 0.1,
+    confidence: float = 0.99,
+    chance_form: ChanceForm = "halfplane",
+) -> object:
     """A closed-loop predictor by name (one of :data:`PREDICTOR_NAMES`), with the registry's
     defaults (``off_map="fallback"``).
 
@@ -228,15 +249,21 @@ def make_predictor(name: str, graph: WalkGraph, *, tracks: PedestrianTracks | No
     ScenarioError
         Unknown name (listing the known ones), or ``"oracle"`` without ``tracks``.
     """
-    options = ClosedLoopOptions(ts=ts, tracks=tracks, confidence=confidence,
-                                chance_form=chance_form)
+    options = ClosedLoopOptions(ts=ts, tracks=tracks, confidence=confidence, chance_form=chance_form)
     return CLOSED_LOOP_PREDICTORS.make(name, graph, options=options)
 
 
-def vehicle_prediction(state: np.ndarray, *, horizon: int, ts: float = 0.1,
-                       length: float = EGO_VEHICLE.length, width: float = EGO_VEHICLE.width,
-                       sigma_rate: float = 0.3,
-                       confidence: float = 0.99, chance_form: ChanceForm = "halfplane") -> Prediction:
+def vehicle_prediction(
+    state: np.ndarray,
+    *,
+    horizon: int,
+    ts: float = 0.1,
+    length: float = EGO_VEHICLE.length,
+    width: float = EGO_VEHICLE.width,
+    sigma_rate: float = 0.3,
+    confidence: float = 0.99,
+    chance_form: ChanceForm = "halfplane",
+) -> Prediction:
     """Constant-velocity prediction of a car ``[x, y, psi, v]`` whose ellipse covers its body.
 
     The ellipse the planner keeps clear at ``confidence`` and ``chance_form`` (see

@@ -23,8 +23,16 @@ ASPHALT = "#6b6b6b"
 GRASS = "#b9d3a5"
 SIDEWALK = "#d0d0d0"
 ZEBRA = "#f4f4f4"
-PED_COLOURS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
-               "tab:cyan", "tab:green")
+PED_COLOURS = (
+    "tab:red",
+    "tab:orange",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:green",
+)
 """Colour of pedestrian ``i`` (and its predictions): ``PED_COLOURS[i % 8]``."""
 
 
@@ -82,14 +90,12 @@ def draw_background(ax: Any, *, extent: float = 45.0, show_graph: bool = True) -
             ax.add_patch(Polygon(inner, fc=ASPHALT, ec="none", zorder=1))
             for s in np.arange(0.25, g.length - 0.25, 1.0):  # zebra bars across the walk line
                 c0 = g.p0 + u * s
-                bar = [c0 + n * 0.85, c0 + n * 0.85 + u * 0.5, c0 - n * 0.85 + u * 0.5,
-                       c0 - n * 0.85]
+                bar = [c0 + n * 0.85, c0 + n * 0.85 + u * 0.5, c0 - n * 0.85 + u * 0.5, c0 - n * 0.85]
                 ax.add_patch(Polygon(bar, fc=ZEBRA, ec="none", zorder=1.5))
         else:
             ax.add_patch(Polygon(poly, fc=SIDEWALK, ec="none", zorder=1))
         if show_graph:
-            ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.5,
-                    alpha=0.7, zorder=2)
+            ax.plot([g.p0[0], g.p1[0]], [g.p0[1], g.p1[1]], color="#8e44ad", lw=0.5, alpha=0.7, zorder=2)
     if show_graph:
         xy = np.array([n.xy for n in graph.nodes.values()])
         ax.plot(xy[:, 0], xy[:, 1], "o", ms=2, mfc="white", mec="#8e44ad", mew=0.5, zorder=2)
@@ -108,9 +114,13 @@ def draw_step(ax: Any, episode: Episode, k: int, *, ellipse_every: int = 5) -> l
     (true bodies, observed positions), the other cars, the ego body and its plan, and a caption.
     """
     kk = min(k, len(episode.controls) - 1) if len(episode.controls) else 0  # the step's plan
-    return [*_draw_predictions(ax, episode, kk, ellipse_every),
-            *_draw_pedestrians(ax, episode, k, kk), *_draw_cars(ax, episode, k),
-            *_draw_ego(ax, episode, k, kk), _caption(ax, episode, k, kk)]
+    return [
+        *_draw_predictions(ax, episode, kk, ellipse_every),
+        *_draw_pedestrians(ax, episode, k, kk),
+        *_draw_cars(ax, episode, k),
+        *_draw_ego(ax, episode, k, kk),
+        _caption(ax, episode, k, kk),
+    ]
 
 
 def _draw_predictions(ax: Any, ep: Episode, kk: int, every: int) -> list[Any]:
@@ -124,8 +134,17 @@ def _draw_predictions(ax: Any, ep: Episode, kk: int, every: int) -> list[Any]:
         arts += ax.plot(cen[:, 0], cen[:, 1], color=col, lw=0.8, alpha=0.8, zorder=4)
         alpha = 0.25 + 0.5 * float(ep.pred_weight[j])
         for h in range(every, len(cen), every):
-            e = Ellipse(cen[h], 2 * axes[h, 0], 2 * axes[h, 1], angle=float(np.degrees(ang[h])),
-                        fill=False, ec=col, lw=0.6, alpha=alpha, zorder=4)
+            e = Ellipse(
+                cen[h],
+                2 * axes[h, 0],
+                2 * axes[h, 1],
+                angle=float(np.degrees(ang[h])),
+                fill=False,
+                ec=col,
+                lw=0.6,
+                alpha=alpha,
+                zorder=4,
+            )
             ax.add_patch(e)
             arts.append(e)
     return arts
@@ -182,22 +201,32 @@ def _draw_ego(ax: Any, ep: Episode, k: int, kk: int) -> list[Any]:
 def _caption(ax: Any, ep: Episode, k: int, kk: int) -> Any:
     """Time, speed, smallest clearance and the fallback flag of step ``k``."""
     finite = ep.clearance[k][np.isfinite(ep.clearance[k])]
-    txt = (f"t = {ep.t[k]:4.1f} s   v = {ep.ego[k, 3]:4.1f} m/s"
-           + (f"   clearance {finite.min():4.1f} m" if finite.size else "")
-           + ("   FALLBACK" if len(ep.controls) and ep.fallback[kk] else ""))
-    return ax.text(0.02, 0.98, txt, transform=ax.transAxes, va="top", fontsize=8,
-                   family="monospace", bbox={"fc": "white", "alpha": 0.8, "lw": 0}, zorder=10)
+    txt = (
+        f"t = {ep.t[k]:4.1f} s   v = {ep.ego[k, 3]:4.1f} m/s"
+        + (f"   clearance {finite.min():4.1f} m" if finite.size else "")
+        + ("   FALLBACK" if len(ep.controls) and ep.fallback[kk] else "")
+    )
+    return ax.text(
+        0.02,
+        0.98,
+        txt,
+        transform=ax.transAxes,
+        va="top",
+        fontsize=8,
+        family="monospace",
+        bbox={"fc": "white", "alpha": 0.8, "lw": 0},
+        zorder=10,
+    )
 
 
-def _frames(episode: Episode, every: int, extent: float, follow: bool, dpi: int,
-            size: float) -> Iterator[np.ndarray]:
+def _frames(
+    episode: Episode, every: int, extent: float, follow: bool, dpi: int, size: float
+) -> Iterator[np.ndarray]:
     """RGB frames ``(H, W, 3)`` uint8 of the top view, every ``every``-th policy step."""
     fig, ax = _agg_figure((size, size), dpi)
     draw_background(ax, extent=60.0)
-    ax.set_title(f"{episode.scenario} - predictor {episode.predictor} - seed {episode.seed}",
-                 fontsize=9)
-    ax.plot(episode.route_points[:, 0], episode.route_points[:, 1], color="white", lw=0.6,
-            ls=":", zorder=3)
+    ax.set_title(f"{episode.scenario} - predictor {episode.predictor} - seed {episode.seed}", fontsize=9)
+    ax.plot(episode.route_points[:, 0], episode.route_points[:, 1], color="white", lw=0.6, ls=":", zorder=3)
     fig.tight_layout()
     steps = list(range(0, len(episode.t), every))
     if steps[-1] != len(episode.t) - 1:
@@ -234,12 +263,21 @@ def check_animation_path(path: str | Path) -> None:
         try:
             import imageio_ffmpeg  # type: ignore[import-untyped]  # noqa: F401  (no stubs)
         except ImportError:
-            raise ScenarioError("writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' "
-                                "(or write a .gif)") from None
+            raise ScenarioError(
+                "writing MP4 needs imageio-ffmpeg: pip install 'pedmpc[video]' (or write a .gif)"
+            ) from None
 
 
-def write_animation(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
-                    follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
+def write_animation(
+    episode: Episode,
+    path: str | Path,
+    *,
+    every: int = 2,
+    extent: float = 30.0,
+    follow: bool = True,
+    dpi: int = 80,
+    size: float = 6.0,
+) -> Path:
     """Animate an episode (top view, every ``every``-th policy step) as a GIF or an MP4.
 
     Parameters
@@ -277,18 +315,24 @@ def write_animation(episode: Episode, path: str | Path, *, every: int = 2, exten
     if suffix == ".gif":
         from PIL import Image
 
-        pal = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE, colors=128)
-               for f in frames]
-        pal[0].save(p, save_all=True, append_images=pal[1:], duration=int(round(1000 / fps)),
-                    loop=0, optimize=False)
+        pal = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE, colors=128) for f in frames]
+        pal[0].save(
+            p, save_all=True, append_images=pal[1:], duration=int(round(1000 / fps)), loop=0, optimize=False
+        )
         return p
     import imageio_ffmpeg
 
     first = next(frames)
     h, w = first.shape[:2]
-    writer = imageio_ffmpeg.write_frames(str(p), (w, h), fps=fps, codec="libx264",
-                                         pix_fmt_out="yuv420p", macro_block_size=2,
-                                         output_params=["-loglevel", "error"])
+    writer = imageio_ffmpeg.write_frames(
+        str(p),
+        (w, h),
+        fps=fps,
+        codec="libx264",
+        pix_fmt_out="yuv420p",
+        macro_block_size=2,
+        output_params=["-loglevel", "error"],
+    )
     writer.send(None)  # start the ffmpeg process
     try:
         writer.send(np.ascontiguousarray(first))
@@ -299,18 +343,24 @@ def write_animation(episode: Episode, path: str | Path, *, every: int = 2, exten
     return p
 
 
-def write_gif(episode: Episode, path: str | Path, *, every: int = 2, extent: float = 30.0,
-              follow: bool = True, dpi: int = 80, size: float = 6.0) -> Path:
+def write_gif(
+    episode: Episode,
+    path: str | Path,
+    *,
+    every: int = 2,
+    extent: float = 30.0,
+    follow: bool = True,
+    dpi: int = 80,
+    size: float = 6.0,
+) -> Path:
     """Animate an episode as a GIF: :func:`write_animation` with a ``.gif`` path."""
     p = Path(path)
     if p.suffix.lower() != ".gif":
         raise ValueError(f"write_gif writes a .gif, got '{p}' (use write_animation for .mp4)")
-    return write_animation(episode, p, every=every, extent=extent, follow=follow, dpi=dpi,
-                           size=size)
+    return write_animation(episode, p, every=every, extent=extent, follow=follow, dpi=dpi, size=size)
 
 
-def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 30.0,
-                dpi: int = 100) -> Path:
+def write_frame(episode: Episode, k: int, path: str | Path, *, extent: float = 30.0, dpi: int = 100) -> Path:
     """One top-view frame of step ``k`` as a PNG."""
     fig, ax = _agg_figure((6, 6), dpi)
     draw_background(ax, extent=60.0)
@@ -338,17 +388,18 @@ def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int =
     ax1.plot(ep.t, ep.ego[:, 3], color="tab:blue", label="speed")
     if len(ep.controls):
         ax1b = ax1.twinx()
-        ax1b.step(ep.t[:-1], ep.controls[:, 0], where="post", color="tab:gray", lw=0.8,
-                  label="acceleration")
+        ax1b.step(ep.t[:-1], ep.controls[:, 0], where="post", color="tab:gray", lw=0.8, label="acceleration")
         ax1b.set_ylabel("a [m/s$^2$]", color="tab:gray")
     ax1.set_ylabel("v [m/s]")
     if m.goal_reached:
         ax1.axvline(m.time_to_goal, color="tab:green", ls="--", lw=0.8)
         ax1.text(m.time_to_goal, 0.5, " goal", color="tab:green", fontsize=8)
     ax1.set_ylim(bottom=0)
-    title = (f"{ep.scenario} / {ep.predictor} / seed {ep.seed}: "
-             f"{'COLLISION' if m.collision else 'no collision'}, min clearance "
-             f"{m.min_clearance:.2f} m, goal {m.time_to_goal:.1f} s")
+    title = (
+        f"{ep.scenario} / {ep.predictor} / seed {ep.seed}: "
+        f"{'COLLISION' if m.collision else 'no collision'}, min clearance "
+        f"{m.min_clearance:.2f} m, goal {m.time_to_goal:.1f} s"
+    )
     ax1.set_title(title, fontsize=9)
     for i in range(ep.clearance.shape[1]):
         c = np.where(ep.ped_active[:, i], ep.clearance[:, i], np.nan)
@@ -373,8 +424,15 @@ def summary_plot(episode: Episode, path: str | Path | None = None, *, dpi: int =
     return fig
 
 
-def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str | Path | None = None,
-               *, margin: float = 0.5, dpi: int = 100) -> Any:
+def st_diagram(
+    scenario: Any,
+    seed: int,
+    episodes: Sequence[Episode],
+    path: str | Path | None = None,
+    *,
+    margin: float = 0.5,
+    dpi: int = 100,
+) -> Any:
     """Arc length over time of episodes of one scenario seed, against the zebras' blocked times.
 
     Each crossing of the ego's path is a band of arc length (body on the zebra); the times
@@ -402,27 +460,41 @@ def st_diagram(scenario: Any, seed: int, episodes: Sequence[Episode], path: str 
 
     for ep in episodes:
         if ep.scenario != scenario.name or ep.seed != seed:
-            raise ValueError(f"episode {ep.scenario!r} seed {ep.seed} is not of scenario "
-                             f"{scenario.name!r} seed {seed}")
+            raise ValueError(
+                f"episode {ep.scenario!r} seed {ep.seed} is not of scenario {scenario.name!r} seed {seed}"
+            )
     tracks = episode_tracks(scenario, seed)
     goal_s = ego_route(scenario)[1]
     ref = yield_reference(scenario, seed, margin=margin, tracks=tracks)
     occ = yield_reference(scenario, seed, margin=margin, tracks=tracks, still_speed=math.inf)
     fig, ax = _agg_figure((7, 4.5), dpi)
-    t_end = max([ref.time_to_goal if ref.feasible else 0.0]
-                + [float(ep.t[-1]) for ep in episodes] + [scenario.duration * 0.5]) + 1.0
+    t_end = (
+        max(
+            [ref.time_to_goal if ref.feasible else 0.0]
+            + [float(ep.t[-1]) for ep in episodes]
+            + [scenario.duration * 0.5]
+        )
+        + 1.0
+    )
     _draw_blocked_zebras(ax, ref, tracks, margin, t_end)
     _draw_yield_reference(ax, ref, goal_s)
     for ep in episodes:
         m = ep.metrics
-        ax.plot(ep.t, ep.s, lw=1.6, label=f"{ep.predictor}: goal {m.time_to_goal:.1f} s, "
-                f"min clr {m.min_clearance:.2f} m")
+        ax.plot(
+            ep.t,
+            ep.s,
+            lw=1.6,
+            label=f"{ep.predictor}: goal {m.time_to_goal:.1f} s, min clr {m.min_clearance:.2f} m",
+        )
     ax.axhline(goal_s, color="tab:green", lw=0.8)
     ax.set_xlim(0, t_end)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("ego arc length s [m]")
-    ax.set_title(f"{scenario.name}, seed {seed}: light = yield rule, dark = occupancy "
-                 f"(occupancy reference {occ.ratio:.2f}x)", fontsize=9)
+    ax.set_title(
+        f"{scenario.name}, seed {seed}: light = yield rule, dark = occupancy "
+        f"(occupancy reference {occ.ratio:.2f}x)",
+        fontsize=9,
+    )
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     if path is not None:
@@ -442,8 +514,9 @@ def _draw_blocked_zebras(ax: Any, ref: Any, tracks: Any, margin: float, t_end: f
         for still, colour in ((None, "#f4b6b6"), (math.inf, "#c0392b")):
             kw = {} if still is None else {"still_speed": still}
             for a, b in blocked_intervals(tracks, c, margin=margin, **kw):
-                ax.fill_between([max(a, 0.0), min(b, t_end)], c.s_enter, c.s_exit, color=colour,
-                                lw=0, zorder=1)
+                ax.fill_between(
+                    [max(a, 0.0), min(b, t_end)], c.s_enter, c.s_exit, color=colour, lw=0, zorder=1
+                )
 
 
 def _draw_yield_reference(ax: Any, ref: Any, goal_s: float) -> None:
@@ -457,5 +530,6 @@ def _draw_yield_reference(ax: Any, ref: Any, goal_s: float) -> None:
     for cw in ref.crossings:
         pts += [(cw.arrival, cw.crossing.s_enter), (cw.enter, cw.crossing.s_enter)]
     pts.append((ref.time_to_goal, goal_s))
-    ax.plot(*zip(*pts, strict=True), ls="--", color="k", lw=1.2,
-            label=f"yield reference ({ref.ratio:.2f}x free)")
+    ax.plot(
+        *zip(*pts, strict=True), ls="--", color="k", lw=1.2, label=f"yield reference ({ref.ratio:.2f}x free)"
+    )

@@ -70,9 +70,11 @@ def replay_candidates(dataset: str = "dut", root: str | None = None) -> tuple[Tr
         x_road = dut_road_x(root)
     except (DataError, FileNotFoundError) as exc:
         raise ScenarioError(f"a '{dataset}' replay needs the {dataset.upper()} data: {exc}") from None
-    out = [tr for tr in tracks
-           if "road_crossing" in tr.labels and (tr.x - x_road).min() <= -half
-           and (tr.x - x_road).max() >= half]
+    out = [
+        tr
+        for tr in tracks
+        if "road_crossing" in tr.labels and (tr.x - x_road).min() <= -half and (tr.x - x_road).max() >= half
+    ]
     if not out:
         raise ScenarioError(f"no track of '{dataset}' crosses the whole {2 * half:g} m carriageway")
     return tuple(sorted(out, key=lambda tr: tr.id))
@@ -84,14 +86,24 @@ def _crosswalk_frame(crosswalk: str) -> tuple[np.ndarray, np.ndarray]:
     if crosswalk not in CROSSWALKS:
         raise ScenarioError(f"replay crosswalk must be one of {CROSSWALKS}, got {crosswalk!r}")
     c = road_layout().crosswalk_center
-    frames = {"S": ((0.0, -c), (1.0, 0.0)), "E": ((c, 0.0), (0.0, 1.0)),
-              "N": ((0.0, c), (-1.0, 0.0)), "W": ((-c, 0.0), (0.0, -1.0))}
+    frames = {
+        "S": ((0.0, -c), (1.0, 0.0)),
+        "E": ((c, 0.0), (0.0, 1.0)),
+        "N": ((0.0, c), (-1.0, 0.0)),
+        "W": ((-c, 0.0), (0.0, -1.0)),
+    }
     centre, axis = (np.array(v) for v in frames[crosswalk])
     return centre, axis
 
 
-def place_track(track: Track, *, crosswalk: str = "S", cross_time: float = 5.0,
-                flip: bool = False, root: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def place_track(
+    track: Track,
+    *,
+    crosswalk: str = "S",
+    cross_time: float = 5.0,
+    flip: bool = False,
+    root: str | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Move a recorded DUT crossing onto a zebra of the scenario.
 
     Parameters

@@ -175,8 +175,9 @@ class VehicleSpec:
         if self.origin == self.destination:
             raise ScenarioError(f"vehicle origin and destination are both {self.origin!r}")
         if self.origin == "south":
-            raise ScenarioError("vehicle origin 'south' would share the ego's lane; use "
-                                "'west', 'east' or 'north'")
+            raise ScenarioError(
+                "vehicle origin 'south' would share the ego's lane; use 'west', 'east' or 'north'"
+            )
 
 
 _VEHICLE_FIELDS: dict[str, Checker] = {
@@ -278,8 +279,7 @@ class Scenario:
         for key, table in tables:
             if not isinstance(getattr(self, key), table):
                 raise field_error("scenario", key, f"an {table.__name__}", getattr(self, key))
-        arrays: tuple[tuple[str, type], ...] = (("pedestrians", PedestrianSpec),
-                                                ("vehicles", VehicleSpec))
+        arrays: tuple[tuple[str, type], ...] = (("pedestrians", PedestrianSpec), ("vehicles", VehicleSpec))
         for key, item in arrays:
             items = getattr(self, key)
             if not (isinstance(items, tuple | list) and all(isinstance(x, item) for x in items)):
@@ -299,9 +299,12 @@ class Scenario:
         need = min_sensor_range(top)
         if self.sensor_range < need:
             raise field_error(
-                "scenario", "sensor_range",
+                "scenario",
+                "sensor_range",
                 f"at least {need:.1f} m (stopping distance from the ego's {top:g} m/s at "
-                f"{SENSING_DECEL:g} m/s^2 plus {SENSING_MARGIN:g} m)", self.sensor_range)
+                f"{SENSING_DECEL:g} m/s^2 plus {SENSING_MARGIN:g} m)",
+                self.sensor_range,
+            )
 
     @property
     def dt(self) -> float:
@@ -337,9 +340,7 @@ class Scenario:
             "pedmpc": {
                 "ego_start_distance": self.ego.start_distance,
                 "ego_speed": self.ego.speed,
-                "vehicles": [
-                    [v.origin, v.destination, v.longitudinal, v.speed] for v in self.vehicles
-                ],
+                "vehicles": [[v.origin, v.destination, v.longitudinal, v.speed] for v in self.vehicles],
                 "max_pedestrians": 16,
             },
         }
@@ -360,17 +361,27 @@ are checked by their own dataclasses)."""
 
 
 # --------------------------------------------------------------------------- file format
-_TOP_KEYS = {"schema", "name", "description", "tags", "duration", "measurement_noise", "ego",
-             "pedestrians", "vehicles", "expect", "sensor_range", "simulation_frequency",
-             "random_traffic"}
+_TOP_KEYS = {
+    "schema",
+    "name",
+    "description",
+    "tags",
+    "duration",
+    "measurement_noise",
+    "ego",
+    "pedestrians",
+    "vehicles",
+    "expect",
+    "sensor_range",
+    "simulation_frequency",
+    "random_traffic",
+}
 
 
 def _check_keys(where: str, data: dict[str, Any], allowed: set[str]) -> None:
     unknown = set(data) - allowed
     if unknown:
-        raise ScenarioError(
-            f"{where}: unknown keys {sorted(map(str, unknown))}; allowed: {sorted(allowed)}"
-        )
+        raise ScenarioError(f"{where}: unknown keys {sorted(map(str, unknown))}; allowed: {sorted(allowed)}")
 
 
 def _build(cls: Any, where: str, data: Any, keys: frozenset[str] | None = None) -> Any:
@@ -389,8 +400,7 @@ def _tables(where: str, data: dict[str, Any], key: str) -> list[Any]:
     """The array of tables ``[[key]]`` (empty when absent)."""
     items = data.get(key, [])
     if not isinstance(items, list):
-        raise ScenarioError(f"{where}: '{key}' must be an array of tables [[{key}]], got "
-                            f"{describe(items)}")
+        raise ScenarioError(f"{where}: '{key}' must be an array of tables [[{key}]], got {describe(items)}")
     return items
 
 
@@ -406,8 +416,9 @@ def _pedestrian(where: str, data: Any, graph: Any) -> PedestrianSpec:
     return spec
 
 
-def scenario_from_dict(data: dict[str, Any], *, default_name: str = "scenario",
-                       source: str | None = None) -> Scenario:
+def scenario_from_dict(
+    data: dict[str, Any], *, default_name: str = "scenario", source: str | None = None
+) -> Scenario:
     """Build a :class:`Scenario` from a scenario-file dictionary (schema in the module doc).
 
     Parameters
@@ -435,13 +446,20 @@ def scenario_from_dict(data: dict[str, Any], *, default_name: str = "scenario",
     _check_keys(where, data, _TOP_KEYS)
     ego = _build(EgoSpec, f"{where} [ego]", data.get("ego", {}))
     graph = walk_graph()
-    peds = tuple(_pedestrian(f"{where} [[pedestrians]] #{i + 1}", p, graph)
-                 for i, p in enumerate(_tables(where, data, "pedestrians")))
-    vehicles = tuple(_build(VehicleSpec, f"{where} [[vehicles]] #{i + 1}", v)
-                     for i, v in enumerate(_tables(where, data, "vehicles")))
+    peds = tuple(
+        _pedestrian(f"{where} [[pedestrians]] #{i + 1}", p, graph)
+        for i, p in enumerate(_tables(where, data, "pedestrians"))
+    )
+    vehicles = tuple(
+        _build(VehicleSpec, f"{where} [[vehicles]] #{i + 1}", v)
+        for i, v in enumerate(_tables(where, data, "vehicles"))
+    )
     expect = _build(Expectations, f"{where} [expect]", data.get("expect", {}))
-    top = {k: v for k, v in data.items() if k in _TOP_KEYS - {"schema", "ego", "pedestrians",
-                                                              "vehicles", "expect"}}
+    top = {
+        k: v
+        for k, v in data.items()
+        if k in _TOP_KEYS - {"schema", "ego", "pedestrians", "vehicles", "expect"}
+    }
     top.setdefault("name", default_name)
     try:
         scenario = Scenario(ego=ego, pedestrians=peds, vehicles=vehicles, expect=expect, **top)
@@ -460,9 +478,12 @@ def _check_delays(where: str, scenario: Scenario) -> None:
             continue
         key, latest = p.latest_start
         if latest >= scenario.duration:
-            raise field_error("pedestrian", key, f"below the duration ({scenario.duration:g} s; "
-                              "the pedestrian would never start)", latest
-                              ).located(f"{where} [[pedestrians]] #{i + 1}")
+            raise field_error(
+                "pedestrian",
+                key,
+                f"below the duration ({scenario.duration:g} s; the pedestrian would never start)",
+                latest,
+            ).located(f"{where} [[pedestrians]] #{i + 1}")
 
 
 def scenario_content(scenario: Scenario) -> dict[str, Any]:

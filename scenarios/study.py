@@ -57,8 +57,7 @@ from scenarios.sweep_store import EMPTY_SUFFIX, EpisodeStore, Task, empty_scenar
 
 STUDY_SCHEMA = "pedmpc-study/1"
 DEFAULT_SHARD_SIZE = 1000
-_TOP_KEYS = {"schema", "name", "description", "scenarios", "predictors", "seeds", "planner",
-             "shard_size"}
+_TOP_KEYS = {"schema", "name", "description", "scenarios", "predictors", "seeds", "planner", "shard_size"}
 _SEED_KEYS = {"start", "count"}
 
 
@@ -115,8 +114,10 @@ class Study:
     def option_sets(self) -> list[tuple[tuple[str, Any], ...]]:
         """Every planner option set, in task order (each sorted by option name)."""
         names = [n for n, _ in self.planner_grid]
-        return [tuple(zip(names, combo, strict=True))
-                for combo in itertools.product(*(v for _, v in self.planner_grid))]
+        return [
+            tuple(zip(names, combo, strict=True))
+            for combo in itertools.product(*(v for _, v in self.planner_grid))
+        ]
 
     @cached_property
     def _main(self) -> int:
@@ -211,21 +212,35 @@ class Study:
 
     def to_manifest(self) -> dict[str, Any]:
         """The study's identity in the sweep manifest: seeds and the planner grid."""
-        return {"seeds": {"start": self.seed_start, "count": self.seed_count},
-                "planner_options": {n: list(v) for n, v in self.planner_grid}}
+        return {
+            "seeds": {"start": self.seed_start, "count": self.seed_count},
+            "planner_options": {n: list(v) for n, v in self.planner_grid},
+        }
 
 
-def grid_study(scenarios: Sequence[Scenario], predictors: Sequence[str], seed_start: int,
-               seed_count: int, planner_options: Mapping[str, Any] | None = None, *,
-               name: str = "sweep") -> Study:
+def grid_study(
+    scenarios: Sequence[Scenario],
+    predictors: Sequence[str],
+    seed_start: int,
+    seed_count: int,
+    planner_options: Mapping[str, Any] | None = None,
+    *,
+    name: str = "sweep",
+) -> Study:
     """The :class:`Study` of a plain sweep: one planner option set, seeds ``seed_start ..
     seed_start + seed_count - 1``; its tasks are those of
     :func:`scenarios.sweep_store.sweep_tasks` (same order, same keys), generated lazily."""
     grid = tuple((str(k), (v,)) for k, v in sorted((planner_options or {}).items()))
     n = len(scenarios) * len(predictors) * seed_count + len(scenarios)
-    return Study(name=name, scenarios=tuple(scenarios), predictors=tuple(predictors),
-                 seed_start=int(seed_start), seed_count=int(seed_count), planner_grid=grid,
-                 shard_size=max(1, n))
+    return Study(
+        name=name,
+        scenarios=tuple(scenarios),
+        predictors=tuple(predictors),
+        seed_start=int(seed_start),
+        seed_count=int(seed_count),
+        planner_grid=grid,
+        shard_size=max(1, n),
+    )
 
 
 def _opts_text(opts: Mapping[str, Any]) -> str:
@@ -257,30 +272,41 @@ def load_study(path: str | Path, *, check_planner: bool = True) -> Study:
         raise StudyError(f"study file '{p}' is not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError(f"--study {p}: cannot be read ({exc})") from None
-    return parse_study(data, source=str(p), default_name=p.stem, base=p.parent,
-                       check_planner=check_planner)
+    return parse_study(data, source=str(p), default_name=p.stem, base=p.parent, check_planner=check_planner)
 
 
-def parse_study(data: Mapping[str, Any], *, source: str = "study", default_name: str = "study",
-                base: Path | None = None, check_planner: bool = True) -> Study:
+def parse_study(
+    data: Mapping[str, Any],
+    *,
+    source: str = "study",
+    default_name: str = "study",
+    base: Path | None = None,
+    check_planner: bool = True,
+) -> Study:
     """A :class:`Study` from a parsed study file (see :func:`load_study`)."""
     where = f"study file '{source}'"
     if not isinstance(data, Mapping):
         raise StudyError(f"{where}: must hold a table, got {describe(data)}")
     _check_keys(f"{where} (top level)", data, _TOP_KEYS)
     if data.get("schema") != STUDY_SCHEMA:
-        raise StudyError(f"{where} (top level): 'schema' must be '{STUDY_SCHEMA}', got "
-                         f"{data.get('schema')!r}")
+        raise StudyError(
+            f"{where} (top level): 'schema' must be '{STUDY_SCHEMA}', got {data.get('schema')!r}"
+        )
     top = f"{where} (top level)"
     name = _text(top, "name", data.get("name", default_name))
     start, count = _seeds(f"{where} [seeds]", data.get("seeds"))
     grid = _planner_grid(f"{where} [planner]", data.get("planner", {}))
     study = Study(
-        name=name, scenarios=_scenarios(top, data.get("scenarios"), base),
-        predictors=_predictors(top, data.get("predictors")), seed_start=start, seed_count=count,
-        planner_grid=grid, shard_size=_integer(top, "shard_size",
-                                               data.get("shard_size", DEFAULT_SHARD_SIZE), 1),
-        source=source, description=_text(top, "description", data.get("description", "")))
+        name=name,
+        scenarios=_scenarios(top, data.get("scenarios"), base),
+        predictors=_predictors(top, data.get("predictors")),
+        seed_start=start,
+        seed_count=count,
+        planner_grid=grid,
+        shard_size=_integer(top, "shard_size", data.get("shard_size", DEFAULT_SHARD_SIZE), 1),
+        source=source,
+        description=_text(top, "description", data.get("description", "")),
+    )
     if check_planner:
         _check_option_sets(f"{where} [planner]", study)
     return study
@@ -307,17 +333,16 @@ def _integer(where: str, key: str, value: Any, lo: int) -> int:
 def _names(where: str, key: str, value: Any) -> list[str]:
     if isinstance(value, str):
         value = [value]
-    if not isinstance(value, list) or not value or not all(
-            isinstance(v, str) and v.strip() for v in value):
-        raise StudyError(f"{where}: '{key}' must be a non-empty list of names, got "
-                         f"{describe(value)}")
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v.strip() for v in value):
+        raise StudyError(f"{where}: '{key}' must be a non-empty list of names, got {describe(value)}")
     return [v.strip() for v in value]
 
 
 def _seeds(where: str, value: Any) -> tuple[int, int]:
     if not isinstance(value, Mapping):
-        raise StudyError(f"{where}: a [seeds] table with 'start' and 'count' is required, got "
-                         f"{describe(value)}")
+        raise StudyError(
+            f"{where}: a [seeds] table with 'start' and 'count' is required, got {describe(value)}"
+        )
     _check_keys(where, value, _SEED_KEYS)
     start = value.get("start", 0)
     if isinstance(start, bool) or not isinstance(start, int) or start < 0:
@@ -370,8 +395,10 @@ def _planner_grid(where: str, value: Any) -> tuple[tuple[str, tuple[Any, ...]], 
     for key in sorted(value):
         values = value[key] if isinstance(value[key], list) else [value[key]]
         if not values or not all(isinstance(v, (str, int, float, bool)) for v in values):
-            raise StudyError(f"{where}: '{key}' must be a value or a non-empty list of values "
-                             f"(string, number, boolean), got {describe(value[key])}")
+            raise StudyError(
+                f"{where}: '{key}' must be a value or a non-empty list of values "
+                f"(string, number, boolean), got {describe(value[key])}"
+            )
         if len({json.dumps(v) for v in values}) != len(values):
             raise StudyError(f"{where}: '{key}' lists a value twice: {values}")
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):
@@ -415,8 +442,10 @@ def parse_shards(text: str | None, study: Study, *, option: str = "--shards") ->
     except ValueError:
         raise StudyError(f"{option} {text!r}: expected A:B (shards A to B - 1), A, A: or :B") from None
     if not 0 <= first < stop <= n:
-        raise StudyError(f"{option} {text}: the study has {n} shard(s) of {study.shard_size} "
-                         f"tasks (0..{n - 1}); give A:B with 0 <= A < B <= {n}")
+        raise StudyError(
+            f"{option} {text}: the study has {n} shard(s) of {study.shard_size} "
+            f"tasks (0..{n - 1}); give A:B with 0 <= A < B <= {n}"
+        )
     return first, stop
 
 
@@ -424,11 +453,16 @@ def study_manifest(command: str, study: Study, *, backend: str = "local") -> dic
     """The sweep manifest of a study about to start (:func:`scenarios.sweep_store.new_manifest`
     with ``seeds`` as ``{"start", "count"}``, ``planner_options`` as the grid and a ``study``
     entry: name, file, shard size and count)."""
-    out = new_manifest(command, study.scenarios, study.predictors, [], None,
-                       n_tasks=study.n_tasks, backend=backend)
+    out = new_manifest(
+        command, study.scenarios, study.predictors, [], None, n_tasks=study.n_tasks, backend=backend
+    )
     out.update(study.to_manifest())
-    out["study"] = {"name": study.name, "file": study.source, "shard_size": study.shard_size,
-                    "shards": study.n_shards}
+    out["study"] = {
+        "name": study.name,
+        "file": study.source,
+        "shard_size": study.shard_size,
+        "shards": study.n_shards,
+    }
     return out
 
 
@@ -457,9 +491,15 @@ def study_counts(study: Study, store: EpisodeStore) -> StudyCounts:
     return StudyCounts(state.count(1), state.count(2), study.n_tasks)
 
 
-def stream_study(study: Study, store: EpisodeStore, executor: Any, *,
-                 shards: tuple[int, int] | None = None, progress: bool = True,
-                 done: bytearray | None = None) -> int:
+def stream_study(
+    study: Study,
+    store: EpisodeStore,
+    executor: Any,
+    *,
+    shards: tuple[int, int] | None = None,
+    progress: bool = True,
+    done: bytearray | None = None,
+) -> int:
     """Run the tasks of ``shards`` (default all) that ``store`` has not finished.
 
     Each row is appended to ``store`` as it arrives (once per task: a repeated row of a
@@ -495,8 +535,7 @@ def stream_study(study: Study, store: EpisodeStore, executor: Any, *,
     span = study.shard_range(first, stop)
     seen = study.done_flags(store) if done is None else done
     initial = sum(seen[i] for i in span)
-    pending = (t for i, t in zip(span, study.tasks(span.start, span.stop), strict=True)
-               if not seen[i])
+    pending = (t for i, t in zip(span, study.tasks(span.start, span.stop), strict=True) if not seen[i])
     recorded = 0
 
     def record(row: dict[str, Any]) -> None:
@@ -511,8 +550,14 @@ def stream_study(study: Study, store: EpisodeStore, executor: Any, *,
     first_task = next(pending, None)
     with store:
         if first_task is not None:  # nothing to run: no pool, no Ray started
-            execute(executor, itertools.chain([first_task], pending), record, total=len(span),
-                    initial=initial, progress=progress)
+            execute(
+                executor,
+                itertools.chain([first_task], pending),
+                record,
+                total=len(span),
+                initial=initial,
+                progress=progress,
+            )
     return recorded
 
 
@@ -562,10 +607,20 @@ def _parse(line: bytes) -> dict[str, Any] | None:
 
 
 # ---------------------------------------------------------------------------- summary
-_FIELDS = (("collision", bool), ("min_clearance", float), ("goal_reached", bool),
-           ("time_to_goal", float), ("n_steps", int), ("fallback_count", int),
-           ("solve_ms_median", float), ("solve_ms_p95", float), ("max_decel", float),
-           ("real_time_factor", float), ("yield_time", float), ("occupancy_time", float))
+_FIELDS = (
+    ("collision", bool),
+    ("min_clearance", float),
+    ("goal_reached", bool),
+    ("time_to_goal", float),
+    ("n_steps", int),
+    ("fallback_count", int),
+    ("solve_ms_median", float),
+    ("solve_ms_p95", float),
+    ("max_decel", float),
+    ("real_time_factor", float),
+    ("yield_time", float),
+    ("occupancy_time", float),
+)
 """The row fields :func:`scenarios.sweep.summarize` reads (and their types)."""
 _TIME_TO_GOAL = [name for name, _ in _FIELDS].index("time_to_goal")
 
@@ -597,20 +652,32 @@ class _Columns:
     def references(self, study: Study, base: int) -> dict[str, float]:
         """Time to goal [s] of the ok reference runs of the option set starting at ``base``."""
         first = base + study.tasks_per_option_set - len(study.scenarios)
-        return {sc.name: float(self.values[first + s, _TIME_TO_GOAL])
-                for s, sc in enumerate(study.scenarios)
-                if self.status[first + s] == 1 and self.present[first + s, _TIME_TO_GOAL]}
+        return {
+            sc.name: float(self.values[first + s, _TIME_TO_GOAL])
+            for s, sc in enumerate(study.scenarios)
+            if self.status[first + s] == 1 and self.present[first + s, _TIME_TO_GOAL]
+        }
 
-    def group(self, study: Study, base: int, scenarios: Sequence[int], p: int,
-              empty: Mapping[str, float], label: str) -> dict[str, Any] | None:
+    def group(
+        self,
+        study: Study,
+        base: int,
+        scenarios: Sequence[int],
+        p: int,
+        empty: Mapping[str, float],
+        label: str,
+    ) -> dict[str, Any] | None:
         """:func:`scenarios.sweep.summarize`'s summary of predictor ``p`` over ``scenarios``
         (indices) of the option set at ``base``, as scenario ``label``, from the columns (the
         same numbers; None when no task of the group has a row)."""
         from scenarios.sweep import _METRICS
 
-        idx = np.concatenate([np.arange(first, first + study.seed_count) for first in
-                              (base + (s * len(study.predictors) + p) * study.seed_count
-                               for s in scenarios)])
+        idx = np.concatenate(
+            [
+                np.arange(first, first + study.seed_count)
+                for first in (base + (s * len(study.predictors) + p) * study.seed_count for s in scenarios)
+            ]
+        )
         scen = np.repeat(np.asarray(scenarios), study.seed_count)
         done = self.status[idx] != 0
         idx, scen = idx[done], scen[done]
@@ -618,11 +685,18 @@ class _Columns:
             return None
         ok = self.status[idx] == 1
         refs = np.array([empty.get(sc.name, math.nan) for sc in study.scenarios])
-        metrics = (_aggregate_columns(self.values[idx[ok]].T.copy(), self.present[idx[ok]].T,
-                                      refs[scen[ok]])
-                   if ok.any() else dict.fromkeys(_METRICS, math.nan))
-        return {"predictor": study.predictors[p], "scenario": label, "episodes": int(ok.sum()),
-                "errors": int((~ok).sum()), **metrics}
+        metrics = (
+            _aggregate_columns(self.values[idx[ok]].T.copy(), self.present[idx[ok]].T, refs[scen[ok]])
+            if ok.any()
+            else dict.fromkeys(_METRICS, math.nan)
+        )
+        return {
+            "predictor": study.predictors[p],
+            "scenario": label,
+            "episodes": int(ok.sum()),
+            "errors": int((~ok).sum()),
+            **metrics,
+        }
 
 
 def _aggregate_columns(v: np.ndarray, has: np.ndarray, emp: np.ndarray) -> dict[str, Any]:
@@ -682,8 +756,7 @@ def summarize_study(study: Study, store: EpisodeStore) -> dict[str, Any]:
     empty_all = []
     n_sc, n_pred = len(study.scenarios), len(study.predictors)
     by_name = sorted(range(n_sc), key=lambda s: study.scenarios[s].name)
-    groups = [(summary, list(range(n_sc)), "all")] + [
-        (per, [s], study.scenarios[s].name) for s in by_name]
+    groups = [(summary, list(range(n_sc)), "all")] + [(per, [s], study.scenarios[s].name) for s in by_name]
     for o, opts in enumerate(study.option_sets):
         base = o * study.tasks_per_option_set
         empty = cols.references(study, base)
@@ -693,7 +766,9 @@ def summarize_study(study: Study, store: EpisodeStore) -> dict[str, Any]:
                 d = cols.group(study, base, scenarios, p, empty, label)
                 if d is not None:
                     out.append({"planner_options": dict(opts), **d})
-    counts = {"ok": int((cols.status == 1).sum()), "errors": int((cols.status == 2).sum()),
-              "total": study.n_tasks}
-    return {"summary": summary, "per_scenario": per, "empty_time_to_goal": empty_all,
-            "counts": counts}
+    counts = {
+        "ok": int((cols.status == 1).sum()),
+        "errors": int((cols.status == 2).sum()),
+        "total": study.n_tasks,
+    }
+    return {"summary": summary, "per_scenario": per, "empty_time_to_goal": empty_all, "counts": counts}

@@ -51,8 +51,7 @@ def _planner(options: tuple[tuple[str, Any], ...] = ()) -> Any:
     try:
         hash(options)
     except TypeError:
-        raise ParameterError(
-            f"planner options must have hashable values, got {dict(options)}") from None
+        raise ParameterError(f"planner options must have hashable values, got {dict(options)}") from None
     if options not in _WORKER_PLANNERS:
         from scenarios.closed_loop import default_planner
 
@@ -60,8 +59,9 @@ def _planner(options: tuple[tuple[str, Any], ...] = ()) -> Any:
     return _WORKER_PLANNERS[options]
 
 
-def run_one(scenario: Scenario | str, predictor: str, seed: int,
-            planner_options: dict[str, Any] | None = None) -> dict[str, Any]:
+def run_one(
+    scenario: Scenario | str, predictor: str, seed: int, planner_options: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """One episode's result row: scenario, predictor, seed and every metric.
 
     ``planner_options`` override ``MPCConfig`` fields of the default planner.
@@ -81,8 +81,7 @@ def run_one(scenario: Scenario | str, predictor: str, seed: int,
     # and only keeping clear of pedestrians near the ego's corridor (scenarios.yield_reference)
     tracks = episode_tracks(sc, int(seed))
     row["yield_time"] = yield_reference(sc, int(seed), tracks=tracks).time_to_goal
-    row["occupancy_time"] = yield_reference(sc, int(seed), tracks=tracks,
-                                            still_speed=math.inf).time_to_goal
+    row["occupancy_time"] = yield_reference(sc, int(seed), tracks=tracks, still_speed=math.inf).time_to_goal
     return row
 
 
@@ -116,8 +115,13 @@ def run_task(task: Task) -> dict[str, Any]:
 def _task_fields(task: Task) -> dict[str, Any]:
     """The leading fields of a task's row: ``key``, ``scenario``, ``predictor``, ``seed``,
     ``planner_options``."""
-    return {"key": task.key, "scenario": task.scenario.name, "predictor": task.predictor,
-            "seed": int(task.seed), "planner_options": dict(task.planner_options)}
+    return {
+        "key": task.key,
+        "scenario": task.scenario.name,
+        "predictor": task.predictor,
+        "seed": int(task.seed),
+        "planner_options": dict(task.planner_options),
+    }
 
 
 def _error_row(task: Task, exc: BaseException | str) -> dict[str, Any]:
@@ -177,8 +181,15 @@ def _stop_on_sigint(message: str) -> Iterator[threading.Event]:
         _STOP.clear()
 
 
-def execute(executor: Executor, tasks: Iterable[Task], record: Callable[[dict[str, Any]], None], *,
-            total: int, initial: int = 0, progress: bool = True) -> None:
+def execute(
+    executor: Executor,
+    tasks: Iterable[Task],
+    record: Callable[[dict[str, Any]], None],
+    *,
+    total: int,
+    initial: int = 0,
+    progress: bool = True,
+) -> None:
     """Run ``tasks`` on ``executor`` with a progress bar fed by the recorded rows.
 
     Parameters
@@ -263,8 +274,14 @@ def run_tasks(
     store = EpisodeStore(stream_to).open() if stream_to is not None else None  # fails before work
     try:
         if pending:  # nothing to run: no pool, no Ray started
-            execute(executor, pending, _recorder(rows, store, on_row), total=len(tasks),
-                    initial=len(rows), progress=progress)
+            execute(
+                executor,
+                pending,
+                _recorder(rows, store, on_row),
+                total=len(tasks),
+                initial=len(rows),
+                progress=progress,
+            )
     except KeyboardInterrupt:
         raise SweepInterrupted([rows[k] for k in keys if k in rows], len(tasks)) from None
     finally:
@@ -281,8 +298,11 @@ def _unique_keys(tasks: Sequence[Task]) -> list[str]:
     return keys
 
 
-def _recorder(rows: dict[str, dict[str, Any]], store: EpisodeStore | None,
-              on_row: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:
+def _recorder(
+    rows: dict[str, dict[str, Any]],
+    store: EpisodeStore | None,
+    on_row: Callable[[dict[str, Any]], None] | None,
+) -> Callable[[dict[str, Any]], None]:
     """The ``record`` of :func:`run_tasks`: each task's first row kept in ``rows``, appended to
     ``store`` and passed to ``on_row`` (a second row of a task, e.g. a retry's, is ignored)."""
 
@@ -298,14 +318,13 @@ def _recorder(rows: dict[str, dict[str, Any]], store: EpisodeStore | None,
     return record
 
 
-def _executor(backend: str, pending: Sequence[Task], workers: int, address: str | None
-              ) -> Executor:
+def _executor(backend: str, pending: Sequence[Task], workers: int, address: str | None) -> Executor:
     """The executor of ``backend`` for ``pending`` (a local pool no larger than the work)."""
     if backend == "ray":
-        shared = shared_data({t.scenario.name: t.scenario for t in pending}.values(),
-                             {t.predictor for t in pending})
-        return make_executor("ray", workers=workers, address=address, shared=shared,
-                             announce=stderr_line)
+        shared = shared_data(
+            {t.scenario.name: t.scenario for t in pending}.values(), {t.predictor for t in pending}
+        )
+        return make_executor("ray", workers=workers, address=address, shared=shared, announce=stderr_line)
     return make_executor(backend, workers=min(workers, max(1, len(pending))), address=address)
 
 
@@ -317,8 +336,11 @@ def split_references(rows: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any
 
     Failed reference runs are left out of both.
     """
-    empty = {r["scenario"][: -len(EMPTY_SUFFIX)]: float(r["time_to_goal"]) for r in rows
-             if r["scenario"].endswith(EMPTY_SUFFIX) and r.get("status", "ok") == "ok"}
+    empty = {
+        r["scenario"][: -len(EMPTY_SUFFIX)]: float(r["time_to_goal"])
+        for r in rows
+        if r["scenario"].endswith(EMPTY_SUFFIX) and r.get("status", "ok") == "ok"
+    }
     return [r for r in rows if not r["scenario"].endswith(EMPTY_SUFFIX)], empty
 
 
@@ -367,13 +389,22 @@ def run_sweep(
     opts = dict(planner_options or {})
     check_planner_options(opts)
     tasks = sweep_tasks(scenarios, predictors, seeds, opts)
-    rows = run_tasks(tasks, workers=workers, progress=progress, on_row=on_row,
-                     stream_to=stream_to, done=done, backend=backend, address=address)
+    rows = run_tasks(
+        tasks,
+        workers=workers,
+        progress=progress,
+        on_row=on_row,
+        stream_to=stream_to,
+        done=done,
+        backend=backend,
+        address=address,
+    )
     return split_references(rows)
 
 
-def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
-              by_scenario: bool = False) -> list[dict[str, Any]]:
+def summarize(
+    rows: Sequence[dict[str, Any]], empty: dict[str, float], *, by_scenario: bool = False
+) -> list[dict[str, Any]]:
     """Aggregate rows per predictor (and scenario): one summary dict each.
 
     Keys: ``predictor``, ``scenario`` (``"all"`` unless ``by_scenario``), ``episodes`` (that
@@ -399,18 +430,33 @@ def summarize(rows: Sequence[dict[str, Any]], empty: dict[str, float], *,
     for (pred, scen), rs in groups.items():
         ok = [r for r in rs if r.get("status", "ok") == "ok"]
         metrics = _aggregate(ok, empty) if ok else dict.fromkeys(_METRICS, math.nan)
-        out.append({"predictor": pred, "scenario": scen, "episodes": len(ok),
-                    "errors": len(rs) - len(ok), **metrics})
+        out.append(
+            {"predictor": pred, "scenario": scen, "episodes": len(ok), "errors": len(rs) - len(ok), **metrics}
+        )
     order = {p: i for i, p in enumerate(dict.fromkeys(r["predictor"] for r in rows))}
     out.sort(key=lambda d: (d["scenario"], order[d["predictor"]]))
     return out
 
 
-_METRICS = ("collision_rate", "clearance_min", "clearance_p5", "clearance_p50",
-            "time_to_goal_mean", "time_ratio_empty", "yield_ratio_empty", "occupancy_ratio_empty",
-            "time_ratio_yield", "yield_infeasible", "goal_rate", "fallback_rate",
-            "episodes_with_fallback", "solve_ms_median", "solve_ms_p95", "max_decel_mean",
-            "real_time_factor_median")
+_METRICS = (
+    "collision_rate",
+    "clearance_min",
+    "clearance_p5",
+    "clearance_p50",
+    "time_to_goal_mean",
+    "time_ratio_empty",
+    "yield_ratio_empty",
+    "occupancy_ratio_empty",
+    "time_ratio_yield",
+    "yield_infeasible",
+    "goal_rate",
+    "fallback_rate",
+    "episodes_with_fallback",
+    "solve_ms_median",
+    "solve_ms_p95",
+    "max_decel_mean",
+    "real_time_factor_median",
+)
 
 
 def _aggregate(rs: list[dict[str, Any]], empty: dict[str, float]) -> dict[str, Any]:
@@ -419,24 +465,32 @@ def _aggregate(rs: list[dict[str, Any]], empty: dict[str, float]) -> dict[str, A
     clear = np.where(np.isfinite(clear), clear, np.nan)
     seen = bool(np.isfinite(clear).any())
     reached = [r for r in rs if r["goal_reached"]]
-    ratios = [r["time_to_goal"] / empty[r["scenario"]] for r in reached
-              if r["scenario"] in empty and empty[r["scenario"]] > 0]
+    ratios = [
+        r["time_to_goal"] / empty[r["scenario"]]
+        for r in reached
+        if r["scenario"] in empty and empty[r["scenario"]] > 0
+    ]
     steps = sum(r["n_steps"] for r in rs)
 
     def bound_ratio(key: str) -> float:
-        vals = [r[key] / empty[r["scenario"]] for r in rs
-                if math.isfinite(r.get(key, math.nan)) and empty.get(r["scenario"], 0) > 0]
+        vals = [
+            r[key] / empty[r["scenario"]]
+            for r in rs
+            if math.isfinite(r.get(key, math.nan)) and empty.get(r["scenario"], 0) > 0
+        ]
         return float(np.mean(vals)) if vals else math.nan
 
-    over_yield = [r["time_to_goal"] / r["yield_time"] for r in reached
-                  if math.isfinite(r.get("yield_time", math.nan)) and r["yield_time"] > 0]
+    over_yield = [
+        r["time_to_goal"] / r["yield_time"]
+        for r in reached
+        if math.isfinite(r.get("yield_time", math.nan)) and r["yield_time"] > 0
+    ]
     return {
         "collision_rate": float(np.mean([r["collision"] for r in rs])),
         "clearance_min": float(np.nanmin(clear)) if seen else math.nan,
         "clearance_p5": float(np.nanpercentile(clear, 5)) if seen else math.nan,
         "clearance_p50": float(np.nanpercentile(clear, 50)) if seen else math.nan,
-        "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached]))
-                              if reached else math.nan),
+        "time_to_goal_mean": (float(np.mean([r["time_to_goal"] for r in reached])) if reached else math.nan),
         "time_ratio_empty": float(np.mean(ratios)) if ratios else math.nan,
         "yield_ratio_empty": bound_ratio("yield_time"),
         "occupancy_ratio_empty": bound_ratio("occupancy_time"),
@@ -453,17 +507,25 @@ def _aggregate(rs: list[dict[str, Any]], empty: dict[str, float]) -> dict[str, A
 
 
 COLUMNS = (
-    ("scenario", "scenario", "{}"), ("predictor", "predictor", "{}"), ("episodes", "n", "{}"),
+    ("scenario", "scenario", "{}"),
+    ("predictor", "predictor", "{}"),
+    ("episodes", "n", "{}"),
     ("errors", "errors", "{}"),
-    ("collision_rate", "collision rate", "{:.3f}"), ("clearance_min", "min clr [m]", "{:.2f}"),
-    ("clearance_p5", "clr p5 [m]", "{:.2f}"), ("clearance_p50", "clr p50 [m]", "{:.2f}"),
-    ("time_to_goal_mean", "T goal [s]", "{:.2f}"), ("time_ratio_empty", "T / T_empty", "{:.3f}"),
+    ("collision_rate", "collision rate", "{:.3f}"),
+    ("clearance_min", "min clr [m]", "{:.2f}"),
+    ("clearance_p5", "clr p5 [m]", "{:.2f}"),
+    ("clearance_p50", "clr p50 [m]", "{:.2f}"),
+    ("time_to_goal_mean", "T goal [s]", "{:.2f}"),
+    ("time_ratio_empty", "T / T_empty", "{:.3f}"),
     ("yield_ratio_empty", "T_yield / T_empty", "{:.3f}"),
     ("occupancy_ratio_empty", "T_occ / T_empty", "{:.3f}"),
-    ("time_ratio_yield", "T / T_yield", "{:.3f}"), ("yield_infeasible", "no T_yield", "{}"),
-    ("goal_rate", "goal rate", "{:.3f}"), ("fallback_rate", "fallback rate", "{:.4f}"),
+    ("time_ratio_yield", "T / T_yield", "{:.3f}"),
+    ("yield_infeasible", "no T_yield", "{}"),
+    ("goal_rate", "goal rate", "{:.3f}"),
+    ("fallback_rate", "fallback rate", "{:.4f}"),
     ("episodes_with_fallback", "ep. w/ fallback", "{:.2f}"),
-    ("solve_ms_median", "solve ms p50", "{:.1f}"), ("solve_ms_p95", "solve ms p95", "{:.1f}"),
+    ("solve_ms_median", "solve ms p50", "{:.1f}"),
+    ("solve_ms_p95", "solve ms p95", "{:.1f}"),
 )
 
 
@@ -489,9 +551,14 @@ Rows = Sequence[dict[str, Any]] | Callable[[], Iterable[dict[str, Any]]]
 (rows streamed from a store, read once per pass)."""
 
 
-def write_results(out: str | Path, rows: Rows, summary: Sequence[dict[str, Any]],
-                  per_scenario: Sequence[dict[str, Any]], empty: dict[str, float],
-                  meta: dict[str, Any]) -> list[Path]:
+def write_results(
+    out: str | Path,
+    rows: Rows,
+    summary: Sequence[dict[str, Any]],
+    per_scenario: Sequence[dict[str, Any]],
+    empty: dict[str, float],
+    meta: dict[str, Any],
+) -> list[Path]:
     """Write ``episodes.csv``, ``summary.csv`` and ``sweep.json`` into folder ``out``.
 
     Each file is written to a temporary name and renamed when complete. The CSV columns are
@@ -502,10 +569,11 @@ def write_results(out: str | Path, rows: Rows, summary: Sequence[dict[str, Any]]
     """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = [_write_csv(folder / "episodes.csv", rows),
-             _write_csv(folder / "summary.csv", list(summary) + list(per_scenario))]
-    doc = {"meta": meta, "empty_time_to_goal": empty, "summary": summary,
-           "per_scenario": per_scenario}
+    paths = [
+        _write_csv(folder / "episodes.csv", rows),
+        _write_csv(folder / "summary.csv", list(summary) + list(per_scenario)),
+    ]
+    doc = {"meta": meta, "empty_time_to_goal": empty, "summary": summary, "per_scenario": per_scenario}
     paths.append(_write_json_with_rows(folder / "sweep.json", doc, "episodes", rows))
     return paths
 
@@ -521,8 +589,10 @@ def _write_csv(path: Path, data: Rows) -> Path:
         if fields:
             w = csv.DictWriter(fh, fieldnames=fields)
             w.writeheader()
-            w.writerows({k: json.dumps(v) if isinstance(v, (dict, list)) else v
-                         for k, v in d.items()} for d in _each(data))
+            w.writerows(
+                {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in d.items()}
+                for d in _each(data)
+            )
     return path
 
 

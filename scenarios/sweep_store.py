@@ -57,8 +57,9 @@ RESUME_KEYS = ("scenarios", "predictors", "seeds", "planner_options")
 """Manifest keys that must match for ``--resume``."""
 
 
-def task_key(scenario: str, predictor: str, seed: int,
-             planner_options: Mapping[str, Any] | None = None) -> str:
+def task_key(
+    scenario: str, predictor: str, seed: int, planner_options: Mapping[str, Any] | None = None
+) -> str:
     """Stable string key of a task: compact JSON ``[scenario, predictor, seed, {options}]``."""
     opts = dict(sorted((planner_options or {}).items()))
     return json.dumps([str(scenario), str(predictor), int(seed), opts], separators=(",", ":"))
@@ -100,8 +101,12 @@ def empty_scenario(scenario: Scenario) -> Scenario:
     return replace(scenario, name=f"{scenario.name}{EMPTY_SUFFIX}", pedestrians=())
 
 
-def sweep_tasks(scenarios: Sequence[Scenario], predictors: Sequence[str], seeds: Iterable[int],
-                planner_options: Mapping[str, Any] | None = None) -> list[Task]:
+def sweep_tasks(
+    scenarios: Sequence[Scenario],
+    predictors: Sequence[str],
+    seeds: Iterable[int],
+    planner_options: Mapping[str, Any] | None = None,
+) -> list[Task]:
     """Every task of a sweep in its deterministic order.
 
     Scenario-major, then predictor, then seed; then one reference run per scenario (its
@@ -192,8 +197,11 @@ class EpisodeStore:
         Failed tasks (status ``error``) are not finished: a resumed sweep runs them again.
         """
         wanted = None if keys is None else set(keys)
-        return {k: r for k, r in self.rows().items()
-                if r.get("status") == "ok" and (wanted is None or k in wanted)}
+        return {
+            k: r
+            for k, r in self.rows().items()
+            if r.get("status") == "ok" and (wanted is None or k in wanted)
+        }
 
     def finished_keys(self) -> set[str]:
         """Keys whose last row has status ``ok``, without keeping the rows (big sweeps)."""
@@ -243,9 +251,16 @@ class EpisodeStore:
         self.close()
 
 
-def new_manifest(command: str, scenarios: Sequence[Scenario], predictors: Sequence[str],
-                 seeds: Sequence[int], planner_options: Mapping[str, Any] | None,
-                 n_tasks: int, *, backend: str = "local") -> dict[str, Any]:
+def new_manifest(
+    command: str,
+    scenarios: Sequence[Scenario],
+    predictors: Sequence[str],
+    seeds: Sequence[int],
+    planner_options: Mapping[str, Any] | None,
+    n_tasks: int,
+    *,
+    backend: str = "local",
+) -> dict[str, Any]:
     """The manifest of a sweep about to start (status ``running``, one entry in ``runs``).
 
     ``backend`` (``local`` or ``ray``) is recorded in the run's entry only: it is not part of
@@ -253,14 +268,29 @@ def new_manifest(command: str, scenarios: Sequence[Scenario], predictors: Sequen
     """
     started = _now()
     return {
-        "format": MANIFEST_FORMAT, "command": command, "version": package_version(),
+        "format": MANIFEST_FORMAT,
+        "command": command,
+        "version": package_version(),
         "scenarios": [{"name": sc.name, "hash": scenario_hash(sc)} for sc in scenarios],
-        "predictors": list(predictors), "seeds": [int(s) for s in seeds],
+        "predictors": list(predictors),
+        "seeds": [int(s) for s in seeds],
         "planner_options": plain(dict(sorted((planner_options or {}).items()))),
-        "tasks": int(n_tasks), "started": started, "status": "running",
-        "episodes_done": 0, "errors": 0, "wall_time_s": 0.0,
-        "runs": [{"command": command, "version": package_version(), "started": started,
-                  "backend": backend, "status": "running", "wall_time_s": 0.0}],
+        "tasks": int(n_tasks),
+        "started": started,
+        "status": "running",
+        "episodes_done": 0,
+        "errors": 0,
+        "wall_time_s": 0.0,
+        "runs": [
+            {
+                "command": command,
+                "version": package_version(),
+                "started": started,
+                "backend": backend,
+                "status": "running",
+                "wall_time_s": 0.0,
+            }
+        ],
     }
 
 
@@ -280,8 +310,10 @@ def read_manifest(folder: str | Path, *, option: str = "--resume") -> dict[str, 
     """
     path = Path(folder) / MANIFEST
     if not path.is_file():
-        raise OutputError(f"{option}: {folder} holds no {MANIFEST} (no sweep was started there); "
-                          "give the --out of the sweep to continue, or run without --resume")
+        raise OutputError(
+            f"{option}: {folder} holds no {MANIFEST} (no sweep was started there); "
+            "give the --out of the sweep to continue, or run without --resume"
+        )
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -293,15 +325,21 @@ def read_manifest(folder: str | Path, *, option: str = "--resume") -> dict[str, 
 
 def _describe(key: str, value: Any) -> str:
     """Short text of a manifest value for messages (seed ranges as ``a..b``)."""
-    if key == "seeds" and isinstance(value, list) and value and all(
-            isinstance(s, int) for s in value) and value == list(range(value[0], value[-1] + 1)):
+    if (
+        key == "seeds"
+        and isinstance(value, list)
+        and value
+        and all(isinstance(s, int) for s in value)
+        and value == list(range(value[0], value[-1] + 1))
+    ):
         return f"seeds {value[0]}..{value[-1]} ({len(value)})"
     text = json.dumps(value)
     return text if len(text) <= 120 else text[:117] + "..."
 
 
-def check_resume(manifest: Mapping[str, Any], requested: Mapping[str, Any], *,
-                 folder: str | Path, option: str = "--resume") -> list[str]:
+def check_resume(
+    manifest: Mapping[str, Any], requested: Mapping[str, Any], *, folder: str | Path, option: str = "--resume"
+) -> list[str]:
     """Check that ``requested`` (a :func:`new_manifest`) continues the sweep of ``manifest``.
 
     Returns
@@ -319,39 +357,59 @@ def check_resume(manifest: Mapping[str, Any], requested: Mapping[str, Any], *,
     hint = "resume with the same options, or start again with --overwrite or another --out"
     for key in RESUME_KEYS:
         old, new = manifest.get(key), plain(requested[key])
-        if key == "scenarios" and isinstance(old, list) and [s.get("name") for s in old] == [
-                s["name"] for s in new]:
+        if (
+            key == "scenarios"
+            and isinstance(old, list)
+            and [s.get("name") for s in old] == [s["name"] for s in new]
+        ):
             for o, n in zip(old, new, strict=True):
                 if o.get("hash") != n["hash"]:
                     raise OutputError(
                         f"{option}: {folder}: 'scenarios': scenario '{n['name']}' changed since "
                         f"the sweep started (content hash {o.get('hash')} there, {n['hash']} "
-                        f"now); {hint}")
+                        f"now); {hint}"
+                    )
         elif old != new:
-            raise OutputError(f"{option}: {folder}: '{key}' differs: {_describe(key, old)} in "
-                              f"{MANIFEST}, {_describe(key, new)} requested; {hint}")
+            raise OutputError(
+                f"{option}: {folder}: '{key}' differs: {_describe(key, old)} in "
+                f"{MANIFEST}, {_describe(key, new)} requested; {hint}"
+            )
     notes = []
     if manifest.get("version") != requested["version"]:
-        notes.append(f"note: {option}: the sweep in {folder} was started with pedmpc "
-                     f"{manifest.get('version')}, this is pedmpc {requested['version']}; its "
-                     f"episodes are kept ({MANIFEST} records each run's version)")
+        notes.append(
+            f"note: {option}: the sweep in {folder} was started with pedmpc "
+            f"{manifest.get('version')}, this is pedmpc {requested['version']}; its "
+            f"episodes are kept ({MANIFEST} records each run's version)"
+        )
     return notes
 
 
-def resumed_manifest(manifest: Mapping[str, Any], command: str, *,
-                     backend: str = "local") -> dict[str, Any]:
+def resumed_manifest(manifest: Mapping[str, Any], command: str, *, backend: str = "local") -> dict[str, Any]:
     """``manifest`` set running again, with a new entry in ``runs`` for this invocation."""
     out = dict(manifest)
     out["status"] = "running"
-    out["runs"] = [*manifest.get("runs", []), {"command": command, "version": package_version(),
-                                               "started": _now(), "backend": backend,
-                                               "status": "running", "wall_time_s": 0.0}]
+    out["runs"] = [
+        *manifest.get("runs", []),
+        {
+            "command": command,
+            "version": package_version(),
+            "started": _now(),
+            "backend": backend,
+            "status": "running",
+            "wall_time_s": 0.0,
+        },
+    ]
     return out
 
 
-def finish_manifest(manifest: Mapping[str, Any], status: str, wall_time_s: float,
-                    rows: Iterable[Mapping[str, Any]] = (), *,
-                    counts: tuple[int, int] | None = None) -> dict[str, Any]:
+def finish_manifest(
+    manifest: Mapping[str, Any],
+    status: str,
+    wall_time_s: float,
+    rows: Iterable[Mapping[str, Any]] = (),
+    *,
+    counts: tuple[int, int] | None = None,
+) -> dict[str, Any]:
     """``manifest`` with its final ``status``, the episodes done and failed, and this run's
     wall time [s].
 
@@ -367,8 +425,13 @@ def finish_manifest(manifest: Mapping[str, Any], status: str, wall_time_s: float
     out = dict(manifest)
     runs = [dict(r) for r in manifest.get("runs", [])] or [{}]
     runs[-1].update(status=status, wall_time_s=float(wall_time_s))
-    out.update(status=status, runs=runs, episodes_done=int(counts[0]), errors=int(counts[1]),
-               wall_time_s=float(sum(r.get("wall_time_s", 0.0) for r in runs)))
+    out.update(
+        status=status,
+        runs=runs,
+        episodes_done=int(counts[0]),
+        errors=int(counts[1]),
+        wall_time_s=float(sum(r.get("wall_time_s", 0.0) for r in runs)),
+    )
     return out
 
 

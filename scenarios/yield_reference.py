@@ -123,8 +123,12 @@ def crosswalks(layout: RoadLayout | None = None) -> tuple[Crosswalk, ...]:
     """The four zebra crossings of the simulated intersection (default :func:`road_layout`)."""
     lay = layout or road_layout()
     c, k, hw = lay.crosswalk_center, lay.kerb, 0.5 * lay.crosswalk_width
-    frames = {"S": ((0.0, -c), (1.0, 0.0)), "E": ((c, 0.0), (0.0, 1.0)),
-              "N": ((0.0, c), (1.0, 0.0)), "W": ((-c, 0.0), (0.0, 1.0))}
+    frames = {
+        "S": ((0.0, -c), (1.0, 0.0)),
+        "E": ((c, 0.0), (0.0, 1.0)),
+        "N": ((0.0, c), (1.0, 0.0)),
+        "W": ((-c, 0.0), (0.0, 1.0)),
+    }
     return tuple(Crosswalk(name, centre, axis, k, hw) for name, (centre, axis) in frames.items())
 
 
@@ -187,8 +191,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
 
 
-def path_crossings(path: object, s_start: float, s_end: float, *, ds: float = PATH_STEP,
-                   layout: RoadLayout | None = None) -> list[PathCrossing]:
+def path_crossings(
+    path: object, s_start: float, s_end: float, *, ds: float = PATH_STEP, layout: RoadLayout | None = None
+) -> list[PathCrossing]:
     """The crosswalk traversals of the ego body with its centre on ``[s_start, s_end]``.
 
     Parameters
@@ -216,14 +221,23 @@ def path_crossings(path: object, s_start: float, s_end: float, *, ds: float = PA
     for cw in crosswalks(layout):
         lo, hi = _clipped_extent(cw, corners)
         for a, b in _runs(~np.isnan(lo)):
-            out.append(PathCrossing(cw, float(s[a]), float(s[b]),
-                                    float(np.min(lo[a:b + 1])), float(np.max(hi[a:b + 1]))))
+            out.append(
+                PathCrossing(
+                    cw, float(s[a]), float(s[b]), float(np.min(lo[a : b + 1])), float(np.max(hi[a : b + 1]))
+                )
+            )
     return sorted(out, key=lambda c: c.s_enter)
 
 
 # --------------------------------------------------------------------------- conflicts
-def conflict_mask(tracks: PedestrianTracks, crossing: PathCrossing, *, margin: float = 0.5,
-                  approach: float = 1.0, still_speed: float = STILL_SPEED) -> np.ndarray:
+def conflict_mask(
+    tracks: PedestrianTracks,
+    crossing: PathCrossing,
+    *,
+    margin: float = 0.5,
+    approach: float = 1.0,
+    still_speed: float = STILL_SPEED,
+) -> np.ndarray:
     """Which pedestrian is in conflict with a crossing at each sample (module docstring rule).
 
     Parameters
@@ -259,8 +273,14 @@ def conflict_mask(tracks: PedestrianTracks, crossing: PathCrossing, *, margin: f
     return on & ~clear
 
 
-def blocked_intervals(tracks: PedestrianTracks, crossing: PathCrossing, *, margin: float = 0.5,
-                      approach: float = 1.0, still_speed: float = STILL_SPEED) -> np.ndarray:
+def blocked_intervals(
+    tracks: PedestrianTracks,
+    crossing: PathCrossing,
+    *,
+    margin: float = 0.5,
+    approach: float = 1.0,
+    still_speed: float = STILL_SPEED,
+) -> np.ndarray:
     """Times during which some pedestrian is in conflict with a crossing.
 
     Returns
@@ -273,11 +293,14 @@ def blocked_intervals(tracks: PedestrianTracks, crossing: PathCrossing, *, margi
     t = np.asarray(tracks.t, float)
     if tracks.n == 0 or t.size == 0:
         return np.zeros((0, 2))
-    any_conflict = np.asarray(conflict_mask(tracks, crossing, margin=margin, approach=approach,
-                                            still_speed=still_speed).any(axis=0))
+    any_conflict = np.asarray(
+        conflict_mask(tracks, crossing, margin=margin, approach=approach, still_speed=still_speed).any(axis=0)
+    )
     half = 0.5 * tracks.dt
-    rows = [(-math.inf if a == 0 else t[a] - half, math.inf if b == t.size - 1 else t[b] + half)
-            for a, b in _runs(any_conflict)]
+    rows = [
+        (-math.inf if a == 0 else t[a] - half, math.inf if b == t.size - 1 else t[b] + half)
+        for a, b in _runs(any_conflict)
+    ]
     return np.array(rows, float).reshape(-1, 2)
 
 
@@ -383,8 +406,9 @@ class YieldReference:
 
 
 # --------------------------------------------------------------------------- schedule
-def _group_entry(arrival: float, group: Sequence[PathCrossing], blocked: Sequence[np.ndarray],
-                 speed: float) -> float:
+def _group_entry(
+    arrival: float, group: Sequence[PathCrossing], blocked: Sequence[np.ndarray], speed: float
+) -> float:
     """Earliest entry time of the first crossing of ``group`` (crossings whose arc-length
     intervals overlap, traversed at ``speed``) that clears every member."""
     s0 = group[0].s_enter
@@ -392,8 +416,9 @@ def _group_entry(arrival: float, group: Sequence[PathCrossing], blocked: Sequenc
     durations = [(c.s_exit - c.s_enter) / speed for c in group]
     t = arrival
     while math.isfinite(t):
-        t_new = max(earliest_entry(b, t + o, d) - o for b, o, d in zip(blocked, offsets, durations,
-                                                                          strict=True))
+        t_new = max(
+            earliest_entry(b, t + o, d) - o for b, o, d in zip(blocked, offsets, durations, strict=True)
+        )
         if t_new <= t:
             break
         t = t_new
@@ -414,11 +439,19 @@ def _groups(crossings: Sequence[PathCrossing]) -> list[list[int]]:
     return groups
 
 
-def yield_reference_from_tracks(path: object, goal_s: float, tracks: PedestrianTracks | None, *,
-                                speed: float, s0: float = PATH_MARGIN_BEHIND, margin: float = 0.5,
-                                approach: float = 1.0, still_speed: float = STILL_SPEED,
-                                ds: float = PATH_STEP,
-                                layout: RoadLayout | None = None) -> YieldReference:
+def yield_reference_from_tracks(
+    path: object,
+    goal_s: float,
+    tracks: PedestrianTracks | None,
+    *,
+    speed: float,
+    s0: float = PATH_MARGIN_BEHIND,
+    margin: float = 0.5,
+    approach: float = 1.0,
+    still_speed: float = STILL_SPEED,
+    ds: float = PATH_STEP,
+    layout: RoadLayout | None = None,
+) -> YieldReference:
     """The yield lower bound for given pedestrian tracks (the core of :func:`yield_reference`).
 
     Parameters
@@ -449,8 +482,12 @@ def yield_reference_from_tracks(path: object, goal_s: float, tracks: PedestrianT
     if not (math.isfinite(goal_s) and math.isfinite(s0) and goal_s > s0):
         raise ScenarioError(f"the goal must lie ahead of the start, got s0={s0} m, goal_s={goal_s} m")
     crossings = path_crossings(path, s0, goal_s, ds=ds, layout=layout)
-    blocked = [blocked_intervals(tracks, c, margin=margin, approach=approach, still_speed=still_speed)
-               if tracks is not None else np.zeros((0, 2)) for c in crossings]
+    blocked = [
+        blocked_intervals(tracks, c, margin=margin, approach=approach, still_speed=still_speed)
+        if tracks is not None
+        else np.zeros((0, 2))
+        for c in crossings
+    ]
     t, s, log = 0.0, s0, []
     for group in _groups(crossings):
         first = crossings[group[0]]
@@ -459,20 +496,35 @@ def yield_reference_from_tracks(path: object, goal_s: float, tracks: PedestrianT
         for i in group:  # the group's wait is the first member's; the others follow without one
             c = crossings[i]
             off = (c.s_enter - first.s_enter) / speed
-            log.append(CrossingWait(c, arrival if i == group[0] else enter + off, enter + off,
-                                    (c.s_exit - c.s_enter) / speed))
+            log.append(
+                CrossingWait(
+                    c, arrival if i == group[0] else enter + off, enter + off, (c.s_exit - c.s_enter) / speed
+                )
+            )
         t, s = enter, first.s_enter
         if not math.isfinite(t):
             break  # blocked until the tracks end: the later crossings are never reached
     total = t + (goal_s - s) / speed if math.isfinite(t) else math.inf
-    return YieldReference(time_to_goal=float(total), free_time=(goal_s - s0) / speed,
-                          crossings=tuple(log), speed=float(speed), margin=float(margin),
-                          approach=float(approach), still_speed=float(still_speed))
+    return YieldReference(
+        time_to_goal=float(total),
+        free_time=(goal_s - s0) / speed,
+        crossings=tuple(log),
+        speed=float(speed),
+        margin=float(margin),
+        approach=float(approach),
+        still_speed=float(still_speed),
+    )
 
 
-def yield_reference(scenario: Scenario, seed: int, *, margin: float = 0.5, approach: float = 1.0,
-                    still_speed: float = STILL_SPEED,
-                    tracks: PedestrianTracks | None = None) -> YieldReference:
+def yield_reference(
+    scenario: Scenario,
+    seed: int,
+    *,
+    margin: float = 0.5,
+    approach: float = 1.0,
+    still_speed: float = STILL_SPEED,
+    tracks: PedestrianTracks | None = None,
+) -> YieldReference:
     """The yield lower bound of a scenario's episode ``seed``.
 
     Parameters
@@ -494,9 +546,16 @@ def yield_reference(scenario: Scenario, seed: int, *, margin: float = 0.5, appro
     path, goal_s = ego_route(scenario)
     if tracks is None:
         tracks = episode_tracks(scenario, seed)
-    return yield_reference_from_tracks(path, goal_s, tracks, speed=scenario.ego.ref_speed,
-                                       s0=PATH_MARGIN_BEHIND, margin=margin, approach=approach,
-                                       still_speed=still_speed)
+    return yield_reference_from_tracks(
+        path,
+        goal_s,
+        tracks,
+        speed=scenario.ego.ref_speed,
+        s0=PATH_MARGIN_BEHIND,
+        margin=margin,
+        approach=approach,
+        still_speed=still_speed,
+    )
 
 
 # --------------------------------------------------------------------------- validation

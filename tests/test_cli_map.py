@@ -47,7 +47,8 @@ def test_learn_then_check_then_draw(plus_csv, tmp_path, capsys):
     # strip widths cover the 90th percentile of the spread: about 90 % of the samples are on
     assert data["on_map_share"] > 0.85 and data["n_tracks"] == 60
     assert sum(s["forward"] + s["backward"] for s in data["strips"]) == pytest.approx(
-        data["on_map_share"] * data["n_moving"])
+        data["on_map_share"] * data["n_moving"]
+    )
     assert "on a strip with heading agreement" in capsys.readouterr().out
     png = tmp_path / "over.png"
     assert main(["map", "draw", str(learned), "--tracks", str(plus_csv), "--out", str(png)]) == 0
@@ -56,8 +57,7 @@ def test_learn_then_check_then_draw(plus_csv, tmp_path, capsys):
 
 def test_a_paper_map_misses_the_plus_tracks(plus_csv, tmp_path):
     report = tmp_path / "check.json"
-    assert main(["map", "check", "paper_intersection", "--tracks", str(plus_csv),
-                 "--out", str(report)]) == 0
+    assert main(["map", "check", "paper_intersection", "--tracks", str(plus_csv), "--out", str(report)]) == 0
     data = json.loads(report.read_text())
     assert data["on_map_share"] < 0.5 and data["off_distance_m"]["p50"] > 0.0
 
@@ -81,13 +81,16 @@ def test_explicit_out_is_refused_without_overwrite(plus_csv, tmp_path, capsys):
     assert load_map(out).name == "plus"
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["map", "check", "paper_intersection", "--tracks", "absent.csv"], "absent.csv"),
-    (["map", "check", "atlantis", "--tracks", "absent.csv"], "unknown map 'atlantis'"),
-    (["map", "learn", "--csv", "eth_ucy:nowhere"], "unknown ETH/UCY file 'nowhere'"),
-    (["map", "draw", "paper_intersection", "--out", "x.gif"], "must end in one of"),
-    (["map", "import", "nothing.osm", "--format", "osm", "--no-explicit"], "lanelet2 only"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["map", "check", "paper_intersection", "--tracks", "absent.csv"], "absent.csv"),
+        (["map", "check", "atlantis", "--tracks", "absent.csv"], "unknown map 'atlantis'"),
+        (["map", "learn", "--csv", "eth_ucy:nowhere"], "unknown ETH/UCY file 'nowhere'"),
+        (["map", "draw", "paper_intersection", "--out", "x.gif"], "must end in one of"),
+        (["map", "import", "nothing.osm", "--format", "osm", "--no-explicit"], "lanelet2 only"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_code_2(argv, fragment, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
@@ -102,9 +105,13 @@ def test_out_through_a_file_fails_before_any_work(plus_csv, tmp_path, capsys):
     assert "is a file, not a folder" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["map", "check", "paper_intersection", "--tracks", "a.csv",
-                                   "--min-speed", "nan"],
-                                  ["map", "learn", "--csv", "a.csv", "--max-lines", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["map", "check", "paper_intersection", "--tracks", "a.csv", "--min-speed", "nan"],
+        ["map", "learn", "--csv", "a.csv", "--max-lines", "0"],
+    ],
+)
 def test_bad_option_values_exit_2_while_parsing(argv):
     with pytest.raises(SystemExit) as exc:
         main(argv)
@@ -123,8 +130,9 @@ def test_import_osm_writes_a_loadable_map_and_notes_dropped_parts(tmp_path, caps
     assert len(graph.connected_parts()) == 1 and "crosswalk" in {e.kind for e in graph.edges.values()}
     assert "note: " in text and "dropped" in text
     everything = tmp_path / "all.json"
-    assert main(["map", "import", str(osm), "--format", "osm", "--keep", "all", "--out",
-                 str(everything)]) == 0
+    assert (
+        main(["map", "import", str(osm), "--format", "osm", "--keep", "all", "--out", str(everything)]) == 0
+    )
     assert len(load_map(everything).connected_parts()) == 2
 
 

@@ -13,8 +13,24 @@ from scenarios.cli import main
 
 def test_predict_writes_picture_and_json(tmp_path, paper_predictor):
     png, js = tmp_path / "pred.png", tmp_path / "pred.json"
-    rc = main(["predict", "--map", "paper_intersection", "--state", "-3.5", "-10", "1", "1.5708",
-               "--horizon", "60", "--out", str(png), "--json", str(js)])
+    rc = main(
+        [
+            "predict",
+            "--map",
+            "paper_intersection",
+            "--state",
+            "-3.5",
+            "-10",
+            "1",
+            "1.5708",
+            "--horizon",
+            "60",
+            "--out",
+            str(png),
+            "--json",
+            str(js),
+        ]
+    )
     assert rc == 0 and png.stat().st_size > 10_000
     data = json.loads(js.read_text())
     assert data["schema"] == SCHEMA and data["horizon"] == 60
@@ -37,15 +53,18 @@ def test_no_command_prints_help(capsys):
     assert main([]) == 2
 
 
-@pytest.mark.parametrize("bad, fragment", [
-    (["predict", "--horizon", "x"], "expected an integer"),
-    (["predict", "--horizon", "0"], "must be in 1..1000"),
-    (["predict", "--horizon", "10000"], "must be in 1..1000"),
-    (["predict", "--every", "0"], "must be >= 1"),
-    (["predict", "--confidence", "1"], "in (0, 1)"),
-    (["predict", "--state", "0", "nan", "1", "0"], "must be finite"),
-    (["nosuchcommand"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "bad, fragment",
+    [
+        (["predict", "--horizon", "x"], "expected an integer"),
+        (["predict", "--horizon", "0"], "must be in 1..1000"),
+        (["predict", "--horizon", "10000"], "must be in 1..1000"),
+        (["predict", "--every", "0"], "must be >= 1"),
+        (["predict", "--confidence", "1"], "in (0, 1)"),
+        (["predict", "--state", "0", "nan", "1", "0"], "must be finite"),
+        (["nosuchcommand"], "invalid choice"),
+    ],
+)
 def test_bad_arguments_exit_2_while_parsing(bad, fragment, capsys):
     with pytest.raises(SystemExit) as exc:
         main(bad)
@@ -77,9 +96,26 @@ def test_predict_imm_with_a_history_file(tmp_path):
     ys = -12.0 + 0.12 * np.arange(21)  # walked north at 1.2 m/s for 2 s
     hist.write_text("x,y\n" + "\n".join(f"-3.5,{y:.3f}" for y in ys) + "\n")
     js = tmp_path / "pred.json"
-    rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--state", "-3.5",
-               f"{ys[-1]:.3f}", "1.2", "1.5708", "--horizon", "40", "--out",
-               str(tmp_path / "p.png"), "--json", str(js)])
+    rc = main(
+        [
+            "predict",
+            "--predictor",
+            "imm",
+            "--history",
+            str(hist),
+            "--state",
+            "-3.5",
+            f"{ys[-1]:.3f}",
+            "1.2",
+            "1.5708",
+            "--horizon",
+            "40",
+            "--out",
+            str(tmp_path / "p.png"),
+            "--json",
+            str(js),
+        ]
+    )
     assert rc == 0
     pred = prediction_from_dict(json.loads(js.read_text()))
     modes = {b.mode for b in pred.branches}
@@ -92,8 +128,7 @@ def test_predict_imm_with_a_history_file(tmp_path):
 def test_predict_imm_bad_history_row_is_named(tmp_path, capsys):
     hist = tmp_path / "past.csv"
     hist.write_text("x,y\n1.0,2.0\n1.0,oops\n")
-    rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--out",
-               str(tmp_path / "p.png")])
+    rc = main(["predict", "--predictor", "imm", "--history", str(hist), "--out", str(tmp_path / "p.png")])
     assert rc == 2
     assert "row 3" in capsys.readouterr().err
 
@@ -116,7 +151,8 @@ def test_compare_defaults_to_out_compare_not_docs(tmp_path, monkeypatch):
     from scenarios.outputs import prepare_output_dir
 
     assert prepare_output_dir(None, "compare", ["fig4_rl_vs_lqr.png"]) == tmp_path.joinpath(
-        "out", "compare").relative_to(tmp_path)
+        "out", "compare"
+    ).relative_to(tmp_path)
 
 
 def test_version_prints_the_installed_version(capsys):

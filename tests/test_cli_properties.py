@@ -12,23 +12,54 @@ from hypothesis import strategies as st
 
 from scenarios.cli import main
 
-BAD_NUMBERS = st.sampled_from(["nan", "inf", "-inf", "-1", "0", "1e400", "1e9", "abc", "", "0x10",
-                               "1,5", "--", "3.5", "2", "-0.0", "1e-9"])
+BAD_NUMBERS = st.sampled_from(
+    [
+        "nan",
+        "inf",
+        "-inf",
+        "-1",
+        "0",
+        "1e400",
+        "1e9",
+        "abc",
+        "",
+        "0x10",
+        "1,5",
+        "--",
+        "3.5",
+        "2",
+        "-0.0",
+        "1e-9",
+    ]
+)
 
 COMMANDS = [
-    ("predict", ["--horizon"]), ("predict", ["--every"]), ("predict", ["--confidence"]),
-    ("predict", ["--state", "-3.5", "-10", "{}", "1.57"]), ("predict", ["--imm-set"]),
-    ("predict", ["--map"]), ("map", ["check", "paper_intersection", "--min-speed"]),
-    ("map", ["learn", "--csv", "absent.csv", "--cell"]), ("map", ["learn", "--max-lines"]),
-    ("evaluate", ["--stride"]), ("evaluate", ["--max-starts-rl"]), ("evaluate", ["--horizons"]),
-    ("compare", ["--samples"]), ("compare", ["--alpha"]), ("demo", ["--every"]),
-    ("demo", ["--seed"]), ("scenario", ["sweep", "--seeds"]),
+    ("predict", ["--horizon"]),
+    ("predict", ["--every"]),
+    ("predict", ["--confidence"]),
+    ("predict", ["--state", "-3.5", "-10", "{}", "1.57"]),
+    ("predict", ["--imm-set"]),
+    ("predict", ["--map"]),
+    ("map", ["check", "paper_intersection", "--min-speed"]),
+    ("map", ["learn", "--csv", "absent.csv", "--cell"]),
+    ("map", ["learn", "--max-lines"]),
+    ("evaluate", ["--stride"]),
+    ("evaluate", ["--max-starts-rl"]),
+    ("evaluate", ["--horizons"]),
+    ("compare", ["--samples"]),
+    ("compare", ["--alpha"]),
+    ("demo", ["--every"]),
+    ("demo", ["--seed"]),
+    ("scenario", ["sweep", "--seeds"]),
 ]
 
 
 def _snapshot(folder):
-    return {p.relative_to(folder): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(folder): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -57,8 +88,10 @@ def test_random_bad_option_values_are_refused_cleanly(tmp_path, capsys, monkeypa
     assert rc == 0 or err.strip(), argv
     if heavy:  # the value is refused by its option's parser, or accepted (then the unknown flag)
         option = [p for p in parts if p.startswith("--")][-1]
-        assert rc == 2 and (f"argument {option}:" in err
-                            or "unrecognized arguments: --help-never" in err), (argv, err)
+        assert rc == 2 and (f"argument {option}:" in err or "unrecognized arguments: --help-never" in err), (
+            argv,
+            err,
+        )
     assert _snapshot(guard) == before
 
 

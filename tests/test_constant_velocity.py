@@ -26,11 +26,14 @@ def _van_loan(P0_cart: np.ndarray, q: float, t: float) -> np.ndarray:
     return Phi @ P0_cart @ Phi.T + Qd
 
 
-@pytest.mark.parametrize("state", [
-    [0.0, 0.0, 1.3, 0.0],
-    [-3.5, -10.0, 1.0, np.pi / 2],
-    [2.0, 5.0, 0.7, -2.4],
-])
+@pytest.mark.parametrize(
+    "state",
+    [
+        [0.0, 0.0, 1.3, 0.0],
+        [-3.5, -10.0, 1.0, np.pi / 2],
+        [2.0, 5.0, 0.7, -2.4],
+    ],
+)
 def test_mean_is_exact_straight_line(state):
     cv = ConstantVelocityPredictor(ts=0.1)
     pred = cv.predict(np.array(state), horizon=37)

@@ -29,8 +29,12 @@ _GRAPH = paper_intersection()
 
 def _rl(tmp_path_factory):
     cache = tmp_path_factory.mktemp("rl-cache")
-    return RLPredictor(_GRAPH, goals={"g": (10.0, 3.5), "N_w": (-3.5, 20.0)},
-                       grid_params=GridParams(resolution=0.5), cache_dir=cache)
+    return RLPredictor(
+        _GRAPH,
+        goals={"g": (10.0, 3.5), "N_w": (-3.5, 20.0)},
+        grid_params=GridParams(resolution=0.5),
+        cache_dir=cache,
+    )
 
 
 @pytest.fixture(scope="module", params=["lqr", "lqr-relinearised", "cv", "rl"])
@@ -55,8 +59,9 @@ def test_shapes_weights_and_initial_state(predictor, horizon):
     assert pred.means.shape == (pred.n_branches, horizon + 1, 4)
     assert pred.covs.shape == (pred.n_branches, horizon + 1, 4, 4)
     assert pred.weights.sum() == pytest.approx(1.0) and np.all(pred.weights >= 0)
-    np.testing.assert_allclose(pred.means[:, 0, :2], np.broadcast_to(X0_PAPER[:2], (pred.n_branches, 2)),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        pred.means[:, 0, :2], np.broadcast_to(X0_PAPER[:2], (pred.n_branches, 2)), atol=1e-9
+    )
     covs = pred.covs[:, 1:]
     np.testing.assert_allclose(covs, np.swapaxes(covs, -1, -2), atol=1e-10)
     assert np.linalg.eigvalsh(covs[..., :2, :2]).min() > 0
@@ -96,8 +101,11 @@ def _shipped_batch_predictors() -> dict[str, Callable[[], object]]:
 
 def _states_for(p) -> np.ndarray:
     if isinstance(p, LQRPredictor | FallbackPredictor):
-        return np.array([X0_PAPER, X0_PAPER + [0.0, 2.0, 0.3, 0.1], [30.0, 30.0, 1.0, 0.0]][
-            : 2 if isinstance(p, LQRPredictor) else 3])
+        return np.array(
+            [X0_PAPER, X0_PAPER + [0.0, 2.0, 0.3, 0.1], [30.0, 30.0, 1.0, 0.0]][
+                : 2 if isinstance(p, LQRPredictor) else 3
+            ]
+        )
     rng = np.random.default_rng(1)
     return np.column_stack([rng.uniform(-5, 5, (3, 2)), [1.0, 0.5, 1.4], [0.0, 1.5, -2.0]])
 

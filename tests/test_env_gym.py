@@ -25,8 +25,11 @@ from scenarios.env import ENV_ID, MAP_EXTENT, REWARD_WEIGHTS, PedestrianIntersec
 from scenarios.pedestrians import PedestrianTracks  # noqa: E402
 
 #: a pedestrian standing in the ego's lane 10 m ahead of its start (a scenario-file dict)
-STANDING_IN_LANE = {"name": "standing", "duration": 10.0,
-                    "pedestrians": [{"track_t": [0.0, 30.0], "track_xy": [[2.0, -36.0], [2.0, -36.0]]}]}
+STANDING_IN_LANE = {
+    "name": "standing",
+    "duration": 10.0,
+    "pedestrians": [{"track_t": [0.0, 30.0], "track_xy": [[2.0, -36.0], [2.0, -36.0]]}],
+}
 
 
 def make(scenario: object, **config: object) -> gym.Env:
@@ -84,8 +87,13 @@ def test_make_by_id_in_a_fresh_interpreter():
         "env2 = gym.make('pedmpc-intersection-v0', config={'scenario': 'empty'})\n"
         "print('made', env2.unwrapped.scenario.name)\n"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "SDL_VIDEODRIVER": "offscreen"})
+    run = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "SDL_VIDEODRIVER": "offscreen"},
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "made empty"
 
@@ -117,8 +125,9 @@ class _Captured(Exception):
     """Raised by the env's reset inside run_episode once its arguments are recorded."""
 
 
-@pytest.mark.parametrize(("name", "seed"), [("random_arrivals_straight", 0), ("group_crossing", 3),
-                                            ("late_starter", 11)])
+@pytest.mark.parametrize(
+    ("name", "seed"), [("random_arrivals_straight", 0), ("group_crossing", 3), ("late_starter", 11)]
+)
 def test_reset_spawns_the_tracks_run_episode_builds(monkeypatch, planner, name, seed):
     captured = {}
     real_make_env = pedenv.make_env
@@ -154,8 +163,7 @@ def test_reset_spawns_the_tracks_run_episode_builds(monkeypatch, planner, name, 
 
 def test_replaying_run_episode_controls_reproduces_its_states(planner):
     # with highway-env's random cars too: a car spawned after a step is seen at the next one
-    scenario = dataclasses.replace(load_scenario("cross_traffic"), duration=2.0,
-                                   random_traffic=0.6)
+    scenario = dataclasses.replace(load_scenario("cross_traffic"), duration=2.0, random_traffic=0.6)
     episode = run_episode(scenario, "cv", planner, seed=2, log_predictions=False)
     assert episode.vehicles[-1, :, 0].sum() > episode.vehicles[0, :, 0].sum()
     env = make(scenario)
@@ -177,10 +185,13 @@ def test_given_tracks_replace_the_seeded_ones():
         env.reset(options={"pedestrians": given.states})
 
 
-@pytest.mark.parametrize(("name", "config"), [
-    ("cross_traffic", {"spawn_probability": 0.6}),  # IDM cars and highway-env's random ones
-    ("several_pedestrians", {}),
-])
+@pytest.mark.parametrize(
+    ("name", "config"),
+    [
+        ("cross_traffic", {"spawn_probability": 0.6}),  # IDM cars and highway-env's random ones
+        ("several_pedestrians", {}),
+    ],
+)
 def test_step_control_simulates_what_step_does(monkeypatch, name, config):
     """The planner's lean step with the lazily located ego lane gives the states, traffic and
     random draws of ``step`` with highway-env's own ego (its lane searched every frame)."""
@@ -200,8 +211,7 @@ def test_step_control_simulates_what_step_does(monkeypatch, name, config):
         ego, vehicles = base(lean).step_control(a, delta)
         np.testing.assert_array_equal(ego, obs["ego"])
         np.testing.assert_array_equal(vehicles, obs["vehicles"])
-        np.testing.assert_array_equal(base(lean).observation_type.observe_pedestrians(),
-                                      obs["pedestrians"])
+        np.testing.assert_array_equal(base(lean).observation_type.observe_pedestrians(), obs["pedestrians"])
         ego = base(lean).vehicle
         assert isinstance(ego, pedenv.EgoVehicle)
         eager = ego.road.network.get_closest_lane_index(ego.position, ego.heading)
@@ -215,10 +225,13 @@ def test_step_control_simulates_what_step_does(monkeypatch, name, config):
 
 
 # --------------------------------------------------------------------------- episode end
-@pytest.mark.parametrize(("scenario", "config", "steps"), [
-    ("empty", {"duration": 1.0}, 10),
-    ({"name": "short", "duration": 1.5}, {}, 15),
-])
+@pytest.mark.parametrize(
+    ("scenario", "config", "steps"),
+    [
+        ("empty", {"duration": 1.0}, 10),
+        ({"name": "short", "duration": 1.5}, {}, 15),
+    ],
+)
 def test_truncated_when_the_duration_is_over(scenario, config, steps):
     env = make(scenario, **config)
     env.reset(seed=0)

@@ -22,9 +22,11 @@ from prediction.evaluation.metrics import ade_fde
 from tests.conftest import data_root
 
 DATA = data_root()
-no_data = pytest.mark.skipif(not (DATA / "eth_ucy").is_dir(),
-                             reason=f"ETH/UCY data not found at {DATA / 'eth_ucy'} (set PEDMPC_DATA or "
-                                    "put the shared data at ../shared/data)")
+no_data = pytest.mark.skipif(
+    not (DATA / "eth_ucy").is_dir(),
+    reason=f"ETH/UCY data not found at {DATA / 'eth_ucy'} (set PEDMPC_DATA or "
+    "put the shared data at ../shared/data)",
+)
 
 
 def _rows() -> np.ndarray:

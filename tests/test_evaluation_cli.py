@@ -23,8 +23,7 @@ def _write_csv(path) -> None:
     for i in range(4):
         for k in range(80):  # 8 s at 10 Hz walking north on the south arm's west sidewalk
             t = 0.1 * k
-            rows.append(f"p{i},{t:.2f},{-3.5 + 0.05 * math.sin(t + i):.4f},"
-                        f"{-18 + 1.2 * t:.4f},c{i % 2}")
+            rows.append(f"p{i},{t:.2f},{-3.5 + 0.05 * math.sin(t + i):.4f},{-18 + 1.2 * t:.4f},c{i % 2}")
     path.write_text("\n".join(rows) + "\n")
 
 
@@ -33,9 +32,26 @@ def test_evaluate_generic_csv_with_map_file(tmp_path, capsys):
     _write_csv(csv_path)
     map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
     out = tmp_path / "out"
-    rc = main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
-               "lqr,cv", "--horizons", "1,2,...,4", "--stride", "1.0", "--out", str(out),
-               "--no-progress", "--figures", str(tmp_path / "fig")])
+    rc = main(
+        [
+            "evaluate",
+            "--csv",
+            str(csv_path),
+            "--map",
+            str(map_path),
+            "--predictors",
+            "lqr,cv",
+            "--horizons",
+            "1,2,...,4",
+            "--stride",
+            "1.0",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--figures",
+            str(tmp_path / "fig"),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "| lqr | 1 |" in text and "| cv | 4 |" in text
@@ -49,8 +65,18 @@ def test_evaluate_generic_csv_with_map_file(tmp_path, capsys):
 
 
 def test_evaluate_missing_csv_is_a_clear_error(tmp_path, capsys):
-    rc = main(["evaluate", "--csv", str(tmp_path / "absent.csv"), "--predictors", "cv",
-               "--out", str(tmp_path / "o"), "--no-progress"])
+    rc = main(
+        [
+            "evaluate",
+            "--csv",
+            str(tmp_path / "absent.csv"),
+            "--predictors",
+            "cv",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-progress",
+        ]
+    )
     assert rc == 2
     assert "absent.csv" in capsys.readouterr().err
 
@@ -60,13 +86,29 @@ def test_evaluate_imm_on_a_generic_csv(tmp_path):
     _write_csv(csv_path)
     map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
     out = tmp_path / "out"
-    rc = main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
-               "imm,cv", "--horizons", "1,2,3", "--stride", "1.0", "--out", str(out),
-               "--no-progress"])
+    rc = main(
+        [
+            "evaluate",
+            "--csv",
+            str(csv_path),
+            "--map",
+            str(map_path),
+            "--predictors",
+            "imm,cv",
+            "--horizons",
+            "1,2,3",
+            "--stride",
+            "1.0",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
-    mix = {(r["predictor"], r["horizon_s"]): r for r in rows
-           if r["mode"] == "mixture" and r["subset"] == "all"}
+    mix = {
+        (r["predictor"], r["horizon_s"]): r for r in rows if r["mode"] == "mixture" and r["subset"] == "all"
+    }
     assert {("imm", 1.0), ("imm", 3.0), ("cv", 3.0)} <= set(mix)
     # straight walkers along a strip: the multi-mode mixture is no worse than cv
     for h in (1.0, 2.0, 3.0):
@@ -78,8 +120,23 @@ def _run(tmp_path, csv_text, *extra):
     csv_path = tmp_path / "t.csv"
     csv_path.write_text(csv_text)
     map_path = save_map(paper_intersection(), tmp_path / "m.json")
-    return main(["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors", "cv",
-                 "--horizons", "1,2", "--out", str(tmp_path / "res"), "--no-progress", *extra])
+    return main(
+        [
+            "evaluate",
+            "--csv",
+            str(csv_path),
+            "--map",
+            str(map_path),
+            "--predictors",
+            "cv",
+            "--horizons",
+            "1,2",
+            "--out",
+            str(tmp_path / "res"),
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 def test_earlier_results_are_never_replaced_by_a_failed_or_silent_run(tmp_path, capsys):
@@ -94,18 +151,26 @@ def test_earlier_results_are_never_replaced_by_a_failed_or_silent_run(tmp_path, 
     assert (tmp_path / "res" / "results.json").read_bytes() == before
 
 
-@pytest.mark.parametrize("csv_text, extra, fragment", [
-    ("track_id,t,x,y\n", (), "no data rows after its header"),
-    ("track_id,t,x,y\n" + "".join(f"a,{100 * k},-3.5,{-18 + 0.1 * k}\n" for k in range(40)), (),
-     "times look like milliseconds"),
-    ("track_id,t,x,y\na,0,-3.5,-18\na,0.1,-3.5,oops\n", (), "line 3 column 'y'"),
-    ("track_id,t,x,y\n" + "".join(f"a,{0.1 * k:.1f},1e7,1e7\n" for k in range(80)), (),
-     "farther than max_off_map_m = 10 m"),
-    ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "0"), "--stride: must be a finite number"),
-    ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "-1"), "--stride: must be a finite number"),
-])
-def test_bad_tracks_and_options_exit_2_naming_the_problem(tmp_path, capsys, csv_text, extra,
-                                                           fragment):
+@pytest.mark.parametrize(
+    "csv_text, extra, fragment",
+    [
+        ("track_id,t,x,y\n", (), "no data rows after its header"),
+        (
+            "track_id,t,x,y\n" + "".join(f"a,{100 * k},-3.5,{-18 + 0.1 * k}\n" for k in range(40)),
+            (),
+            "times look like milliseconds",
+        ),
+        ("track_id,t,x,y\na,0,-3.5,-18\na,0.1,-3.5,oops\n", (), "line 3 column 'y'"),
+        (
+            "track_id,t,x,y\n" + "".join(f"a,{0.1 * k:.1f},1e7,1e7\n" for k in range(80)),
+            (),
+            "farther than max_off_map_m = 10 m",
+        ),
+        ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "0"), "--stride: must be a finite number"),
+        ("track_id,t,x,y\na,0,-3.5,-18\n", ("--stride", "-1"), "--stride: must be a finite number"),
+    ],
+)
+def test_bad_tracks_and_options_exit_2_naming_the_problem(tmp_path, capsys, csv_text, extra, fragment):
     try:
         rc = _run(tmp_path, csv_text, *extra)
     except SystemExit as exc:  # option values are refused by the parser
@@ -117,22 +182,40 @@ def test_bad_tracks_and_options_exit_2_naming_the_problem(tmp_path, capsys, csv_
 
 
 def _cli(args: list[str], cwd: Path, *, hide_ray: bool) -> subprocess.CompletedProcess:
-    code = ("import sys\n" + ("sys.modules['ray'] = None\n" if hide_ray else "")
-            + "from scenarios.cli import main\nrc = main(sys.argv[1:])\n"
-            + "print('RAY IMPORTED' if sys.modules.get('ray') else 'no ray', file=sys.stderr)\n"
-            + "sys.exit(rc)\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    code = (
+        "import sys\n"
+        + ("sys.modules['ray'] = None\n" if hide_ray else "")
+        + "from scenarios.cli import main\nrc = main(sys.argv[1:])\n"
+        + "print('RAY IMPORTED' if sys.modules.get('ray') else 'no ray', file=sys.stderr)\n"
+        + "sys.exit(rc)\n"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    }
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 def test_the_backend_is_checked_first_and_local_workers_give_the_same_numbers(tmp_path):
     csv_path = tmp_path / "tracks.csv"
     _write_csv(csv_path)
     map_path = save_map(paper_intersection(), tmp_path / "my_map.json")
-    base = ["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors", "lqr,cv",
-            "--horizons", "1,2,3", "--stride", "0.5", "--no-progress"]
+    base = [
+        "evaluate",
+        "--csv",
+        str(csv_path),
+        "--map",
+        str(map_path),
+        "--predictors",
+        "lqr,cv",
+        "--horizons",
+        "1,2,3",
+        "--stride",
+        "0.5",
+        "--no-progress",
+    ]
     proc = _cli([*base, "--backend", "ray", "--out", "r"], tmp_path, hide_ray=True)
     assert proc.returncode == 2, proc.stderr
     assert "--backend ray needs Ray" in proc.stderr and "pedmpc[cluster]" in proc.stderr

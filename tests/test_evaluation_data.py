@@ -17,8 +17,11 @@ from tests.conftest import data_root
 DATA = data_root()
 pytestmark = [
     pytest.mark.data,
-    pytest.mark.skipif(not DATA.is_dir(), reason=f"real pedestrian data not found at {DATA} "
-                       "(set PEDMPC_DATA or put the shared data at ../shared/data)"),
+    pytest.mark.skipif(
+        not DATA.is_dir(),
+        reason=f"real pedestrian data not found at {DATA} "
+        "(set PEDMPC_DATA or put the shared data at ../shared/data)",
+    ),
 ]
 
 
@@ -68,8 +71,12 @@ def test_dut_units_frames_and_counts(dut):
     share = np.mean(["road_crossing" in t.labels for t in dut])
     assert share == pytest.approx(0.24, abs=0.02)  # README: 24 % cross the centre band
     # time base: clip 01 lasts (last frame - first frame) / 23.976 s
-    raw = np.loadtxt(DATA / "dut/trajectories_filtered/intersection_01_traj_ped_filtered.csv",
-                     delimiter=",", skiprows=1, usecols=(1,))
+    raw = np.loadtxt(
+        DATA / "dut/trajectories_filtered/intersection_01_traj_ped_filtered.csv",
+        delimiter=",",
+        skiprows=1,
+        usecols=(1,),
+    )
     span = (raw.max() - raw.min()) / DUT_FPS
     c1 = [t for t in dut if t.clip == "intersection_01"]
     assert max(t.t[-1] for t in c1) - min(t.t[0] for t in c1) == pytest.approx(span, abs=0.11)
@@ -85,8 +92,9 @@ def test_dut_alignment_is_reproducible_and_applied():
         assert est[clip] == pytest.approx((ox, oy), abs=0.06), clip
     raw = load_dut(DATA, clips=["intersection_10"], align=False)
     ali = load_dut(DATA, clips=["intersection_10"])
-    np.testing.assert_allclose(ali[0].xy - raw[0].xy, np.broadcast_to(
-        shipped["intersection_10"], raw[0].xy.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        ali[0].xy - raw[0].xy, np.broadcast_to(shipped["intersection_10"], raw[0].xy.shape), atol=1e-9
+    )
 
 
 def test_dut_map_fits_the_tracks(dut, dut_graph):
@@ -109,15 +117,15 @@ def clip03_result(dut, dut_graph):
 
     tracks = [t for t in dut if t.clip == "intersection_03"]
     cfg = EvaluationConfig(horizons_s=(1.0, 3.0), stride_s=1.0)
-    return evaluate(tracks, build_predictors(["lqr", "cv"], dut_graph), graph=dut_graph,
-                    config=cfg, progress=False)
+    return evaluate(
+        tracks, build_predictors(["lqr", "cv"], dut_graph), graph=dut_graph, config=cfg, progress=False
+    )
 
 
 def test_dut_runner_smoke(clip03_result):
     res, cfg = clip03_result, clip03_result.config
     subsets = {r["subset"] for r in res.rows}
-    assert {"all", "road_crossing"} <= subsets <= {"all", "road_crossing", "standing", "fast",
-                                                   "off_map"}
+    assert {"all", "road_crossing"} <= subsets <= {"all", "road_crossing", "standing", "fast", "off_map"}
     lqr_rows = res.select(predictor="lqr")
     assert {r["horizon_s"] for r in lqr_rows} == set(cfg.horizons_s)
     for r in lqr_rows:
@@ -139,11 +147,20 @@ def test_documentation_figures_are_drawn(dut, dut_graph, clip03_result, tmp_path
     example = waiting_example(dut)
     assert example is not None
     track, step = example
-    imm = draw_imm_figures(clip03_result.rows, tmp_path, prefix="imm", subsets=["all", "road_crossing"],
-                           predictors=("lqr", "cv"),
-                           example=(IMMPredictor(dut_graph, imm_params("dut")), track, step, dut_graph))
-    assert [p.name for p in cv + imm] == ["cv_before_after.png", "imm_curves_mixture.png",
-                                          "imm_curves_pruned.png", "imm_waiting_pedestrian.png"]
+    imm = draw_imm_figures(
+        clip03_result.rows,
+        tmp_path,
+        prefix="imm",
+        subsets=["all", "road_crossing"],
+        predictors=("lqr", "cv"),
+        example=(IMMPredictor(dut_graph, imm_params("dut")), track, step, dut_graph),
+    )
+    assert [p.name for p in cv + imm] == [
+        "cv_before_after.png",
+        "imm_curves_mixture.png",
+        "imm_curves_pruned.png",
+        "imm_waiting_pedestrian.png",
+    ]
     for p in (overlay, *cv, *imm):
         assert p.stat().st_size > 10_000, p
 
@@ -155,9 +172,12 @@ def test_citr_units_and_counts():
     tracks = load_citr(DATA)
     assert len(tracks) == 318  # README: 318 pedestrian trajectories
     assert _mean_speed(tracks) == pytest.approx(1.24, abs=0.03)
-    raw = np.loadtxt(DATA / "citr/trajectories_filtered/p2p_uni/"
-                     "unidirection_no_vehicle_01_traj_ped_filtered.csv",
-                     delimiter=",", skiprows=1, usecols=(0, 1))
+    raw = np.loadtxt(
+        DATA / "citr/trajectories_filtered/p2p_uni/unidirection_no_vehicle_01_traj_ped_filtered.csv",
+        delimiter=",",
+        skiprows=1,
+        usecols=(0, 1),
+    )
     first = raw[raw[:, 0] == raw[0, 0], 1]
     t = next(t for t in tracks if t.clip == "p2p_uni/unidirection_no_vehicle_01")
     assert t.t[0] == pytest.approx(first.min() / CITR_FPS, abs=0.1)
@@ -211,8 +231,9 @@ def test_imm_beats_constant_velocity_on_a_dut_clip(dut, dut_graph):
 
     tracks = [t for t in dut if t.clip in ("intersection_03", "intersection_07")]
     ident = identified_set("dut")
-    preds = build_predictors(["imm", "cv"], dut_graph, cv_accel_noise=ident.cv_accel_noise,
-                             cv_initial_cov=ident.cv_initial_cov)
+    preds = build_predictors(
+        ["imm", "cv"], dut_graph, cv_accel_noise=ident.cv_accel_noise, cv_initial_cov=ident.cv_initial_cov
+    )
     cfg = EvaluationConfig(horizons_s=(1.0, 3.0, 5.0), stride_s=1.0, modes=("mixture",))
     res = evaluate(tracks, preds, graph=dut_graph, config=cfg, progress=False)
     rows = {(r["predictor"], r["horizon_s"]): r for r in res.select(mode="mixture")}

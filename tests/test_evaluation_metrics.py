@@ -85,8 +85,9 @@ def test_score_horizon_single_branch():
     rng = np.random.default_rng(1)
     n = 5000
     meas = rng.standard_normal((n, 2)) * 0.5 + [0.2, 0.0]
-    s = M.score_horizon(meas, np.zeros((n, 1, 2)), np.tile(0.25 * np.eye(2), (n, 1, 1, 1)),
-                        np.ones((n, 1)), horizon_s=1.0)
+    s = M.score_horizon(
+        meas, np.zeros((n, 1, 2)), np.tile(0.25 * np.eye(2), (n, 1, 1, 1)), np.ones((n, 1)), horizon_s=1.0
+    )
     assert s.n == n
     assert s.mean_error_x == pytest.approx(0.2, abs=0.03)
     assert s.l2 == pytest.approx(0.2, abs=0.03)
@@ -187,8 +188,7 @@ def _straight_tracks(n: int = 6):
 def test_runner_constant_velocity_is_exact_on_straight_tracks():
     tracks = _straight_tracks()
     cfg = EvaluationConfig(horizons_s=(1.0, 3.0), stride_s=1.0)
-    res = evaluate(tracks, {"cv": ConstantVelocityPredictor(0.1, 0.3)}, config=cfg,
-                   progress=False)
+    res = evaluate(tracks, {"cv": ConstantVelocityPredictor(0.1, 0.3)}, config=cfg, progress=False)
     rows = res.select(mode="pruned")
     assert [r["horizon_s"] for r in rows] == [1.0, 3.0]
     for r in rows:
@@ -216,9 +216,13 @@ def test_runner_counts_off_map_start_points():
     lqr = LQRPredictor(g, off_map="nearest")
     res = evaluate([on, off], {"lqr": lqr}, graph=g, config=cfg, progress=False)
     assert res.n_off_map == res.n_start_points // 2
-    skipped = evaluate([on, off], {"lqr": lqr}, graph=g,
-                       config=EvaluationConfig(horizons_s=(1.0,), stride_s=1.0, off_map="skip"),
-                       progress=False)
+    skipped = evaluate(
+        [on, off],
+        {"lqr": lqr},
+        graph=g,
+        config=EvaluationConfig(horizons_s=(1.0,), stride_s=1.0, off_map="skip"),
+        progress=False,
+    )
     assert skipped.select()[0]["n"] == res.select()[0]["n"] - res.n_off_map
 
 
@@ -242,8 +246,9 @@ def test_fit_scales_recovers_calibrated_scale():
     unit = np.tile(np.eye(2), (n, 1, 1, 1, 1))
     pa = Collected(means, unit, np.ones((n, 1)), np.zeros((n, 1)))
     pb = Collected(means, unit * 1e-6, np.ones((n, 1)), np.zeros((n, 1)))
-    fit = fit_scales(pa, pb, [z], [np.ones(n, bool)], np.geomspace(0.01, 10, 16),
-                     target_coverage=0.98, refine=2)
+    fit = fit_scales(
+        pa, pb, [z], [np.ones(n, bool)], np.geomspace(0.01, 10, 16), target_coverage=0.98, refine=2
+    )
     assert fit.feasible and fit.coverage[0] >= 0.98
     assert s_true * 0.8 < fit.a < s_true * 1.6
 

@@ -25,8 +25,7 @@ def _walker(i: int, start, velocity, seconds: float, wait_s: float = 0.0, seed: 
     t = np.arange(0.0, wait_s + seconds, 0.1)
     moving = np.clip(t - wait_s, 0.0, None)
     xy = np.asarray(start, float) + moving[:, None] * np.asarray(velocity, float)
-    return make_track(f"syn/{i}", t, xy + rng.normal(0, 0.005, xy.shape), dataset="syn",
-                      clip=f"c{i % 4}")
+    return make_track(f"syn/{i}", t, xy + rng.normal(0, 0.005, xy.shape), dataset="syn", clip=f"c{i % 4}")
 
 
 def _tracks():
@@ -39,8 +38,7 @@ def _tracks():
             north = _walker(i, [0.2, -12.0], [0.0, v], 12.0 / v)
             east = _walker(i, north.xy[-1], [v, 0.0], 8.0)
             xy = np.vstack([north.xy, east.xy[1:]])
-            out.append(make_track(f"syn/{i}", 0.1 * np.arange(len(xy)), xy, dataset="syn",
-                                  clip=f"c{i % 4}"))
+            out.append(make_track(f"syn/{i}", 0.1 * np.arange(len(xy)), xy, dataset="syn", clip=f"c{i % 4}"))
     for i in range(12, 16):  # wait at the kerb 3 s, then walk west
         out.append(_walker(i, [-3.0, 0.2], [-1.2, 0.0], 8.0, wait_s=3.0))
     return out
@@ -64,8 +62,12 @@ def test_closed_forms_recover_known_values():
 
 def test_fit_is_reproducible_and_ships_its_provenance():
     tracks = _tracks()
-    cfg = IMMFitConfig(horizons_s=(1.0, 2.0), stride_s=1.0, passes=1,
-                       candidates={"graph_noise": (0.5, 1.0), "prior_free": (0.1, 0.35)})
+    cfg = IMMFitConfig(
+        horizons_s=(1.0, 2.0),
+        stride_s=1.0,
+        passes=1,
+        candidates={"graph_noise": (0.5, 1.0), "prior_free": (0.1, 0.35)},
+    )
     a = fit_imm(tracks, plus_graph(), config=cfg, progress=False)
     b = fit_imm(tracks, plus_graph(), config=cfg, progress=False)
     assert a.params.to_dict() == b.params.to_dict()
@@ -74,8 +76,7 @@ def test_fit_is_reproducible_and_ships_its_provenance():
     objs = [r["objective"] for r in a.trace]
     assert a.provenance["objective"] == pytest.approx(min(objs))
     assert a.provenance["n_tracks"] == len(tracks) and "criterion" in a.provenance
-    assert a.params.startup_rate == pytest.approx(
-        a.provenance["closed_form"]["startup"]["rate"], rel=1e-3)
+    assert a.params.startup_rate == pytest.approx(a.provenance["closed_form"]["startup"]["rate"], rel=1e-3)
 
 
 def test_shipped_sets_load_with_their_provenance():

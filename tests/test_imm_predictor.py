@@ -17,8 +17,7 @@ from prediction.imm import IMMParams, IMMPredictor, startup_schedule
 
 def plus_graph(width: float = 2.0) -> WalkGraph:
     """Two straight 40 m corridors crossing at the origin, both directions."""
-    nodes = [Node("C", 0, 0), Node("N", 0, 20), Node("S", 0, -20), Node("E", 20, 0),
-             Node("W", -20, 0)]
+    nodes = [Node("C", 0, 0), Node("N", 0, 20), Node("S", 0, -20), Node("E", 20, 0), Node("W", -20, 0)]
     edges = []
     for arm in "NSEW":
         edges += [Edge(f"C->{arm}", "C", arm, width), Edge(f"{arm}->C", arm, "C", width)]
@@ -66,12 +65,11 @@ def test_standing_pedestrian_stays_while_startups_grow_at_the_rate(graph):
         w = sum(b.weight for b in starts if _onset(b) == k_on)
         assert w / w_stand_mode == pytest.approx(p, rel=1e-3)
     # cumulative start-up probability by the end of the bins: 1 - exp(-rate * 6 s)
-    assert sum(b.weight for b in starts) / w_stand_mode == pytest.approx(
-        1 - math.exp(-0.2 * 6.0), rel=1e-3)
+    assert sum(b.weight for b in starts) / w_stand_mode == pytest.approx(1 - math.exp(-0.2 * 6.0), rel=1e-3)
     # a start-up branch waits, then walks
     b = starts[0]
     k = _onset(b)
-    np.testing.assert_allclose(b.means[:k + 1, :2], np.repeat(hist[-1:], k + 1, axis=0))
+    np.testing.assert_allclose(b.means[: k + 1, :2], np.repeat(hist[-1:], k + 1, axis=0))
     assert np.hypot(*(b.means[-1, :2] - hist[-1])) > 1.0
 
 
@@ -87,8 +85,7 @@ def test_free_mode_reproduces_constant_velocity(graph):
     free = next(b for b in pred.branches if b.mode == "free")
     # its acceleration noise grows with the speed above the map's: (1.4 / 1.25)^2
     q = params.free_accel_noise * (1.4 / params.map_speed) ** params.noise_speed_exponent
-    cv = ConstantVelocityPredictor(0.1, q, initial_cov=params.free_initial_cov).predict(
-        state, horizon=40)
+    cv = ConstantVelocityPredictor(0.1, q, initial_cov=params.free_initial_cov).predict(state, horizon=40)
     np.testing.assert_allclose(free.means, cv.branches[0].means, atol=1e-12)
     np.testing.assert_allclose(free.covs, cv.branches[0].covs, atol=1e-12)
 
@@ -123,8 +120,14 @@ def test_turning_walker_moves_weight_to_the_turn(graph):
 
 
 @settings(max_examples=40, deadline=None)
-@given(x=st.floats(-25, 25), y=st.floats(-25, 25), v=st.floats(0, 2.5),
-       th=st.floats(-math.pi, math.pi), n=st.integers(0, 25), nan_at=st.integers(-1, 24))
+@given(
+    x=st.floats(-25, 25),
+    y=st.floats(-25, 25),
+    v=st.floats(0, 2.5),
+    th=st.floats(-math.pi, math.pi),
+    n=st.integers(0, 25),
+    nan_at=st.integers(-1, 24),
+)
 def test_weights_sum_to_one_and_respect_the_floor(x, y, v, th, n, nan_at):
     graph = plus_graph()
     params = IMMParams(weight_floor=0.002)
@@ -132,8 +135,7 @@ def test_weights_sum_to_one_and_respect_the_floor(x, y, v, th, n, nan_at):
     hist = hist - hist[-1] + [x, y] if n else hist
     if 0 <= nan_at < n:
         hist[nan_at] = np.nan
-    pred = IMMPredictor(graph, params).predict([x, y, v, th], horizon=30,
-                                               history=hist if n else None)
+    pred = IMMPredictor(graph, params).predict([x, y, v, th], horizon=30, history=hist if n else None)
     w = pred.weights
     assert w.sum() == pytest.approx(1.0, abs=1e-12)
     assert w.min() >= min(params.weight_floor, 0.5 / len(w)) - 1e-15
@@ -212,8 +214,10 @@ def test_params_validation_and_round_trip():
         IMMParams(lateral_keep=1.5)
 
 
-@pytest.mark.skipif(not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
-                    reason="numba not installed (pedmpc[fast])")
+@pytest.mark.skipif(
+    not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
+    reason="numba not installed (pedmpc[fast])",
+)
 def test_compiled_filter_equals_numpy(graph):
     from prediction.imm import ModeEvidence
 
@@ -237,14 +241,15 @@ def test_compiled_filter_equals_numpy(graph):
     np.testing.assert_array_equal(a.n_obs, b.n_obs)
 
 
-@pytest.mark.skipif(not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
-                    reason="numba not installed (pedmpc[fast])")
+@pytest.mark.skipif(
+    not __import__("prediction._kernel", fromlist=["HAVE_NUMBA"]).HAVE_NUMBA,
+    reason="numba not installed (pedmpc[fast])",
+)
 def test_compiled_free_moments_equal_numpy():
     from prediction.imm import free_moments
 
     rng = np.random.default_rng(2)
-    states = np.column_stack([rng.normal(size=(9, 2)), rng.uniform(0, 2, 9),
-                              rng.uniform(-3, 3, 9)])
+    states = np.column_stack([rng.normal(size=(9, 2)), rng.uniform(0, 2, 9), rng.uniform(-3, 3, 9)])
     a = rng.normal(size=(9, 4, 4))
     cov = 0.01 * a @ a.transpose(0, 2, 1)
     q = rng.uniform(0, 0.3, 9)
@@ -267,5 +272,4 @@ def test_tracker_predicts_through_missing_samples(graph):
         np.testing.assert_allclose(state, [0.2, -5 + 0.12 * 9, 1.2, math.pi / 2], atol=1e-9)
         pred = tr.predict(20)
         assert pred is not None
-        assert all(np.all(np.isfinite(b.means)) and np.all(np.isfinite(b.covs))
-                   for b in pred.branches)
+        assert all(np.all(np.isfinite(b.means)) and np.all(np.isfinite(b.covs)) for b in pred.branches)

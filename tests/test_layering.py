@@ -42,18 +42,22 @@ def _sources(package: str) -> list[Path]:
 def test_lower_layers_do_not_import_upper_ones(package):
     sources = _sources(package)
     assert len(sources) > 10  # the package's modules were found
-    bad = [f"{path.relative_to(REPO)}:{line}: imports {module}"
-           for path in sources for line, module in imported_modules(path)
-           if module.split(".")[0] in FORBIDDEN[package]]
+    bad = [
+        f"{path.relative_to(REPO)}:{line}: imports {module}"
+        for path in sources
+        for line, module in imported_modules(path)
+        if module.split(".")[0] in FORBIDDEN[package]
+    ]
     assert bad == []
 
 
 def test_the_scan_sees_lazy_relative_and_type_checking_imports(tmp_path):
     sample = tmp_path / "prediction" / "evaluation" / "sample.py"
     sample.parent.mkdir(parents=True)
-    sample.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
-                      "    import scenarios.sweep\ndef f():\n    from planner import mpc\n"
-                      "    from . import runner\n    from ..graph import WalkGraph\n")
+    sample.write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+        "    import scenarios.sweep\ndef f():\n    from planner import mpc\n"
+        "    from . import runner\n    from ..graph import WalkGraph\n"
+    )
     found = [m for _, m in imported_modules(sample, tmp_path)]
-    assert found == ["typing", "scenarios.sweep", "planner", "prediction.evaluation",
-                     "prediction.graph"]
+    assert found == ["typing", "scenarios.sweep", "planner", "prediction.evaluation", "prediction.graph"]

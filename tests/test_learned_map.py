@@ -43,8 +43,9 @@ def corridor(start, end, n, *, width=WIDTH, reverse_share=0.5, seed=0, prefix="c
 @pytest.fixture(scope="module")
 def plus_tracks() -> list[Track]:
     """Two 30 m corridors crossing at the origin (along x and along y), walked both ways."""
-    return (corridor((-15, 0), (15, 0), 60, seed=1, prefix="x")
-            + corridor((0, -15), (0, 15), 60, seed=2, prefix="y"))
+    return corridor((-15, 0), (15, 0), 60, seed=1, prefix="x") + corridor(
+        (0, -15), (0, 15), 60, seed=2, prefix="y"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -96,8 +97,9 @@ def test_plus_intersection_recovers_the_two_corridors(plus_graph, plus_tracks):
 
 
 def test_t_junction_is_joined_where_the_side_corridor_ends():
-    tracks = (corridor((-15, 0), (15, 0), 60, seed=3, prefix="main")
-              + corridor((0, 2.5), (0, 18), 40, seed=4, prefix="side"))
+    tracks = corridor((-15, 0), (15, 0), 60, seed=3, prefix="main") + corridor(
+        (0, 2.5), (0, 18), 40, seed=4, prefix="side"
+    )
     g = learn_walk_graph(tracks)
     assert len(g.connected_parts()) == 1
     degree = {n: sum(n in (e.start, e.end) for e in g.edges.values()) for n in g.nodes}
@@ -108,7 +110,8 @@ def test_t_junction_is_joined_where_the_side_corridor_ends():
 
 def test_far_away_corridor_is_dropped_and_result_connected():
     tracks = corridor((-15, 0), (15, 0), 60, seed=5, prefix="a") + corridor(
-        (-15, 40), (15, 40), 20, seed=6, prefix="b")
+        (-15, 40), (15, 40), 20, seed=6, prefix="b"
+    )
     g = learn_walk_graph(tracks, max_link=8.0)
     assert len(g.connected_parts()) == 1
     assert all(abs(n.y) < 1.0 for n in g.nodes.values())  # only the busier corridor is kept
@@ -116,7 +119,8 @@ def test_far_away_corridor_is_dropped_and_result_connected():
 
 def test_parallel_corridors_within_max_link_are_linked():
     tracks = corridor((-15, 0), (15, 0), 60, seed=7, prefix="a") + corridor(
-        (-15, 7), (15, 7), 40, seed=8, prefix="b")
+        (-15, 7), (15, 7), 40, seed=8, prefix="b"
+    )
     g = learn_walk_graph(tracks, max_link=8.0)
     ys = sorted({round(n.y) for n in g.nodes.values()})
     assert ys == [0, 7] and len(g.connected_parts()) == 1
@@ -141,8 +145,9 @@ def test_reverse_edge_needs_min_direction_share(reverse_share, n_edges):
 
 def test_sink_junction_gets_a_way_out():
     # two one-way corridors that both end at the same corner: nobody is seen leaving it
-    tracks = (corridor((-15, 0), (0, 0), 40, reverse_share=0.0, seed=11, prefix="w")
-              + corridor((0, 15), (0, 0), 40, reverse_share=0.0, seed=12, prefix="n"))
+    tracks = corridor((-15, 0), (0, 0), 40, reverse_share=0.0, seed=11, prefix="w") + corridor(
+        (0, 15), (0, 0), 40, reverse_share=0.0, seed=12, prefix="n"
+    )
     g = learn_walk_graph(tracks)
     assert len(g.connected_parts()) == 1
     assert_no_dead_end_inside(g)
@@ -181,8 +186,10 @@ def test_erratic_tracks_have_no_straight_piece():
         learn_walk_graph([make_track("circle", t, xy)])
 
 
-@pytest.mark.parametrize("kw", [{"cell": 0.0}, {"angle_tol": 95.0}, {"min_support": 1.5},
-                                {"width_range": (3.0, 1.0)}, {"max_lines": 0}])
+@pytest.mark.parametrize(
+    "kw",
+    [{"cell": 0.0}, {"angle_tol": 95.0}, {"min_support": 1.5}, {"width_range": (3.0, 1.0)}, {"max_lines": 0}],
+)
 def test_bad_parameters_are_rejected(plus_tracks, kw):
     with pytest.raises(ParameterError):
         learn_walk_graph(plus_tracks, **kw)
@@ -204,9 +211,11 @@ def test_map_fit_report_counts_heading_and_distance():
 
 # ---------------------------------------------------------------------------- real data
 _ROOT = data_root(required=False)
-_NO_VRU = pytest.mark.skipif(_ROOT is None or not (_ROOT / "vru").is_dir(),
-                             reason="VRU pedestrian data (../shared/data/vru) not found; set "
-                                    "PEDMPC_DATA or put the shared data at ../shared/data")
+_NO_VRU = pytest.mark.skipif(
+    _ROOT is None or not (_ROOT / "vru").is_dir(),
+    reason="VRU pedestrian data (../shared/data/vru) not found; set "
+    "PEDMPC_DATA or put the shared data at ../shared/data",
+)
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,9 @@ _ROOT = data_root(required=False)
 
 def _need(*parts: str):
     missing = _ROOT is None or not (_ROOT.joinpath(*parts)).exists()
-    return pytest.mark.skipif(missing, reason=f"data folder {'/'.join(parts)} not found under "
-                                              "../shared/data (or $PEDMPC_DATA)")
+    return pytest.mark.skipif(
+        missing, reason=f"data folder {'/'.join(parts)} not found under ../shared/data (or $PEDMPC_DATA)"
+    )
 
 
 def test_learned_maps_are_shipped_for_vru_and_every_eth_ucy_scene():
@@ -76,7 +77,6 @@ def test_dut_learned_map_meets_its_held_out_targets():
     result = dut_study()
     assert result["on_map_share_test"]["learned"] >= 0.90
     hand, learned = result["lqr"]["hand"], result["lqr"]["learned"]
-    err = np.array([lr["mean_euclidean"] / h["mean_euclidean"] for h, lr in zip(hand, learned,
-                                                                              strict=True)])
+    err = np.array([lr["mean_euclidean"] / h["mean_euclidean"] for h, lr in zip(hand, learned, strict=True)])
     cov = np.array([lr["coverage"] / h["coverage"] for h, lr in zip(hand, learned, strict=True)])
     assert len(err) == 5 and (err <= 1.05).all() and (cov >= 0.95).all()

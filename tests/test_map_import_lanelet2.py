@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 lanelet2 = pytest.importorskip(
-    "lanelet2", reason="lanelet2 is an optional extra (pip install 'pedmpc[maps]'); not installed")
+    "lanelet2", reason="lanelet2 is an optional extra (pip install 'pedmpc[maps]'); not installed"
+)
 
 from prediction.errors import MapError  # noqa: E402
 from prediction.map_import import (  # noqa: E402
@@ -73,15 +74,25 @@ def _strips_of(result, source: str, *, prefix: bool = False) -> list[str]:
     """One edge id per strip (either direction) made from ``source`` (or any source starting
     with it)."""
     graph = result.graph
-    ids = [e for e, src in result.build.sources.items()
-           if (any(s.startswith(source) for s in src) if prefix else source in src)]
-    return [e for e in ids if graph.edge(e).start < graph.edge(e).end
-            or f"{graph.edge(e).end}->{graph.edge(e).start}" not in graph.edges]
+    ids = [
+        e
+        for e, src in result.build.sources.items()
+        if (any(s.startswith(source) for s in src) if prefix else source in src)
+    ]
+    return [
+        e
+        for e in ids
+        if graph.edge(e).start < graph.edge(e).end
+        or f"{graph.edge(e).end}->{graph.edge(e).start}" not in graph.edges
+    ]
 
 
 def _centre_points(lmap, subtypes: tuple[str, ...], step: float = 1.0) -> np.ndarray:
-    pts = [resample(np.array([[p.x, p.y] for p in ll.centerline]), step)
-           for ll in lmap.laneletLayer if ll.attributes["subtype"] in subtypes]
+    pts = [
+        resample(np.array([[p.x, p.y] for p in ll.centerline]), step)
+        for ll in lmap.laneletLayer
+        if ll.attributes["subtype"] in subtypes
+    ]
     return np.vstack(pts)
 
 
@@ -133,14 +144,18 @@ def test_walkway_lanelets_become_sidewalks_on_their_centre_lines(lmap, explicit_
         pts = resample(np.array([[p.x, p.y] for p in ll.centerline]), 1.0)
         assert _centreline_distance(graph, pts, ids).max() < 0.35  # Douglas-Peucker tolerance 0.3 m
         assert sum(graph.geometry(e).length for e in ids) == pytest.approx(
-            lanelet2.geometry.length2d(ll), rel=LENGTH_TOL)
+            lanelet2.geometry.length2d(ll), rel=LENGTH_TOL
+        )
 
 
 def test_walkway_areas_give_strips_inside_the_areas(lmap, explicit_all):
     from prediction.map_import.geometry import points_in_polygon
 
-    areas = {a.id: np.array([[p.x, p.y] for p in a.outerBoundPolygon()])
-             for a in lmap.areaLayer if a.attributes["subtype"] == "walkway"}
+    areas = {
+        a.id: np.array([[p.x, p.y] for p in a.outerBoundPolygon()])
+        for a in lmap.areaLayer
+        if a.attributes["subtype"] == "walkway"
+    }
     assert len(areas) == 19
     graph = explicit_all.graph
     inside = []
@@ -150,8 +165,11 @@ def test_walkway_areas_give_strips_inside_the_areas(lmap, explicit_all):
         inside += [bool(points_in_polygon(0.5 * (g.p0 + g.p1), areas[i])[0]) for i in ids]
     assert len(inside) >= 2 * 19
     assert np.mean(inside) >= 0.95
-    assert {graph.edge(e).kind for e, s in explicit_all.build.sources.items()
-            if any(x.startswith("area ") for x in s)} == {"sidewalk"}
+    assert {
+        graph.edge(e).kind
+        for e, s in explicit_all.build.sources.items()
+        if any(x.startswith("area ") for x in s)
+    } == {"sidewalk"}
 
 
 def test_curbstone_path_lands_on_the_explicit_elements(lmap, explicit_all, curbstone_all):
@@ -210,8 +228,13 @@ def test_lanelet2_available():
 
 
 # ---------------------------------------------------------------------------- synthetic files
-def lanelet2_text(points: dict[int, tuple[float, float]], ways: dict[int, tuple[list[int], dict]],
-                  relations: dict[int, tuple[list[tuple[int, str]], dict]], *, extra: str = "") -> str:
+def lanelet2_text(
+    points: dict[int, tuple[float, float]],
+    ways: dict[int, tuple[list[int], dict]],
+    relations: dict[int, tuple[list[tuple[int, str]], dict]],
+    *,
+    extra: str = "",
+) -> str:
     """lanelet2 OSM XML of points given in the UTM frame of :data:`ORIGIN` [m]."""
     proj = utm_projector(ORIGIN)
     out = ["<?xml version='1.0' encoding='UTF-8'?>", "<osm version='0.6' generator='test'>"]
@@ -237,10 +260,20 @@ ROAD = {"type": "lanelet", "subtype": "road", "location": "urban", "one_way": "y
 def straight_road(bound_type: str = "curbstone", zebra: bool = True, extra: str = "") -> str:
     """A 60 m road lanelet along +x between bounds at y = +-3.5 m, with a zebra crossing
     (two ``zebra_marking`` lines across the road at x = 28.5 and 31.5 m)."""
-    points = {1: (0.0, 3.5), 2: (60.0, 3.5), 3: (0.0, -3.5), 4: (60.0, -3.5),
-              5: (28.5, -3.5), 6: (28.5, 3.5), 7: (31.5, -3.5), 8: (31.5, 3.5)}
-    ways = {10: ([1, 2], {"type": bound_type, "subtype": "high"}),
-            11: ([3, 4], {"type": bound_type, "subtype": "high"})}
+    points = {
+        1: (0.0, 3.5),
+        2: (60.0, 3.5),
+        3: (0.0, -3.5),
+        4: (60.0, -3.5),
+        5: (28.5, -3.5),
+        6: (28.5, 3.5),
+        7: (31.5, -3.5),
+        8: (31.5, 3.5),
+    }
+    ways = {
+        10: ([1, 2], {"type": bound_type, "subtype": "high"}),
+        11: ([3, 4], {"type": bound_type, "subtype": "high"}),
+    }
     if zebra:
         ways |= {12: ([5, 6], {"type": "zebra_marking"}), 13: ([7, 8], {"type": "zebra_marking"})}
     return lanelet2_text(points, ways, {20: ([(10, "left"), (11, "right")], ROAD)}, extra=extra)
@@ -254,8 +287,11 @@ def test_road_only_map_puts_sidewalks_beside_the_kerbs_and_the_zebra_across(tmp_
     graph = result.graph
     assert result.mode == "curbstone"
     assert len(graph.connected_parts()) == 1
-    sidewalk_y = {round(abs(graph.nodes[e.start].y), 6) for e in graph.edges.values()
-                  if result.build.sources[e.id] != ("join",) and e.kind == "sidewalk"}
+    sidewalk_y = {
+        round(abs(graph.nodes[e.start].y), 6)
+        for e in graph.edges.values()
+        if result.build.sources[e.id] != ("join",) and e.kind == "sidewalk"
+    }
     assert sidewalk_y == {4.5}  # 1 m (half the 2 m width) beyond the kerbs, away from the road
     cross = [e for e in graph.edges.values() if e.kind == "crosswalk"]
     assert len(cross) == 2  # one strip, both directions
@@ -314,10 +350,15 @@ def test_unknown_projection_is_refused(tmp_path):
         import_lanelet2(path, origin=ORIGIN)
 
 
-@pytest.mark.parametrize(("origin", "message"), [
-    ((49.0, 200.0), "origin out of range"), ((85.0, 8.4), "outside the UTM grid"),
-    ((float("nan"), 8.4), "must be finite"), (("north", 8.4), r"must be \(lat, lon\)"),
-])
+@pytest.mark.parametrize(
+    ("origin", "message"),
+    [
+        ((49.0, 200.0), "origin out of range"),
+        ((85.0, 8.4), "outside the UTM grid"),
+        ((float("nan"), 8.4), "must be finite"),
+        (("north", 8.4), r"must be \(lat, lon\)"),
+    ],
+)
 def test_bad_origins_are_refused(tmp_path, origin, message):
     path = tmp_path / "road.osm"
     path.write_text(straight_road())

@@ -37,21 +37,28 @@ C = 4.0  # [m] sidewalk centre lines at x, y = +-C
 ARM = 30.0  # [m] arm length
 
 
-def osm_text(nodes: dict[str, tuple[float, float, dict]], ways: list[tuple[str, list[str], dict]],
-             *, bounds: bool = True) -> str:
+def osm_text(
+    nodes: dict[str, tuple[float, float, dict]],
+    ways: list[tuple[str, list[str], dict]],
+    *,
+    bounds: bool = True,
+) -> str:
     """OSM XML of nodes given in the local frame [m] (converted with :data:`PROJ`) and ways."""
     lines = ["<?xml version='1.0' encoding='UTF-8'?>", "<osm version='0.6' generator='test'>"]
     if bounds:
         (s, w), (n, e) = (PROJ.inverse(-50.0, -50.0), PROJ.inverse(50.0, 50.0))
-        lines.append(f"  <bounds minlat='{float(s):.9f}' minlon='{float(w):.9f}' "
-                     f"maxlat='{float(n):.9f}' maxlon='{float(e):.9f}'/>")
+        lines.append(
+            f"  <bounds minlat='{float(s):.9f}' minlon='{float(w):.9f}' "
+            f"maxlat='{float(n):.9f}' maxlon='{float(e):.9f}'/>"
+        )
     for nid, (x, y, tags) in nodes.items():
         lat, lon = PROJ.inverse(x, y)
         body = "".join(f"<tag k={quoteattr(k)} v={quoteattr(v)}/>" for k, v in tags.items())
         lines.append(f"  <node id='{nid}' lat='{float(lat):.11f}' lon='{float(lon):.11f}'>{body}</node>")
     for wid, refs, tags in ways:
         body = "".join(f"<nd ref='{r}'/>" for r in refs) + "".join(
-            f"<tag k={quoteattr(k)} v={quoteattr(v)}/>" for k, v in tags.items())
+            f"<tag k={quoteattr(k)} v={quoteattr(v)}/>" for k, v in tags.items()
+        )
         lines.append(f"  <way id='{wid}'>{body}</way>")
     return "\n".join(lines + ["</osm>"]) + "\n"
 
@@ -67,20 +74,36 @@ def crossing_fixture() -> tuple[dict, list]:
         nodes[k + "_x"] = (math.copysign(ARM, x), y, {})  # arm end along x
         nodes[k + "_y"] = (x, math.copysign(ARM, y), {})  # arm end along y
         width = {"sw": "2,5", "se": "2.5 m", "ne": "2", "nw": "bogus"}[k]
-        ways.append((f"side_{k}", [k + "_x", k, k + "_y"],
-                     {"highway": "footway", "footway": "sidewalk", "width": width}))
+        ways.append(
+            (
+                f"side_{k}",
+                [k + "_x", k, k + "_y"],
+                {"highway": "footway", "footway": "sidewalk", "width": width},
+            )
+        )
     for a, b, width in (("sw", "se", "3 m"), ("se", "ne", "3.5"), ("ne", "nw", "10'"), ("nw", "sw", "")):
         tags = {"highway": "footway", "footway": "crossing"}
         if width:
             tags["width"] = width
         ways.append((f"cross_{a}_{b}", [a, b], tags))
-    nodes.update({"rw": (-ARM, 0.0, {}), "re": (ARM, 0.0, {}), "rs": (0.0, -ARM, {}), "rn": (0.0, ARM, {}),
-                  "xnode": (20.0, 0.0, {"highway": "crossing", "crossing": "uncontrolled"}),
-                  "spur": (15.0, 15.0, {}), "far_a": (200.0, 200.0, {}), "far_b": (220.0, 200.0, {})})
-    ways += [("road_x", ["rw", "xnode", "re"], {"highway": "residential", "lanes": "2"}),
-             ("road_y", ["rs", "rn"], {"highway": "residential"}),
-             ("spur", ["ne", "spur"], {"highway": "path", "oneway": "yes"}),
-             ("far", ["far_a", "far_b"], {"highway": "footway"})]
+    nodes.update(
+        {
+            "rw": (-ARM, 0.0, {}),
+            "re": (ARM, 0.0, {}),
+            "rs": (0.0, -ARM, {}),
+            "rn": (0.0, ARM, {}),
+            "xnode": (20.0, 0.0, {"highway": "crossing", "crossing": "uncontrolled"}),
+            "spur": (15.0, 15.0, {}),
+            "far_a": (200.0, 200.0, {}),
+            "far_b": (220.0, 200.0, {}),
+        }
+    )
+    ways += [
+        ("road_x", ["rw", "xnode", "re"], {"highway": "residential", "lanes": "2"}),
+        ("road_y", ["rs", "rn"], {"highway": "residential"}),
+        ("spur", ["ne", "spur"], {"highway": "path", "oneway": "yes"}),
+        ("far", ["far_a", "far_b"], {"highway": "footway"}),
+    ]
     return nodes, ways
 
 
@@ -249,10 +272,20 @@ def test_way_with_missing_nodes_warns_and_is_skipped(tmp_path):
 
 
 # ---------------------------------------------------------------------------- widths, projection
-@pytest.mark.parametrize(("raw", "metres"), [
-    ("2", 2.0), ("2.5 m", 2.5), ("2.5m", 2.5), ("2,5", 2.5), ("80 cm", 0.8), ("3'", 0.9144),
-    ("3'6\"", 3 * 0.3048 + 6 * 0.0254), ("10 ft", 3.048), (" 4 metres", 4.0),
-])
+@pytest.mark.parametrize(
+    ("raw", "metres"),
+    [
+        ("2", 2.0),
+        ("2.5 m", 2.5),
+        ("2.5m", 2.5),
+        ("2,5", 2.5),
+        ("80 cm", 0.8),
+        ("3'", 0.9144),
+        ("3'6\"", 3 * 0.3048 + 6 * 0.0254),
+        ("10 ft", 3.048),
+        (" 4 metres", 4.0),
+    ],
+)
 def test_parse_width(raw, metres):
     assert parse_width(raw) == pytest.approx(metres)
 
@@ -280,7 +313,7 @@ def test_local_projection_scale_matches_the_ellipsoid_radii():
     e2 = f * (2 - f)
     phi = math.radians(ORIGIN[0])
     w = math.sqrt(1 - e2 * math.sin(phi) ** 2)
-    meridian, prime = a * (1 - e2) / w ** 3, a / w
+    meridian, prime = a * (1 - e2) / w**3, a / w
     d = 1e-4  # [deg]
     x_n, y_n = PROJ.forward(ORIGIN[0] + d, ORIGIN[1])
     x_e, y_e = PROJ.forward(ORIGIN[0], ORIGIN[1] + d)
@@ -302,9 +335,11 @@ def test_missing_lanelet2_gives_the_install_hint(monkeypatch, crossing_file):
 
 
 def test_osm_import_does_not_load_lanelet2(crossing_file):
-    code = ("import sys, warnings; warnings.simplefilter('ignore'); import prediction; "
-            "from prediction.map_import import import_osm; "
-            f"g = import_osm({str(crossing_file)!r}); print('lanelet2' in sys.modules, len(g.edges))")
+    code = (
+        "import sys, warnings; warnings.simplefilter('ignore'); import prediction; "
+        "from prediction.map_import import import_osm; "
+        f"g = import_osm({str(crossing_file)!r}); print('lanelet2' in sys.modules, len(g.edges))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     loaded, n_edges = out.stdout.split()
     assert loaded == "False"
@@ -317,12 +352,14 @@ def _builder_lines():
 
     t = np.linspace(0.0, np.pi / 2, 60)
     arc = np.column_stack([30 + 10 * np.cos(t), 10 * np.sin(t)])  # quarter circle, 60 vertices
-    return [Polyline(np.array([[-10.0, 0.0], [10.0, 0.0]]), 2.0, source="h"),
-            Polyline(np.array([[0.0, -10.0], [0.0, 10.0]]), 2.0, source="v"),
-            Polyline(np.array([[5.0, 0.3], [5.0, 8.0]]), 2.0, source="t"),
-            Polyline(np.array([[12.0, 0.0], [30.0, 0.0], [40.0, 0.0]]), 2.0, source="line"),
-            Polyline(arc, 2.0, source="arc"),
-            Polyline(np.array([[100.0, 0.0], [105.0, 0.0]]), 2.0, source="far")]
+    return [
+        Polyline(np.array([[-10.0, 0.0], [10.0, 0.0]]), 2.0, source="h"),
+        Polyline(np.array([[0.0, -10.0], [0.0, 10.0]]), 2.0, source="v"),
+        Polyline(np.array([[5.0, 0.3], [5.0, 8.0]]), 2.0, source="t"),
+        Polyline(np.array([[12.0, 0.0], [30.0, 0.0], [40.0, 0.0]]), 2.0, source="line"),
+        Polyline(arc, 2.0, source="arc"),
+        Polyline(np.array([[100.0, 0.0], [105.0, 0.0]]), 2.0, source="far"),
+    ]
 
 
 def test_builder_splits_crossings_and_t_junctions_and_joins_corners():

@@ -141,9 +141,15 @@ def _one_step_prediction(cov: np.ndarray) -> Prediction:
     return Prediction(0.1, 1, (Branch((), means, covs, (), 1.0),))
 
 
-def _tangent_collision_rate(form: str, cov: np.ndarray, direction: float, heading: float,
-                            rng: np.random.Generator, r_ped: float = 0.3,
-                            planner_radius: float | None = None) -> float:
+def _tangent_collision_rate(
+    form: str,
+    cov: np.ndarray,
+    direction: float,
+    heading: float,
+    rng: np.random.Generator,
+    r_ped: float = 0.3,
+    planner_radius: float | None = None,
+) -> float:
     """Empirical P(pedestrian body of radius ``r_ped`` touches the 5 x 2 m car) with the car
     placed where its tightest disc constraint (body radius ``planner_radius``, default
     ``r_ped``) is exactly active."""
@@ -151,10 +157,14 @@ def _tangent_collision_rate(form: str, cov: np.ndarray, direction: float, headin
 
     vp = VehicleParams()
     off, radius = vp.disc_offsets(3), vp.disc_radius(3)
-    tracks = as_obstacle_tracks([_one_step_prediction(cov)], dt=0.1, n_steps=1,
-                                confidences=np.full(2, 0.99),
-                                radii=[r_ped if planner_radius is None else planner_radius],
-                                chance_form=form)
+    tracks = as_obstacle_tracks(
+        [_one_step_prediction(cov)],
+        dt=0.1,
+        n_steps=1,
+        confidences=np.full(2, 0.99),
+        radii=[r_ped if planner_radius is None else planner_radius],
+        chance_form=form,
+    )
     u = np.array([math.cos(direction), math.sin(direction)])
     axis = np.array([math.cos(heading), math.sin(heading)])
 
@@ -178,8 +188,14 @@ def test_chance_constraint_is_tight_against_a_half_plane(form: str, expected: fl
     1 - Phi(3.035) = 0.12 % for the 2-D 99 % ellipse."""
     big = 100.0
     cov = np.diag([1.0, 1.0])
-    tracks = as_obstacle_tracks([_one_step_prediction(cov)], dt=0.1, n_steps=1,
-                                confidences=np.full(2, 0.99), radii=[0.0], chance_form=form)
+    tracks = as_obstacle_tracks(
+        [_one_step_prediction(cov)],
+        dt=0.1,
+        n_steps=1,
+        confidences=np.full(2, 0.99),
+        radii=[0.0],
+        chance_form=form,
+    )
     lo, hi = 0.0, 200.0
     for _ in range(60):
         mid = 0.5 * (lo + hi)
@@ -205,8 +221,7 @@ def test_halfplane_chance_constraint_bounds_collision_probability() -> None:
         heading = d + rng.choice([0.0, np.pi / 2])  # head-on or broadside
         half = _tangent_collision_rate("halfplane", cov, d, heading, rng)
         full = _tangent_collision_rate("ellipse", cov, d, heading, rng)
-        bare = _tangent_collision_rate("halfplane", cov, d, heading, rng, r_ped=0.3,
-                                       planner_radius=0.0)
+        bare = _tangent_collision_rate("halfplane", cov, d, heading, rng, r_ped=0.3, planner_radius=0.0)
         assert half <= 0.01 + 4 * math.sqrt(0.01 * 0.99 / 200_000)
         assert full < half < bare
 

@@ -50,8 +50,7 @@ def test_accepted_plans_keep_a_full_level_braking_path_and_rejections_use_the_sa
     planner = FailSafePlanner(CFG)
 
     def ped(k):
-        return [constant_velocity_prediction((-1.5, -45.0), (0.0, 0.0), horizon=30,
-                                             sigma_rate=0.5)]
+        return [constant_velocity_prediction((-1.5, -45.0), (0.0, 0.0), horizon=30, sigma_rate=0.5)]
 
     out, xs = drive(planner, np.array([2.0, -75.0, math.pi / 2, 8.0]), ped, 60)
     statuses = [r.status for r, _ in out]

@@ -70,11 +70,13 @@ def test_projection_and_lateral_offset_are_the_numpy_ones(name) -> None:
         p = points_near(path, rng, int(rng.integers(1, 40)))
         hint = None if trial % 3 == 0 else float(rng.uniform(-30.0, path.length + 30.0))
         window = float(rng.uniform(1.0, 60.0))
-        np.testing.assert_array_equal(path.project(p, s_hint=hint, window=window),
-                                      project_reference(path, p, hint, window))
+        np.testing.assert_array_equal(
+            path.project(p, s_hint=hint, window=window), project_reference(path, p, hint, window)
+        )
         hints = rng.uniform(0.0, path.length, len(p))
-        np.testing.assert_array_equal(path.project(p, s_hint=hints, window=window),
-                                      project_reference(path, p, hints, window))
+        np.testing.assert_array_equal(
+            path.project(p, s_hint=hints, window=window), project_reference(path, p, hints, window)
+        )
         np.testing.assert_array_equal(path.lateral_error(p), lateral_reference(path, p))
         assert path.project_point(p[0], hint, window) == project_reference(path, p[:1], hint, window)[0]
         if hint is not None:  # searching only the window's segments finds the same points
@@ -93,8 +95,10 @@ def test_window_of_no_segment_falls_back_to_the_first() -> None:
         inside = np.flatnonzero(~((s1 < hint - window) | (path.s[:-1] > hint + window)))
         assert (i0, i1) == (inside[0], inside[-1] + 1)
     p = np.array([[3.0, -60.0]])
-    np.testing.assert_array_equal(path.project(p, s_hint=path.length + 500.0, window=10.0),
-                                  project_reference(path, p, path.length + 500.0, 10.0))
+    np.testing.assert_array_equal(
+        path.project(p, s_hint=path.length + 500.0, window=10.0),
+        project_reference(path, p, path.length + 500.0, 10.0),
+    )
 
 
 @pytest.mark.parametrize("name", ["left", "right"])
@@ -114,8 +118,9 @@ def test_reference_parameters_are_the_numpy_ones(name) -> None:
         s = np.maximum.accumulate(s)
         pose = path.pose_at(s)
         psi_r = pose[:, 2] + 2 * math.pi * np.round((guess[:, 2] - pose[:, 2]) / (2 * math.pi))
-        np.testing.assert_array_equal(out, np.column_stack([pose[:, 0], pose[:, 1], psi_r,
-                                                            np.full(31, 7.0), s]))
+        np.testing.assert_array_equal(
+            out, np.column_stack([pose[:, 0], pose[:, 1], psi_r, np.full(31, 7.0), s])
+        )
 
 
 # ------------------------------------------------------------------ obstacles
@@ -132,13 +137,16 @@ def elongated(position, velocity, angle: float) -> Prediction:
 def crossing_tracks(n_steps=30, radii=None) -> ObstacleTracks:
     preds = [elongated((x, -40.0 + 2 * x), (1.3, -0.4 * x), 0.4 * x) for x in range(-3, 4)]
     conf = np.full(n_steps + 1, 0.99)
-    return as_obstacle_tracks(preds, dt=0.1, n_steps=n_steps, confidences=conf, radii=radii,
-                              time_offset=0.05)
+    return as_obstacle_tracks(preds, dt=0.1, n_steps=n_steps, confidences=conf, radii=radii, time_offset=0.05)
 
 
 def test_resampled_ellipses_are_the_numpy_ones() -> None:
-    preds = [constant_velocity_prediction((x, -40.0), (1.3, 0.2 * x), horizon=25, ts=0.15,
-                                          sigma_rate=0.1 + 0.05 * x) for x in range(4)]
+    preds = [
+        constant_velocity_prediction(
+            (x, -40.0), (1.3, 0.2 * x), horizon=25, ts=0.15, sigma_rate=0.1 + 0.05 * x
+        )
+        for x in range(4)
+    ]
     preds.append(elongated((1.0, -45.0), (0.0, 1.3), 0.7))
     conf = np.linspace(0.95, 0.999, 31)
     tracks = as_obstacle_tracks(preds, dt=0.1, n_steps=30, confidences=conf, time_offset=0.07)
@@ -155,8 +163,9 @@ def test_resampled_ellipses_are_the_numpy_ones() -> None:
     from planner import mahalanobis_radius
 
     np.testing.assert_array_equal(tracks.centers[:4], pos)
-    np.testing.assert_array_max_ulp(tracks.semi_axes[:4], mahalanobis_radius(conf)[None, :, None]
-                                    * np.sqrt(lam), ULP)
+    np.testing.assert_array_max_ulp(
+        tracks.semi_axes[:4], mahalanobis_radius(conf)[None, :, None] * np.sqrt(lam), ULP
+    )
     np.testing.assert_array_max_ulp(tracks.angles[:4], ang, ULP)
     # the other grid (ts = 0.1, 40 steps) is resampled separately
     other = as_obstacle_tracks(preds[4:], dt=0.1, n_steps=30, confidences=conf, time_offset=0.07)
@@ -168,8 +177,9 @@ def test_resampled_ellipses_are_the_numpy_ones() -> None:
 def test_shape_parameters_are_the_gaussian_helpers(inflate) -> None:
     tracks = crossing_tracks(radii=np.linspace(0.0, 0.4, 7))
     E = shape_matrix_from_axes(tracks.semi_axes, tracks.angles, inflate=tracks.growth(inflate))
-    np.testing.assert_array_max_ulp(tracks.shape_params(inflate),
-                                    np.stack([E[..., 0, 0], E[..., 0, 1], E[..., 1, 1]], -1), ULP)
+    np.testing.assert_array_max_ulp(
+        tracks.shape_params(inflate), np.stack([E[..., 0, 0], E[..., 0, 1], E[..., 1, 1]], -1), ULP
+    )
 
 
 @pytest.mark.parametrize("n_slots", [3, 7, 10])
@@ -182,25 +192,35 @@ def test_slots_are_the_nearest_ellipses_in_a_stable_order(n_slots) -> None:
     out = np.empty((30, n_slots, 5))
     assert fill_slots(out, tracks, ego, 1.3) == max(0, tracks.n_tracks - n_slots)
     c = tracks.centers[:, 1:]
-    dist = np.hypot(*(c - ego[None, 1:]).transpose(2, 0, 1)) - (tracks.semi_axes[:, 1:, 0]
-                                                                 + tracks.growth(1.3))
+    dist = np.hypot(*(c - ego[None, 1:]).transpose(2, 0, 1)) - (
+        tracks.semi_axes[:, 1:, 0] + tracks.growth(1.3)
+    )
     used = min(tracks.n_tracks, n_slots)
     order = np.argsort(dist, axis=0, kind="stable")[:used]
     steps = np.arange(30)[None]
     np.testing.assert_array_equal(out[:, :used, :2], c[order, steps].transpose(1, 0, 2))
-    np.testing.assert_array_equal(out[:, :used, 2:],
-                                  tracks.shape_params(1.3)[:, 1:][order, steps].transpose(1, 0, 2))
-    np.testing.assert_array_equal(out[:, used:, :2], np.broadcast_to(ego[1:, None] + 1000.0,
-                                                                     (30, n_slots - used, 2)))
-    np.testing.assert_array_equal(out[:, used:, 2:], np.broadcast_to([1e-6, 0.0, 1e-6],
-                                                                     (30, n_slots - used, 3)))
+    np.testing.assert_array_equal(
+        out[:, :used, 2:], tracks.shape_params(1.3)[:, 1:][order, steps].transpose(1, 0, 2)
+    )
+    np.testing.assert_array_equal(
+        out[:, used:, :2], np.broadcast_to(ego[1:, None] + 1000.0, (30, n_slots - used, 2))
+    )
+    np.testing.assert_array_equal(
+        out[:, used:, 2:], np.broadcast_to([1e-6, 0.0, 1e-6], (30, n_slots - used, 3))
+    )
 
 
 def test_smallest_ellipse_value_is_the_numpy_one() -> None:
     tracks = crossing_tracks()
     rng = np.random.default_rng(2)
-    states = np.column_stack([2.0 + rng.normal(0, 0.5, 31), -48.0 + 0.7 * np.arange(31),
-                              math.pi / 2 + rng.normal(0, 0.2, 31), np.full(31, 7.0)])
+    states = np.column_stack(
+        [
+            2.0 + rng.normal(0, 0.5, 31),
+            -48.0 + 0.7 * np.arange(31),
+            math.pi / 2 + rng.normal(0, 0.2, 31),
+            np.full(31, 7.0),
+        ]
+    )
     offsets = np.array([-1.67, 0.0, 1.67])
     st = states[1:]
     px = st[:, None, 0] + offsets[None, :] * np.cos(st[:, 2])[:, None]
@@ -220,26 +240,32 @@ def test_plan_faults_are_the_numpy_ones() -> None:
     checker, path = planner._checker, PATHS["left"]
     rng = np.random.default_rng(11)
     s = 90.0 + 0.9 * np.arange(31)
-    states = np.column_stack([path.pose_at(s)[:, :2] + rng.normal(0, 1.5, (31, 2)),
-                              rng.uniform(0, 3, 31), rng.uniform(5.0, 16.0, 31)])
+    states = np.column_stack(
+        [
+            path.pose_at(s)[:, :2] + rng.normal(0, 1.5, (31, 2)),
+            rng.uniform(0, 3, 31),
+            rng.uniform(5.0, 16.0, 31),
+        ]
+    )
     controls = np.column_stack([rng.uniform(-5, 3, 30), rng.uniform(-0.5, 0.5, 30)])
     vmax = np.linspace(15.0, 9.0, 30)
     from planner.checks import Situation
 
-    at = Situation(np.array([*states[0], 0.0, 0.1]), crossing_tracks(), path, 90.0, 120.0, vmax,
-                   np.zeros(1), np.zeros(1))
+    at = Situation(
+        np.array([*states[0], 0.0, 0.1]), crossing_tracks(), path, 90.0, 120.0, vmax, np.zeros(1), np.zeros(1)
+    )
     plan = checker.check(states, controls, at)
     corridor, faults = plan.corridor, plan.faults
     c = planner.config
     lat = lateral_reference(path, states[1:, :2])
     assert corridor == max(0.0, np.max(lat - c.corridor_left), np.max(-c.corridor_right - lat))
-    s_win = project_reference(path, states[1:, :2], 90.0 + 0.5 * checker.reach,
-                              0.5 * checker.reach + 10.0)
+    s_win = project_reference(path, states[1:, :2], 90.0 + 0.5 * checker.reach, 0.5 * checker.reach + 10.0)
     stop = max(0.0, np.max(s_win + states[1:, 3] ** 2 / (2 * c.terminal_brake) - 120.0))
     speed = max(0.0, np.max(states[1:, 3] - vmax), np.max(-states[1:, 3]))
     steer = np.concatenate([[0.1], controls[:, 1]])
     rate = (np.max(np.abs(np.diff(steer))) - c.vehicle.steer_rate_max * c.dt) / c.dt
-    assert faults == (f"stop-line violation {stop:.2f} m > tol {c.stop_tolerance:g} m",
-                      f"speed bound exceeded by {speed:.3g} m/s > tol {c.bound_tolerance:g} m/s",
-                      f"steering rate bound exceeded by {rate:.3g} rad/s > tol "
-                      f"{c.bound_tolerance:g} rad/s")
+    assert faults == (
+        f"stop-line violation {stop:.2f} m > tol {c.stop_tolerance:g} m",
+        f"speed bound exceeded by {speed:.3g} m/s > tol {c.bound_tolerance:g} m/s",
+        f"steering rate bound exceeded by {rate:.3g} rad/s > tol {c.bound_tolerance:g} rad/s",
+    )

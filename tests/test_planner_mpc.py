@@ -276,8 +276,7 @@ def test_speed_limit_caps_the_plan_below_the_reference_speed(rti) -> None:
 def test_rescue_solve_gets_the_obstacle_radii(monkeypatch) -> None:
     planner = MPCPlanner(MPCConfig(horizon=10, n_slots=1, rescue_solver="ipopt"))
     real_attempt = planner._attempt
-    monkeypatch.setattr(planner, "_attempt",
-                        lambda *a: replace(real_attempt(*a), ok=False, status="forced"))
+    monkeypatch.setattr(planner, "_attempt", lambda *a: replace(real_attempt(*a), ok=False, status="forced"))
     seen = {}
     real_rescue = planner._rescue.solve
 
@@ -287,6 +286,5 @@ def test_rescue_solve_gets_the_obstacle_radii(monkeypatch) -> None:
 
     monkeypatch.setattr(planner._rescue, "solve", spy)
     pred = constant_velocity_prediction((-4.0, -50.0), (1.3, 0.0), horizon=10)
-    r = planner.solve(np.array([2.0, -70.0, math.pi / 2, 8.0]), [pred], reference=PATH,
-                      obstacle_radii=[0.3])
+    r = planner.solve(np.array([2.0, -70.0, math.pi / 2, 8.0]), [pred], reference=PATH, obstacle_radii=[0.3])
     assert seen["obstacle_radii"] == [0.3] and r.status.startswith("rescued")

@@ -11,27 +11,43 @@ from planner.policy import STALL_SPEED, Decision, RetryPolicy
 TOL = 0.05
 
 
-def attempt(status: str, *, ok: bool = True, violation: float = 0.0, end_speed: float = 8.0,
-            faults: tuple[str, ...] = (), iterations: int = 1) -> Attempt:
+def attempt(
+    status: str,
+    *,
+    ok: bool = True,
+    violation: float = 0.0,
+    end_speed: float = 8.0,
+    faults: tuple[str, ...] = (),
+    iterations: int = 1,
+) -> Attempt:
     states = np.zeros((4, 4))
     states[-1, 3] = end_speed
     plan = PlanCheck(states, np.zeros((3, 2)), True, violation, 0.0, faults)
     return Attempt(np.zeros(3), ok, status, iterations, plan, 0)
 
 
-def decide(first: Attempt, cold: Attempt, *, warm: bool = True, start_speed: float = 8.0,
-           rescue=None, cold_restarts: bool = True) -> tuple[Decision, list[str]]:
+def decide(
+    first: Attempt,
+    cold: Attempt,
+    *,
+    warm: bool = True,
+    start_speed: float = 8.0,
+    rescue=None,
+    cold_restarts: bool = True,
+) -> tuple[Decision, list[str]]:
     runs: list[str] = []
 
     def run(a: Attempt):
         def call() -> Attempt:
             runs.append(a.status)
             return a
+
         return call
 
     policy = RetryPolicy(TOL, cold_restarts=cold_restarts)
-    return policy.decide(run(first), run(cold), warm=warm, start_speed=start_speed,
-                         reference_speed=8.0, rescue=rescue), runs
+    return policy.decide(
+        run(first), run(cold), warm=warm, start_speed=start_speed, reference_speed=8.0, rescue=rescue
+    ), runs
 
 
 def test_an_accepted_warm_plan_is_kept_without_restart() -> None:
@@ -60,11 +76,9 @@ def test_no_cold_restart_without_a_warm_start_or_for_other_solvers() -> None:
 
 def test_a_standstill_is_restarted_and_the_faster_plan_kept() -> None:
     slow = STALL_SPEED / 2
-    d, runs = decide(attempt("warm", end_speed=slow), attempt("cold", end_speed=2.0),
-                     start_speed=0.0)
+    d, runs = decide(attempt("warm", end_speed=slow), attempt("cold", end_speed=2.0), start_speed=0.0)
     assert runs == ["warm", "cold"] and d.attempt.status == "standstill restart: cold"
-    d, _ = decide(attempt("warm", end_speed=slow), attempt("cold", end_speed=slow + 0.1),
-                  start_speed=0.0)
+    d, _ = decide(attempt("warm", end_speed=slow), attempt("cold", end_speed=slow + 0.1), start_speed=0.0)
     assert d.attempt.status == "warm"  # not faster by STALL_SPEED: the warm plan stays
     _, runs = decide(attempt("warm", end_speed=slow), attempt("cold"), start_speed=3.0)
     assert runs == ["warm"]  # a moving car is no standstill

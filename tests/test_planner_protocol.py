@@ -16,8 +16,10 @@ PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)
 
 @pytest.fixture(scope="module")
 def planners() -> dict[str, Planner]:
-    return {"mpc": MPCPlanner(MPCConfig(**SMALL)),
-            "failsafe": FailSafePlanner(MPCConfig(far_confidence=0.9, **SMALL))}
+    return {
+        "mpc": MPCPlanner(MPCConfig(**SMALL)),
+        "failsafe": FailSafePlanner(MPCConfig(far_confidence=0.9, **SMALL)),
+    }
 
 
 def test_both_planners_are_planners(planners) -> None:
@@ -45,8 +47,16 @@ def test_a_protocol_call_plans(planners, name) -> None:
     planner: Planner = planners[name]
     planner.reset()
     x0 = np.array([2.0, -70.0, math.pi / 2, 8.0])
-    result = planner.solve(x0, None, reference=PATH, u_prev=np.zeros(2), stop_s=None,
-                           time_offset=0.0, speed_limit=None, obstacle_radii=None)
+    result = planner.solve(
+        x0,
+        None,
+        reference=PATH,
+        u_prev=np.zeros(2),
+        stop_s=None,
+        time_offset=0.0,
+        speed_limit=None,
+        obstacle_radii=None,
+    )
     assert isinstance(result, PlanResult) and result.success
     assert result.states.shape == (planner.config.horizon + 1, 4)
     assert planner.disc_offsets.shape == (planner.config.n_discs,) and planner.disc_radius > 0

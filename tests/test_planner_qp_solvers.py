@@ -32,16 +32,20 @@ def static_disc(centre: tuple[float, float], radius: float) -> ObstacleArrays:
 #: a disc in the lane with no room to pass
 PROBLEMS = {
     "free road": (np.array([2.8, -70.0, math.pi / 2 + 0.1, 4.0]), None, 5.0),
-    "crossing": (np.array([2.0, -62.0, math.pi / 2, 8.0]),
-                 [constant_velocity_prediction((0.5, -53.0), (1.3, 0.0), horizon=N)], 5.0),
+    "crossing": (
+        np.array([2.0, -62.0, math.pi / 2, 8.0]),
+        [constant_velocity_prediction((0.5, -53.0), (1.3, 0.0), horizon=N)],
+        5.0,
+    ),
     "blocked lane": (np.array([2.0, -60.0, math.pi / 2, 8.0]), static_disc((2.0, -50.0), 1.5), 0.5),
 }
 
 
 def first_control(qp_solver: str, problem: str, **options) -> np.ndarray:
     x0, obstacles, left = PROBLEMS[problem]
-    planner = MPCPlanner(MPCConfig(qp_solver=qp_solver, codegen=False, corridor_left=left,
-                                   **SMALL, **options))
+    planner = MPCPlanner(
+        MPCConfig(qp_solver=qp_solver, codegen=False, corridor_left=left, **SMALL, **options)
+    )
     r = planner.solve(x0, obstacles, reference=PATH)
     assert r.success, r.status
     return r.control
@@ -56,7 +60,7 @@ def test_the_fixed_problems_need_different_inputs(defaults) -> None:
     # not a vacuous comparison: the three first inputs differ and none is zero
     u = np.array(list(defaults.values()))
     assert np.all(np.linalg.norm(u, axis=1) > 1e-2)
-    assert np.min([np.linalg.norm(a - b) for i, a in enumerate(u) for b in u[i + 1:]]) > 1e-2
+    assert np.min([np.linalg.norm(a - b) for i, a in enumerate(u) for b in u[i + 1 :]]) > 1e-2
     assert defaults["blocked lane"][0] < -1.0  # brakes for the disc
 
 

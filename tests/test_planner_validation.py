@@ -55,8 +55,9 @@ def test_facing_backwards_is_not_a_silent_success(planner, speed) -> None:
     planner.reset()
     x0 = np.array([2.0, -60.0, -math.pi / 2, speed])
     r = planner.solve(x0, None, reference=PATH)
-    assert_flagged_fallback(r, "x0 faces against the reference (heading error 3.14 rad > "
-                               "max_heading_error 1.57 rad)")
+    assert_flagged_fallback(
+        r, "x0 faces against the reference (heading error 3.14 rad > max_heading_error 1.57 rad)"
+    )
     assert np.max(r.states[:, 3]) <= speed + 1e-9  # it does not plan to speed up backwards
 
 
@@ -84,18 +85,25 @@ def _prediction(nan: bool = False) -> list:
     return [pred]
 
 
-@pytest.mark.parametrize("kwargs, fragment", [
-    ({"x0": np.array([2.0, math.inf, math.pi / 2, 8.0])}, "input: x0[1] is inf"),
-    ({"x0": np.array([2.0, -60.0, math.pi / 2, math.nan])}, "input: x0[3] is nan"),
-    ({"u_prev": np.array([math.nan, 0.0])}, "input: u_prev[0] is nan"),
-    ({"time_offset": math.nan}, "input: time_offset is nan"),
-    ({"speed_limit": math.inf}, "input: speed_limit is inf"),
-    ({"stop_s": -math.inf}, "input: stop_s is -inf"),
-    ({"obstacles": _prediction(nan=True), "obstacle_radii": [0.3]},
-     "input: obstacles[0] branch 0 has non-finite means or covariances"),
-    ({"obstacles": _prediction(), "obstacle_radii": [math.nan]},
-     "input: obstacle_radii hold non-finite values"),
-])
+@pytest.mark.parametrize(
+    "kwargs, fragment",
+    [
+        ({"x0": np.array([2.0, math.inf, math.pi / 2, 8.0])}, "input: x0[1] is inf"),
+        ({"x0": np.array([2.0, -60.0, math.pi / 2, math.nan])}, "input: x0[3] is nan"),
+        ({"u_prev": np.array([math.nan, 0.0])}, "input: u_prev[0] is nan"),
+        ({"time_offset": math.nan}, "input: time_offset is nan"),
+        ({"speed_limit": math.inf}, "input: speed_limit is inf"),
+        ({"stop_s": -math.inf}, "input: stop_s is -inf"),
+        (
+            {"obstacles": _prediction(nan=True), "obstacle_radii": [0.3]},
+            "input: obstacles[0] branch 0 has non-finite means or covariances",
+        ),
+        (
+            {"obstacles": _prediction(), "obstacle_radii": [math.nan]},
+            "input: obstacle_radii hold non-finite values",
+        ),
+    ],
+)
 def test_non_finite_inputs_are_flagged_fallbacks_naming_the_input(planner, kwargs, fragment) -> None:
     planner.reset()
     planner.solve(ON_LANE, None, reference=PATH)  # a last plan exists
@@ -112,18 +120,21 @@ def test_failsafe_planner_passes_the_flagged_fallback_on() -> None:
     assert r.used_fallback and not r.success and "input: stop_s is nan" in r.status
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"corridor_tolerance": math.nan}, "corridor_tolerance must be finite"),
-    ({"corridor_tolerance": -1.0}, "corridor_tolerance must be finite and in"),
-    ({"max_heading_error": 4.0}, r"max_heading_error must be finite and in \(0, 3.14159"),
-    ({"violation_tolerance": math.inf}, "violation_tolerance must be finite"),
-    ({"horizon": True}, "horizon must be an integer"),
-    ({"n_slots": 2.0}, "n_slots must be an integer"),
-    ({"confidence": "0.9"}, r"confidence must be a real number, got '0.9' \(str\)"),
-    ({"dt": math.nan}, "dt must be finite"),
-    ({"verbose": "yes"}, "verbose must be True or False"),
-    ({"qp_solver": 3}, "qp_solver must be a CasADi conic plugin name"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"corridor_tolerance": math.nan}, "corridor_tolerance must be finite"),
+        ({"corridor_tolerance": -1.0}, "corridor_tolerance must be finite and in"),
+        ({"max_heading_error": 4.0}, r"max_heading_error must be finite and in \(0, 3.14159"),
+        ({"violation_tolerance": math.inf}, "violation_tolerance must be finite"),
+        ({"horizon": True}, "horizon must be an integer"),
+        ({"n_slots": 2.0}, "n_slots must be an integer"),
+        ({"confidence": "0.9"}, r"confidence must be a real number, got '0.9' \(str\)"),
+        ({"dt": math.nan}, "dt must be finite"),
+        ({"verbose": "yes"}, "verbose must be True or False"),
+        ({"qp_solver": 3}, "qp_solver must be a CasADi conic plugin name"),
+    ],
+)
 def test_bad_config_values_are_rejected_at_construction(kwargs, match) -> None:
     with pytest.raises(ParameterError, match=match):
         MPCConfig(**kwargs)

@@ -52,8 +52,9 @@ def _assert_same(arr: PredictionArrays, pred: Prediction, atol: float = 1e-12) -
     np.testing.assert_allclose(arr.means, pred.means, rtol=0, atol=atol)
     np.testing.assert_allclose(arr.pos_covs, pred.covs[:, :, :2, :2], rtol=0, atol=atol)
     full = arr.covs is not None  # the full covariances when the arrays have them
-    np.testing.assert_allclose(arr.covs if full else arr.pos_covs,
-                               pred.covs if full else pred.covs[:, :, :2, :2], rtol=0, atol=atol)
+    np.testing.assert_allclose(
+        arr.covs if full else arr.pos_covs, pred.covs if full else pred.covs[:, :, :2, :2], rtol=0, atol=atol
+    )
 
 
 @pytest.mark.parametrize("heading_consistent", [False, True])
@@ -144,15 +145,20 @@ def test_a_large_batch_and_a_workspace_give_the_same_arrays(paper_graph):
 def test_ellipses_from_arrays_equal_prediction_ellipses(paper_graph):
     lqr = LQRPredictor(paper_graph, backend=BACKEND)
     pred = lqr.predict(X0_PAPER, horizon=200)
-    for arr in (lqr.predict_arrays(X0_PAPER, horizon=200),
-                lqr.predict_arrays(X0_PAPER, horizon=200, full_cov=True)):
+    for arr in (
+        lqr.predict_arrays(X0_PAPER, horizon=200),
+        lqr.predict_arrays(X0_PAPER, horizon=200, full_cov=True),
+    ):
         for conf in (0.9, 0.99):
             a, b = arr.ellipses(conf), pred.ellipses(conf)
             assert a.confidence == b.confidence
             for field in ("centers", "semi_axes", "angles", "shape_matrices", "weights"):
                 np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(arr.shape_matrices(0.99, inflate=0.5),
-                                   pred.ellipses(0.99).inflated_shape_matrices(0.5), rtol=1e-12)
+        np.testing.assert_allclose(
+            arr.shape_matrices(0.99, inflate=0.5),
+            pred.ellipses(0.99).inflated_shape_matrices(0.5),
+            rtol=1e-12,
+        )
 
 
 @needs_numba
@@ -169,8 +175,11 @@ def test_numpy_and_numba_paths_give_the_same_arrays(paper_graph, heading_consist
     np.testing.assert_allclose(a.weights, b.weights, rtol=1e-12)
     np.testing.assert_allclose(a.means, b.means, atol=1e-9)
     np.testing.assert_allclose(a.covs, b.covs, atol=1e-9)
-    np.testing.assert_allclose(fast.predict_arrays(X0_PAPER, horizon=200).pos_covs,
-                               slow.predict_arrays(X0_PAPER, horizon=200).pos_covs, atol=1e-9)
+    np.testing.assert_allclose(
+        fast.predict_arrays(X0_PAPER, horizon=200).pos_covs,
+        slow.predict_arrays(X0_PAPER, horizon=200).pos_covs,
+        atol=1e-9,
+    )
 
 
 def test_branch_cap_applies_on_the_array_path(paper_graph):
@@ -193,25 +202,29 @@ def test_off_map_states_follow_the_policy(paper_graph):
         _assert_same(arr.pedestrian(i), lqr.predict(states[i], horizon=50))
     nearest = LQRPredictor(paper_graph, backend=BACKEND, off_map="nearest")
     arr = nearest.predict_batch_arrays(states, horizon=50)
-    np.testing.assert_array_equal(arr.pedestrian(1).means,
-                                  nearest.predict_arrays(states[1], horizon=50).means)
+    np.testing.assert_array_equal(
+        arr.pedestrian(1).means, nearest.predict_arrays(states[1], horizon=50).means
+    )
     _assert_same(arr.pedestrian(1), nearest.predict(states[1], horizon=50))
 
 
-@pytest.mark.parametrize("call, kwargs, error, match", [
-    ("one", {"state": [1.0, 2.0, 3.0]}, InputError, "state"),
-    ("one", {"state": [-3.5, np.nan, 1.0, 1.5]}, InputError, "state"),
-    ("one", {"state": X0_PAPER, "horizon": 0}, InputError, "horizon"),
-    ("one", {"state": X0_PAPER, "horizon": -3}, InputError, "horizon"),
-    ("one", {"state": X0_PAPER, "horizon": 2.5}, InputError, "horizon"),
-    ("one", {"state": X0_PAPER, "dtype": np.int32}, ParameterError, "dtype"),
-    ("one", {"state": X0_PAPER, "cov0": np.eye(3)}, InputError, "cov0"),
-    ("one", {"state": X0_PAPER, "workspace": {}}, ParameterError, "workspace"),
-    ("batch", {"states": np.zeros((3, 5))}, InputError, "states"),
-    ("batch", {"states": np.array([X0_PAPER, [0.0, np.inf, 1.0, 0.0]])}, InputError, "states"),
-    ("batch", {"states": np.array([X0_PAPER]), "horizon": True}, InputError, "horizon"),
-    ("batch", {"states": np.array([X0_PAPER]), "cov0": np.ones((2, 4, 4))}, InputError, "cov0"),
-])
+@pytest.mark.parametrize(
+    "call, kwargs, error, match",
+    [
+        ("one", {"state": [1.0, 2.0, 3.0]}, InputError, "state"),
+        ("one", {"state": [-3.5, np.nan, 1.0, 1.5]}, InputError, "state"),
+        ("one", {"state": X0_PAPER, "horizon": 0}, InputError, "horizon"),
+        ("one", {"state": X0_PAPER, "horizon": -3}, InputError, "horizon"),
+        ("one", {"state": X0_PAPER, "horizon": 2.5}, InputError, "horizon"),
+        ("one", {"state": X0_PAPER, "dtype": np.int32}, ParameterError, "dtype"),
+        ("one", {"state": X0_PAPER, "cov0": np.eye(3)}, InputError, "cov0"),
+        ("one", {"state": X0_PAPER, "workspace": {}}, ParameterError, "workspace"),
+        ("batch", {"states": np.zeros((3, 5))}, InputError, "states"),
+        ("batch", {"states": np.array([X0_PAPER, [0.0, np.inf, 1.0, 0.0]])}, InputError, "states"),
+        ("batch", {"states": np.array([X0_PAPER]), "horizon": True}, InputError, "horizon"),
+        ("batch", {"states": np.array([X0_PAPER]), "cov0": np.ones((2, 4, 4))}, InputError, "cov0"),
+    ],
+)
 def test_bad_input_names_the_argument(paper_graph, call, kwargs, error, match):
     lqr = LQRPredictor(paper_graph, backend=BACKEND)
     kw = {"horizon": 20} | kwargs
@@ -244,8 +257,9 @@ def test_read_only_inputs_are_accepted(paper_graph):
     state.flags.writeable = False
     cov = lqr.initial_cov.copy()
     cov.flags.writeable = False
-    np.testing.assert_array_equal(lqr.predict_arrays(state, horizon=40, cov0=cov).means,
-                                  lqr.predict_arrays(X0_PAPER, horizon=40).means)
+    np.testing.assert_array_equal(
+        lqr.predict_arrays(state, horizon=40, cov0=cov).means, lqr.predict_arrays(X0_PAPER, horizon=40).means
+    )
 
 
 def test_blas_is_pinned_in_the_numpy_path_and_can_be_fixed():
@@ -272,8 +286,7 @@ def test_blas_is_pinned_in_the_numpy_path_and_can_be_fixed():
 
 @needs_numba
 @pytest.mark.parametrize("full_cov", [False, True])
-def test_the_prepared_path_equals_and_checks_like_the_general_path(paper_graph, monkeypatch,
-                                                                    full_cov):
+def test_the_prepared_path_equals_and_checks_like_the_general_path(paper_graph, monkeypatch, full_cov):
     """Once a horizon is prepared, predict_arrays and predict skip the general path (one
     compiled call); the results, the errors and the fresh arrays are the same."""
     import prediction.lqr as lqr_module
@@ -294,8 +307,11 @@ def test_the_prepared_path_equals_and_checks_like_the_general_path(paper_graph, 
     pred = lqr.predict(X0_PAPER, horizon=60)
     assert pred.n_branches == a.n_branches
     monkeypatch.undo()
-    for bad, error in (([-3.5, np.nan, 1.0, 1.5], InputError), ([1.0, 2.0, 3.0], InputError),
-                       ([30.0, 30.0, 1.0, 0.0], MapError)):
+    for bad, error in (
+        ([-3.5, np.nan, 1.0, 1.5], InputError),
+        ([1.0, 2.0, 3.0], InputError),
+        ([30.0, 30.0, 1.0, 0.0], MapError),
+    ):
         with pytest.raises(error):
             lqr.predict_arrays(np.array(bad), horizon=60, full_cov=full_cov)
         with pytest.raises(error):
@@ -303,5 +319,4 @@ def test_the_prepared_path_equals_and_checks_like_the_general_path(paper_graph, 
     for horizon in (60.0, True):
         with pytest.raises(InputError, match="horizon"):
             lqr.predict_arrays(X0_PAPER, horizon=horizon, full_cov=full_cov)
-    np.testing.assert_array_equal(lqr.predict_arrays(X0_PAPER, horizon=np.int64(60)).means,
-                                  a.means)
+    np.testing.assert_array_equal(lqr.predict_arrays(X0_PAPER, horizon=np.int64(60)).means, a.means)

@@ -44,13 +44,13 @@ def test_numba_batch_equals_numpy_batch():
     states = np.tile(X0_PAPER, (25, 1))
     states[:, 1] += rng.uniform(-8, 5, 25)
     states[:, 3] += rng.uniform(-0.5, 0.5, 25)
-    for a, b in zip(_NUMBA.predict_many(states, horizon=120), _NUMPY.predict_many(states, horizon=120),
-                    strict=True):
+    for a, b in zip(
+        _NUMBA.predict_many(states, horizon=120), _NUMPY.predict_many(states, horizon=120), strict=True
+    ):
         _same(a, b)
 
 
-def _capped_branches(full: Prediction, graph, cap: int, roots: list[str]
-                     ) -> dict[tuple[str, ...], float]:
+def _capped_branches(full: Prediction, graph, cap: int, roots: list[str]) -> dict[tuple[str, ...], float]:
     """Edge sequence -> weight of the branches the cap keeps, derived from the uncapped tree
     from ``roots`` (in their located order): splits decided breadth first, successors in the
     graph's order; a split past the cap follows its first successor only, with that
@@ -77,6 +77,7 @@ def _capped_branches(full: Prediction, graph, cap: int, roots: list[str]
 
 def _only_path(monkeypatch, backend: str) -> None:
     """Make every implementation but ``backend``'s fail if it is used."""
+
     def fail(*args, **kwargs):
         raise AssertionError(f"the {backend} backend used another implementation")
 
@@ -98,14 +99,16 @@ _CAP_CASES = {  # map, state, cap
 }
 
 
-@pytest.mark.parametrize("backend, case", [(b, c) for b in ("numpy", "numba") for c in _CAP_CASES]
-                         + [("relinearised", "paper-cap7")])
+@pytest.mark.parametrize(
+    "backend, case",
+    [(b, c) for b in ("numpy", "numba") for c in _CAP_CASES] + [("relinearised", "paper-cap7")],
+)
 def test_branch_cap_follows_the_first_successor_breadth_first(backend, case, monkeypatch):
     if backend == "numba" and not HAVE_NUMBA:
         pytest.skip("numba not installed")
     name, state, cap = _CAP_CASES[case]
     graph = get_map(name)
-    kw = ({"model": "relinearised"} if backend == "relinearised" else {"backend": backend})
+    kw = {"model": "relinearised"} if backend == "relinearised" else {"backend": backend}
     _only_path(monkeypatch, backend)
     full = LQRPredictor(graph, ModelParams(max_branches=10**4), **kw)
     capped = LQRPredictor(graph, ModelParams(max_branches=cap), **kw).predict(state, horizon=200)
@@ -114,8 +117,7 @@ def test_branch_cap_follows_the_first_successor_breadth_first(backend, case, mon
     full = full.predict(state, horizon=200)
     assert full.n_branches > cap >= capped.n_branches == len(expected) > 1
     assert [b.edges for b in capped.branches] == sorted(expected)
-    np.testing.assert_allclose(capped.weights, [expected[b.edges] for b in capped.branches],
-                               rtol=1e-12)
+    np.testing.assert_allclose(capped.weights, [expected[b.edges] for b in capped.branches], rtol=1e-12)
     same = {b.edges: b for b in full.branches}  # a kept branch is a branch of the full tree
     for b in capped.branches:
         assert b.switch_steps == same[b.edges].switch_steps
@@ -130,8 +132,9 @@ def test_branch_cap_counts_each_pedestrian_of_a_batch(backend, monkeypatch):
     _only_path(monkeypatch, backend)
     lqr = LQRPredictor(_GRAPH, ModelParams(max_branches=5), backend=backend)
     states = np.array([X0_PAPER, X0_PAPER + [0.0, 3.0, 0.2, 0.0]])
-    for one, many in zip((lqr.predict(s, horizon=200) for s in states),
-                         lqr.predict_many(states, horizon=200), strict=True):
+    for one, many in zip(
+        (lqr.predict(s, horizon=200) for s in states), lqr.predict_many(states, horizon=200), strict=True
+    ):
         assert 1 < one.n_branches <= 5
         assert [b.edges for b in one.branches] == [b.edges for b in many.branches]
         np.testing.assert_allclose(one.weights, many.weights, rtol=1e-12)
@@ -146,8 +149,7 @@ def _switch_step_reference(x, stopped, g, tab, ts, d, last):
     rx, ry = x[0] - g[0], x[1] - g[1]
     along0 = rx * c + ry * s
     ar0, vr = along0, g[6]
-    e = (along0 - ar0, c * ry - s * rx, x[2] - vr,
-         (x[3] - g[5] + math.pi) % (2.0 * math.pi) - math.pi)
+    e = (along0 - ar0, c * ry - s * rx, x[2] - vr, (x[3] - g[5] + math.pi) % (2.0 * math.pi) - math.pi)
     for k in range(1, last + 1):
         P = tab[0, k]
         err0 = P[0, 0] * e[0] + P[0, 1] * e[1] + P[0, 2] * e[2] + P[0, 3] * e[3]
@@ -159,9 +161,15 @@ def _switch_step_reference(x, stopped, g, tab, ts, d, last):
 
 @needs_numba
 @settings(max_examples=300, deadline=None)
-@given(edge=st.integers(0, len(_GRAPH.edge_ids) - 1), s=st.floats(-0.2, 1.2),
-       lat=st.floats(-2.0, 2.0), v=st.floats(0.0, 3.0), dth=st.floats(-3.0, 3.0),
-       k0=st.integers(0, 199), stopped=st.booleans())
+@given(
+    edge=st.integers(0, len(_GRAPH.edge_ids) - 1),
+    s=st.floats(-0.2, 1.2),
+    lat=st.floats(-2.0, 2.0),
+    v=st.floats(0.0, 3.0),
+    dth=st.floats(-3.0, 3.0),
+    k0=st.integers(0, 199),
+    stopped=st.booleans(),
+)
 def test_switch_search_skips_only_steps_that_cannot_switch(edge, s, lat, v, dth, k0, stopped):
     from prediction._kernel import _switch_step, config, topology
 
@@ -172,8 +180,9 @@ def test_switch_search_skips_only_steps_that_cannot_switch(edge, s, lat, v, dth,
     p = g[:2] + s * g[4] * g[8:10] + lat * np.array([-g[9], g[8]])
     x = np.array([p[0], p[1], v, g[5] + dth])
     last = horizon - k0
-    assert _switch_step(x, stopped, g, tab, ts, d, last) == \
-        _switch_step_reference(x, stopped, g, tab, ts, d, last)
+    assert _switch_step(x, stopped, g, tab, ts, d, last) == _switch_step_reference(
+        x, stopped, g, tab, ts, d, last
+    )
 
 
 def test_unknown_backend():

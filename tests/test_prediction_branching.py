@@ -39,12 +39,14 @@ def test_branches_are_valid_walks_with_product_weights(paper_graph, paper_predic
 def test_every_switch_spawns_all_successors(paper_graph, paper_predictor):
     pred = paper_predictor.predict(X0_PAPER, horizon=200)
     prefixes = {b.edges[: i + 1] for b in pred.branches for i in range(len(b.edges))}
-    children = {p: {q[len(p)] for q in prefixes if len(q) == len(p) + 1 and q[: len(p)] == p}
-                for p in prefixes}
+    children = {
+        p: {q[len(p)] for q in prefixes if len(q) == len(p) + 1 and q[: len(p)] == p} for p in prefixes
+    }
     switched = [p for p, c in children.items() if c]
     assert len(switched) >= 3  # the paper's x0 branches at least at three nodes in 20 s
     assert {p: children[p] for p in switched} == {
-        p: {e.id for e in paper_graph.successors(p[-1])} for p in switched}
+        p: {e.id for e in paper_graph.successors(p[-1])} for p in switched
+    }
     leaves = {p for p, c in children.items() if not c}
     assert leaves == {b.edges for b in pred.branches}  # a prefix without children is a branch
 
@@ -99,8 +101,9 @@ def test_ellipse_semi_axes_are_sqrt_chi2_times_eigenvalues(paper_predictor):
         b, s = 0, 60
         a1, a2 = ell.semi_axes[b, s]
         ca, sa = math.cos(ell.angles[b, s]), math.sin(ell.angles[b, s])
-        z = np.stack([a1 * np.cos(t) * ca - a2 * np.sin(t) * sa,
-                      a1 * np.cos(t) * sa + a2 * np.sin(t) * ca], axis=1)
+        z = np.stack(
+            [a1 * np.cos(t) * ca - a2 * np.sin(t) * sa, a1 * np.cos(t) * sa + a2 * np.sin(t) * ca], axis=1
+        )
         np.testing.assert_allclose(np.einsum("ni,ij,nj->n", z, ell.shape_matrices[b, s], z), 1.0)
         Sigma = pred.covs[b, s, :2, :2]
         np.testing.assert_allclose(np.einsum("ni,ij,nj->n", z, np.linalg.inv(Sigma), z), k)
@@ -116,8 +119,7 @@ def test_inflated_shape_matrix_contains_the_minkowski_sum(paper_predictor):
 
 
 @settings(max_examples=80, deadline=None)
-@given(a=st.floats(0.05, 10.0), ratio=st.floats(0.05, 1.0), r=st.floats(0.0, 3.0),
-       angle=st.floats(-3.2, 3.2))
+@given(a=st.floats(0.05, 10.0), ratio=st.floats(0.05, 1.0), r=st.floats(0.0, 3.0), angle=st.floats(-3.2, 3.2))
 def test_inflated_ellipse_contains_ellipse_plus_disc(a, ratio, r, angle):
     from prediction.gaussian import inflate_axes, shape_matrix_from_axes
 
@@ -239,8 +241,12 @@ def test_pedestrian_about_to_reach_a_node_keeps_every_onward_edge(turn_deg):
             first.add(b.edges[0])
             if len(b.edges) > 1:
                 first.add(b.edges[1])
-        reversal = {s for s in succ if math.cos(heading - math.atan2(
-            *graph.geometry(s).direction[::-1])) <= math.cos(math.radians(135))}
+        reversal = {
+            s
+            for s in succ
+            if math.cos(heading - math.atan2(*graph.geometry(s).direction[::-1]))
+            <= math.cos(math.radians(135))
+        }
         assert succ - reversal <= first, (edge, succ, first)
         assert not (first & reversal)
         checked += 1

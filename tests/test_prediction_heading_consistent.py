@@ -30,9 +30,9 @@ def _world_velocity(x: np.ndarray, heading: float, v_ref: float) -> np.ndarray:
 def test_heading_consistent_state_keeps_the_true_velocity(v, th, hd):
     x = np.array([1.0, 2.0, v, th])  # v / v_ref <= 1.5 < pi / 2: below the cap
     out, P = heading_consistent_state(x, np.eye(4) * 0.01, hd, 1.2)
-    np.testing.assert_allclose(_world_velocity(out, hd, 1.2), v * np.array([math.cos(th),
-                                                                              math.sin(th)]),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        _world_velocity(out, hd, 1.2), v * np.array([math.cos(th), math.sin(th)]), atol=1e-9
+    )
     assert np.all(np.linalg.eigvalsh(P) >= -1e-15)
 
 
@@ -47,20 +47,22 @@ def test_a_large_lateral_speed_is_capped_not_reversed(backend):
     out, _ = heading_consistent_state(x, np.eye(4) * 0.01, hd, 0.6)
     assert out[3] - hd == pytest.approx(-math.pi / 2)
     lqr = LQRPredictor(_GRAPH, ModelParams(v_ref=0.6), backend=backend, heading_consistent=True)
-    pred = lqr.predict_rooted(x[None], [[("S_w->C_sw", 1.0)]], horizon=5,
-                              cov0=np.eye(4)[None] * 0.01)[0]
+    pred = lqr.predict_rooted(x[None], [[("S_w->C_sw", 1.0)]], horizon=5, cov0=np.eye(4)[None] * 0.01)[0]
     step = pred.branches[0].means[1, :2] - x[:2]
     true = 0.1 * 2.2 * np.array([math.cos(x[3]), math.sin(x[3])])
     assert np.sign(step[0]) == np.sign(true[0])  # lateral (east) component keeps its sign
 
 
-@given(v=st.floats(0.0, 1.6), dth=st.floats(-1.0, 1.0), h1=st.floats(-math.pi, math.pi),
-       h2=st.floats(-math.pi, math.pi))
+@given(
+    v=st.floats(0.0, 1.6),
+    dth=st.floats(-1.0, 1.0),
+    h1=st.floats(-math.pi, math.pi),
+    h2=st.floats(-math.pi, math.pi),
+)
 def test_switch_state_hands_the_velocity_over(v, dth, h1, h2):
     x = np.array([0.0, 0.0, v, h1 + dth])  # |world velocity| <= 2.2 m/s: below the cap at 1.4
     out, _ = switch_state(x, np.eye(4) * 0.01, h1, 1.1, h2, 1.4)
-    np.testing.assert_allclose(_world_velocity(out, h2, 1.4), _world_velocity(x, h1, 1.1),
-                               atol=1e-9)
+    np.testing.assert_allclose(_world_velocity(out, h2, 1.4), _world_velocity(x, h1, 1.1), atol=1e-9)
 
 
 def _predictor(backend: str) -> LQRPredictor:
@@ -94,8 +96,7 @@ def test_the_paper_model_is_unchanged_by_default():
     paper = LQRPredictor(_GRAPH, _PARAMS).predict(state, horizon=120)
     hc = LQRPredictor(_GRAPH, _PARAMS, heading_consistent=True)
     roots = [[(b.edges[0], 1.0) for b in paper.branches[:1]]]
-    consistent = hc.predict_rooted(state[None], roots, horizon=120,
-                                   cov0=hc.initial_cov[None])[0]
+    consistent = hc.predict_rooted(state[None], roots, horizon=120, cov0=hc.initial_cov[None])[0]
     # the paper's model walks along the strip at the full speed; the consistent one at
     # v cos(dtheta) at first, so it is behind after one step
     step1_paper = paper.branches[0].means[1, 1] - state[1]

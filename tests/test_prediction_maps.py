@@ -33,8 +33,9 @@ def test_paper_map_geometry(paper_graph):
 
 
 def test_crosswalk_offset_adds_crossing_nodes():
-    g = four_way_intersection(IntersectionGeometry(road_width=8, sidewalk_width=2, arm_length=30,
-                                                   crosswalk_offset=5))
+    g = four_way_intersection(
+        IntersectionGeometry(road_width=8, sidewalk_width=2, arm_length=30, crosswalk_offset=5)
+    )
     cw = [e for e in g.edges.values() if e.kind == "crosswalk"]
     assert len(cw) == 8
     for e in cw:
@@ -61,8 +62,10 @@ def test_map_file_defaults_and_one_way(tmp_path):
         "schema": "pedmpc-map/1",
         "defaults": {"width": 3.0, "v_ref": 1.1},
         "nodes": {"A": [0, 0], "B": [10, 0], "C": [10, 8]},
-        "strips": [{"from": "A", "to": "B"},
-                   {"from": "B", "to": "C", "kind": "crosswalk", "bidirectional": False}],
+        "strips": [
+            {"from": "A", "to": "B"},
+            {"from": "B", "to": "C", "kind": "crosswalk", "bidirectional": False},
+        ],
     }
     p = tmp_path / "mine.json"
     p.write_text(json.dumps(data))
@@ -75,14 +78,26 @@ def test_map_file_defaults_and_one_way(tmp_path):
     "data, match",
     [
         ({"schema": "other"}, "schema: must be 'pedmpc-map/1'"),
-        ({"schema": "pedmpc-map/1", "nodes": {}, "strips": [{"from": "A", "to": "B"}]},
-         "nodes: must not be empty"),
-        ({"schema": "pedmpc-map/1", "nodes": {"A": [0]}, "strips": [{"from": "A", "to": "A"}]},
-         r"nodes\.A: must have 2 items, got 1"),
-        ({"schema": "pedmpc-map/1", "nodes": {"A": [0, 0]}, "strips": [{"to": "A"}]},
-         r"strips\[0\]: missing required key 'from'"),
-        ({"schema": "pedmpc-map/1", "nodes": {"A": [0, 0], "B": [1, 0]},
-          "strips": [{"from": "A", "to": "B", "widht": 2}]}, "strips\\[0\\]: unknown key 'widht'"),
+        (
+            {"schema": "pedmpc-map/1", "nodes": {}, "strips": [{"from": "A", "to": "B"}]},
+            "nodes: must not be empty",
+        ),
+        (
+            {"schema": "pedmpc-map/1", "nodes": {"A": [0]}, "strips": [{"from": "A", "to": "A"}]},
+            r"nodes\.A: must have 2 items, got 1",
+        ),
+        (
+            {"schema": "pedmpc-map/1", "nodes": {"A": [0, 0]}, "strips": [{"to": "A"}]},
+            r"strips\[0\]: missing required key 'from'",
+        ),
+        (
+            {
+                "schema": "pedmpc-map/1",
+                "nodes": {"A": [0, 0], "B": [1, 0]},
+                "strips": [{"from": "A", "to": "B", "widht": 2}],
+            },
+            "strips\\[0\\]: unknown key 'widht'",
+        ),
     ],
 )
 def test_malformed_map_files(tmp_path, data, match):

@@ -25,8 +25,9 @@ from pathlib import Path
 
 import pytest
 
-ray = pytest.importorskip("ray", reason="the Ray backend needs the 'cluster' extra "
-                          "(pip install 'pedmpc[cluster]')")
+ray = pytest.importorskip(
+    "ray", reason="the Ray backend needs the 'cluster' extra (pip install 'pedmpc[cluster]')"
+)
 
 from scenarios.backends import BackendError, RayExecutor  # noqa: E402
 from scenarios.cli import main  # noqa: E402
@@ -36,8 +37,15 @@ from scenarios.sweep import run_task, run_tasks  # noqa: E402
 from scenarios.sweep_store import EPISODES, MANIFEST, EpisodeStore, sweep_tasks  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-TIMING = {"solve_ms_mean", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_time_s",
-          "real_time_factor", "real_time_factor_median"}
+TIMING = {
+    "solve_ms_mean",
+    "solve_ms_median",
+    "solve_ms_p95",
+    "solve_ms_max",
+    "wall_time_s",
+    "real_time_factor",
+    "real_time_factor_median",
+}
 STUDY = """schema = "pedmpc-study/1"
 name = "tiny"
 scenarios = ["sidewalk_walkers"]
@@ -101,8 +109,7 @@ def test_a_killed_worker_loses_and_duplicates_nothing(tmp_path):
     assert sorted(keys) == sorted(t.key for t in _tasks()) and len(keys) == 3  # each once
     rows = store.rows()
     assert all(r["status"] == "ok" for r in rows.values())
-    assert tuple(json.dumps(_no_timing(rows[t.key]), sort_keys=True) for t in _tasks()
-                 ) == _local_rows()
+    assert tuple(json.dumps(_no_timing(rows[t.key]), sort_keys=True) for t in _tasks()) == _local_rows()
     assert executor.stats.planner_builds <= len(executor.stats.processes)  # reused per process
 
 
@@ -131,8 +138,12 @@ def test_replayed_tracks_reach_the_workers_through_the_object_store(tmp_path):
         replay_candidates("dut")
     except ScenarioError as exc:
         pytest.skip(f"no DUT data here: {exc}")
-    study = parse_study(tomllib.loads(STUDY.replace('"sidewalk_walkers"', '"dut_replay_crossing"')
-                                      .replace('["none", "cv"]', '["none"]')), check_planner=False)
+    study = parse_study(
+        tomllib.loads(
+            STUDY.replace('"sidewalk_walkers"', '"dut_replay_crossing"').replace('["none", "cv"]', '["none"]')
+        ),
+        check_planner=False,
+    )
     shared = shared_data(study.scenarios, study.predictors)
     assert len(shared["replays"]["dut"]["candidates"]) > 10
     store = EpisodeStore(tmp_path / EPISODES)
@@ -141,7 +152,8 @@ def test_replayed_tracks_reach_the_workers_through_the_object_store(tmp_path):
     rows = store.rows()
     assert [rows[t.key]["status"] for t in study.tasks()] == ["ok", "ok"], rows
     assert [json.dumps(_no_timing(rows[t.key]), sort_keys=True) for t in study.tasks()] == [
-        json.dumps(_no_timing(run_task(t)), sort_keys=True) for t in study.tasks()]
+        json.dumps(_no_timing(run_task(t)), sort_keys=True) for t in study.tasks()
+    ]
 
 
 def _summary(folder: Path) -> list[dict[str, str]]:
@@ -154,8 +166,7 @@ def _rows(folder: Path) -> list[str]:
     return sorted(json.dumps(_no_timing(json.loads(line)), sort_keys=True) for line in lines)
 
 
-def test_a_study_run_in_part_resumes_across_backends_to_the_local_table(tmp_path, monkeypatch,
-                                                                       capsys):
+def test_a_study_run_in_part_resumes_across_backends_to_the_local_table(tmp_path, monkeypatch, capsys):
     (tmp_path / "s.toml").write_text(STUDY.replace("shard_size = 2", "shard_size = 1"))
     monkeypatch.chdir(tmp_path)
     base = ["scenario", "sweep", "--study", "s.toml", "--no-progress"]
@@ -171,7 +182,10 @@ def test_a_study_run_in_part_resumes_across_backends_to_the_local_table(tmp_path
     manifest = json.loads((tmp_path / "a" / MANIFEST).read_text())
     assert manifest["status"] == "complete" and manifest["episodes_done"] == 3
     assert [(r["backend"], r["shards"]) for r in manifest["runs"]] == [
-        ("ray", "0:1"), ("local", "1:2"), ("ray", "0:3")]
+        ("ray", "0:1"),
+        ("local", "1:2"),
+        ("ray", "0:3"),
+    ]
     assert len((tmp_path / "a" / EPISODES).read_text().splitlines()) == 3  # nothing twice
     assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
     assert _summary(tmp_path / "a") == _summary(tmp_path / "b")
@@ -180,16 +194,27 @@ def test_a_study_run_in_part_resumes_across_backends_to_the_local_table(tmp_path
 
 def _no_solve_columns(folder: Path) -> list[list[str]]:
     """table.md's table rows without the solve-time columns (timing)."""
-    rows = [[c.strip() for c in line.strip("|").split("|")]
-            for line in (folder / "table.md").read_text().splitlines() if line.startswith("|")]
+    rows = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in (folder / "table.md").read_text().splitlines()
+        if line.startswith("|")
+    ]
     keep = [i for i, name in enumerate(rows[0]) if not name.startswith("solve ms")]
     return [[r[i] for i in keep] for r in rows]
 
 
 def test_a_study_with_an_unknown_key_is_refused_before_ray_starts(tmp_path, capsys):
     (tmp_path / "s.toml").write_text(STUDY.replace("shard_size = 2", "shard_sise = 2"))
-    args = ["scenario", "sweep", "--study", str(tmp_path / "s.toml"), "--backend", "ray",
-            "--out", str(tmp_path / "a")]
+    args = [
+        "scenario",
+        "sweep",
+        "--study",
+        str(tmp_path / "s.toml"),
+        "--backend",
+        "ray",
+        "--out",
+        str(tmp_path / "a"),
+    ]
     assert main(args) == 2
     err = capsys.readouterr().err
     assert f"study file '{tmp_path / 's.toml'}' (top level): unknown key(s) ['shard_sise']" in err
@@ -197,17 +222,22 @@ def test_a_study_with_an_unknown_key_is_refused_before_ray_starts(tmp_path, caps
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    return {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    }
 
 
 def test_the_local_backend_does_not_import_ray(tmp_path):
-    code = ("import sys\nfrom scenarios.cli import main\n"
-            "rc = main(['scenario', 'sweep', '--scenarios', 'sidewalk_walkers', '--predictor', "
-            "'none', '--seeds', '1', '--workers', '1', '--no-progress', '--out', 'a'])\n"
-            "print('ray' in sys.modules)\nsys.exit(rc)\n")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env(),
-                          capture_output=True, text=True, timeout=120)
+    code = (
+        "import sys\nfrom scenarios.cli import main\n"
+        "rc = main(['scenario', 'sweep', '--scenarios', 'sidewalk_walkers', '--predictor', "
+        "'none', '--seeds', '1', '--workers', '1', '--no-progress', '--out', 'a'])\n"
+        "print('ray' in sys.modules)\nsys.exit(rc)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "False"
 
@@ -225,14 +255,34 @@ def _ray_processes() -> set[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
-def test_ctrl_c_stops_a_ray_started_for_the_run_and_resume_completes_the_table(tmp_path,
-                                                                               monkeypatch):
+def test_ctrl_c_stops_a_ray_started_for_the_run_and_resume_completes_the_table(tmp_path, monkeypatch):
     before = _ray_processes()
-    args = ["scenario", "sweep", "--scenarios", "sidewalk_walkers", "--predictor", "none,cv",
-            "--seeds", "6", "--backend", "ray", "--workers", "2", "--no-progress", "--out", "a"]
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", *args], cwd=tmp_path,
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            process_group=0)
+    args = [
+        "scenario",
+        "sweep",
+        "--scenarios",
+        "sidewalk_walkers",
+        "--predictor",
+        "none,cv",
+        "--seeds",
+        "6",
+        "--backend",
+        "ray",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--out",
+        "a",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", *args],
+        cwd=tmp_path,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        process_group=0,
+    )
     jsonl, deadline = tmp_path / "a" / EPISODES, time.monotonic() + 90
     while not (jsonl.is_file() and jsonl.read_text().count("\n") >= 1):
         assert proc.poll() is None, proc.communicate()[1]
@@ -280,8 +330,7 @@ def test_fold_fits_on_ray_match_the_local_fits():
     from scenarios.backends import map_executor
 
     tracks = [_Track(i, f"c{i % 4}") for i in range(12)]
-    jobs = [([t for t in tracks if t.clip != f"c{k}"], "graph", {"k": k}, f"fold {k}")
-            for k in range(4)]
+    jobs = [([t for t in tracks if t.clip != f"c{k}"], "graph", {"k": k}, f"fold {k}") for k in range(4)]
     local = fit_folds(_count_fit, jobs, progress=False)
     remote = fit_folds(_count_fit, jobs, executor=map_executor("ray", workers=2))
     assert [r[:4] for r in remote] == [r[:4] for r in local]
@@ -294,8 +343,12 @@ def test_fold_fits_on_ray_match_the_local_fits():
 def _blas_threads(item, shared):
     from threadpoolctl import threadpool_info
 
-    return item, shared, os.environ.get("OMP_NUM_THREADS"), sorted(
-        {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})
+    return (
+        item,
+        shared,
+        os.environ.get("OMP_NUM_THREADS"),
+        sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}),
+    )
 
 
 def test_ray_tasks_get_the_shared_data_and_one_blas_thread():
@@ -333,8 +386,7 @@ def _die_once_then_square(item, marker_dir):
 def test_a_killed_map_worker_loses_and_duplicates_no_result(tmp_path):
     from scenarios.backends import RayMapExecutor
 
-    got = list(RayMapExecutor().map_unordered(_die_once_then_square, list(range(6)),
-                                              shared=str(tmp_path)))
+    got = list(RayMapExecutor().map_unordered(_die_once_then_square, list(range(6)), shared=str(tmp_path)))
     assert len(list(tmp_path.glob("*.died"))) == 3  # three workers really died
     assert sorted(got) == [(i, i * i) for i in range(6)]  # every result once
 
@@ -366,8 +418,9 @@ def test_evaluate_on_ray_gives_the_local_numbers_chunk_by_chunk(tmp_path):
     results = []
     for executor in (None, map_executor("ray", workers=2), ProcessExecutor(2)):
         predictors = build_predictors(["lqr", "cv", "imm"], graph, off_map="fallback")
-        results.append(evaluate(tracks, predictors, graph=graph, config=config,
-                                progress=False, executor=executor))
+        results.append(
+            evaluate(tracks, predictors, graph=graph, config=config, progress=False, executor=executor)
+        )
         assert predictors["lqr"].n_fallback == results[-1].meta["fallback_to_cv"]["lqr"]
     serial = results[0]
     assert len(serial.rows) > 30 and serial.n_start_points > 4 * config.chunk
@@ -381,13 +434,21 @@ def test_evaluate_cli_local_and_ray_write_the_same_results(tmp_path):
     from prediction import paper_intersection, save_map
 
     csv_path, map_path = _eval_tracks(tmp_path), save_map(paper_intersection(), tmp_path / "m.json")
-    base = ["evaluate", "--csv", str(csv_path), "--map", str(map_path), "--predictors",
-            "lqr,cv,imm", "--horizons", "1,2,3", "--no-progress"]
+    base = [
+        "evaluate",
+        "--csv",
+        str(csv_path),
+        "--map",
+        str(map_path),
+        "--predictors",
+        "lqr,cv,imm",
+        "--horizons",
+        "1,2,3",
+        "--no-progress",
+    ]
     assert main([*base, "--out", str(tmp_path / "local")]) == 0
     assert main([*base, "--out", str(tmp_path / "ray"), "--backend", "ray", "--workers", "2"]) == 0
-    local, remote = (json.loads((tmp_path / d / "results.json").read_text())
-                     for d in ("local", "ray"))
+    local, remote = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("local", "ray"))
     assert local.pop("runtime_s").keys() == remote.pop("runtime_s").keys()
     assert local == remote and len(local["rows"]) > 20
-    assert (tmp_path / "local" / "results.csv").read_text() == (
-        tmp_path / "ray" / "results.csv").read_text()
+    assert (tmp_path / "local" / "results.csv").read_text() == (tmp_path / "ray" / "results.csv").read_text()

@@ -77,8 +77,13 @@ def _states(graph, n_random: int = 8, seed: int = 0) -> np.ndarray:
     rev[:, 3] += np.pi
     rng = np.random.default_rng(seed)
     lo, hi = arr["p0"].min(axis=0), arr["p0"].max(axis=0)
-    rand = np.column_stack([rng.uniform(lo, hi, (n_random, 2)), rng.uniform(0, 2, n_random),
-                            rng.uniform(-np.pi, np.pi, n_random)])
+    rand = np.column_stack(
+        [
+            rng.uniform(lo, hi, (n_random, 2)),
+            rng.uniform(0, 2, n_random),
+            rng.uniform(-np.pi, np.pi, n_random),
+        ]
+    )
     far = np.array([[lo[0] - 400.0, lo[1] - 400.0, 1.0, 0.0], [hi[0] + 300, hi[1], 0.5, 2.0]])
     return np.vstack([on, rev, rand, far])
 
@@ -98,9 +103,13 @@ def assert_same(a, b, what: str = "") -> None:
         np.testing.assert_allclose(x.means, y.means, rtol=0, atol=1e-12, err_msg=what)
         np.testing.assert_allclose(x.covs, y.covs, rtol=0, atol=1e-12, err_msg=what)
         assert (x.samples is None) == (y.samples is None), what
-        np.testing.assert_allclose(np.asarray(x.samples if x.samples is not None else 0.0),
-                                   np.asarray(y.samples if y.samples is not None else 0.0),
-                                   rtol=0, atol=1e-12, err_msg=what)
+        np.testing.assert_allclose(
+            np.asarray(x.samples if x.samples is not None else 0.0),
+            np.asarray(y.samples if y.samples is not None else 0.0),
+            rtol=0,
+            atol=1e-12,
+            err_msg=what,
+        )
 
 
 # --------------------------------------------------------------------------- frozen old code
@@ -129,25 +138,45 @@ class _OldOffGridFallback:
             return self.fallback.predict(state, horizon=horizon, cov0=cov0)
 
 
-def _old_evaluation(name, graph, *, params=None, cv_accel_noise=0.3, ts=0.1,
-                    lqr_initial_cov=None, cv_initial_cov=None, imm_set="dut"):
+def _old_evaluation(
+    name,
+    graph,
+    *,
+    params=None,
+    cv_accel_noise=0.3,
+    ts=0.1,
+    lqr_initial_cov=None,
+    cv_initial_cov=None,
+    imm_set="dut",
+):
     """Frozen copy of ``runner.build_predictors`` (one name, its default off_map="nearest")."""
     from prediction.imm import IMMPredictor, imm_params, imm_turn_priors
 
     params = params or ModelParams(ts=ts)
     if name in ("lqr", "lqr-relinearised"):
-        return LQRPredictor(graph, params, model="reference" if name == "lqr" else "relinearised",
-                            off_map="nearest", initial_cov=lqr_initial_cov, name=name)
+        return LQRPredictor(
+            graph,
+            params,
+            model="reference" if name == "lqr" else "relinearised",
+            off_map="nearest",
+            initial_cov=lqr_initial_cov,
+            name=name,
+        )
     if name == "cv":
         return ConstantVelocityPredictor(ts, cv_accel_noise, initial_cov=cv_initial_cov)
     if name == "imm":
         ip = imm_params(imm_set)
-        return IMMPredictor(graph, ip if abs(ip.ts - ts) < 1e-12 else ip.resampled(ts),
-                            turn_priors=imm_turn_priors(imm_set, graph), name="imm")
+        return IMMPredictor(
+            graph,
+            ip if abs(ip.ts - ts) < 1e-12 else ip.resampled(ts),
+            turn_priors=imm_turn_priors(imm_set, graph),
+            name="imm",
+        )
     assert name == "rl"
-    return _OldOffGridFallback(rl_module.RLPredictor(graph, params=rl_module.RLParams(ts=ts)),
-                               ConstantVelocityPredictor(ts, cv_accel_noise,
-                                                         initial_cov=cv_initial_cov))
+    return _OldOffGridFallback(
+        rl_module.RLPredictor(graph, params=rl_module.RLParams(ts=ts)),
+        ConstantVelocityPredictor(ts, cv_accel_noise, initial_cov=cv_initial_cov),
+    )
 
 
 def _old_predict_batch(predictor, states, horizon, histories):
@@ -157,25 +186,30 @@ def _old_predict_batch(predictor, states, horizon, histories):
             return predictor.predict_many(states, horizon=horizon, histories=histories)
         return predictor.predict_many(states, horizon=horizon)
     if histories is not None and _accepts(predictor, "predict", "history"):
-        return [predictor.predict(s, horizon=horizon, history=h)
-                for s, h in zip(states, histories, strict=True)]
+        return [
+            predictor.predict(s, horizon=horizon, history=h) for s, h in zip(states, histories, strict=True)
+        ]
     return [predictor.predict(s, horizon=horizon) for s in states]
 
 
-def _old_closed_loop(name, graph, *, tracks=None, ts=0.1, confidence=0.99,
-                     chance_form="halfplane"):
+def _old_closed_loop(name, graph, *, tracks=None, ts=0.1, confidence=0.99, chance_form="halfplane"):
     """Frozen copy of ``scenarios.predictors.make_predictor`` (before the registry)."""
     from prediction.imm import IMMPredictor, imm_params
 
     if name in ("lqr", "lqr-relinearised"):
-        return LQRPredictor(graph, model="reference" if name == "lqr" else "relinearised",
-                            off_map=ConstantVelocityPredictor(ts), name=name)
+        return LQRPredictor(
+            graph,
+            model="reference" if name == "lqr" else "relinearised",
+            off_map=ConstantVelocityPredictor(ts),
+            name=name,
+        )
     if name == "cv":
         return ConstantVelocityPredictor(ts)
     if name == "imm":
         p = imm_params("dut")
-        return TrackingPredictor(IMMPredictor(graph, p if abs(p.ts - ts) < 1e-12
-                                              else p.resampled(ts), name="imm"))
+        return TrackingPredictor(
+            IMMPredictor(graph, p if abs(p.ts - ts) < 1e-12 else p.resampled(ts), name="imm")
+        )
     if name == "rl":
         return rl_module.RLPredictor(graph, ts=ts, name="rl")
     if name == "none":
@@ -191,8 +225,10 @@ def _old_closed_loop_predict(predictor, states, ids, time_s, horizon, fallback):
     if hasattr(predictor, "observe"):
         predictor.observe(ids, states, time_s)
         preds = predictor.predict_ids(ids, horizon=horizon)
-        return [p if p is not None else predictor.predict(s, horizon=horizon)
-                for p, s in zip(preds, states, strict=True)]
+        return [
+            p if p is not None else predictor.predict(s, horizon=horizon)
+            for p, s in zip(preds, states, strict=True)
+        ]
     if hasattr(predictor, "predict_many"):
         try:
             return list(predictor.predict_many(states, horizon=horizon))
@@ -216,8 +252,7 @@ def test_names_and_descriptions_are_unique_and_complete():
         assert all(len(d) > 20 for d in descriptions)
     assert predictor_names() == ("lqr", "lqr-relinearised", "cv", "imm", "rl")
     assert PREDICTOR_NAMES == predictor_names() + ("none", "oracle")
-    assert {s.name for s in PREDICTORS.specs if s.needs_map} == {"lqr", "lqr-relinearised",
-                                                                  "imm", "rl"}
+    assert {s.name for s in PREDICTORS.specs if s.needs_map} == {"lqr", "lqr-relinearised", "imm", "rl"}
     # the closed loop shares every spec but imm (run as a tracker) with the prediction table
     shared = [n for n in predictor_names() if n != "imm"]
     assert [CLOSED_LOOP_PREDICTORS.spec(n) for n in shared] == [PREDICTORS.spec(n) for n in shared]
@@ -252,12 +287,15 @@ def test_unknown_names_list_the_known_ones():
 def test_help_texts_come_from_the_table():
     from scenarios.cli import build_parser
 
-    text = " ".join(a.help or "" for p in build_parser()._subparsers._group_actions[0]
-                    .choices.values() for a in p._actions)
+    text = " ".join(
+        a.help or ""
+        for p in build_parser()._subparsers._group_actions[0].choices.values()
+        for a in p._actions
+    )
     assert PREDICTORS.help_text() == "lqr, lqr-relinearised, cv, imm or rl"
     assert CLOSED_LOOP_PREDICTORS.help_text() in text  # pedmpc demo --predictor
-    assert ", ".join(predictor_names()) in text        # pedmpc evaluate --predictors
-    assert PREDICTORS.spec("rl").description in text   # pedmpc predict --predictor
+    assert ", ".join(predictor_names()) in text  # pedmpc evaluate --predictors
+    assert PREDICTORS.spec("rl").description in text  # pedmpc predict --predictor
 
 
 @pytest.mark.parametrize("name", predictor_names())
@@ -265,8 +303,7 @@ def test_every_name_builds_and_predicts_on_the_paper_map(name, coarse_rl):
     p = make_predictor(name, get_map("paper_intersection"))
     pred = p.predict(X0, horizon=H)
     assert p.name == name and p.ts == 0.1 and pred.horizon == H and pred.n_branches >= 1
-    np.testing.assert_allclose(pred.means[:, 0, :2], np.tile(X0[:2], (pred.n_branches, 1)),
-                               atol=0.5)
+    np.testing.assert_allclose(pred.means[:, 0, :2], np.tile(X0[:2], (pred.n_branches, 1)), atol=0.5)
 
 
 @pytest.mark.parametrize("name", [n for n in PREDICTOR_NAMES if n != "oracle"])
@@ -299,13 +336,16 @@ def test_closed_loop_table_takes_plain_options():
 
 
 # --------------------------------------------------------------------------- options
-@pytest.mark.parametrize("kw, fragment", [
-    ({"off_map": "skip"}, "off_map must be one of"),
-    ({"ts": 0.0}, "ts"),
-    ({"cv_accel_noise": -1.0}, "cv_accel_noise"),
-    ({"params": ModelParams(ts=0.2)}, "params.ts = 0.2 s but ts = 0.1 s"),
-    ({"lqr_initial_cov": -np.eye(4)}, "lqr_initial_cov must be positive semi-definite"),
-])
+@pytest.mark.parametrize(
+    "kw, fragment",
+    [
+        ({"off_map": "skip"}, "off_map must be one of"),
+        ({"ts": 0.0}, "ts"),
+        ({"cv_accel_noise": -1.0}, "cv_accel_noise"),
+        ({"params": ModelParams(ts=0.2)}, "params.ts = 0.2 s but ts = 0.1 s"),
+        ({"lqr_initial_cov": -np.eye(4)}, "lqr_initial_cov must be positive semi-definite"),
+    ],
+)
 def test_bad_options_are_named(kw, fragment):
     with pytest.raises(ParameterError, match=fragment):
         PredictorOptions(**kw)
@@ -366,8 +406,10 @@ def test_fallback_catches_the_documented_error_only_and_counts():
     with pytest.raises(InputError, match="not finite"):
         p.predict(np.array([1.0, 0.0, np.nan, 0.0]), horizon=5)
     with pytest.raises(ZeroDivisionError):  # not a "cannot predict here" error: propagates
-        FallbackPredictor(type("Bad", (), {"ts": 0.1, "predict": lambda self, s, **k: 1 / 0})(),
-                          ConstantVelocityPredictor(0.1)).predict(states[0], horizon=5)
+        FallbackPredictor(
+            type("Bad", (), {"ts": 0.1, "predict": lambda self, s, **k: 1 / 0})(),
+            ConstantVelocityPredictor(0.1),
+        ).predict(states[0], horizon=5)
     assert p.n_fallback == 2
 
 
@@ -378,7 +420,8 @@ def test_fallback_batches_when_it_can_and_checks_ts():
     on = np.array([X0, [-3.5, -8.0, 1.0, np.pi / 2]])
     batch = p.predict_many(on, horizon=H)
     assert p.n_fallback == 0 and [b.n_branches for b in batch] == [
-        q.n_branches for q in lqr.predict_many(on, horizon=H)]
+        q.n_branches for q in lqr.predict_many(on, horizon=H)
+    ]
     mixed = p.predict_many(np.vstack([on, [[30.0, 30.0, 1.0, 0.0]]]), horizon=H)
     assert p.n_fallback == 1 and len(mixed) == 3
     for a, b in zip(mixed[:2], batch, strict=True):
@@ -408,8 +451,12 @@ def _evaluation_options(variant: str) -> dict:
     from prediction.evaluation.identification import identified_set
 
     ident = identified_set("dut")
-    return {"params": ident.params, "cv_accel_noise": ident.cv_accel_noise,
-            "lqr_initial_cov": ident.lqr_initial_cov, "cv_initial_cov": ident.cv_initial_cov}
+    return {
+        "params": ident.params,
+        "cv_accel_noise": ident.cv_accel_noise,
+        "lqr_initial_cov": ident.lqr_initial_cov,
+        "cv_initial_cov": ident.cv_initial_cov,
+    }
 
 
 @pytest.mark.parametrize("map_name", ["paper_intersection", "dut_intersection"])

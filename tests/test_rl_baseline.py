@@ -60,12 +60,15 @@ def test_grid_labels_and_rewards(grid):
     assert grid.resolution == 0.2
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("reward_road", 1.0, "reward_road must be finite and < 0"),
-    ("reward_sidewalk", 0.0, "reward_sidewalk must be finite and < 0"),
-    ("reward_goal", 0.5, "reward_goal must be finite and <= 0"),
-    ("resolution", -0.2, "resolution must be finite and > 0"),
-])
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("reward_road", 1.0, "reward_road must be finite and < 0"),
+        ("reward_sidewalk", 0.0, "reward_sidewalk must be finite and < 0"),
+        ("reward_goal", 0.5, "reward_goal must be finite and <= 0"),
+        ("resolution", -0.2, "resolution must be finite and > 0"),
+    ],
+)
 def test_grid_params_validated(field, value, match):
     with pytest.raises(ParameterError, match=match):
         GridParams(**{field: value})
@@ -159,8 +162,14 @@ def test_sampled_means_move_toward_the_goal(graph, cache):
 
 
 def test_prediction_is_deterministic_and_seeded(graph, cache):
-    rl = RLPredictor(graph, goals={"g": tuple(GOAL_PAPER)}, grid_params=COARSE,
-                     params=RLParams(alpha=20.0, n_samples=30), cache_dir=cache, seed=3)
+    rl = RLPredictor(
+        graph,
+        goals={"g": tuple(GOAL_PAPER)},
+        grid_params=COARSE,
+        params=RLParams(alpha=20.0, n_samples=30),
+        cache_dir=cache,
+        seed=3,
+    )
     a = rl.predict(X0_PAPER, horizon=40)
     b = rl.predict(X0_PAPER, horizon=40)
     np.testing.assert_array_equal(a.branches[0].samples, b.branches[0].samples)
@@ -198,8 +207,10 @@ def test_goal_posterior_concentrates_on_the_true_goal(rl_all_goals):
     assert max(post, key=post.get) == "N_w"
     assert post["N_w"] > 0.9
     # posterior of the true goal grows as the walk goes on
-    p_true = [rl_all_goals.goal_posterior(np.array([*track[k], 1.3, np.pi / 2]),
-                                          track[:k])["N_w"] for k in (5, 20, 60)]
+    p_true = [
+        rl_all_goals.goal_posterior(np.array([*track[k], 1.3, np.pi / 2]), track[:k])["N_w"]
+        for k in (5, 20, 60)
+    ]
     assert p_true[0] < p_true[1] < p_true[2]
     # and the prediction's branch weights are that posterior
     pred = rl_all_goals.predict(state, horizon=10, history=track[:-1])
@@ -215,8 +226,7 @@ def test_goal_posterior_for_a_turning_walk(rl_all_goals):
 
 
 def test_goal_switching_keeps_posterior_soft(graph, cache, rl_all_goals):
-    rl = RLPredictor(graph, grid_params=COARSE, cache_dir=cache,
-                     params=RLParams(goal_switch_prob=0.05))
+    rl = RLPredictor(graph, grid_params=COARSE, cache_dir=cache, params=RLParams(goal_switch_prob=0.05))
     track = _walk([(-3.5, -10.0), (-3.5, 12.0)])
     state = np.array([*track[-1], 1.3, np.pi / 2])
     post = rl.goal_posterior(state, track[:-1])
@@ -269,18 +279,28 @@ def test_bad_horizon_state_and_params(rl_all_goals):
 def test_history_with_four_columns_equals_positions(rl_all_goals):
     track = _walk([(-3.5, -10.0), (-3.5, -4.0)])
     state = np.array([*track[-1], 1.3, np.pi / 2])
-    full = np.column_stack([track[:-1], np.full(len(track) - 1, 1.3),
-                            np.full(len(track) - 1, np.pi / 2)])
-    assert rl_all_goals.goal_posterior(state, full) == rl_all_goals.goal_posterior(
-        state, track[:-1])
+    full = np.column_stack([track[:-1], np.full(len(track) - 1, 1.3), np.full(len(track) - 1, np.pi / 2)])
+    assert rl_all_goals.goal_posterior(state, full) == rl_all_goals.goal_posterior(state, track[:-1])
 
 
 # ---------------------------------------------------------------------------- CLI
 def test_compare_command_writes_both_figures(tmp_path):
     from scenarios.cli import main
 
-    rc = main(["compare", "--out", str(tmp_path), "--no-cache", "--samples", "20",
-               "--horizon", "60", "--horizon-fig5", "40"])
+    rc = main(
+        [
+            "compare",
+            "--out",
+            str(tmp_path),
+            "--no-cache",
+            "--samples",
+            "20",
+            "--horizon",
+            "60",
+            "--horizon-fig5",
+            "40",
+        ]
+    )
     assert rc == 0
     for name in ("fig4_rl_vs_lqr.png", "fig5_symmetric_goal.png"):
         f = tmp_path / name
@@ -288,13 +308,11 @@ def test_compare_command_writes_both_figures(tmp_path):
 
 
 def test_ts_keyword_overrides_params(graph, cache):
-    rl = RLPredictor(graph, goals={"g": tuple(GOAL_PAPER)}, grid_params=COARSE, ts=0.4,
-                     cache_dir=cache)
+    rl = RLPredictor(graph, goals={"g": tuple(GOAL_PAPER)}, grid_params=COARSE, ts=0.4, cache_dir=cache)
     assert rl.ts == 0.4 and rl.params.ts == 0.4
     pred = rl.predict(X0_PAPER, horizon=12)
     assert pred.ts == 0.4
     # 12 steps of 0.4 s at ~1.3 m/s: about 5 m travelled
     assert 4.0 < np.hypot(*(pred.branches[0].means[-1, :2] - X0_PAPER[:2])) < 6.5
     with pytest.raises(ParameterError, match="ts must be finite and > 0"):
-        RLPredictor(graph, goals={"g": tuple(GOAL_PAPER)}, grid_params=COARSE, ts=-1.0,
-                    cache_dir=cache)
+        RLPredictor(graph, goals={"g": tuple(GOAL_PAPER)}, grid_params=COARSE, ts=-1.0, cache_dir=cache)

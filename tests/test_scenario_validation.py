@@ -40,12 +40,24 @@ BASE: dict[str, Any] = {
     "tags": ["crossing"],
     "duration": 20.0,
     "measurement_noise": 0.05,
-    "ego": {"route": "straight", "start_distance": 35.0, "speed": 8.0, "ref_speed": 8.0,
-            "goal_distance": 20.0},
+    "ego": {
+        "route": "straight",
+        "start_distance": 35.0,
+        "speed": 8.0,
+        "ref_speed": 8.0,
+        "goal_distance": 20.0,
+    },
     "pedestrians": [
         {"route": ["S_e", "X_S_e", "C_se", "X_E_s", "E_s"], "start_s": 10.0},
-        {"route": CROSSING, "start_s": 34.0, "start_s_std": 0.5, "speed": 1.3,
-         "speed_std": 0.15, "delay": 0.5, "delay_std": 0.5},
+        {
+            "route": CROSSING,
+            "start_s": 34.0,
+            "start_s_std": 0.5,
+            "speed": 1.3,
+            "speed_std": 0.15,
+            "delay": 0.5,
+            "delay_std": 0.5,
+        },
     ],
     "vehicles": [{"origin": "west", "destination": "east", "longitudinal": 62.0, "speed": 8.0}],
     "expect": {"collision": False, "min_clearance": 0.3, "goal_within": 17.5},
@@ -109,6 +121,7 @@ def mutated(table: str, key: str, value: Any, index: int = 0) -> dict[str, Any]:
 def assert_valid(sc: Scenario) -> None:
     """Every number of a loaded scenario is finite, lists are tuples of the right type, and
     its pedestrians can be spawned (finite tracks)."""
+
     def walk(obj: Any) -> None:
         if is_dataclass(obj):
             for f in fields(obj):
@@ -124,8 +137,9 @@ def assert_valid(sc: Scenario) -> None:
     walk(sc)
     assert isinstance(sc.tags, tuple) and all(isinstance(t, str) for t in sc.tags)
     assert sc.sensor_range >= min_sensor_range(max(sc.ego.speed, sc.ego.ref_speed))
-    tracks = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(0),
-                               duration=sc.duration, dt=sc.sim_dt)
+    tracks = spawn_pedestrians(
+        sc.pedestrians, walk_graph(), np.random.default_rng(0), duration=sc.duration, dt=sc.sim_dt
+    )
     assert np.all(np.isfinite(tracks.states))
 
 
@@ -137,8 +151,7 @@ def test_base_and_library_load() -> None:
         sc = load_scenario(name)
         assert sc.name == name
         walkers = [p for p in sc.pedestrians if isinstance(p, WalkerSpec)]
-        spawn_pedestrians(walkers, walk_graph(), np.random.default_rng(0), duration=sc.duration,
-                          dt=sc.sim_dt)
+        spawn_pedestrians(walkers, walk_graph(), np.random.default_rng(0), duration=sc.duration, dt=sc.sim_dt)
 
 
 # --------------------------------------------------------------------------- regressions
@@ -167,10 +180,12 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("table, key, value, label, expected", CASES,
-                         ids=[f"{c[0]}.{c[1]}={c[2]!r}" for c in CASES])
-def test_bad_value_is_rejected_at_load_naming_file_table_key(tmp_path, table, key, value, label,
-                                                             expected) -> None:
+@pytest.mark.parametrize(
+    "table, key, value, label, expected", CASES, ids=[f"{c[0]}.{c[1]}={c[2]!r}" for c in CASES]
+)
+def test_bad_value_is_rejected_at_load_naming_file_table_key(
+    tmp_path, table, key, value, label, expected
+) -> None:
     path = write(tmp_path, mutated(table, key, value))
     with pytest.raises(ScenarioFieldError) as info:
         load_scenario(path)
@@ -183,8 +198,9 @@ def test_bad_value_is_rejected_at_load_naming_file_table_key(tmp_path, table, ke
     assert f"got {value!r}" in msg  # what was got, as read from the file
 
 
-@pytest.mark.parametrize("table, key, value, label, expected", CASES,
-                         ids=[f"{c[0]}.{c[1]}={c[2]!r}" for c in CASES])
+@pytest.mark.parametrize(
+    "table, key, value, label, expected", CASES, ids=[f"{c[0]}.{c[1]}={c[2]!r}" for c in CASES]
+)
 def test_bad_value_is_rejected_from_a_dict(table, key, value, label, expected) -> None:
     with pytest.raises(ScenarioFieldError, match=rf"{key} must be .*got") as info:
         scenario_from_dict(mutated(table, key, value), default_name="dict_case")
@@ -198,31 +214,37 @@ def test_second_pedestrian_table_is_named(tmp_path) -> None:
         load_scenario(path)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"route": tuple(CROSSING), "start_s": math.nan},
-    {"route": tuple(CROSSING), "speed": math.inf},
-    {"route": tuple(CROSSING), "delay": math.nan},
-    {"route": "S_w X_S_w"},
-    {"route": tuple(CROSSING), "radius": True},
-    {"route": tuple(CROSSING), "pause_duration": (2.0, 1.0)},
-    {"waypoints": ((0.0, 0.0), (0.0, 0.0))},
-    {"track_t": (0.0, 1.0), "track_xy": ((0.0, 0.0), (1.0, 0.0)), "speed": 2.0},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"route": tuple(CROSSING), "start_s": math.nan},
+        {"route": tuple(CROSSING), "speed": math.inf},
+        {"route": tuple(CROSSING), "delay": math.nan},
+        {"route": "S_w X_S_w"},
+        {"route": tuple(CROSSING), "radius": True},
+        {"route": tuple(CROSSING), "pause_duration": (2.0, 1.0)},
+        {"waypoints": ((0.0, 0.0), (0.0, 0.0))},
+        {"track_t": (0.0, 1.0), "track_xy": ((0.0, 0.0), (1.0, 0.0)), "speed": 2.0},
+    ],
+)
 def test_direct_pedestrian_construction_is_validated_too(kwargs) -> None:
     with pytest.raises(ScenarioError):
         pedestrian_spec(**kwargs)
 
 
-@pytest.mark.parametrize("build", [
-    lambda: Scenario(sensor_range=0.0),
-    lambda: Scenario(sensor_range=-5.0),
-    lambda: Scenario(measurement_noise=math.nan),
-    lambda: Scenario(simulation_frequency=0),
-    lambda: Scenario(tags="crossing"),  # type: ignore[arg-type]
-    lambda: EgoSpec(speed=True),
-    lambda: VehicleSpec(speed=-50.0),
-    lambda: Expectations(min_clearance="big"),  # type: ignore[arg-type]
-])
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: Scenario(sensor_range=0.0),
+        lambda: Scenario(sensor_range=-5.0),
+        lambda: Scenario(measurement_noise=math.nan),
+        lambda: Scenario(simulation_frequency=0),
+        lambda: Scenario(tags="crossing"),  # type: ignore[arg-type]
+        lambda: EgoSpec(speed=True),
+        lambda: VehicleSpec(speed=-50.0),
+        lambda: Expectations(min_clearance="big"),  # type: ignore[arg-type]
+    ],
+)
 def test_direct_construction_of_the_other_specs_is_validated(build) -> None:
     with pytest.raises(ScenarioFieldError):
         build()
@@ -231,10 +253,12 @@ def test_direct_construction_of_the_other_specs_is_validated(build) -> None:
 def test_start_beyond_the_path_is_reported_at_spawn_naming_the_pedestrian() -> None:
     ok = WalkerSpec(route=tuple(CROSSING), start_s=30.0)
     beyond = WalkerSpec(route=tuple(CROSSING), start_s=500.0)  # within the 1000 m bound
-    with pytest.raises(ScenarioFieldError, match=r"pedestrian #2 \(route .*start_s must be .*"
-                                                 r"along its path.*got 500\.0"):
-        spawn_pedestrians([ok, beyond], walk_graph(), np.random.default_rng(0), duration=2.0,
-                          dt=0.1)
+    with pytest.raises(
+        ScenarioFieldError,
+        match=r"pedestrian #2 \(route .*start_s must be .*"
+        r"along its path.*got 500\.0",
+    ):
+        spawn_pedestrians([ok, beyond], walk_graph(), np.random.default_rng(0), duration=2.0, dt=0.1)
 
 
 def test_blind_sensing_cannot_be_configured() -> None:
@@ -242,25 +266,61 @@ def test_blind_sensing_cannot_be_configured() -> None:
     for rng in (-5.0, 0.0, 1.0, min_sensor_range(8.0) - 0.1):
         with pytest.raises(ScenarioFieldError, match="sensor_range"):
             scenario_from_dict(mutated("top", "sensor_range", rng), default_name="blind")
-    sc = scenario_from_dict(mutated("top", "sensor_range", min_sensor_range(8.0)),
-                            default_name="ok")
+    sc = scenario_from_dict(mutated("top", "sensor_range", min_sensor_range(8.0)), default_name="ok")
     assert sc.sensor_range == pytest.approx(13.0)
 
 
 # --------------------------------------------------------------------------- properties
 KEYS = {
-    "top": ["name", "description", "tags", "duration", "measurement_noise", "sensor_range",
-            "simulation_frequency", "random_traffic", "schema", "ego", "pedestrians",
-            "vehicles", "expect", "typo"],
+    "top": [
+        "name",
+        "description",
+        "tags",
+        "duration",
+        "measurement_noise",
+        "sensor_range",
+        "simulation_frequency",
+        "random_traffic",
+        "schema",
+        "ego",
+        "pedestrians",
+        "vehicles",
+        "expect",
+        "typo",
+    ],
     "ego": ["route", "start_distance", "speed", "ref_speed", "goal_distance", "typo"],
     "pedestrians": sorted(PEDESTRIAN_KEYS) + ["typo"],
     "vehicles": [f.name for f in fields(VehicleSpec)] + ["typo"],
     "expect": [f.name for f in fields(Expectations)] + ["typo"],
 }
 ALPHABET = st.characters(min_codepoint=32, max_codepoint=126, exclude_characters='"\\')
-SPECIAL = [math.nan, math.inf, -math.inf, -1.0, -50, 0, 0.0, 1e300, -1e300, 5000.0, 1e-300,
-           True, False, "big", "", "crossing", [], ["crossing"], [1.0, 2.0], [[0.0, 0.0]],
-           [[0.0, 0.0], [1.0, 1.0]], [math.nan, 1.0], {}, {"x": 1}, 2**40]
+SPECIAL = [
+    math.nan,
+    math.inf,
+    -math.inf,
+    -1.0,
+    -50,
+    0,
+    0.0,
+    1e300,
+    -1e300,
+    5000.0,
+    1e-300,
+    True,
+    False,
+    "big",
+    "",
+    "crossing",
+    [],
+    ["crossing"],
+    [1.0, 2.0],
+    [[0.0, 0.0]],
+    [[0.0, 0.0], [1.0, 1.0]],
+    [math.nan, 1.0],
+    {},
+    {"x": 1},
+    2**40,
+]
 VALUES = st.one_of(
     st.sampled_from(SPECIAL),
     st.floats(allow_nan=True, allow_infinity=True),
@@ -275,7 +335,8 @@ VALUES = st.one_of(
 def _mutations(values: st.SearchStrategy) -> st.SearchStrategy:
     """(table, key, value, pedestrian index) of one malformed field."""
     return st.sampled_from(sorted(KEYS)).flatmap(
-        lambda t: st.tuples(st.just(t), st.sampled_from(KEYS[t]), values, st.integers(0, 1)))
+        lambda t: st.tuples(st.just(t), st.sampled_from(KEYS[t]), values, st.integers(0, 1))
+    )
 
 
 def _mutate(table: str, key: str, value: Any, index: int) -> dict[str, Any]:
@@ -292,8 +353,7 @@ def _check_outcome(load: Any, key: str) -> None:
     assert_valid(sc)
 
 
-@settings(max_examples=100, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_mutations(st.one_of(VALUES, st.none())))  # None only in a dict: TOML has no null
 def test_random_malformed_dicts_raise_named_errors_or_load_valid(mutation) -> None:
     table, key, value, index = mutation
@@ -301,8 +361,12 @@ def test_random_malformed_dicts_raise_named_errors_or_load_valid(mutation) -> No
     _check_outcome(lambda: scenario_from_dict(data, default_name="prop"), key)
 
 
-@settings(max_examples=100, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=100,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(_mutations(VALUES))
 def test_random_malformed_toml_files_raise_named_errors_or_load_valid(tmp_path, mutation) -> None:
     table, key, value, index = mutation

@@ -26,9 +26,19 @@ def planner():
 def test_library_has_at_least_twelve_scenarios():
     names = scenario_names()
     assert len(names) >= 12
-    for required in ("crossing_straight", "left_turn_crosswalk", "right_turn_crosswalk",
-                     "several_pedestrians", "group_crossing", "stop_on_crosswalk", "turn_back",
-                     "jaywalker", "late_starter", "cross_traffic", "empty"):
+    for required in (
+        "crossing_straight",
+        "left_turn_crosswalk",
+        "right_turn_crosswalk",
+        "several_pedestrians",
+        "group_crossing",
+        "stop_on_crosswalk",
+        "turn_back",
+        "jaywalker",
+        "late_starter",
+        "cross_traffic",
+        "empty",
+    ):
         assert required in names
 
 
@@ -61,8 +71,9 @@ def test_empty_intersection_never_brakes(planner):
 
 @pytest.mark.parametrize("predictor", ["lqr-relinearised", "cv", "imm", "oracle"])
 def test_other_predictors_keep_clear_in_the_default_scenario(predictor, planner):
-    m = run_episode(load_scenario("crossing_straight"), predictor, planner, seed=0,
-                    log_predictions=False).metrics
+    m = run_episode(
+        load_scenario("crossing_straight"), predictor, planner, seed=0, log_predictions=False
+    ).metrics
     assert m.n_steps > 0 and np.isfinite(m.min_clearance)
     # every predictor that looks ahead keeps the car clear here
     assert not m.collision and m.goal_reached and m.min_clearance > 0.0
@@ -74,8 +85,7 @@ def test_without_prediction_the_car_does_not_yield(planner):
     intersection, where the LQR prediction makes it slow down and let the pedestrian cross."""
     scenario = load_scenario("crossing_straight")
     ref_speed = scenario.ego.ref_speed
-    free = run_episode(load_scenario("empty"), "none", planner, seed=0,
-                       log_predictions=False).metrics
+    free = run_episode(load_scenario("empty"), "none", planner, seed=0, log_predictions=False).metrics
     blind = run_episode(scenario, "none", planner, seed=0, log_predictions=False).metrics
     lqr = run_episode(scenario, "lqr", planner, seed=0, log_predictions=False).metrics
     assert blind.goal_reached and blind.fallback_count == 0
@@ -93,10 +103,10 @@ def test_rl_baseline_plugs_into_the_closed_loop(planner):
 
     graph = walk_graph()
     goals = {k: v for k, v in arm_end_goals(graph).items() if k in ("S_e", "S_w", "E_s")}
-    rl = RLPredictor(graph, goals=goals, ts=0.1, grid_params=GridParams(resolution=0.5),
-                     cache_dir=None, name="rl")
-    ep = run_episode(load_scenario("crossing_straight"), rl, planner, seed=0,
-                     log_predictions=False)
+    rl = RLPredictor(
+        graph, goals=goals, ts=0.1, grid_params=GridParams(resolution=0.5), cache_dir=None, name="rl"
+    )
+    ep = run_episode(load_scenario("crossing_straight"), rl, planner, seed=0, log_predictions=False)
     m = ep.metrics
     assert ep.predictor == "rl" and not m.collision and m.goal_reached and m.min_clearance > 0.3
 

@@ -14,8 +14,9 @@ from scenarios.replays import place_track, replay_candidates
 from scenarios.spec import load_scenario
 
 _ROOT = data_root(required=False)
-_NO_DUT = pytest.mark.skipif(_ROOT is None or not (_ROOT / "dut").is_dir(),
-                             reason="DUT pedestrian data (../shared/data/dut) not found")
+_NO_DUT = pytest.mark.skipif(
+    _ROOT is None or not (_ROOT / "dut").is_dir(), reason="DUT pedestrian data (../shared/data/dut) not found"
+)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> float:
@@ -32,18 +33,21 @@ def test_missing_data_is_a_clear_error(tmp_path):
         replay_candidates("dut", str(tmp_path))
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"dataset": "nope"}, "dataset must be one of"),
-    ({"dataset": "dut", "crosswalk": "Q"}, "crosswalk must be one of"),
-    ({"dataset": "dut", "track_index": -1}, "track_index"),
-    ({"dataset": "dut", "cross_time_std": -1.0}, "cross_time"),
-    ({"dataset": "dut", "route": ("S_w", "X_S_w")}, "exactly one of"),
-    ({"dataset": "dut", "count": 3}, "count must be 1"),
-    ({"dataset": "dut", "flip": "yes"}, "flip must be"),
-    ({"dataset": "dut", "track_index": True}, "track_index"),
-    ({"route": ("S_w", "X_S_w"), "cross_time": 3.0}, "only apply to a dataset replay"),
-    ({"route": ("S_w", "X_S_w"), "flip": True}, "only apply to a dataset replay"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"dataset": "nope"}, "dataset must be one of"),
+        ({"dataset": "dut", "crosswalk": "Q"}, "crosswalk must be one of"),
+        ({"dataset": "dut", "track_index": -1}, "track_index"),
+        ({"dataset": "dut", "cross_time_std": -1.0}, "cross_time"),
+        ({"dataset": "dut", "route": ("S_w", "X_S_w")}, "exactly one of"),
+        ({"dataset": "dut", "count": 3}, "count must be 1"),
+        ({"dataset": "dut", "flip": "yes"}, "flip must be"),
+        ({"dataset": "dut", "track_index": True}, "track_index"),
+        ({"route": ("S_w", "X_S_w"), "cross_time": 3.0}, "only apply to a dataset replay"),
+        ({"route": ("S_w", "X_S_w"), "flip": True}, "only apply to a dataset replay"),
+    ],
+)
 def test_bad_replay_specs_are_rejected(kwargs, match):
     with pytest.raises(ScenarioError, match=match):
         pedestrian_spec(**kwargs)
@@ -132,13 +136,14 @@ def test_replay_starting_mid_episode_has_its_recorded_speed_at_once():
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=25.0, dt=0.05)
     k = int(np.flatnonzero(tr.active[0])[0])
     assert tr.t[k] > 1.0
-    np.testing.assert_allclose(tr.states[0, k:k + 4, 2], track.speed[1:3].mean(), atol=0.25)
+    np.testing.assert_allclose(tr.states[0, k : k + 4, 2], track.speed[1:3].mean(), atol=0.25)
 
 
 @needs_data
 def test_two_replays_of_one_episode_play_different_tracks():
     specs = [DatasetReplaySpec(dataset="dut"), DatasetReplaySpec(dataset="dut", crosswalk="N")]
     for seed in (0, 4, 81):
-        tr = spawn_pedestrians(specs, walk_graph(), np.random.default_rng(seed), duration=5.0,
-                               dt=0.05, seed=seed)
+        tr = spawn_pedestrians(
+            specs, walk_graph(), np.random.default_rng(seed), duration=5.0, dt=0.05, seed=seed
+        )
         assert tr.sources[0] != tr.sources[1]

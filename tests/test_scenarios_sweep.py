@@ -14,15 +14,29 @@ from scenarios.sweep import format_table, run_sweep, summarize
 
 
 def _row(pred, seed, collision=False, clearance=1.0, t=10.0, reached=True, fb=0):
-    return {"scenario": "s", "predictor": pred, "seed": seed, "collision": collision,
-            "min_clearance": clearance, "goal_reached": reached, "time_to_goal": t,
-            "fallback_count": fb, "n_steps": 100, "solve_ms_median": 3.0, "solve_ms_p95": 5.0,
-            "max_decel": 1.0, "real_time_factor": 10.0}
+    return {
+        "scenario": "s",
+        "predictor": pred,
+        "seed": seed,
+        "collision": collision,
+        "min_clearance": clearance,
+        "goal_reached": reached,
+        "time_to_goal": t,
+        "fallback_count": fb,
+        "n_steps": 100,
+        "solve_ms_median": 3.0,
+        "solve_ms_p95": 5.0,
+        "max_decel": 1.0,
+        "real_time_factor": 10.0,
+    }
 
 
 def test_summarize_and_table():
-    rows = [_row("lqr", 0), _row("lqr", 1, clearance=2.0, t=12.0, fb=2),
-            _row("none", 0, collision=True, clearance=-0.1, reached=False)]
+    rows = [
+        _row("lqr", 0),
+        _row("lqr", 1, clearance=2.0, t=12.0, fb=2),
+        _row("none", 0, collision=True, clearance=-0.1, reached=False),
+    ]
     summary = summarize(rows, {"s": 10.0})
     lqr, none = summary
     assert lqr["predictor"] == "lqr" and lqr["episodes"] == 2
@@ -43,8 +57,9 @@ def test_summarize_and_table():
 
 
 def test_tiny_sweep_in_process():
-    rows, empty = run_sweep([load_scenario("crossing_straight")], ["lqr", "oracle"], [0],
-                            workers=1, progress=False)
+    rows, empty = run_sweep(
+        [load_scenario("crossing_straight")], ["lqr", "oracle"], [0], workers=1, progress=False
+    )
     assert {r["predictor"] for r in rows} == {"lqr", "oracle"}
     for r in rows:  # the references bound the closed loop's time from below when it yields
         assert 9.5 < r["occupancy_time"] <= r["yield_time"] < 20.0
@@ -54,14 +69,14 @@ def test_tiny_sweep_in_process():
 def test_sweep_planner_options_reach_the_planner():
     sc = [load_scenario("crossing_straight")]
     half, _ = run_sweep(sc, ["lqr"], [0], workers=1, progress=False)
-    full, _ = run_sweep(sc, ["lqr"], [0], workers=1, progress=False,
-                        planner_options={"chance_form": "ellipse"})
+    full, _ = run_sweep(
+        sc, ["lqr"], [0], workers=1, progress=False, planner_options={"chance_form": "ellipse"}
+    )
     # the 2-D 99 % ellipses are 30 % larger than the half-plane ones: the car keeps farther
     assert full[0]["min_clearance"] > half[0]["min_clearance"] + 0.1
     assert full[0]["time_to_goal"] >= half[0]["time_to_goal"]
     with pytest.raises(ParameterError, match="above 0.5"):
-        run_sweep(sc, ["lqr"], [0], workers=1, progress=False,
-                  planner_options={"confidence": 0.3})
+        run_sweep(sc, ["lqr"], [0], workers=1, progress=False, planner_options={"confidence": 0.3})
     with pytest.raises(ParameterError, match="bad planner option"):
         run_sweep(sc, ["lqr"], [0], workers=1, progress=False, planner_options={"colour": 1})
     assert main(["scenario", "sweep", "--seeds", "1", "--confidence", "0.2"]) == 2
@@ -85,9 +100,24 @@ def test_cli_demo_writes_pictures(tmp_path, capsys):
 @pytest.mark.slow
 def test_crossing_sweep_targets(tmp_path):
     """The target on a reduced sweep: no LQR collision on the crossing scenarios."""
-    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
-                 "--predictor", "lqr,cv,none,oracle", "--out", str(tmp_path),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "scenario",
+                "sweep",
+                "--scenarios",
+                "tag:crossing",
+                "--seeds",
+                "10",
+                "--predictor",
+                "lqr,cv,none,oracle",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((tmp_path / "sweep.json").read_text())
     lqr = next(s for s in data["summary"] if s["predictor"] == "lqr")
     assert lqr["episodes"] == 10 * len(load_library("crossing"))
@@ -97,17 +127,37 @@ def test_crossing_sweep_targets(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("flag, value, option", [
-    # a 95 % per-step level (docs/results.md: 1.167 x on these seeds, 1.160 x on 200)
-    ("--confidence", "0.95", "confidence"),
-    # the opt-in fail-safe planner, 99 % on the first 1.5 s (1.161 x here, 1.160 x on 200)
-    ("--far-confidence", "0.9", "far_confidence"),
-])
+@pytest.mark.parametrize(
+    "flag, value, option",
+    [
+        # a 95 % per-step level (docs/results.md: 1.167 x on these seeds, 1.160 x on 200)
+        ("--confidence", "0.95", "confidence"),
+        # the opt-in fail-safe planner, 99 % on the first 1.5 s (1.161 x here, 1.160 x on 200)
+        ("--far-confidence", "0.9", "far_confidence"),
+    ],
+)
 def test_crossing_sweep_meets_the_time_target(tmp_path, flag, value, option):
     """The two planner settings that meet the time target (<= 1.2x the empty run), reduced sweep."""
-    assert main(["scenario", "sweep", "--scenarios", "tag:crossing", "--seeds", "10",
-                 "--predictor", "lqr", flag, value, "--out", str(tmp_path),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "scenario",
+                "sweep",
+                "--scenarios",
+                "tag:crossing",
+                "--seeds",
+                "10",
+                "--predictor",
+                "lqr",
+                flag,
+                value,
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert data["meta"]["planner_options"] == {option: float(value)}
     lqr = data["summary"][0]
@@ -117,8 +167,7 @@ def test_crossing_sweep_meets_the_time_target(tmp_path, flag, value, option):
 
 def test_cli_st_diagram(tmp_path, capsys):
     out = tmp_path / "st.png"
-    assert main(["scenario", "st", "crossing_straight", "--predictor", "lqr,oracle",
-                 "--out", str(out)]) == 0
+    assert main(["scenario", "st", "crossing_straight", "--predictor", "lqr,oracle", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert out.stat().st_size > 10_000 and "yield reference: goal at" in text
     assert main(["scenario", "st", "crossing_straight", "--predictor", "magic"]) == 2
@@ -148,17 +197,25 @@ def test_infinite_references_are_counted_and_written_as_null(tmp_path):
 def test_streamed_rows_are_written_as_in_one_json_document(tmp_path):
     from scenarios.sweep import json_safe, write_results
 
-    rows = [{**_row("lqr", 0), "planner_options": {}, "yield_time": math.inf},
-            {**_row("cv", 1), "planner_options": {"confidence": 0.95, "nested": [1, {"a": 2}]}},
-            {"scenario": "s", "predictor": "cv", "seed": 2, "status": "error", "error": "E: e\nx"}]
+    rows = [
+        {**_row("lqr", 0), "planner_options": {}, "yield_time": math.inf},
+        {**_row("cv", 1), "planner_options": {"confidence": 0.95, "nested": [1, {"a": 2}]}},
+        {"scenario": "s", "predictor": "cv", "seed": 2, "status": "error", "error": "E: e\nx"},
+    ]
     summary = summarize(rows[:2], {"s": 10.0})
     meta = {"note": "test", "seeds": [0, 2]}
     for data, name in ((rows, "list"), (lambda: iter(rows), "stream"), ([], "none")):
         write_results(tmp_path / name, data, summary, summary, {"s": 10.0}, meta)
-        doc = {"meta": meta, "empty_time_to_goal": {"s": 10.0}, "summary": summary,
-               "per_scenario": summary, "episodes": list(data() if callable(data) else data)}
+        doc = {
+            "meta": meta,
+            "empty_time_to_goal": {"s": 10.0},
+            "summary": summary,
+            "per_scenario": summary,
+            "episodes": list(data() if callable(data) else data),
+        }
         expected = json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n"
         assert (tmp_path / name / "sweep.json").read_text() == expected, name
     assert (tmp_path / "list" / "episodes.csv").read_text() == (
-        tmp_path / "stream" / "episodes.csv").read_text()
+        tmp_path / "stream" / "episodes.csv"
+    ).read_text()
     assert (tmp_path / "none" / "episodes.csv").read_text() == ""

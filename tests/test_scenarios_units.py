@@ -35,8 +35,9 @@ from scenarios.predictors import (
 )
 from scenarios.spec import scenario_from_dict
 
-CROSS = WalkerSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30.0, speed_std=0.2,
-                   delay_std=0.5, start_s_std=0.5)
+CROSS = WalkerSpec(
+    route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30.0, speed_std=0.2, delay_std=0.5, start_s_std=0.5
+)
 
 
 # --------------------------------------------------------------------------- pedestrians
@@ -51,8 +52,7 @@ def test_spawn_is_pure_and_seeded():
 
 
 def test_walker_follows_route_at_its_speed():
-    spec = WalkerSpec(route=("X_S_w", "X_S_e"), speed=1.2, speed_std=0.0, speed_noise=0.0,
-                      lateral_std=0.0)
+    spec = WalkerSpec(route=("X_S_w", "X_S_e"), speed=1.2, speed_std=0.0, speed_noise=0.0, lateral_std=0.0)
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=5, dt=0.05)
     xy = tr.states[0, :, :2]
     np.testing.assert_allclose(xy[:, 1], xy[0, 1], atol=1e-9)  # stays on the crossing line
@@ -64,15 +64,14 @@ def test_walker_follows_route_at_its_speed():
 def test_stop_turn_back_late_start_and_leaving():
     g = walk_graph()
     rng = np.random.default_rng(0)
-    base = {"route": ("X_S_w", "X_S_e", "S_e"), "speed_std": 0.0, "speed_noise": 0.0,
-            "lateral_std": 0.0}
+    base = {"route": ("X_S_w", "X_S_e", "S_e"), "speed_std": 0.0, "speed_noise": 0.0, "lateral_std": 0.0}
     stop = WalkerSpec(**base, stop_at=5.0, stop_duration=2.0, behaviour="stop_on_crosswalk")
     late = WalkerSpec(**base, delay=3.0, behaviour="late_start")
     back = WalkerSpec(**base, turn_back_at=6.0, behaviour="turn_back")
     tr = spawn_pedestrians([stop, late, back], g, rng, duration=40, dt=0.1)
     k = tr.index_at
     # the stopper stands at s = 5 m for 2 s
-    x_stop = tr.states[0, k(5.0 / 1.3 + 0.2): k(5.0 / 1.3 + 1.8), 0]
+    x_stop = tr.states[0, k(5.0 / 1.3 + 0.2) : k(5.0 / 1.3 + 1.8), 0]
     assert np.ptp(x_stop) < 1e-6
     # the late starter has not moved during its delay, then walks
     assert np.ptp(tr.states[1, : k(2.9), 0]) < 1e-9 and tr.states[1, k(5.0), 2] > 1.0
@@ -84,8 +83,9 @@ def test_stop_turn_back_late_start_and_leaving():
 
 
 def test_uniform_delay_spreads_start_times_over_its_range():
-    spec = WalkerSpec(route=("X_S_w", "X_S_e"), speed_std=0.0, speed_noise=0.0,
-                      lateral_std=0.0, delay=2.0, delay_max=10.0)
+    spec = WalkerSpec(
+        route=("X_S_w", "X_S_e"), speed_std=0.0, speed_noise=0.0, lateral_std=0.0, delay=2.0, delay_max=10.0
+    )
     rng = np.random.default_rng(7)
     starts = []
     for _ in range(60):
@@ -105,8 +105,14 @@ def test_uniform_delay_spreads_start_times_over_its_range():
 
 
 def test_group_members_are_spaced():
-    spec = WalkerSpec(route=("S_w", "X_S_w", "X_S_e", "S_e"), start_s=30, count=3,
-                      spacing=1.0, lateral_spacing=0.7, lateral_std=0.0)
+    spec = WalkerSpec(
+        route=("S_w", "X_S_w", "X_S_e", "S_e"),
+        start_s=30,
+        count=3,
+        spacing=1.0,
+        lateral_spacing=0.7,
+        lateral_std=0.0,
+    )
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(1), duration=3, dt=0.1)
     assert tr.n == 3
     d = np.hypot(*(tr.states[0, 0, :2] - tr.states[1, 0, :2]))
@@ -119,8 +125,9 @@ def test_walkers_move_continuously_round_corners(name):
     # reads as a 10-30 m/s pedestrian and sends the predictor back across the road
     sc = load_scenario(name)
     for seed in range(3):
-        tr = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(seed),
-                               duration=sc.duration, dt=sc.sim_dt)
+        tr = spawn_pedestrians(
+            sc.pedestrians, walk_graph(), np.random.default_rng(seed), duration=sc.duration, dt=sc.sim_dt
+        )
         step = np.hypot(*np.diff(tr.states[..., :2], axis=1).transpose(2, 0, 1)) / sc.sim_dt
         step = np.where(tr.active[:, 1:] & tr.active[:, :-1], step, 0.0)
         assert step.max() < 3.0, f"seed {seed}: a walker moved at {step.max():.1f} m/s"
@@ -128,20 +135,22 @@ def test_walkers_move_continuously_round_corners(name):
 
 
 def test_replay_interpolates_track():
-    spec = TrackReplaySpec(track_t=(1.0, 3.0), track_xy=((0.0, 0.0), (2.0, 0.0)),
-                           behaviour="replay")
+    spec = TrackReplaySpec(track_t=(1.0, 3.0), track_xy=((0.0, 0.0), (2.0, 0.0)), behaviour="replay")
     tr = spawn_pedestrians([spec], walk_graph(), np.random.default_rng(0), duration=5, dt=0.1)
     assert not tr.active[0, tr.index_at(0.5)] and tr.active[0, tr.index_at(2.0)]
     np.testing.assert_allclose(tr.states[0, tr.index_at(2.0), :3], [1.0, 0.0, 1.0], atol=1e-6)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({}, "exactly one of"),
-    ({"route": ("S_w",)}, "at least 2 nodes"),
-    ({"route": ("S_w", "X_S_w"), "speed": -1.0}, r"speed must be a finite number in \[0.4, 2.5\] m/s"),
-    ({"route": ("S_w", "X_S_w"), "behaviour": "dance"}, "behaviour must be one of"),
-    ({"track_t": (0.0, 1.0), "track_xy": ((0, 0),)}, "must match"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({}, "exactly one of"),
+        ({"route": ("S_w",)}, "at least 2 nodes"),
+        ({"route": ("S_w", "X_S_w"), "speed": -1.0}, r"speed must be a finite number in \[0.4, 2.5\] m/s"),
+        ({"route": ("S_w", "X_S_w"), "behaviour": "dance"}, "behaviour must be one of"),
+        ({"track_t": (0.0, 1.0), "track_xy": ((0, 0),)}, "must match"),
+    ],
+)
 def test_bad_pedestrian_specs(kwargs, match):
     with pytest.raises(ScenarioError, match=match):
         pedestrian_spec(**kwargs)
@@ -202,16 +211,21 @@ def test_every_library_file_loads():
         assert sc.name == name and sc.description
 
 
-@pytest.mark.parametrize("data, match", [
-    ({"schema": "x"}, "'schema' must be"),
-    ({"schema": "pedmpc-scenario/1", "egoo": {}}, r"unknown keys \['egoo'\]"),
-    ({"schema": "pedmpc-scenario/1", "ego": {"route": "u-turn"}}, "ego route must be one of"),
-    ({"schema": "pedmpc-scenario/1", "ego": {"sped": 3}}, r"\[ego\]: unknown keys \['sped'\]"),
-    ({"schema": "pedmpc-scenario/1", "pedestrians": [{"route": ["S_w", "Nowhere"]}]},
-     "route node 'Nowhere' is not in map"),
-    ({"schema": "pedmpc-scenario/1", "simulation_frequency": 15}, "multiple of the 10 Hz"),
-    ({"schema": "pedmpc-scenario/1", "expect": {"colision": False}}, "unknown keys"),
-])
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"schema": "x"}, "'schema' must be"),
+        ({"schema": "pedmpc-scenario/1", "egoo": {}}, r"unknown keys \['egoo'\]"),
+        ({"schema": "pedmpc-scenario/1", "ego": {"route": "u-turn"}}, "ego route must be one of"),
+        ({"schema": "pedmpc-scenario/1", "ego": {"sped": 3}}, r"\[ego\]: unknown keys \['sped'\]"),
+        (
+            {"schema": "pedmpc-scenario/1", "pedestrians": [{"route": ["S_w", "Nowhere"]}]},
+            "route node 'Nowhere' is not in map",
+        ),
+        ({"schema": "pedmpc-scenario/1", "simulation_frequency": 15}, "multiple of the 10 Hz"),
+        ({"schema": "pedmpc-scenario/1", "expect": {"colision": False}}, "unknown keys"),
+    ],
+)
 def test_bad_scenario_files(data, match):
     with pytest.raises(ScenarioError, match=match):
         scenario_from_dict(data, default_name="bad")
@@ -245,8 +259,7 @@ def test_env_registered_and_pedestrians_collide():
     # a pedestrian standing in the ego's lane 10 m ahead: driving on at 8 m/s must crash
     spec = TrackReplaySpec(track_t=(0.0, 30.0), track_xy=((2.0, -36.0), (2.0, -36.0)))
     sc = Scenario(pedestrians=(spec,))
-    tr = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(0),
-                           duration=5, dt=sc.sim_dt)
+    tr = spawn_pedestrians(sc.pedestrians, walk_graph(), np.random.default_rng(0), duration=5, dt=sc.sim_dt)
     env = make_env(sc.to_env_config())
     obs, _ = env.reset(seed=0, options={"pedestrians": tr})
     np.testing.assert_allclose(obs["ego"], [2.0, -46.0, math.pi / 2, 8.0], atol=1e-9)
@@ -287,8 +300,7 @@ def test_env_render_headless_draws_walkways():
 @pytest.mark.parametrize("form", ["halfplane", "ellipse"])
 def test_static_and_vehicle_predictions_obey_contract(form):
     k = float(mahalanobis_radius(0.99, form))  # the planner's ellipse scale
-    p = StaticPredictor(0.1, radius=0.5, chance_form=form).predict(
-        np.array([1.0, 2.0, 1.3, 0.0]), horizon=10)
+    p = StaticPredictor(0.1, radius=0.5, chance_form=form).predict(np.array([1.0, 2.0, 1.3, 0.0]), horizon=10)
     assert isinstance(p, Prediction) and p.means.shape == (1, 11, 4)
     np.testing.assert_allclose(k * np.sqrt(p.covs[0, -1, 0, 0]), 0.5, atol=1e-9)
     v = vehicle_prediction(np.array([0.0, 0.0, 0.0, 10.0]), horizon=10, chance_form=form)
@@ -365,8 +377,13 @@ def test_episode_log_round_trip(tmp_path):
 def test_episode_logs_the_time_of_each_phase():
     from scenarios.closed_loop import PHASES
 
-    ep = run_episode(replace(load_scenario("crossing_straight"), duration=2.0), "lqr",
-                     default_planner(), seed=0, log_predictions=False)
+    ep = run_episode(
+        replace(load_scenario("crossing_straight"), duration=2.0),
+        "lqr",
+        default_planner(),
+        seed=0,
+        log_predictions=False,
+    )
     for clock in ("wall_s", "cpu_s"):
         assert set(ep.timing[clock]) == set(PHASES)
         assert min(ep.timing[clock].values()) >= 0.0
@@ -432,10 +449,16 @@ def test_failsafe_planner_drives_on_after_a_standstill():
     so the restart path stays exercised; the default HPIPM QP does not get stuck on this seed,
     and must reach the goal too."""
     scenario = load_scenario("crossing_straight")
-    ep = run_episode(scenario, "lqr", default_planner(far_confidence=0.9, qp_solver="piqp"),
-                     seed=104, log_predictions=False)
+    ep = run_episode(
+        scenario,
+        "lqr",
+        default_planner(far_confidence=0.9, qp_solver="piqp"),
+        seed=104,
+        log_predictions=False,
+    )
     assert any(s.startswith("fail-safe ok: standstill restart") for s in ep.status)
     assert ep.metrics.goal_reached and not ep.metrics.collision
-    default = run_episode(scenario, "lqr", default_planner(far_confidence=0.9), seed=104,
-                          log_predictions=False)
+    default = run_episode(
+        scenario, "lqr", default_planner(far_confidence=0.9), seed=104, log_predictions=False
+    )
     assert default.metrics.goal_reached and not default.metrics.collision

@@ -19,10 +19,15 @@ from scenarios.sweep import split_references, summarize
 from scenarios.sweep_store import EpisodeStore, sweep_tasks, task_key
 
 REPO = Path(__file__).resolve().parents[1]
-BIG = {"schema": "pedmpc-study/1", "name": "big", "shard_size": 1000,
-       "scenarios": ["sidewalk_walkers", "crossing_straight"],
-       "predictors": ["lqr", "cv", "none", "oracle"], "seeds": {"start": 0, "count": 6250},
-       "planner": {"confidence": [0.95, 0.99]}}
+BIG = {
+    "schema": "pedmpc-study/1",
+    "name": "big",
+    "shard_size": 1000,
+    "scenarios": ["sidewalk_walkers", "crossing_straight"],
+    "predictors": ["lqr", "cv", "none", "oracle"],
+    "seeds": {"start": 0, "count": 6250},
+    "planner": {"confidence": [0.95, 0.99]},
+}
 """2 option sets x (2 scenarios x 4 predictors x 6250 seeds + 2 references) = 100,004 tasks."""
 
 
@@ -79,17 +84,20 @@ HEAD = 'schema = "pedmpc-study/1"\nscenarios = ["sidewalk_walkers"]\npredictors 
 SEEDS = "[seeds]\ncount = 2\n"
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ("colour = 1\n" + SEEDS, r"study file '.*study.toml' \(top level\): unknown key\(s\) \['colour'\]"),
-    ("[seeds]\nstart = 0\ncount = 2\nstop = 4\n", r"\[seeds\]: unknown key\(s\) \['stop'\]"),
-    ("[seeds]\nstart = 0\n", r"\[seeds\]: 'count' .* is required"),
-    ("[seeds]\nstart = 0\ncount = 0\n", r"\[seeds\]: 'count' must be an integer >= 1, got 0"),
-    ("shard_size = 'big'\n" + SEEDS, r"\(top level\): 'shard_size' must be an integer >= 1"),
-    (SEEDS + "[planner]\nconfidence = []\n", r"\[planner\]: 'confidence' must be a value or a"),
-    (SEEDS + "[planner]\nconfidence = [0.9, 0.9]\n", r"'confidence' lists a value twice"),
-    (SEEDS + "[planner]\ncolour = ['red']\n", r"\[planner\]: option set \{'colour': 'red'\}: .*colour"),
-    ("", r"a \[seeds\] table with 'start' and 'count' is required"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("colour = 1\n" + SEEDS, r"study file '.*study.toml' \(top level\): unknown key\(s\) \['colour'\]"),
+        ("[seeds]\nstart = 0\ncount = 2\nstop = 4\n", r"\[seeds\]: unknown key\(s\) \['stop'\]"),
+        ("[seeds]\nstart = 0\n", r"\[seeds\]: 'count' .* is required"),
+        ("[seeds]\nstart = 0\ncount = 0\n", r"\[seeds\]: 'count' must be an integer >= 1, got 0"),
+        ("shard_size = 'big'\n" + SEEDS, r"\(top level\): 'shard_size' must be an integer >= 1"),
+        (SEEDS + "[planner]\nconfidence = []\n", r"\[planner\]: 'confidence' must be a value or a"),
+        (SEEDS + "[planner]\nconfidence = [0.9, 0.9]\n", r"'confidence' lists a value twice"),
+        (SEEDS + "[planner]\ncolour = ['red']\n", r"\[planner\]: option set \{'colour': 'red'\}: .*colour"),
+        ("", r"a \[seeds\] table with 'start' and 'count' is required"),
+    ],
+)
 def test_a_bad_study_file_is_refused_naming_file_table_and_key(tmp_path, text, message):
     with pytest.raises(StudyError, match=message):
         load_study(_write(tmp_path, HEAD + text))
@@ -102,37 +110,66 @@ def test_bad_scenarios_and_predictors_are_named(tmp_path):
     with pytest.raises(StudyError, match=r"'predictors': unknown \['magic'\]"):
         parse_study({**base, "scenarios": ["sidewalk_walkers"], "predictors": ["magic"]})
     with pytest.raises(StudyError, match="selected twice"):
-        parse_study({**base, "scenarios": ["crossing_straight", "tag:crossing"],
-                     "predictors": ["cv"]}, check_planner=False)
+        parse_study(
+            {**base, "scenarios": ["crossing_straight", "tag:crossing"], "predictors": ["cv"]},
+            check_planner=False,
+        )
     with pytest.raises(StudyError, match="'schema' must be 'pedmpc-study/1'"):
-        parse_study({**base, "schema": "pedmpc-study/0", "scenarios": ["sidewalk_walkers"],
-                     "predictors": ["cv"]})
+        parse_study(
+            {**base, "schema": "pedmpc-study/0", "scenarios": ["sidewalk_walkers"], "predictors": ["cv"]}
+        )
     (tmp_path / "mine.toml").write_text(
-        (REPO / "scenarios" / "library" / "sidewalk_walkers.toml").read_text())
-    study = load_study(_write(tmp_path, 'schema = "pedmpc-study/1"\nscenarios = ["mine.toml"]\n'
-                              'predictors = ["cv"]\n[seeds]\ncount = 1\n'))
+        (REPO / "scenarios" / "library" / "sidewalk_walkers.toml").read_text()
+    )
+    study = load_study(
+        _write(
+            tmp_path,
+            'schema = "pedmpc-study/1"\nscenarios = ["mine.toml"]\npredictors = ["cv"]\n[seeds]\ncount = 1\n',
+        )
+    )
     assert study.name == "study" and study.n_tasks == 2  # found next to the study file
 
 
 def _fake_row(task, rng: random.Random) -> dict:
     if rng.random() < 0.1 and not task.is_reference:
-        return {"key": task.key, "scenario": task.scenario.name, "predictor": task.predictor,
-                "seed": task.seed, "status": "error", "error": "RuntimeError: x"}
-    return {"key": task.key, "scenario": task.scenario.name, "predictor": task.predictor,
-            "seed": task.seed, "status": "ok", "error": "", "collision": rng.random() < 0.2,
-            "min_clearance": rng.choice([rng.uniform(-0.5, 3.0), float("inf")]),
-            "goal_reached": rng.random() < 0.9, "time_to_goal": rng.uniform(9.0, 20.0),
-            "n_steps": rng.randint(90, 200), "fallback_count": rng.randint(0, 3),
-            "solve_ms_median": rng.uniform(2, 9), "solve_ms_p95": rng.uniform(5, 20),
-            "max_decel": rng.uniform(0, 6), "real_time_factor": rng.uniform(5, 30),
-            "yield_time": rng.choice([rng.uniform(9, 20), float("inf")]),
-            "occupancy_time": rng.uniform(9, 15)}
+        return {
+            "key": task.key,
+            "scenario": task.scenario.name,
+            "predictor": task.predictor,
+            "seed": task.seed,
+            "status": "error",
+            "error": "RuntimeError: x",
+        }
+    return {
+        "key": task.key,
+        "scenario": task.scenario.name,
+        "predictor": task.predictor,
+        "seed": task.seed,
+        "status": "ok",
+        "error": "",
+        "collision": rng.random() < 0.2,
+        "min_clearance": rng.choice([rng.uniform(-0.5, 3.0), float("inf")]),
+        "goal_reached": rng.random() < 0.9,
+        "time_to_goal": rng.uniform(9.0, 20.0),
+        "n_steps": rng.randint(90, 200),
+        "fallback_count": rng.randint(0, 3),
+        "solve_ms_median": rng.uniform(2, 9),
+        "solve_ms_p95": rng.uniform(5, 20),
+        "max_decel": rng.uniform(0, 6),
+        "real_time_factor": rng.uniform(5, 30),
+        "yield_time": rng.choice([rng.uniform(9, 20), float("inf")]),
+        "occupancy_time": rng.uniform(9, 15),
+    }
 
 
 @pytest.mark.parametrize("scenarios", [BIG["scenarios"], ["crossing_straight"]])
 def test_the_streamed_summary_is_the_sweep_summary_in_any_completion_order(tmp_path, scenarios):
-    data = {**BIG, "seeds": {"start": 0, "count": 7}, "predictors": ["lqr", "cv", "none"],
-            "scenarios": scenarios}
+    data = {
+        **BIG,
+        "seeds": {"start": 0, "count": 7},
+        "predictors": ["lqr", "cv", "none"],
+        "scenarios": scenarios,
+    }
     study = parse_study(data, check_planner=False)
     rng = random.Random(1)
     rows = [_fake_row(t, rng) for t in study.tasks()]
@@ -153,28 +190,53 @@ def test_the_streamed_summary_is_the_sweep_summary_in_any_completion_order(tmp_p
         episodes, empty = split_references(mine)
         got = [d for d in results[0]["summary"] if d["planner_options"] == dict(opts)]
         want = summarize(episodes, empty)
-        assert json.dumps([{k: v for k, v in d.items() if k != "planner_options"} for d in got]
-                          ) == json.dumps(want)
+        assert json.dumps(
+            [{k: v for k, v in d.items() if k != "planner_options"} for d in got]
+        ) == json.dumps(want)
         got = [d for d in results[0]["per_scenario"] if d["planner_options"] == dict(opts)]
-        assert json.dumps([{k: v for k, v in d.items() if k != "planner_options"} for d in got]
-                          ) == json.dumps(summarize(episodes, empty, by_scenario=True))
+        assert json.dumps(
+            [{k: v for k, v in d.items() if k != "planner_options"} for d in got]
+        ) == json.dumps(summarize(episodes, empty, by_scenario=True))
     assert results[0]["counts"]["total"] == study.n_tasks
 
 
 def _cli(args: list[str], tmp_path: Path, *, hide_ray: bool = False) -> subprocess.CompletedProcess:
-    code = ("import sys\n" + ("sys.modules['ray'] = None\n" if hide_ray else "")
-            + "from scenarios.cli import main\nrc = main(sys.argv[1:])\n"
-            + "print('RAY IMPORTED' if sys.modules.get('ray') else 'no ray', file=sys.stderr)\n"
-            + "sys.exit(rc)\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    return subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=120)
+    code = (
+        "import sys\n"
+        + ("sys.modules['ray'] = None\n" if hide_ray else "")
+        + "from scenarios.cli import main\nrc = main(sys.argv[1:])\n"
+        + "print('RAY IMPORTED' if sys.modules.get('ray') else 'no ray', file=sys.stderr)\n"
+        + "sys.exit(rc)\n"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    }
+    return subprocess.run(
+        [sys.executable, "-c", code, *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_missing_ray_is_a_usage_error_naming_the_extra(tmp_path):
-    args = ["scenario", "sweep", "--scenarios", "sidewalk_walkers", "--predictor", "none",
-            "--seeds", "1", "--backend", "ray", "--out", "a"]
+    args = [
+        "scenario",
+        "sweep",
+        "--scenarios",
+        "sidewalk_walkers",
+        "--predictor",
+        "none",
+        "--seeds",
+        "1",
+        "--backend",
+        "ray",
+        "--out",
+        "a",
+    ]
     proc = _cli(args, tmp_path, hide_ray=True)
     assert proc.returncode == 2, proc.stderr
     assert "--backend ray needs Ray" in proc.stderr and "pedmpc[cluster]" in proc.stderr
@@ -184,8 +246,11 @@ def test_missing_ray_is_a_usage_error_naming_the_extra(tmp_path):
 
 
 def test_grid_options_do_not_mix_with_a_study(tmp_path):
-    path = _write(tmp_path, 'schema = "pedmpc-study/1"\nscenarios = ["sidewalk_walkers"]\n'
-                  'predictors = ["none"]\n[seeds]\ncount = 1\n')
+    path = _write(
+        tmp_path,
+        'schema = "pedmpc-study/1"\nscenarios = ["sidewalk_walkers"]\n'
+        'predictors = ["none"]\n[seeds]\ncount = 1\n',
+    )
     proc = _cli(["scenario", "sweep", "--study", str(path), "--seeds", "3"], tmp_path)
     assert proc.returncode == 2 and "drop --seeds" in proc.stderr
     proc = _cli(["scenario", "sweep", "--shards", "0:1"], tmp_path)

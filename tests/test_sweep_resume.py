@@ -24,24 +24,43 @@ from scenarios.spec import library_dir, load_scenario
 from scenarios.sweep_store import EPISODES, MANIFEST, EpisodeStore, sweep_tasks
 
 REPO = Path(__file__).resolve().parents[1]
-SWEEP = ["scenario", "sweep", "--scenarios", "sidewalk_walkers", "--predictor", "none,cv",
-         "--workers", "1", "--no-progress"]
-TIMING = {"solve_ms_mean", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "wall_time_s",
-          "real_time_factor", "real_time_factor_median"}
+SWEEP = [
+    "scenario",
+    "sweep",
+    "--scenarios",
+    "sidewalk_walkers",
+    "--predictor",
+    "none,cv",
+    "--workers",
+    "1",
+    "--no-progress",
+]
+TIMING = {
+    "solve_ms_mean",
+    "solve_ms_median",
+    "solve_ms_p95",
+    "solve_ms_max",
+    "wall_time_s",
+    "real_time_factor",
+    "real_time_factor_median",
+}
 
 
 def _rows(folder: Path) -> list[str]:
     """The folder's episodes.jsonl rows without timing fields, as sorted JSON texts."""
     lines = (folder / EPISODES).read_text().splitlines()
-    return sorted(json.dumps({k: v for k, v in json.loads(line).items() if k not in TIMING},
-                             sort_keys=True) for line in lines)
+    return sorted(
+        json.dumps({k: v for k, v in json.loads(line).items() if k not in TIMING}, sort_keys=True)
+        for line in lines
+    )
 
 
 def _table(folder: Path) -> list[list[str]]:
     """table.md's tables (the header line left out) without the solve-time columns."""
     body = (folder / "table.md").read_text().split("\n\n", 1)[1]
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in body.splitlines()
-            if line.startswith("|")]
+    rows = [
+        [c.strip() for c in line.strip("|").split("|")] for line in body.splitlines() if line.startswith("|")
+    ]
     keep = [i for i, name in enumerate(rows[0]) if not name.startswith("solve ms")]
     return [[r[i] for i in keep] for r in rows]
 
@@ -57,8 +76,11 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 def _children(pid: int) -> list[int]:
     """Process ids whose parent is ``pid`` (Linux /proc)."""
-    return [int(stat.parent.name) for stat in Path("/proc").glob("[0-9]*/stat")
-            if _stat(stat.parent.name)[1:2] == [str(pid)]]
+    return [
+        int(stat.parent.name)
+        for stat in Path("/proc").glob("[0-9]*/stat")
+        if _stat(stat.parent.name)[1:2] == [str(pid)]
+    ]
 
 
 def _stat(pid: int | str) -> list[str]:
@@ -73,8 +95,7 @@ def _running(pid: int) -> bool:
     return _stat(pid)[:1] not in ([], ["Z"], ["X"])
 
 
-def _start_and_interrupt(tmp_path: Path, args: list[str]
-                         ) -> tuple[subprocess.Popen, str, float, list[int]]:
+def _start_and_interrupt(tmp_path: Path, args: list[str]) -> tuple[subprocess.Popen, str, float, list[int]]:
     """Start the CLI in ``tmp_path``, send SIGINT once ``a/episodes.jsonl`` holds a line.
 
     Returns the process, its stderr, the seconds from the signal to its exit and its child
@@ -82,8 +103,14 @@ def _start_and_interrupt(tmp_path: Path, args: list[str]
     """
     paths = [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", *args], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", *args],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     jsonl = tmp_path / "a" / EPISODES
     deadline = time.monotonic() + 90
     while not (jsonl.is_file() and jsonl.read_text().count("\n") >= 1):
@@ -123,8 +150,10 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(tmp_path, monkeyp
     proc, err, seconds, _ = _start_and_interrupt(tmp_path, args)
     assert proc.returncode == 130, err
     assert seconds < 5.0  # the running episode (~0.6 s) is finished first
-    resume = ("pedmpc scenario sweep --scenarios sidewalk_walkers --seeds 3 --seed0 0 "
-              "--predictor none,cv --workers 1 --no-progress --out a --resume")
+    resume = (
+        "pedmpc scenario sweep --scenarios sidewalk_walkers --seeds 3 --seed0 0 "
+        "--predictor none,cv --workers 1 --no-progress --out a --resume"
+    )
     assert f"resume with: {resume}" in err and "interrupted: " in err
     folder = tmp_path / "a"
     manifest = json.loads((folder / MANIFEST).read_text())
@@ -176,8 +205,11 @@ def test_failed_episode_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch,
     err = capsys.readouterr().err
     assert "1 of 4 episodes failed" in err and "seed 1: RuntimeError: solver exploded" in err
     rows = EpisodeStore(out / EPISODES).rows()
-    assert sorted((r["seed"], r["status"]) for r in rows.values() if r["predictor"] == "none"
-                  and r["scenario"] == "sidewalk_walkers") == [(0, "ok"), (1, "error"), (2, "ok")]
+    assert sorted(
+        (r["seed"], r["status"])
+        for r in rows.values()
+        if r["predictor"] == "none" and r["scenario"] == "sidewalk_walkers"
+    ) == [(0, "ok"), (1, "error"), (2, "ok")]
     failed = next(r for r in rows.values() if r["status"] == "error")
     assert failed["error"] == "RuntimeError: solver exploded"
     summary = json.loads((out / "sweep.json").read_text())["summary"][0]
@@ -220,8 +252,7 @@ def test_keyboard_interrupt_is_not_a_failed_episode(tmp_path, monkeypatch):
     def fake(scenario, predictor, seed, planner_options=None):
         if seed == 2:
             raise KeyboardInterrupt
-        return {"scenario": scenario.name, "predictor": predictor, "seed": seed,
-                "time_to_goal": 10.0}
+        return {"scenario": scenario.name, "predictor": predictor, "seed": seed, "time_to_goal": 10.0}
 
     monkeypatch.setattr(scenarios.sweep, "run_one", fake)
     sc = load_scenario("sidewalk_walkers")
@@ -238,9 +269,24 @@ def test_resume_refuses_another_sweep(tmp_path, capsys):
     out = tmp_path / "s"
 
     def sweep(seeds: str = "1", predictor: str = "none", *extra: str) -> int:
-        return main(["scenario", "sweep", "--scenarios", str(path), "--predictor", predictor,
-                     "--seeds", seeds, "--workers", "1", "--no-progress", "--out", str(out),
-                     *extra])
+        return main(
+            [
+                "scenario",
+                "sweep",
+                "--scenarios",
+                str(path),
+                "--predictor",
+                predictor,
+                "--seeds",
+                seeds,
+                "--workers",
+                "1",
+                "--no-progress",
+                "--out",
+                str(out),
+                *extra,
+            ]
+        )
 
     assert sweep() == 0
     before = _snapshot(out)
@@ -313,6 +359,9 @@ def test_scenario_hash_is_stable_across_releases() -> None:
     from scenarios.spec import load_scenario
     from scenarios.sweep_store import scenario_hash
 
-    pinned = {"crossing_straight": "ebafb6c2e3932de5", "jaywalker": "7de6d403dff1055a",
-              "empty": "d8a91b0c75d0b4aa"}
+    pinned = {
+        "crossing_straight": "ebafb6c2e3932de5",
+        "jaywalker": "7de6d403dff1055a",
+        "empty": "d8a91b0c75d0b4aa",
+    }
     assert {name: scenario_hash(load_scenario(name)) for name in pinned} == pinned

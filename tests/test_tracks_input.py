@@ -40,8 +40,9 @@ from prediction.evaluation.runner import DEFAULT_MAX_OFF_MAP_M, select_start_poi
 HEADER = "track_id,t,x,y"
 
 
-def _walk(track: str = "p1", n: int = 30, *, x0: float = -3.5, y0: float = -18.0,
-          dt: float = 0.1) -> list[str]:
+def _walk(
+    track: str = "p1", n: int = 30, *, x0: float = -3.5, y0: float = -18.0, dt: float = 0.1
+) -> list[str]:
     """Rows of a pedestrian walking north at 1.2 m/s (on the paper map's south-west sidewalk)."""
     return [f"{track},{dt * k:.3f},{x0:.4f},{y0 + 1.2 * dt * k:.4f}" for k in range(n)]
 
@@ -55,8 +56,11 @@ def _write(tmp_path: Path, name: str, lines: list[str], header: str = HEADER) ->
 # ---------------------------------------------------------------------------- nothing to load
 def test_header_only_file_is_an_error_with_a_report(tmp_path):
     p = _write(tmp_path, "header_only.csv", [])
-    with pytest.raises(DataError, match=r"header_only\.csv' has no data rows .*line 1.*nothing "
-                                        r"is left") as exc:
+    with pytest.raises(
+        DataError,
+        match=r"header_only\.csv' has no data rows .*line 1.*nothing "
+        r"is left",
+    ) as exc:
         load_generic_csv(p)
     assert isinstance(exc.value.report, LoadReport)
     assert exc.value.report.rows_read == 0 and exc.value.report.tracks_kept == 0
@@ -71,8 +75,11 @@ def test_empty_file_names_line_1(tmp_path):
 
 def test_single_sample_tracks_leave_nothing(tmp_path):
     p = _write(tmp_path, "singles.csv", ["p1,0.0,0,0", "p2,0.0,1,1", "p3,5.0,2,2"])
-    with pytest.raises(DataError, match=r"singles\.csv': nothing is left to load: 3 of 3 data "
-                                        r"rows kept") as exc:
+    with pytest.raises(
+        DataError,
+        match=r"singles\.csv': nothing is left to load: 3 of 3 data "
+        r"rows kept",
+    ) as exc:
         load_generic_csv(p)
     drops = exc.value.report.tracks_dropped(TRACK_SINGLE_SAMPLE)
     assert drops.count == 3 and drops.lines == (2, 3, 4)
@@ -93,9 +100,12 @@ def test_track_shorter_than_one_step_is_dropped_as_too_short(tmp_path):
 def test_times_in_milliseconds_are_an_error(tmp_path):
     rows = [f"p1,{100 * k},{0.12 * k:.2f},0" for k in range(30)]
     p = _write(tmp_path, "millis.csv", rows)
-    with pytest.raises(DataError, match=r"millis\.csv' lines 2 and 3 \(t = 0 then 100\): times "
-                                        r"look like milliseconds \(median step 100\.0\); the t "
-                                        r"column must be in seconds") as exc:
+    with pytest.raises(
+        DataError,
+        match=r"millis\.csv' lines 2 and 3 \(t = 0 then 100\): times "
+        r"look like milliseconds \(median step 100\.0\); the t "
+        r"column must be in seconds",
+    ) as exc:
         load_generic_csv(p)
     assert exc.value.report.rows_read == 30
 
@@ -108,8 +118,11 @@ def test_whole_second_times_at_1_hz_are_not_milliseconds(tmp_path):
 
 def test_sparse_fractional_times_hint_at_the_units(tmp_path):
     p = _write(tmp_path, "sparse.csv", [f"p1,{2.5 * k},{k},0" for k in range(10)])
-    with pytest.raises(DataError, match=r"sparse\.csv': nothing is left.*median step between "
-                                        r"samples, 2\.5 s, is above max_gap = 1 s"):
+    with pytest.raises(
+        DataError,
+        match=r"sparse\.csv': nothing is left.*median step between "
+        r"samples, 2\.5 s, is above max_gap = 1 s",
+    ):
         load_generic_csv(p)
 
 
@@ -159,8 +172,13 @@ def test_nan_position_is_a_dropped_row_not_an_abort(tmp_path):
     drop = report.rows_dropped(ROW_BAD_POSITION)
     assert (drop.count, drop.lines) == (3, (12, 14, 16))
     assert np.isfinite(tracks[0].xy).all() and np.isfinite(tracks[0].speed).all()
-    res = evaluate(tracks, {"cv": ConstantVelocityPredictor(0.1)}, graph=paper_intersection(),
-                   config=EvaluationConfig(horizons_s=(1.0,), stride_s=0.5), progress=False)
+    res = evaluate(
+        tracks,
+        {"cv": ConstantVelocityPredictor(0.1)},
+        graph=paper_intersection(),
+        config=EvaluationConfig(horizons_s=(1.0,), stride_s=0.5),
+        progress=False,
+    )
     assert res.select(predictor="cv")[0]["mean_euclidean"] < 1e-6
 
 
@@ -182,10 +200,12 @@ def test_report_summary_lists_reasons_lines_and_counts(tmp_path):
     p = _write(tmp_path, "summary.csv", rows)
     tracks, report = load_generic_csv_with_report(p)
     text = report.summary()
-    assert text.splitlines()[0] == ("summary.csv: 41 data rows read, 29 kept, 12 dropped; 1 tracks "
-                                    "kept, 1 dropped; 1 blank lines skipped")
-    assert ("rows dropped (NaN, inf or empty time): 12, lines 4, 7, 10, 13, 16, 19, 22, 25, 28, "
-            "31 and 2 more") in text
+    assert text.splitlines()[0] == (
+        "summary.csv: 41 data rows read, 29 kept, 12 dropped; 1 tracks kept, 1 dropped; 1 blank lines skipped"
+    )
+    assert (
+        "rows dropped (NaN, inf or empty time): 12, lines 4, 7, 10, 13, 16, 19, 22, 25, 28, 31 and 2 more"
+    ) in text
     assert "tracks dropped (single sample): 1, csv/summary/q (line 43)" in text
     assert len(report.rows_dropped(ROW_BAD_TIME).lines) == 10
     assert json.loads(json.dumps(report.as_dict()))["rows_kept"] == 29
@@ -216,9 +236,12 @@ def test_non_numeric_cell_names_file_line_and_column(tmp_path):
     rows[4] = "p1,0.4,abc,-17.5"
     rows[6] = "p1,zero,-3.5,-17.3"
     p = _write(tmp_path, "words.csv", rows)
-    with pytest.raises(DataError, match=r"words\.csv' line 6 column 'x': expected a number "
-                                        r"\(position \[m\]\), got 'abc'; 1 more cells are not "
-                                        r"numbers"):
+    with pytest.raises(
+        DataError,
+        match=r"words\.csv' line 6 column 'x': expected a number "
+        r"\(position \[m\]\), got 'abc'; 1 more cells are not "
+        r"numbers",
+    ):
         load_generic_csv(p)
 
 
@@ -233,8 +256,11 @@ def test_missing_and_repeated_columns_name_the_header_line(tmp_path):
     with pytest.raises(DataError, match=r"cols\.csv' line 1 \(header\) lacks the columns \['t'\]"):
         load_generic_csv(p)
     q = _write(tmp_path, "twice.csv", ["1,0,0,0,1"], header="track_id,t,x,y,t")
-    with pytest.raises(DataError, match=r"twice\.csv' line 1 \(header\) names the columns "
-                                        r"\['t'\] more than once"):
+    with pytest.raises(
+        DataError,
+        match=r"twice\.csv' line 1 \(header\) names the columns "
+        r"\['t'\] more than once",
+    ):
         load_generic_csv(q)
 
 
@@ -252,8 +278,10 @@ def test_byte_order_mark_is_accepted(tmp_path):
     assert len(track) == 30
 
 
-@pytest.mark.parametrize(("option", "value"), [("ts", 0.0), ("velocity_window", -1.0),
-                                               ("max_gap", math.nan), ("max_gap", math.inf)])
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("ts", 0.0), ("velocity_window", -1.0), ("max_gap", math.nan), ("max_gap", math.inf)],
+)
 def test_loader_options_are_checked(tmp_path, option, value):
     p = _write(tmp_path, "ok.csv", _walk())
     with pytest.raises(ParameterError, match=rf"^{option} must be finite and > 0"):
@@ -263,17 +291,33 @@ def test_loader_options_are_checked(tmp_path, option, value):
 # ---------------------------------------------------------------------------- runner options
 def _tracks(n: int = 3, seconds: float = 8.0, x0: float = -3.5) -> list:
     t = np.arange(0.0, seconds, 0.1)
-    return [make_track(f"s/{i}", t, np.column_stack([np.full_like(t, x0 + 0.1 * i),
-                                                     -18.0 + 1.2 * t])) for i in range(n)]
+    return [
+        make_track(f"s/{i}", t, np.column_stack([np.full_like(t, x0 + 0.1 * i), -18.0 + 1.2 * t]))
+        for i in range(n)
+    ]
 
 
-@pytest.mark.parametrize(("option", "value"), [
-    ("stride_s", 0.0), ("stride_s", -1.0), ("stride_s", math.nan), ("stride_s", math.inf),
-    ("horizons_s", (0.0,)), ("horizons_s", (-1.0,)), ("horizons_s", (math.nan,)),
-    ("horizons_s", (1.0, math.inf)), ("ts", 0.0), ("min_history_s", -0.1),
-    ("history_s", math.nan), ("max_off_map_m", 0.0), ("max_off_map_m", math.nan),
-    ("confidence", 1.0), ("max_branches", 0), ("chunk", 2.5),
-])
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("stride_s", 0.0),
+        ("stride_s", -1.0),
+        ("stride_s", math.nan),
+        ("stride_s", math.inf),
+        ("horizons_s", (0.0,)),
+        ("horizons_s", (-1.0,)),
+        ("horizons_s", (math.nan,)),
+        ("horizons_s", (1.0, math.inf)),
+        ("ts", 0.0),
+        ("min_history_s", -0.1),
+        ("history_s", math.nan),
+        ("max_off_map_m", 0.0),
+        ("max_off_map_m", math.nan),
+        ("confidence", 1.0),
+        ("max_branches", 0),
+        ("chunk", 2.5),
+    ],
+)
 def test_evaluation_options_are_checked(option, value):
     with pytest.raises(ParameterError, match=rf"^{option} must"):
         EvaluationConfig(**{option: value})
@@ -284,23 +328,32 @@ def test_stride_below_ts_and_empty_horizons_are_rejected():
         EvaluationConfig(stride_s=0.04)
     with pytest.raises(ParameterError, match=r"^horizons_s must list at least one horizon"):
         EvaluationConfig(horizons_s=())
-    with pytest.raises(ParameterError, match=r"^max_start_points\['rl'\] must be an integer >= 1, "
-                                             r"got 0"):
+    with pytest.raises(
+        ParameterError,
+        match=r"^max_start_points\['rl'\] must be an integer >= 1, "
+        r"got 0",
+    ):
         EvaluationConfig(max_start_points={"rl": 0})
 
 
 def test_horizon_beyond_every_track_names_horizon_and_longest_duration():
     cfg = EvaluationConfig(horizons_s=(20.0,))
-    with pytest.raises(DataError, match=r"no start point to score: the shortest horizon 20 s after "
-                                        r"min_history_s = 0.4 s.*'s/0', lasts 7.90 s"):
+    with pytest.raises(
+        DataError,
+        match=r"no start point to score: the shortest horizon 20 s after "
+        r"min_history_s = 0.4 s.*'s/0', lasts 7.90 s",
+    ):
         evaluate(_tracks(), {"cv": ConstantVelocityPredictor(0.1)}, config=cfg, progress=False)
 
 
 def test_one_start_point_at_every_horizon_is_nothing_to_score():
     (track,) = _tracks(1, seconds=1.5)
     cfg = EvaluationConfig(horizons_s=(1.0,), stride_s=5.0)
-    with pytest.raises(DataError, match=r"fewer than 2 of the 1 start points have a sample at any "
-                                        r"horizon"):
+    with pytest.raises(
+        DataError,
+        match=r"fewer than 2 of the 1 start points have a sample at any "
+        r"horizon",
+    ):
         evaluate([track], {"cv": ConstantVelocityPredictor(0.1)}, config=cfg, progress=False)
 
 
@@ -337,8 +390,7 @@ def test_far_off_map_track_is_excluded_and_reported():
     far = _tracks(1, x0=1e7)[0]
     far = make_track("far", far.t, far.xy + [0.0, 1e7])
     cfg = EvaluationConfig(horizons_s=(1.0,), stride_s=1.0)
-    res = evaluate([*near, far], {"cv": ConstantVelocityPredictor(0.1)}, graph=g, config=cfg,
-                   progress=False)
+    res = evaluate([*near, far], {"cv": ConstantVelocityPredictor(0.1)}, graph=g, config=cfg, progress=False)
     rep = res.start_report
     n_near = len(select_start_points(near, cfg, g)[0])
     assert rep.far_tracks == ("far",) and rep.n_far_tracks == 1
@@ -346,9 +398,13 @@ def test_far_off_map_track_is_excluded_and_reported():
     assert res.select(predictor="cv")[0]["n"] == n_near and rep.n_scored == n_near
     assert "every start point of 1 tracks (far)" in rep.summary()
     # without the limit it is snapped and scored (the former behaviour)
-    snapped = evaluate([*near, far], {"cv": ConstantVelocityPredictor(0.1)}, graph=g,
-                       config=EvaluationConfig(horizons_s=(1.0,), stride_s=1.0,
-                                               max_off_map_m=None), progress=False)
+    snapped = evaluate(
+        [*near, far],
+        {"cv": ConstantVelocityPredictor(0.1)},
+        graph=g,
+        config=EvaluationConfig(horizons_s=(1.0,), stride_s=1.0, max_off_map_m=None),
+        progress=False,
+    )
     assert snapped.select(predictor="cv")[0]["n"] == res.n_start_points
     assert snapped.start_report.n_far_off_map == 0
 
@@ -358,11 +414,19 @@ def test_every_track_far_off_the_map_is_an_error_naming_the_limit(tmp_path):
     p = _write(tmp_path, "elsewhere.csv", rows)
     tracks = load_generic_csv(p)
     cfg = EvaluationConfig(horizons_s=(1.0,))
-    with pytest.raises(DataError, match=r"all 12 start points of 2 tracks lie farther than "
-                                        r"max_off_map_m = 10 m from every strip of map "
-                                        r"'paper_intersection' \(nearest: 1\.414e\+07 m"):
-        evaluate(tracks, {"cv": ConstantVelocityPredictor(0.1)}, graph=paper_intersection(),
-                 config=cfg, progress=False)
+    with pytest.raises(
+        DataError,
+        match=r"all 12 start points of 2 tracks lie farther than "
+        r"max_off_map_m = 10 m from every strip of map "
+        r"'paper_intersection' \(nearest: 1\.414e\+07 m",
+    ):
+        evaluate(
+            tracks,
+            {"cv": ConstantVelocityPredictor(0.1)},
+            graph=paper_intersection(),
+            config=cfg,
+            progress=False,
+        )
 
 
 def test_off_map_within_the_limit_is_still_scored_and_counted():
@@ -370,8 +434,9 @@ def test_off_map_within_the_limit_is_still_scored_and_counted():
     t = np.arange(0, 6.0, 0.1)
     off = make_track("off", t, np.column_stack([np.full_like(t, -12.0), -15 + 1.2 * t]))
     cfg = EvaluationConfig(horizons_s=(1.0,), stride_s=1.0)
-    res = evaluate([*_tracks(1), off], {"cv": ConstantVelocityPredictor(0.1)}, graph=g,
-                   config=cfg, progress=False)
+    res = evaluate(
+        [*_tracks(1), off], {"cv": ConstantVelocityPredictor(0.1)}, graph=g, config=cfg, progress=False
+    )
     assert DEFAULT_MAX_OFF_MAP_M == 10.0
     assert res.start_report.n_far_off_map == 0 and res.n_off_map == 5
     assert res.select(predictor="cv")[0]["n"] == res.n_start_points == 12
@@ -382,36 +447,67 @@ def test_off_map_skip_with_every_start_off_the_map_is_an_error():
     t = np.arange(0, 6.0, 0.1)
     off = make_track("off", t, np.column_stack([np.full_like(t, -12.0), -15 + 1.2 * t]))
     cfg = EvaluationConfig(horizons_s=(1.0,), stride_s=1.0, off_map="skip")
-    with pytest.raises(DataError, match=r"all 5 start points within max_off_map_m are off the map "
-                                        r"and off_map='skip'"):
-        evaluate([off], {"cv": ConstantVelocityPredictor(0.1)}, graph=g, config=cfg,
-                 progress=False)
+    with pytest.raises(
+        DataError,
+        match=r"all 5 start points within max_off_map_m are off the map "
+        r"and off_map='skip'",
+    ):
+        evaluate([off], {"cv": ConstantVelocityPredictor(0.1)}, graph=g, config=cfg, progress=False)
 
 
 def test_results_json_carries_the_start_point_report(tmp_path):
-    res = evaluate(_tracks(), {"cv": ConstantVelocityPredictor(0.1)}, graph=paper_intersection(),
-                   config=EvaluationConfig(horizons_s=(1.0,)), progress=False)
+    res = evaluate(
+        _tracks(),
+        {"cv": ConstantVelocityPredictor(0.1)},
+        graph=paper_intersection(),
+        config=EvaluationConfig(horizons_s=(1.0,)),
+        progress=False,
+    )
     data = json.loads(res.write_json(tmp_path / "r.json").read_text())
     assert data["start_points"]["n_scored"] == res.n_start_points == 42
     assert data["config"]["max_off_map_m"] == 10.0
 
 
 # ---------------------------------------------------------------------------- property test
-_SPECIAL = ["nan", "NaN", "inf", "-inf", "", " ", "1e400", "-1e400", "1e300", "1e12", "1e7", "abc",
-            "0x10", "1_0", '"2"', " 3.5 ", "-0", "1e-320"]
-_CELL = st.one_of(st.sampled_from(_SPECIAL),
-                  st.floats(-1e4, 1e4, allow_nan=False).map(lambda v: f"{v:.3f}"),
-                  st.integers(-10**12, 10**12).map(str),
-                  st.integers(0, 60).map(lambda k: f"{0.1 * k:.1f}"),
-                  st.text(alphabet=st.characters(codec="utf-8"), max_size=4))
+_SPECIAL = [
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "",
+    " ",
+    "1e400",
+    "-1e400",
+    "1e300",
+    "1e12",
+    "1e7",
+    "abc",
+    "0x10",
+    "1_0",
+    '"2"',
+    " 3.5 ",
+    "-0",
+    "1e-320",
+]
+_CELL = st.one_of(
+    st.sampled_from(_SPECIAL),
+    st.floats(-1e4, 1e4, allow_nan=False).map(lambda v: f"{v:.3f}"),
+    st.integers(-(10**12), 10**12).map(str),
+    st.integers(0, 60).map(lambda k: f"{0.1 * k:.1f}"),
+    st.text(alphabet=st.characters(codec="utf-8"), max_size=4),
+)
 _COLUMNS = ["track_id", "t", "x", "y", "clip", "note"]
-_HEADER = st.one_of(st.permutations(_COLUMNS), st.permutations(_COLUMNS[:4]),
-                    st.lists(st.sampled_from(_COLUMNS), max_size=6))
-_GOOD = {"track_id": st.sampled_from(["p1", "p2", "3"]),
-         "t": st.integers(0, 60).map(lambda k: f"{0.1 * k:.1f}"),
-         "x": st.floats(-50, 50, allow_nan=False).map(lambda v: f"{v:.3f}"),
-         "y": st.floats(-50, 50, allow_nan=False).map(lambda v: f"{v:.3f}"),
-         "clip": st.sampled_from(["a", "b"]), "note": st.text(max_size=3)}
+_HEADER = st.one_of(
+    st.permutations(_COLUMNS), st.permutations(_COLUMNS[:4]), st.lists(st.sampled_from(_COLUMNS), max_size=6)
+)
+_GOOD = {
+    "track_id": st.sampled_from(["p1", "p2", "3"]),
+    "t": st.integers(0, 60).map(lambda k: f"{0.1 * k:.1f}"),
+    "x": st.floats(-50, 50, allow_nan=False).map(lambda v: f"{v:.3f}"),
+    "y": st.floats(-50, 50, allow_nan=False).map(lambda v: f"{v:.3f}"),
+    "clip": st.sampled_from(["a", "b"]),
+    "note": st.text(max_size=3),
+}
 _BAD = {"track_id": st.sampled_from(["", " ", '"p 1"']), "clip": st.sampled_from(["", "é"])}
 
 
@@ -422,8 +518,7 @@ def _csv_text(draw) -> str:
     noise = draw(st.sampled_from([0, 10, 50, 300]))  # per mille of malformed cells and rows
     rows = []
     for _ in range(draw(st.integers(0, 40))):
-        cells = [draw(_BAD.get(c, _CELL) if draw(st.integers(0, 999)) < noise else _GOOD[c])
-                 for c in header]
+        cells = [draw(_BAD.get(c, _CELL) if draw(st.integers(0, 999)) < noise else _GOOD[c]) for c in header]
         if draw(st.integers(0, 999)) < noise:
             cells = cells[: draw(st.integers(0, len(cells) + 1))]
         rows.append(",".join(cells))
@@ -439,8 +534,7 @@ def _folder_hash(folder: Path) -> str:
     return h.hexdigest()
 
 
-@settings(max_examples=100, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(text=_csv_text())
 def test_malformed_csv_raises_data_error_or_gives_finite_tracks(tmp_path, text):
     p = tmp_path / "random.csv"
@@ -455,5 +549,6 @@ def test_malformed_csv_raises_data_error_or_gives_finite_tracks(tmp_path, text):
     assert (error is None) == (len(tracks) > 0)
     assert error is None or "random.csv" in str(error)
     assert all(np.isfinite(a).all() for tr in tracks for a in (tr.t, tr.xy, tr.speed, tr.heading))
-    assert error is not None or (report.rows_read == report.rows_kept + report.n_rows_dropped
-                                 and report.tracks_kept == len(tracks))
+    assert error is not None or (
+        report.rows_read == report.rows_kept + report.n_rows_dropped and report.tracks_kept == len(tracks)
+    )

@@ -34,14 +34,16 @@ def straight():
     return ego_route(load_scenario("crossing_straight"))
 
 
-def _tracks(x: np.ndarray, y: np.ndarray, v: np.ndarray, theta: np.ndarray,
-            active: np.ndarray | None = None) -> PedestrianTracks:
+def _tracks(
+    x: np.ndarray, y: np.ndarray, v: np.ndarray, theta: np.ndarray, active: np.ndarray | None = None
+) -> PedestrianTracks:
     """One pedestrian's tracks on the 0.05 s grid from per-sample arrays."""
     n = len(x)
     states = np.stack([x, y, v, theta], axis=-1)[None].astype(float)
     act = np.ones((1, n), bool) if active is None else np.asarray(active, bool)[None]
-    return PedestrianTracks(t=DT * np.arange(n), states=states, active=act,
-                            radius=np.array([RADIUS]), behaviours=("nominal",))
+    return PedestrianTracks(
+        t=DT * np.arange(n), states=states, active=act, radius=np.array([RADIUS]), behaviours=("nominal",)
+    )
 
 
 def _walker(x0: float, vx: float, duration: float = 20.0, y: float = Y_ZEBRA_S) -> PedestrianTracks:
@@ -57,11 +59,15 @@ def _bound(path, goal_s, tracks, **kw):
 
 
 # --------------------------------------------------------------------------- geometry
-@pytest.mark.parametrize(("route", "names"), [("straight", ["S", "N"]), ("left", ["S", "W"]),
-                                               ("right", ["S", "E"])])
+@pytest.mark.parametrize(
+    ("route", "names"), [("straight", ["S", "N"]), ("left", ["S", "W"]), ("right", ["S", "E"])]
+)
 def test_path_crossings_per_route(route: str, names: list[str]) -> None:
-    scenario = {"straight": "crossing_straight", "left": "left_turn_crosswalk",
-                "right": "right_turn_crosswalk"}[route]
+    scenario = {
+        "straight": "crossing_straight",
+        "left": "left_turn_crosswalk",
+        "right": "right_turn_crosswalk",
+    }[route]
     path, goal_s = ego_route(load_scenario(scenario))
     crossings = path_crossings(path, PATH_MARGIN_BEHIND, goal_s)
     assert [c.name for c in crossings] == names
@@ -184,7 +190,10 @@ def test_overlapping_crossings_are_scheduled_together(straight) -> None:
     path, goal_s = straight
     layout = replace(road_layout(), crosswalk_center=1.6)  # S: y in [-3.1, -0.1], N: [0.1, 3.1]
     assert [c.name for c in path_crossings(path, PATH_MARGIN_BEHIND, goal_s, layout=layout)] == [
-        "E", "S", "N"]  # the E zebra now spans x in [0.1, 3.1]: the whole lane
+        "E",
+        "S",
+        "N",
+    ]  # the E zebra now spans x in [0.1, 3.1]: the whole lane
     t = DT * np.arange(401)
     n = len(t)
     # standing next to the lane (x = 3.5, within radius + margin) on N until 6 s, on S from 6.3 s
@@ -192,13 +201,15 @@ def test_overlapping_crossings_are_scheduled_together(straight) -> None:
     states[:, :, 0] = 3.5
     states[0, :, 1], states[1, :, 1] = 1.6, -1.6
     active = np.stack([t < 6.0, t >= 6.3])
-    tracks = PedestrianTracks(t=t, states=states, active=active, radius=np.full(2, RADIUS),
-                              behaviours=("nominal", "nominal"))
+    tracks = PedestrianTracks(
+        t=t, states=states, active=active, radius=np.full(2, RADIUS), behaviours=("nominal", "nominal")
+    )
     res = yield_reference_from_tracks(path, goal_s, tracks, speed=SPEED, layout=layout)
     assert res.time_to_goal == math.inf
     # without the second pedestrian the car enters the group when N clears
-    one = PedestrianTracks(t=t, states=states[:1], active=active[:1], radius=np.full(1, RADIUS),
-                           behaviours=("nominal",))
+    one = PedestrianTracks(
+        t=t, states=states[:1], active=active[:1], radius=np.full(1, RADIUS), behaviours=("nominal",)
+    )
     res = yield_reference_from_tracks(path, goal_s, one, speed=SPEED, layout=layout)
     east, south, north = res.crossings
     assert north.enter == pytest.approx(6.0 - DT / 2)
@@ -213,8 +224,9 @@ def _assert_schedule_clear(res, tracks) -> None:
         if not math.isfinite(c.enter):
             continue
         assert c.enter >= c.arrival - 1e-12
-        blocked = blocked_intervals(tracks, c.crossing, margin=res.margin, approach=res.approach,
-                                    still_speed=res.still_speed)
+        blocked = blocked_intervals(
+            tracks, c.crossing, margin=res.margin, approach=res.approach, still_speed=res.still_speed
+        )
         hit = (blocked[:, 0] < c.enter + c.traverse) & (blocked[:, 1] > c.enter)
         assert not hit.any()
 
@@ -241,18 +253,31 @@ def test_monotone_in_margin_and_approach() -> None:
     scenario = load_scenario("several_pedestrians")
     for seed in range(3):
         tracks = episode_tracks(scenario, seed)
-        by_margin = [yield_reference(scenario, seed, margin=m, tracks=tracks).time_to_goal
-                     for m in (0.0, 0.25, 0.5, 1.0, 2.0)]
+        by_margin = [
+            yield_reference(scenario, seed, margin=m, tracks=tracks).time_to_goal
+            for m in (0.0, 0.25, 0.5, 1.0, 2.0)
+        ]
         assert np.all(np.diff(by_margin) >= 0)
-        by_approach = [yield_reference(scenario, seed, approach=a, tracks=tracks).time_to_goal
-                       for a in (0.0, 0.5, 1.0, 2.0)]
+        by_approach = [
+            yield_reference(scenario, seed, approach=a, tracks=tracks).time_to_goal
+            for a in (0.0, 0.5, 1.0, 2.0)
+        ]
         assert np.all(np.diff(by_approach) >= 0)
 
 
 # --------------------------------------------------------------------------- errors
-@pytest.mark.parametrize("kw", [{"margin": -0.1}, {"margin": math.nan}, {"approach": -1.0},
-                                {"approach": math.inf}, {"still_speed": -0.2}, {"still_speed": 0.0},
-                                {"margin": "big"}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"margin": -0.1},
+        {"margin": math.nan},
+        {"approach": -1.0},
+        {"approach": math.inf},
+        {"still_speed": -0.2},
+        {"still_speed": 0.0},
+        {"margin": "big"},
+    ],
+)
 def test_bad_rule_parameters(kw: dict, straight) -> None:
     path, goal_s = straight
     with pytest.raises(ScenarioError):

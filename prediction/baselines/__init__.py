@@ -12,9 +12,16 @@ from prediction.baselines.value_iteration import (
 
 __all__ = [
     "ConstantVelocityPredictor",
-    "GridParams", "SemanticGrid", "rasterise",
-    "RLParams", "RLPredictor", "arm_end_goals",
-    "ValueFunction", "ValueIterationParams", "clear_cache", "default_cache_dir",
+    "GridParams",
+    "SemanticGrid",
+    "rasterise",
+    "RLParams",
+    "RLPredictor",
+    "arm_end_goals",
+    "ValueFunction",
+    "ValueIterationParams",
+    "clear_cache",
+    "default_cache_dir",
 ]
 # the solver itself is ``prediction.baselines.value_iteration.value_iteration``; it is not
 # re-exported so that the name ``prediction.baselines.value_iteration`` stays the module

@@ -48,16 +48,16 @@ class ConstantVelocityPredictor:
         self.initial_cov = check_psd("initial_cov", check_shape("initial_cov", initial_cov, (4, 4)))
         self.name = name
 
-    def predict(
-        self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
-    ) -> Prediction:
+    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
         """Predict ``horizon`` steps from ``state = [x, y, v, theta]`` (see class docstring)."""
         from prediction.lqr import _check_horizon
 
         horizon = _check_horizon(horizon)
         x = check_state("state", state)
-        P0 = self.initial_cov if cov0 is None else check_psd(
-            "cov0", check_finite("cov0", check_shape("cov0", cov0, (4, 4)))
+        P0 = (
+            self.initial_cov
+            if cov0 is None
+            else check_psd("cov0", check_finite("cov0", check_shape("cov0", cov0, (4, 4))))
         )
         from prediction.imm.modes import free_moments  # the one implementation of the maths
 

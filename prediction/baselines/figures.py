@@ -31,9 +31,11 @@ def _with_branches(pred: Prediction, keep: list[Branch]) -> Prediction:
     from prediction.contract import Branch, Prediction
 
     total = sum(b.weight for b in keep)
-    return Prediction(pred.ts, pred.horizon, tuple(
-        Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total, b.samples)
-        for b in keep))
+    return Prediction(
+        pred.ts,
+        pred.horizon,
+        tuple(Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight / total, b.samples) for b in keep),
+    )
 
 
 def branches_reaching(pred: Prediction, graph: WalkGraph, goal: tuple[float, float]) -> Prediction:
@@ -47,8 +49,15 @@ def branches_reaching(pred: Prediction, graph: WalkGraph, goal: tuple[float, flo
     return _with_branches(pred, keep)
 
 
-def _two_panels(graph: WalkGraph, rl_pred: Prediction, lqr_pred: Prediction, goal: tuple[float, float],
-                limits: tuple[float, float, float, float], title: str, path: Path) -> Path:
+def _two_panels(
+    graph: WalkGraph,
+    rl_pred: Prediction,
+    lqr_pred: Prediction,
+    goal: tuple[float, float],
+    limits: tuple[float, float, float, float],
+    title: str,
+    path: Path,
+) -> Path:
     """RL (left) and LQR (right) predictions on the map, with the goal, written to ``path``."""
     import matplotlib.pyplot as plt
 
@@ -56,29 +65,32 @@ def _two_panels(graph: WalkGraph, rl_pred: Prediction, lqr_pred: Prediction, goa
     from prediction.plotting import plot_map, plot_prediction
 
     fig, axes = plt.subplots(1, 2, figsize=(12.5, 7.0), constrained_layout=True)
-    for ax, pred, name in ((axes[0], rl_pred, "RL-based model [17]"),
-                           (axes[1], lqr_pred, "LQR-based model")):
+    for ax, pred, name in ((axes[0], rl_pred, "RL-based model [17]"), (axes[1], lqr_pred, "LQR-based model")):
         plot_map(graph, ax, show_nodes=False)
         for b in pred.branches:  # samples drawn here, darker than the crosswalk colour
             if b.samples is not None:
                 for smp in b.samples:
                     ax.plot(smp[:, 0], smp[:, 1], color="orange", lw=0.4, alpha=0.6, zorder=2)
-        bare = Prediction(pred.ts, pred.horizon, tuple(
-            Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight) for b in pred.branches))
+        bare = Prediction(
+            pred.ts,
+            pred.horizon,
+            tuple(Branch(b.edges, b.means, b.covs, b.switch_steps, b.weight) for b in pred.branches),
+        )
         plot_prediction(bare, ax, every=10, mark_switches=False)
         ax.plot(*goal, "r*", ms=12, zorder=7)
         ax.set_xlim(limits[0], limits[1])
         ax.set_ylim(limits[2], limits[3])
         n = pred.n_branches
-        ax.set_title(f"{name}: {n} branch{'es' if n > 1 else ''}, "
-                     f"{pred.horizon * pred.ts:.0f} s")
+        ax.set_title(f"{name}: {n} branch{'es' if n > 1 else ''}, {pred.horizon * pred.ts:.0f} s")
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color="orange", lw=1, label="samples (RL)"),
-               Line2D([], [], color="tab:blue", lw=1.2, label="mean"),
-               Line2D([], [], color="tab:red", lw=0.8, label="99 % ellipse (every 1 s)"),
-               Line2D([], [], color="g", marker="*", ls="", ms=10, label="start"),
-               Line2D([], [], color="r", marker="*", ls="", ms=10, label="goal")]
+    handles = [
+        Line2D([], [], color="orange", lw=1, label="samples (RL)"),
+        Line2D([], [], color="tab:blue", lw=1.2, label="mean"),
+        Line2D([], [], color="tab:red", lw=0.8, label="99 % ellipse (every 1 s)"),
+        Line2D([], [], color="g", marker="*", ls="", ms=10, label="start"),
+        Line2D([], [], color="r", marker="*", ls="", ms=10, label="goal"),
+    ]
     axes[1].legend(handles=handles, loc="lower right", fontsize=8)
     fig.suptitle(title)
     fig.savefig(path, dpi=110)
@@ -86,8 +98,9 @@ def _two_panels(graph: WalkGraph, rl_pred: Prediction, lqr_pred: Prediction, goa
     return path
 
 
-def _predictors(goal: tuple[float, float], params: RLParams | None, seed: int, **cache: Any
-                ) -> tuple[WalkGraph, RLPredictor, LQRPredictor]:
+def _predictors(
+    goal: tuple[float, float], params: RLParams | None, seed: int, **cache: Any
+) -> tuple[WalkGraph, RLPredictor, LQRPredictor]:
     """The paper map, the RL predictor heading to ``goal`` and the LQR predictor."""
     from prediction.baselines.rl import RLPredictor
     from prediction.lqr import LQRPredictor
@@ -98,8 +111,9 @@ def _predictors(goal: tuple[float, float], params: RLParams | None, seed: int, *
     return graph, rl, LQRPredictor(graph)
 
 
-def fig4_rl_vs_lqr(path: str | Path, *, params: RLParams | None = None, horizon: int = 200,
-                   seed: int = 0, **cache: Any) -> Path:
+def fig4_rl_vs_lqr(
+    path: str | Path, *, params: RLParams | None = None, horizon: int = 200, seed: int = 0, **cache: Any
+) -> Path:
     """The paper's Fig. 4: RL (left) and LQR pruned to the branches reaching ``g`` (right).
 
     Parameters
@@ -118,14 +132,21 @@ def fig4_rl_vs_lqr(path: str | Path, *, params: RLParams | None = None, horizon:
     x0 = np.array(FIG4_START)
     rl_pred = rl.predict(x0, horizon=horizon)
     lqr_pred = branches_reaching(lqr.predict(x0, horizon=horizon), graph, FIG4_GOAL)
-    return _two_panels(graph, rl_pred, lqr_pred, FIG4_GOAL, (-9.0, 14.0, -14.0, 8.0),
-                       f"Fig. 4: x0 = [-3.5, -10, 1, pi/2], goal g = [10, 3.5] "
-                       f"(RL alpha = {rl.params.alpha:g}, {rl.params.n_samples} samples)",
-                       Path(path))
+    return _two_panels(
+        graph,
+        rl_pred,
+        lqr_pred,
+        FIG4_GOAL,
+        (-9.0, 14.0, -14.0, 8.0),
+        f"Fig. 4: x0 = [-3.5, -10, 1, pi/2], goal g = [10, 3.5] "
+        f"(RL alpha = {rl.params.alpha:g}, {rl.params.n_samples} samples)",
+        Path(path),
+    )
 
 
-def fig5_symmetric_goal(path: str | Path, *, params: RLParams | None = None, horizon: int = 100,
-                        seed: int = 0, **cache: Any) -> Path:
+def fig5_symmetric_goal(
+    path: str | Path, *, params: RLParams | None = None, horizon: int = 100, seed: int = 0, **cache: Any
+) -> Path:
     """The paper's Fig. 5: a goal reached by two symmetric shortest paths.
 
     The pedestrian stands at the south-west corner heading north-east; the goal is the
@@ -138,9 +159,16 @@ def fig5_symmetric_goal(path: str | Path, *, params: RLParams | None = None, hor
     rl_pred = rl.predict(x0, horizon=horizon)
     lqr_pred = branches_reaching(lqr.predict(x0, horizon=horizon), graph, FIG5_GOAL)
     lqr_pred = _one_per_route(lqr_pred, graph, FIG5_GOAL)
-    return _two_panels(graph, rl_pred, lqr_pred, FIG5_GOAL, (-9.0, 9.0, -9.0, 9.0),
-                       "Fig. 5: symmetric shortest paths, x0 = [-3.5, -3.5, 1, pi/4], goal "
-                       f"[3.5, 3.5] (RL alpha = {rl.params.alpha:g})", Path(path))
+    return _two_panels(
+        graph,
+        rl_pred,
+        lqr_pred,
+        FIG5_GOAL,
+        (-9.0, 9.0, -9.0, 9.0),
+        "Fig. 5: symmetric shortest paths, x0 = [-3.5, -3.5, 1, pi/4], goal "
+        f"[3.5, 3.5] (RL alpha = {rl.params.alpha:g})",
+        Path(path),
+    )
 
 
 def _one_per_route(pred: Prediction, graph: WalkGraph, goal: tuple[float, float]) -> Prediction:

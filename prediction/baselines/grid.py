@@ -106,8 +106,12 @@ class SemanticGrid:
         """``(xmin, xmax, ymin, ymax)`` of the cell borders [m] (for ``imshow``)."""
         h = self.resolution
         ny, nx = self.shape
-        return (self.origin[0] - h / 2, self.origin[0] + (nx - 0.5) * h,
-                self.origin[1] - h / 2, self.origin[1] + (ny - 0.5) * h)
+        return (
+            self.origin[0] - h / 2,
+            self.origin[0] + (nx - 0.5) * h,
+            self.origin[1] - h / 2,
+            self.origin[1] + (ny - 0.5) * h,
+        )
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """World coordinates ``X, Y`` of all cell centres, each shape (ny, nx) [m]."""
@@ -183,19 +187,18 @@ def rasterise(graph: WalkGraph, params: GridParams | None = None) -> SemanticGri
     p0, u, L, hw = arr["p0"], arr["direction"], arr["length"], arr["half_width"]
     p1 = p0 + u * L[:, None]
     n = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    corners = np.concatenate([
-        p0 - u * hw[:, None] + s * n * hw[:, None] for s in (-1, 1)
-    ] + [p1 + u * hw[:, None] + s * n * hw[:, None] for s in (-1, 1)])
+    corners = np.concatenate(
+        [p0 - u * hw[:, None] + s * n * hw[:, None] for s in (-1, 1)]
+        + [p1 + u * hw[:, None] + s * n * hw[:, None] for s in (-1, 1)]
+    )
     lo = corners.min(axis=0) - params.margin
     hi = corners.max(axis=0) + params.margin
     i_lo = np.floor(lo / h).astype(int)
     i_hi = np.ceil(hi / h).astype(int)
     origin = i_lo * h
-    nx, ny = (i_hi - i_lo + 1)
+    nx, ny = i_hi - i_lo + 1
     if nx * ny > 20_000_000:
-        raise ParameterError(
-            f"grid of {nx} x {ny} cells at {h} m is too large; use a coarser resolution"
-        )
+        raise ParameterError(f"grid of {nx} x {ny} cells at {h} m is too large; use a coarser resolution")
     xs = origin[0] + h * np.arange(nx)
     ys = origin[1] + h * np.arange(ny)
     X, Y = np.meshgrid(xs, ys)
@@ -208,8 +211,7 @@ def rasterise(graph: WalkGraph, params: GridParams | None = None) -> SemanticGri
         dx, dy = X - p0[k, 0], Y - p0[k, 1]
         along = dx * u[k, 0] + dy * u[k, 1]
         lateral = u[k, 0] * dy - u[k, 1] * dx
-        on = (np.abs(lateral) <= hw[k] + eps) & (along >= -hw[k] - eps) & (
-            along <= L[k] + hw[k] + eps)
+        on = (np.abs(lateral) <= hw[k] + eps) & (along >= -hw[k] - eps) & (along <= L[k] + hw[k] + eps)
         if kind == "crosswalk":
             crosswalk |= on
         else:

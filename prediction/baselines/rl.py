@@ -128,11 +128,16 @@ class RLParams:
     cov_floor: float = 1e-6
 
     def __post_init__(self) -> None:
-        for name in ("ts", "alpha", "speed_time_constant", "heading_time_constant",
-                     "max_turn_rate", "cov_floor"):
+        for name in (
+            "ts",
+            "alpha",
+            "speed_time_constant",
+            "heading_time_constant",
+            "max_turn_rate",
+            "cov_floor",
+        ):
             check_positive(name, getattr(self, name))
-        for name in ("speed_noise", "observation_kappa", "min_displacement",
-                     "min_branch_weight"):
+        for name in ("speed_noise", "observation_kappa", "min_displacement", "min_branch_weight"):
             check_positive(name, getattr(self, name), allow_zero=True)
         if self.speed is not None:
             check_positive("speed", self.speed)
@@ -142,13 +147,9 @@ class RLParams:
         if not 0.0 <= float(self.outlier_prob) < 1.0:
             raise ParameterError(f"outlier_prob must lie in [0, 1), got {self.outlier_prob!r}")
         if not 0.0 <= float(self.goal_switch_prob) < 1.0:
-            raise ParameterError(
-                f"goal_switch_prob must lie in [0, 1), got {self.goal_switch_prob!r}"
-            )
+            raise ParameterError(f"goal_switch_prob must lie in [0, 1), got {self.goal_switch_prob!r}")
         if self.min_branch_weight >= 1.0:
-            raise ParameterError(
-                f"min_branch_weight must be < 1, got {self.min_branch_weight!r}"
-            )
+            raise ParameterError(f"min_branch_weight must be < 1, got {self.min_branch_weight!r}")
 
 
 def arm_end_goals(graph: WalkGraph) -> dict[str, tuple[float, float]]:
@@ -283,8 +284,13 @@ class RLPredictor:
         return i * self.grid.shape[1] + j
 
     # ------------------------------------------------------------------ goal filter
-    def goal_posterior(self, state: np.ndarray, history: np.ndarray | None = None,
-                       *, prior: Mapping[str, float] | None = None) -> dict[str, float]:
+    def goal_posterior(
+        self,
+        state: np.ndarray,
+        history: np.ndarray | None = None,
+        *,
+        prior: Mapping[str, float] | None = None,
+    ) -> dict[str, float]:
         """Posterior probability of each goal given the observed track.
 
         Parameters
@@ -320,13 +326,11 @@ class RLPredictor:
         h = np.asarray(history, dtype=float)
         if h.ndim != 2 or h.shape[1] not in (2, 4):
             raise InputError(
-                f"history must have shape (T, 2) or (T, 4) (past positions, oldest first), "
-                f"got {h.shape}"
+                f"history must have shape (T, 2) or (T, 4) (past positions, oldest first), got {h.shape}"
             )
         if h.shape[0] == 0:
             raise InputError(
-                "history is empty: pass at least one past position, or history=None for the "
-                "prior"
+                "history is empty: pass at least one past position, or history=None for the prior"
             )
         h = check_finite("history", h)[:, :2]
         inside = self.grid.contains(h)
@@ -335,16 +339,18 @@ class RLPredictor:
             self.grid.check_inside(f"history[{k}]", h[k])
         return h
 
-    def _posterior(self, x: np.ndarray, history: np.ndarray | None,
-                   prior: Mapping[str, float] | None) -> np.ndarray:
+    def _posterior(
+        self, x: np.ndarray, history: np.ndarray | None, prior: Mapping[str, float] | None
+    ) -> np.ndarray:
         G = len(self.goals)
         if prior is None:
             logb = np.full(G, -math.log(G))
         else:
             unknown = set(prior) - set(self.goal_names)
             if unknown:
-                raise InputError(f"prior names unknown goals {sorted(unknown)}; goals are "
-                                 f"{list(self.goal_names)}")
+                raise InputError(
+                    f"prior names unknown goals {sorted(unknown)}; goals are {list(self.goal_names)}"
+                )
             pr = np.array([float(prior.get(g, 0.0)) for g in self.goal_names])
             if not np.all(np.isfinite(pr)) or pr.min() < 0 or pr.sum() <= 0:
                 raise InputError(f"prior must be non-negative with a positive sum, got {prior}")
@@ -446,21 +452,26 @@ class RLPredictor:
         traj = self._simulate(x, cov0, keep, horizon, rng)  # (H+1, 4, G*N)
         return Prediction(self.ts, horizon, self._branches(traj, keep, weights))
 
-    def _branches(self, traj: np.ndarray, goals: np.ndarray, weights: np.ndarray
-                  ) -> tuple[Branch, ...]:
+    def _branches(self, traj: np.ndarray, goals: np.ndarray, weights: np.ndarray) -> tuple[Branch, ...]:
         """One branch per goal index of ``goals`` with weight ``weights`` from the sampled
         trajectories ``traj (H+1, 4, len(goals) * n_samples)`` (goal by goal)."""
         N = int(self.params.n_samples)
         branches = []
         for b, (gk, w) in enumerate(zip(goals, weights, strict=True)):
-            S = traj[:, :, b * N:(b + 1) * N]  # (H+1, 4, N)
+            S = traj[:, :, b * N : (b + 1) * N]  # (H+1, 4, N)
             means, covs = _sample_moments(S, float(self.params.cov_floor))
             samples = np.ascontiguousarray(S[:, :2, :].transpose(2, 0, 1))
             branches.append(Branch((self.goal_names[gk],), means, covs, (), float(w), samples))
         return tuple(branches)
 
-    def _simulate(self, x: np.ndarray, cov0: np.ndarray | None, goals: np.ndarray,
-                  horizon: int, rng: np.random.Generator) -> np.ndarray:
+    def _simulate(
+        self,
+        x: np.ndarray,
+        cov0: np.ndarray | None,
+        goals: np.ndarray,
+        horizon: int,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
         """Sampled unicycle trajectories, shape (H+1, 4, len(goals) * n_samples)."""
         p = self.params
         N = int(p.n_samples)
@@ -518,8 +529,7 @@ class RLPredictor:
         return out
 
     def __repr__(self) -> str:
-        return (f"RLPredictor({self.graph.name!r}, goals={list(self.goal_names)}, "
-                f"alpha={self.params.alpha})")
+        return f"RLPredictor({self.graph.name!r}, goals={list(self.goal_names)}, alpha={self.params.alpha})"
 
 
 def _sample_moments(S: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:

@@ -113,23 +113,26 @@ class ValueIterationParams:
     transitions: Transitions = "bilinear"
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_actions, bool) or not isinstance(self.n_actions, int | np.integer) \
-                or self.n_actions < 4:
+        if (
+            isinstance(self.n_actions, bool)
+            or not isinstance(self.n_actions, int | np.integer)
+            or self.n_actions < 4
+        ):
             raise ParameterError(f"n_actions must be an integer >= 4, got {self.n_actions!r}")
         if not (0.0 < float(self.discount) < 1.0):
-            raise ParameterError(f"discount must lie strictly between 0 and 1, got "
-                                 f"{self.discount!r}")
+            raise ParameterError(f"discount must lie strictly between 0 and 1, got {self.discount!r}")
         if self.step_length is not None:
             check_positive("step_length", self.step_length)
         check_positive("tol", self.tol)
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int | np.integer) \
-                or self.max_iter < 1:
+        if (
+            isinstance(self.max_iter, bool)
+            or not isinstance(self.max_iter, int | np.integer)
+            or self.max_iter < 1
+        ):
             raise ParameterError(f"max_iter must be a positive integer, got {self.max_iter!r}")
         check_positive("goal_radius", self.goal_radius, allow_zero=True)
         if self.transitions not in ("bilinear", "nearest"):
-            raise ParameterError(
-                f"transitions must be 'bilinear' or 'nearest', got {self.transitions!r}"
-            )
+            raise ParameterError(f"transitions must be 'bilinear' or 'nearest', got {self.transitions!r}")
 
     def step_cells(self, resolution: float) -> float:
         """Step length in cells for a grid of ``resolution`` [m]."""
@@ -197,8 +200,9 @@ def goal_cells(grid: SemanticGrid, goal: np.ndarray, radius: float) -> np.ndarra
     return mask
 
 
-def _stencils(step_cells: float, n_actions: int, discount: float,
-              transitions: Transitions) -> list[list[tuple[int, int, float]]]:
+def _stencils(
+    step_cells: float, n_actions: int, discount: float, transitions: Transitions
+) -> list[list[tuple[int, int, float]]]:
     """Per action, the ``(row offset, column offset, weight * discount)`` terms."""
     out = []
     for phi in action_headings(n_actions):
@@ -234,14 +238,13 @@ class _Backup:
         self.v_low = float(min(self.r.min(), self.r_goal)) / (1.0 - self.gamma)
         p = self.pad
         self.P = np.full((self.ny + 2 * p, self.nx + 2 * p), self.v_low)
-        self.inner = self.P[p:p + self.ny, p:p + self.nx]
+        self.inner = self.P[p : p + self.ny, p : p + self.nx]
 
     def _slice(self, oy: int, ox: int) -> np.ndarray:
         p = self.pad
-        return self.P[p + oy:p + oy + self.ny, p + ox:p + ox + self.nx]
+        return self.P[p + oy : p + oy + self.ny, p + ox : p + ox + self.nx]
 
-    def shifted(self, terms: list[tuple[int, int, float]], out: np.ndarray,
-                tmp: np.ndarray) -> np.ndarray:
+    def shifted(self, terms: list[tuple[int, int, float]], out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
         """``gamma * (T_a V)`` into ``out`` for one action's stencil ``terms``."""
         oy, ox, w = terms[0]
         np.multiply(self._slice(oy, ox), w, out=out)
@@ -272,7 +275,7 @@ class _Backup:
         dt = np.float32 if tol >= 1e-4 else np.float64
         P = self.P.astype(dt)
         p = self.pad
-        inner = P[p:p + self.ny, p:p + self.nx]
+        inner = P[p : p + self.ny, p : p + self.nx]
         inner[:] = self.v_low
         inner[self.goal] = self.r_goal
         # goal cells keep their terminal value: a hugely negative reward there makes every
@@ -282,8 +285,10 @@ class _Backup:
         shape = (self.ny, self.nx)
         cand, tmp, before = (np.empty(shape, dt) for _ in range(3))
         stencils = [[(oy, ox, dt(w)) for oy, ox, w in terms] for terms in self.stencils]
-        views = [[(P[p + oy:p + oy + self.ny, p + ox:p + ox + self.nx], w)
-                  for oy, ox, w in terms] for terms in stencils]
+        views = [
+            [(P[p + oy : p + oy + self.ny, p + ox : p + ox + self.nx], w) for oy, ox, w in terms]
+            for terms in stencils
+        ]
         n_done, converged = max_iter, False
         for it in range(1, max_iter + 1):
             before[:] = inner
@@ -354,9 +359,16 @@ def value_iteration(
                     V = np.array(data["V"])
                     meta = json.loads(str(data["meta"]))
                 if V.shape == grid.shape:
-                    return ValueFunction(V, g, mask, int(meta["n_iter"]), float(meta["residual"]),
-                                         bool(meta["converged"]), float(meta["solve_time_s"]),
-                                         True)
+                    return ValueFunction(
+                        V,
+                        g,
+                        mask,
+                        int(meta["n_iter"]),
+                        float(meta["residual"]),
+                        bool(meta["converged"]),
+                        float(meta["solve_time_s"]),
+                        True,
+                    )
             except (OSError, ValueError, KeyError):
                 pass  # unreadable cache file: solve again and overwrite it
     t0 = time.perf_counter()
@@ -367,24 +379,27 @@ def value_iteration(
     V = backup.inner.copy()
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"n_iter": n_iter, "residual": residual, "converged": converged,
-                "solve_time_s": elapsed, "map": grid.map_name}
+        meta = {
+            "n_iter": n_iter,
+            "residual": residual,
+            "converged": converged,
+            "solve_time_s": elapsed,
+            "map": grid.map_name,
+        }
         tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
         np.savez_compressed(tmp, V=V, meta=np.array(json.dumps(meta)))
         os.replace(tmp, path)
     return ValueFunction(V, g, mask, n_iter, residual, converged, elapsed, False)
 
 
-def q_values(grid: SemanticGrid, vf: ValueFunction,
-             params: ValueIterationParams | None = None) -> np.ndarray:
+def q_values(grid: SemanticGrid, vf: ValueFunction, params: ValueIterationParams | None = None) -> np.ndarray:
     """Action values ``Q(s, a) = r(s) + gamma V(s + step u_a)``, shape (n_actions, ny, nx).
 
     Goal cells get ``Q = reward_goal`` for every action.
     """
     params = params or ValueIterationParams()
     if vf.V.shape != grid.shape:
-        raise MapError(f"value function of shape {vf.V.shape} does not match the grid "
-                       f"{grid.shape}")
+        raise MapError(f"value function of shape {vf.V.shape} does not match the grid {grid.shape}")
     backup = _Backup(grid, vf.goal_mask, params)
     backup.inner[:] = vf.V
     Q = backup.q_values()
@@ -392,8 +407,9 @@ def q_values(grid: SemanticGrid, vf: ValueFunction,
     return Q
 
 
-def bellman_residual(grid: SemanticGrid, vf: ValueFunction,
-                     params: ValueIterationParams | None = None) -> float:
+def bellman_residual(
+    grid: SemanticGrid, vf: ValueFunction, params: ValueIterationParams | None = None
+) -> float:
     """``max |T V - V|`` over non-goal cells [reward units] (recomputed, not the stored one)."""
     params = params or ValueIterationParams()
     backup = _Backup(grid, vf.goal_mask, params)
@@ -401,9 +417,14 @@ def bellman_residual(grid: SemanticGrid, vf: ValueFunction,
     return backup.residual()
 
 
-def greedy_rollout(grid: SemanticGrid, vf: ValueFunction, starts: np.ndarray,
-                   params: ValueIterationParams | None = None, *,
-                   max_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def greedy_rollout(
+    grid: SemanticGrid,
+    vf: ValueFunction,
+    starts: np.ndarray,
+    params: ValueIterationParams | None = None,
+    *,
+    max_steps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Follow the greedy policy on the grid MDP from many start points, vectorised.
 
     Each step takes the best action of the cell containing the point and moves one step along

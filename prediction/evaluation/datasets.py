@@ -62,8 +62,16 @@ ETH_UCY_SCENES = {
     "zara2": ("crowds_zara02",),
 }
 """Leave-one-scene-out test files of the five benchmark scenes (README: protocol)."""
-ETH_UCY_FILES = ("biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "crowds_zara03",
-                 "students001", "students003", "uni_examples")
+ETH_UCY_FILES = (
+    "biwi_eth",
+    "biwi_hotel",
+    "crowds_zara01",
+    "crowds_zara02",
+    "crowds_zara03",
+    "students001",
+    "students003",
+    "uni_examples",
+)
 VRU_CATEGORIES = ("moving", "starting", "stopping", "waiting")
 
 
@@ -179,8 +187,9 @@ def make_track(
     return Track(track_id, grid, gxy, speed, heading, dataset, clip, tuple(labels))
 
 
-def estimate_velocity(xy: np.ndarray, ts: float, *, window: float = 0.4,
-                      min_speed: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def estimate_velocity(
+    xy: np.ndarray, ts: float, *, window: float = 0.4, min_speed: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
     """Causal speed [m/s] and heading [rad] from uniformly sampled positions.
 
     ``v_k = (p_k - p_{k-w}) / (w ts)`` with ``w = round(window / ts)`` steps; the first ``w``
@@ -206,11 +215,22 @@ def estimate_velocity(xy: np.ndarray, ts: float, *, window: float = 0.4,
     return speed, heading
 
 
-def split_tracks(ids: np.ndarray, t: np.ndarray, xy: np.ndarray, *, prefix: str, ts: float,
-                 velocity_window: float, dataset: str, clip: str, max_gap: float = 1.0,
-                 labels_of: dict | None = None, min_duration: float = 0.0,
-                 lines: np.ndarray | None = None,
-                 dropped: list[tuple[str, str, int]] | None = None) -> list[Track]:
+def split_tracks(
+    ids: np.ndarray,
+    t: np.ndarray,
+    xy: np.ndarray,
+    *,
+    prefix: str,
+    ts: float,
+    velocity_window: float,
+    dataset: str,
+    clip: str,
+    max_gap: float = 1.0,
+    labels_of: dict | None = None,
+    min_duration: float = 0.0,
+    lines: np.ndarray | None = None,
+    dropped: list[tuple[str, str, int]] | None = None,
+) -> list[Track]:
     """Group raw samples by id into tracks; a time gap above ``max_gap`` [s] splits a track
     (the pieces get ids ``<id>#1``, ``<id>#2``).
 
@@ -224,26 +244,38 @@ def split_tracks(ids: np.ndarray, t: np.ndarray, xy: np.ndarray, *, prefix: str,
     ids, t, xy = ids[order], t[order], xy[order]
     lines = np.full(len(t), -1) if lines is None else np.asarray(lines)[order]
     bounds = np.flatnonzero(ids[1:] != ids[:-1]) + 1
-    for seg_ids, seg_t, seg_xy, seg_ln in zip(np.split(ids, bounds), np.split(t, bounds),
-                                              np.split(xy, bounds), np.split(lines, bounds),
-                                              strict=True):
+    for seg_ids, seg_t, seg_xy, seg_ln in zip(
+        np.split(ids, bounds), np.split(t, bounds), np.split(xy, bounds), np.split(lines, bounds), strict=True
+    ):
         if len(seg_t) == 0:
             continue
         pid = seg_ids[0]
         name = _fmt_id(pid)
         gaps = np.flatnonzero(np.diff(seg_t) > max_gap) + 1
-        pieces = list(zip(np.split(seg_t, gaps), np.split(seg_xy, gaps), np.split(seg_ln, gaps),
-                          strict=True))
+        pieces = list(zip(np.split(seg_t, gaps), np.split(seg_xy, gaps), np.split(seg_ln, gaps), strict=True))
         for j, (pt, pxy, pln) in enumerate(pieces):
             tid = f"{prefix}/{name}" + (f"#{j + 1}" if len(pieces) > 1 else "")
             labels = tuple(labels_of.get(pid, ())) if labels_of else ()
-            tr = make_track(tid, pt, pxy, ts=ts, velocity_window=velocity_window,
-                            dataset=dataset, clip=clip, labels=labels)
+            tr = make_track(
+                tid,
+                pt,
+                pxy,
+                ts=ts,
+                velocity_window=velocity_window,
+                dataset=dataset,
+                clip=clip,
+                labels=labels,
+            )
             if tr is not None and tr.duration >= min_duration:
                 out.append(tr)
             elif dropped is not None:
-                reason = (TRACK_SINGLE_SAMPLE if len(np.unique(pt)) < 2 else
-                          TRACK_TOO_SHORT if tr is None else "shorter than min_duration")
+                reason = (
+                    TRACK_SINGLE_SAMPLE
+                    if len(np.unique(pt)) < 2
+                    else TRACK_TOO_SHORT
+                    if tr is None
+                    else "shorter than min_duration"
+                )
                 dropped.append((tid, reason, int(pln.min())))
     return out
 
@@ -299,8 +331,10 @@ def _root(root: str | Path | None) -> Path:
 
 def _need(path: Path) -> Path:
     if not path.exists():
-        raise DataError(f"data file '{path}' does not exist (see {path.parent}/README.md or "
-                        "the dataset's README for the expected layout)")
+        raise DataError(
+            f"data file '{path}' does not exist (see {path.parent}/README.md or "
+            "the dataset's README for the expected layout)"
+        )
     return path
 
 
@@ -313,8 +347,9 @@ def _read_numeric_csv(path: Path, columns: Sequence[str], *, delimiter: str = ",
     try:
         cols = [header.index(c) for c in columns]
     except ValueError:
-        raise DataError(f"data file '{path}' must have the columns {list(columns)} in its "
-                        f"header, got {header}") from None
+        raise DataError(
+            f"data file '{path}' must have the columns {list(columns)} in its header, got {header}"
+        ) from None
     try:
         data = np.loadtxt(path, delimiter=delimiter, skiprows=1, usecols=cols, ndmin=2)
     except ValueError as exc:
@@ -326,8 +361,7 @@ def _read_numeric_csv(path: Path, columns: Sequence[str], *, delimiter: str = ",
 def dut_offsets() -> dict[str, tuple[float, float]]:
     """Per-clip translation [m] from each clip's frame to the frame of clip 01 (the map's),
     shipped in ``dut_alignment.json``: ``p_map = p_clip + offset``."""
-    data = json.loads((resources.files("prediction.evaluation") / "dut_alignment.json")
-                      .read_text())
+    data = json.loads((resources.files("prediction.evaluation") / "dut_alignment.json").read_text())
     return {k: (float(v[0]), float(v[1])) for k, v in data["offsets_m"].items()}
 
 
@@ -375,9 +409,18 @@ def load_dut(
             xy += offsets[clip]
         road = x_road if x_road is not None else _clip_road_x(base, clip)
         labels = _crossing_labels(a[:, 0], xy[:, 0], road)
-        out += split_tracks(a[:, 0], a[:, 1] / DUT_FPS, xy, prefix=f"dut/{clip}", ts=ts,
-                            velocity_window=velocity_window, dataset="dut", clip=clip,
-                            labels_of=labels, min_duration=min_duration)
+        out += split_tracks(
+            a[:, 0],
+            a[:, 1] / DUT_FPS,
+            xy,
+            prefix=f"dut/{clip}",
+            ts=ts,
+            velocity_window=velocity_window,
+            dataset="dut",
+            clip=clip,
+            labels_of=labels,
+            min_duration=min_duration,
+        )
     return out
 
 
@@ -412,8 +455,9 @@ def dut_road_x(root: str | None = None) -> float:
     return float(np.median(np.concatenate(xs)))
 
 
-def estimate_dut_offsets(root: str | Path | None = None, *, reference: str = "intersection_01",
-                         pixels_per_metre: float = 20.0) -> dict[str, tuple[float, float]]:
+def estimate_dut_offsets(
+    root: str | Path | None = None, *, reference: str = "intersection_01", pixels_per_metre: float = 20.0
+) -> dict[str, tuple[float, float]]:
     """Register every clip's background onto the reference clip's (translation only).
 
     Each background is resampled to a common metric scale (``pixels_per_metre``), its
@@ -430,8 +474,10 @@ def estimate_dut_offsets(root: str | Path | None = None, *, reference: str = "in
         ratio = float(_need(base / "ratios" / f"{clip}_ratio_pixel2meter.txt").read_text())
         im = Image.open(_need(base / "backgrounds" / f"{clip}_background_GSOC.png")).convert("L")
         w, h = im.size
-        im = im.resize((round(w / ratio * pixels_per_metre), round(h / ratio * pixels_per_metre)),
-                       Image.Resampling.BILINEAR)
+        im = im.resize(
+            (round(w / ratio * pixels_per_metre), round(h / ratio * pixels_per_metre)),
+            Image.Resampling.BILINEAR,
+        )
         a = np.asarray(im, float)
         gy, gx = np.gradient(a - a.mean())
         g = np.hypot(gx, gy) * np.outer(np.hanning(a.shape[0]), np.hanning(a.shape[1]))
@@ -451,8 +497,9 @@ def estimate_dut_offsets(root: str | Path | None = None, *, reference: str = "in
     return offsets
 
 
-def dut_background(clip: str, root: str | Path | None = None, *, align: bool = True
-                   ) -> tuple[np.ndarray, list[float]]:
+def dut_background(
+    clip: str, root: str | Path | None = None, *, align: bool = True
+) -> tuple[np.ndarray, list[float]]:
     """Background image of a DUT clip and its ``imshow`` extent ``[left, right, bottom, top]``
     in metres (map frame if ``align``; y points down)."""
     from PIL import Image
@@ -466,8 +513,13 @@ def dut_background(clip: str, root: str | Path | None = None, *, align: bool = T
 
 
 # ---------------------------------------------------------------------------- CITR
-def load_citr(root: str | Path | None = None, *, scenarios: Iterable[str] | None = None,
-              ts: float = 0.1, velocity_window: float = 0.4) -> list[Track]:
+def load_citr(
+    root: str | Path | None = None,
+    *,
+    scenarios: Iterable[str] | None = None,
+    ts: float = 0.1,
+    velocity_window: float = 0.4,
+) -> list[Track]:
     """CITR controlled-experiment clips (pedestrians only; t = frame / 29.97 s; per-clip
     metre frames, not aligned between clips). ``scenarios``: sub-folders such as
     ``"vci_lat_bi"`` (default all)."""
@@ -481,9 +533,17 @@ def load_citr(root: str | Path | None = None, *, scenarios: Iterable[str] | None
         for path in sorted(folder.glob("*_traj_ped_filtered.csv")):
             clip = f"{folder.name}/{path.name.removesuffix('_traj_ped_filtered.csv')}"
             a = _read_numeric_csv(path, ["id", "frame", "x_est", "y_est"])
-            out += split_tracks(a[:, 0], a[:, 1] / CITR_FPS, a[:, 2:4], prefix=f"citr/{clip}",
-                                ts=ts, velocity_window=velocity_window, dataset="citr",
-                                clip=clip, labels_of={p: (folder.name,) for p in np.unique(a[:, 0])})
+            out += split_tracks(
+                a[:, 0],
+                a[:, 1] / CITR_FPS,
+                a[:, 2:4],
+                prefix=f"citr/{clip}",
+                ts=ts,
+                velocity_window=velocity_window,
+                dataset="citr",
+                clip=clip,
+                labels_of={p: (folder.name,) for p in np.unique(a[:, 0])},
+            )
     return out
 
 
@@ -496,8 +556,7 @@ def read_eth_ucy_file(path: str | Path) -> np.ndarray:
     except ValueError as exc:
         raise DataError(f"data file '{path}' is malformed: {exc}") from None
     if a.shape[1] != 4:
-        raise DataError(f"data file '{path}' must have 4 columns (frame, id, x, y), got "
-                        f"{a.shape[1]}")
+        raise DataError(f"data file '{path}' must have 4 columns (frame, id, x, y), got {a.shape[1]}")
     return a
 
 
@@ -508,9 +567,15 @@ def eth_ucy_path(name: str, split: str = "all_data", root: str | Path | None = N
     return base / f"{name}{suffix}.txt"
 
 
-def load_eth_ucy(root: str | Path | None = None, *, files: Iterable[str] | None = None,
-                 split: str = "all_data", ts: float = 0.1, velocity_window: float = 0.4,
-                 physical_time: bool = True) -> list[Track]:
+def load_eth_ucy(
+    root: str | Path | None = None,
+    *,
+    files: Iterable[str] | None = None,
+    split: str = "all_data",
+    ts: float = 0.1,
+    velocity_window: float = 0.4,
+    physical_time: bool = True,
+) -> list[Track]:
     """ETH/UCY benchmark files as resampled tracks.
 
     Parameters
@@ -525,15 +590,31 @@ def load_eth_ucy(root: str | Path | None = None, *, files: Iterable[str] | None 
     for name in files if files is not None else ETH_UCY_FILES:
         a = read_eth_ucy_file(eth_ucy_path(name, split, root))
         dt = BIWI_ETH_TRUE_DT if (physical_time and name == "biwi_eth") else ETH_UCY_BENCHMARK_DT
-        out += split_tracks(a[:, 1], a[:, 0] / 10.0 * dt, a[:, 2:4], prefix=f"eth_ucy/{name}",
-                            ts=ts, velocity_window=velocity_window, dataset="eth_ucy", clip=name,
-                            max_gap=1.5 * dt + 1e-6)
+        out += split_tracks(
+            a[:, 1],
+            a[:, 0] / 10.0 * dt,
+            a[:, 2:4],
+            prefix=f"eth_ucy/{name}",
+            ts=ts,
+            velocity_window=velocity_window,
+            dataset="eth_ucy",
+            clip=name,
+            max_gap=1.5 * dt + 1e-6,
+        )
     return out
 
 
-def eth_ucy_windows(name: str, split: str = "all_data", root: str | Path | None = None, *,
-                    protocol: str = "schoeller", obs_len: int = 8, pred_len: int = 12,
-                    min_len: int = 10, min_ped: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def eth_ucy_windows(
+    name: str,
+    split: str = "all_data",
+    root: str | Path | None = None,
+    *,
+    protocol: str = "schoeller",
+    obs_len: int = 8,
+    pred_len: int = 12,
+    min_len: int = 10,
+    min_ped: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
     """Benchmark windows (observed 8 + predicted 12 samples of 0.4 s) of one benchmark file.
 
     Parameters
@@ -563,15 +644,15 @@ def eth_ucy_windows(name: str, split: str = "all_data", root: str | Path | None 
         for p in np.split(a[:, 2:4], bounds):
             for s in range(max(0, len(p) - min_len + 1)):
                 w = np.full((seq_len, 2), np.nan)
-                chunk = p[s: s + seq_len]
+                chunk = p[s : s + seq_len]
                 w[: len(chunk)] = chunk
                 wins.append(w)
     elif protocol == "sgan":
         frames = np.unique(a[:, 0])
         by_frame = [a[a[:, 0] == f] for f in frames]
         for i in range(len(frames) - seq_len + 1):
-            chunk = np.concatenate(by_frame[i: i + seq_len])
-            win_frames = frames[i: i + seq_len]
+            chunk = np.concatenate(by_frame[i : i + seq_len])
+            win_frames = frames[i : i + seq_len]
             kept = []
             for pid in np.unique(chunk[:, 1]):
                 rows = chunk[chunk[:, 1] == pid]
@@ -586,8 +667,13 @@ def eth_ucy_windows(name: str, split: str = "all_data", root: str | Path | None 
 
 
 # ---------------------------------------------------------------------------- VRU
-def load_vru(root: str | Path | None = None, *, categories: Iterable[str] | None = None,
-             ts: float = 0.1, velocity_window: float = 0.4) -> list[Track]:
+def load_vru(
+    root: str | Path | None = None,
+    *,
+    categories: Iterable[str] | None = None,
+    ts: float = 0.1,
+    velocity_window: float = 0.4,
+) -> list[Track]:
     """VRU pedestrians (50 Hz, one file per pedestrian, one metric frame; not synchronised).
     The category (``moving``, ``starting``, ``stopping``, ``waiting``) is the track's label."""
     base = _need(_root(root) / "vru" / "pedestrians")
@@ -596,9 +682,16 @@ def load_vru(root: str | Path | None = None, *, categories: Iterable[str] | None
         folder = _need(base / cat)
         for path in sorted(folder.glob("*.csv")):
             a = _read_numeric_csv(path, ["timestamp", "x", "y"])
-            tr = make_track(f"vru/{cat}/{path.stem}", a[:, 0], a[:, 1:3], ts=ts,
-                            velocity_window=velocity_window, dataset="vru", clip=f"{cat}/{path.stem}",
-                            labels=(cat,))
+            tr = make_track(
+                f"vru/{cat}/{path.stem}",
+                a[:, 0],
+                a[:, 1:3],
+                ts=ts,
+                velocity_window=velocity_window,
+                dataset="vru",
+                clip=f"{cat}/{path.stem}",
+                labels=(cat,),
+            )
             if tr is not None:
                 out.append(tr)
     return out
@@ -621,8 +714,15 @@ ROW_BAD_POSITION = "NaN, inf or empty position"
 ROW_POSITION_RANGE = "position out of range"
 ROW_CONFLICT = "duplicate timestamp with a different position"
 ROW_DUPLICATE = "duplicate identical row"
-ROW_REASONS = (ROW_EMPTY_ID, ROW_BAD_TIME, ROW_TIME_RANGE, ROW_BAD_POSITION, ROW_POSITION_RANGE,
-               ROW_CONFLICT, ROW_DUPLICATE)
+ROW_REASONS = (
+    ROW_EMPTY_ID,
+    ROW_BAD_TIME,
+    ROW_TIME_RANGE,
+    ROW_BAD_POSITION,
+    ROW_POSITION_RANGE,
+    ROW_CONFLICT,
+    ROW_DUPLICATE,
+)
 """Why :func:`load_generic_csv` drops a row (in the order they are tested; a row gets the first
 that applies): empty ``track_id``; NaN, inf or empty ``t``; ``|t| >`` :data:`MAX_ABS_TIME`;
 NaN, inf or empty ``x`` or ``y``; ``|x|`` or ``|y| >`` :data:`MAX_ABS_POSITION`; samples of one
@@ -742,14 +842,15 @@ class LoadReport:
 
     def tracks_dropped(self, reason: str) -> DroppedTracks:
         """The tracks dropped for ``reason`` (count 0 when none)."""
-        return next((d for d in self.track_drops if d.reason == reason),
-                    DroppedTracks(reason, 0, (), ()))
+        return next((d for d in self.track_drops if d.reason == reason), DroppedTracks(reason, 0, (), ()))
 
     def summary(self) -> str:
         """A few lines of text: counts, then one line per drop reason with line numbers."""
-        head = (f"{Path(self.path).name}: {self.rows_read} data rows read, {self.rows_kept} kept, "
-                f"{self.n_rows_dropped} dropped; {self.tracks_kept} tracks kept, "
-                f"{self.n_tracks_dropped} dropped")
+        head = (
+            f"{Path(self.path).name}: {self.rows_read} data rows read, {self.rows_kept} kept, "
+            f"{self.n_rows_dropped} dropped; {self.tracks_kept} tracks kept, "
+            f"{self.n_tracks_dropped} dropped"
+        )
         if self.blank_lines:
             head += f"; {self.blank_lines} blank lines skipped"
         if self.gaps_split:
@@ -803,8 +904,10 @@ def _read_text(path: Path) -> str:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
-        raise DataError(f"data file '{path}' line {line}: expected UTF-8 text, got the byte "
-                        f"{raw[exc.start: exc.start + 1]!r} (a binary or spreadsheet file?)") from None
+        raise DataError(
+            f"data file '{path}' line {line}: expected UTF-8 text, got the byte "
+            f"{raw[exc.start : exc.start + 1]!r} (a binary or spreadsheet file?)"
+        ) from None
 
 
 def _generic_header(path: Path, header: list[str]) -> dict[str, int]:
@@ -812,14 +915,18 @@ def _generic_header(path: Path, header: list[str]) -> dict[str, int]:
     header = [h.strip() for h in header]
     missing = [c for c in GENERIC_COLUMNS if c not in header]
     if missing:
-        raise DataError(f"data file '{path}' line 1 (header) lacks the columns {missing}: the "
-                        f"generic format needs a header with {','.join(GENERIC_COLUMNS)}, got "
-                        f"{header}")
+        raise DataError(
+            f"data file '{path}' line 1 (header) lacks the columns {missing}: the "
+            f"generic format needs a header with {','.join(GENERIC_COLUMNS)}, got "
+            f"{header}"
+        )
     wanted = (*GENERIC_COLUMNS, "clip")
     twice = [c for c in wanted if header.count(c) > 1]
     if twice:
-        raise DataError(f"data file '{path}' line 1 (header) names the columns {twice} more than "
-                        f"once: expected each of {','.join(wanted)} at most once, got {header}")
+        raise DataError(
+            f"data file '{path}' line 1 (header) names the columns {twice} more than "
+            f"once: expected each of {','.join(wanted)} at most once, got {header}"
+        )
     return {c: header.index(c) for c in wanted if c in header}
 
 
@@ -846,8 +953,9 @@ def _read_generic_rows(path: Path) -> _GenericRows:
     try:
         cols = _generic_header(path, next(reader))
     except StopIteration:
-        raise DataError(f"data file '{path}' is empty (line 1): expected a header "
-                        f"{','.join(GENERIC_COLUMNS)}") from None
+        raise DataError(
+            f"data file '{path}' is empty (line 1): expected a header {','.join(GENERIC_COLUMNS)}"
+        ) from None
     except csv.Error as exc:
         raise DataError(f"data file '{path}' line 1 (header) is not valid CSV: {exc}") from None
     need = max(cols.values()) + 1
@@ -865,9 +973,11 @@ def _read_generic_rows(path: Path) -> _GenericRows:
             blank += 1
             continue
         if len(row) < need:
-            raise DataError(f"data file '{path}' line {line}: expected at least {need} cells "
-                            f"(columns {sorted(cols, key=cols.__getitem__)}), got {len(row)}: "
-                            f"{','.join(row)[:80]!r}")
+            raise DataError(
+                f"data file '{path}' line {line}: expected at least {need} cells "
+                f"(columns {sorted(cols, key=cols.__getitem__)}), got {len(row)}: "
+                f"{','.join(row)[:80]!r}"
+            )
         v = [_number(row[cols[c]]) for c in ("t", "x", "y")]
         bad += [(line, c, row[cols[c]]) for c, x in zip("txy", v, strict=True) if x is None]
         ids.append(row[cols["track_id"]].strip())
@@ -878,11 +988,20 @@ def _read_generic_rows(path: Path) -> _GenericRows:
         line, col, cell = bad[0]
         unit = "time [s]" if col == "t" else "position [m]"
         more = f"; {len(bad) - 1} more cells are not numbers" if len(bad) > 1 else ""
-        raise DataError(f"data file '{path}' line {line} column '{col}': expected a number "
-                        f"({unit}), got {cell[:40]!r}{more}")
+        raise DataError(
+            f"data file '{path}' line {line} column '{col}': expected a number "
+            f"({unit}), got {cell[:40]!r}{more}"
+        )
     a = np.array(vals, float).reshape(-1, 3)
-    return _GenericRows(np.array(ids, dtype=str), np.array(clips, dtype=str), a[:, 0], a[:, 1],
-                        a[:, 2], np.array(lines, dtype=int), blank)
+    return _GenericRows(
+        np.array(ids, dtype=str),
+        np.array(clips, dtype=str),
+        a[:, 0],
+        a[:, 1],
+        a[:, 2],
+        np.array(lines, dtype=int),
+        blank,
+    )
 
 
 def _drop_reasons(r: _GenericRows) -> np.ndarray:
@@ -936,8 +1055,7 @@ def _time_steps(r: _GenericRows, kept: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return r.t[pairs[:, 1]] - r.t[pairs[:, 0]], pairs
 
 
-def _check_time_units(path: Path, r: _GenericRows, kept: np.ndarray, ts: float,
-                      report: LoadReport) -> None:
+def _check_time_units(path: Path, r: _GenericRows, kept: np.ndarray, ts: float, report: LoadReport) -> None:
     """DataError when the kept times look like milliseconds: whole numbers whose median step
     is above ``MS_STEP_FACTOR * ts`` (2 s at ts = 0.1 s; real tracks are sampled at 1-50 Hz)."""
     steps, pairs = _time_steps(r, kept)
@@ -951,26 +1069,45 @@ def _check_time_units(path: Path, r: _GenericRows, kept: np.ndarray, ts: float,
     raise _error_with_report(
         f"data file '{path}' lines {r.lines[a]} and {r.lines[b]} (t = {r.t[a]:g} then "
         f"{r.t[b]:g}): times look like milliseconds (median step {med:.1f}); the t column must "
-        f"be in seconds (divide it by 1000; expected steps of about ts = {ts:g} s)", report)
+        f"be in seconds (divide it by 1000; expected steps of about ts = {ts:g} s)",
+        report,
+    )
 
 
-def _generic_tracks(r: _GenericRows, kept: np.ndarray, *, ts: float, velocity_window: float,
-                    max_gap: float) -> tuple[list[Track], list[tuple[str, str, int]]]:
+def _generic_tracks(
+    r: _GenericRows, kept: np.ndarray, *, ts: float, velocity_window: float, max_gap: float
+) -> tuple[list[Track], list[tuple[str, str, int]]]:
     """Tracks of the kept rows (clip by clip, sorted) and the pieces that yield none."""
     out: list[Track] = []
     dropped: list[tuple[str, str, int]] = []
     for clip in sorted(set(r.clips[kept].tolist())):
         m = kept & (r.clips == clip)
-        out += split_tracks(r.ids[m], r.t[m], np.column_stack([r.x[m], r.y[m]]),
-                            prefix=f"csv/{clip}", ts=ts, velocity_window=velocity_window,
-                            dataset="csv", clip=str(clip), max_gap=max_gap, lines=r.lines[m],
-                            dropped=dropped)
+        out += split_tracks(
+            r.ids[m],
+            r.t[m],
+            np.column_stack([r.x[m], r.y[m]]),
+            prefix=f"csv/{clip}",
+            ts=ts,
+            velocity_window=velocity_window,
+            dataset="csv",
+            clip=str(clip),
+            max_gap=max_gap,
+            lines=r.lines[m],
+            dropped=dropped,
+        )
     return out, dropped
 
 
-def _make_report(path: Path, r: _GenericRows, reason: np.ndarray, n_tracks: int,
-                 dropped: list[tuple[str, str, int]], gaps: int, ts: float,
-                 max_gap: float) -> LoadReport:
+def _make_report(
+    path: Path,
+    r: _GenericRows,
+    reason: np.ndarray,
+    n_tracks: int,
+    dropped: list[tuple[str, str, int]],
+    gaps: int,
+    ts: float,
+    max_gap: float,
+) -> LoadReport:
     rows = []
     for why in ROW_REASONS:
         ln = np.sort(r.lines[reason == why])
@@ -979,15 +1116,28 @@ def _make_report(path: Path, r: _GenericRows, reason: np.ndarray, n_tracks: int,
     tracks = []
     for why in sorted({d[1] for d in dropped}, key=lambda w: (w not in TRACK_REASONS, w)):
         ds = sorted((d for d in dropped if d[1] == why), key=lambda d: d[2])
-        tracks.append(DroppedTracks(why, len(ds), tuple(d[0] for d in ds[:MAX_LISTED]),
-                                    tuple(d[2] for d in ds[:MAX_LISTED])))
-    return LoadReport(str(path), len(r.t), int((reason == "").sum()), tuple(rows), n_tracks,
-                      tuple(tracks), r.blank_lines, gaps, ts, max_gap)
+        tracks.append(
+            DroppedTracks(
+                why, len(ds), tuple(d[0] for d in ds[:MAX_LISTED]), tuple(d[2] for d in ds[:MAX_LISTED])
+            )
+        )
+    return LoadReport(
+        str(path),
+        len(r.t),
+        int((reason == "").sum()),
+        tuple(rows),
+        n_tracks,
+        tuple(tracks),
+        r.blank_lines,
+        gaps,
+        ts,
+        max_gap,
+    )
 
 
-def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
-                                 velocity_window: float = 0.4,
-                                 max_gap: float = 1.0) -> tuple[list[Track], LoadReport]:
+def load_generic_csv_with_report(
+    path: str | Path, *, ts: float = 0.1, velocity_window: float = 0.4, max_gap: float = 1.0
+) -> tuple[list[Track], LoadReport]:
     """User tracks in the generic CSV format, and a :class:`LoadReport` of what was dropped.
 
     Format (:data:`GENERIC_COLUMNS`, ``docs/tracks_csv.md``): a header naming at least the
@@ -1039,8 +1189,7 @@ def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
     steps, _ = _time_steps(r, kept)
     gaps = int((steps > max_gap).sum())
     _check_rows(path, r, kept, _make_report(path, r, reason, 0, [], gaps, ts, max_gap))
-    tracks, dropped = _generic_tracks(r, kept, ts=ts, velocity_window=velocity_window,
-                                      max_gap=max_gap)
+    tracks, dropped = _generic_tracks(r, kept, ts=ts, velocity_window=velocity_window, max_gap=max_gap)
     report = _make_report(path, r, reason, len(tracks), dropped, gaps, ts, max_gap)
     if not tracks:
         raise _nothing_left(path, report, steps)
@@ -1050,8 +1199,9 @@ def load_generic_csv_with_report(path: str | Path, *, ts: float = 0.1,
 def _check_rows(path: Path, r: _GenericRows, kept: np.ndarray, report: LoadReport) -> None:
     """DataError carrying ``report`` for a file without data rows or with times in ms."""
     if not len(r.t):
-        raise _error_with_report(f"data file '{path}' has no data rows after its header (line 1): "
-                                 "nothing is left to load", report)
+        raise _error_with_report(
+            f"data file '{path}' has no data rows after its header (line 1): nothing is left to load", report
+        )
     _check_time_units(path, r, kept, report.ts, report)
 
 
@@ -1059,27 +1209,37 @@ def _nothing_left(path: Path, report: LoadReport, steps: np.ndarray) -> DataErro
     """The DataError of a file that yields no track (with the report's summary)."""
     hint = ""
     if steps.size and float(np.median(steps)) > report.max_gap:
-        hint = (f"; the median step between samples, {float(np.median(steps)):g} s, is above "
-                f"max_gap = {report.max_gap:g} s (is t in seconds?)")
+        hint = (
+            f"; the median step between samples, {float(np.median(steps)):g} s, is above "
+            f"max_gap = {report.max_gap:g} s (is t in seconds?)"
+        )
     return _error_with_report(
         f"data file '{path}': nothing is left to load: {report.rows_kept} of {report.rows_read} "
         f"data rows kept and no track has samples spanning one ts = {report.ts:g} s step "
-        f"without a gap above max_gap = {report.max_gap:g} s{hint}\n{report.summary()}", report)
+        f"without a gap above max_gap = {report.max_gap:g} s{hint}\n{report.summary()}",
+        report,
+    )
 
 
-def load_generic_csv(path: str | Path, *, ts: float = 0.1, velocity_window: float = 0.4,
-                     max_gap: float = 1.0) -> list[Track]:
+def load_generic_csv(
+    path: str | Path, *, ts: float = 0.1, velocity_window: float = 0.4, max_gap: float = 1.0
+) -> list[Track]:
     """User tracks in the generic CSV format: :func:`load_generic_csv_with_report` without the
     report (same parameters, format and errors)."""
-    return load_generic_csv_with_report(path, ts=ts, velocity_window=velocity_window,
-                                        max_gap=max_gap)[0]
+    return load_generic_csv_with_report(path, ts=ts, velocity_window=velocity_window, max_gap=max_gap)[0]
 
 
 def load_dataset(name: str, root: str | Path | None = None, **kwargs) -> list[Track]:
     """Dispatch by name: ``"dut"``, ``"citr"``, ``"eth_ucy"``, ``"vru"``."""
-    loaders: dict[str, Callable[..., list[Track]]] = {"dut": load_dut, "citr": load_citr,
-                                                      "eth_ucy": load_eth_ucy, "vru": load_vru}
+    loaders: dict[str, Callable[..., list[Track]]] = {
+        "dut": load_dut,
+        "citr": load_citr,
+        "eth_ucy": load_eth_ucy,
+        "vru": load_vru,
+    }
     if name not in loaders:
-        raise DataError(f"unknown dataset '{name}': expected one of {sorted(loaders)} (or a "
-                        "generic CSV file via load_generic_csv)")
+        raise DataError(
+            f"unknown dataset '{name}': expected one of {sorted(loaders)} (or a "
+            "generic CSV file via load_generic_csv)"
+        )
     return loaders[name](root, **kwargs)

@@ -117,8 +117,9 @@ def split_frame(frames: np.ndarray, map_fraction: float) -> float:
     return float(uniq[k])
 
 
-def schoeller_windows(rows: np.ndarray, *, obs_len: int = 8, pred_len: int = 12,
-                      min_len: int = MIN_WINDOW_LEN) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def schoeller_windows(
+    rows: np.ndarray, *, obs_len: int = 8, pred_len: int = 12, min_len: int = MIN_WINDOW_LEN
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Schoeller-style windows of benchmark rows (the rules of ``eth_ucy_windows``).
 
     Parameters
@@ -146,7 +147,7 @@ def schoeller_windows(rows: np.ndarray, *, obs_len: int = 8, pred_len: int = 12,
     for p in np.split(a, bounds):
         for s in range(max(0, len(p) - min_len + 1)):
             w = np.full((seq_len, 2), np.nan)
-            chunk = p[s: s + seq_len, 2:4]
+            chunk = p[s : s + seq_len, 2:4]
             w[: len(chunk)] = chunk
             wins.append(w)
             first.append(p[s, 0])
@@ -154,8 +155,14 @@ def schoeller_windows(rows: np.ndarray, *, obs_len: int = 8, pred_len: int = 12,
     return arr[:, :obs_len], arr[:, obs_len:], np.array(first, float)
 
 
-def file_spans(name: str, root: str | Path | None = None, *, map_fraction: float = 0.5,
-               obs_len: int = 8, pred_len: int = 12) -> FileSpans:
+def file_spans(
+    name: str,
+    root: str | Path | None = None,
+    *,
+    map_fraction: float = 0.5,
+    obs_len: int = 8,
+    pred_len: int = 12,
+) -> FileSpans:
     """Split one ``all_data`` benchmark file into map-span tracks and test-span windows.
 
     Tracks use the benchmark time base ``t = frame / 10 * 0.4`` s, a 0.4 s velocity window and
@@ -166,9 +173,17 @@ def file_spans(name: str, root: str | Path | None = None, *, map_fraction: float
     in_map = a[:, 0] < split
     m = a[in_map]
     dt = ETH_UCY_BENCHMARK_DT
-    tracks = split_tracks(m[:, 1], m[:, 0] / 10.0 * dt, m[:, 2:4], prefix=f"eth_ucy/{name}/map",
-                          ts=dt, velocity_window=dt, dataset="eth_ucy", clip=name,
-                          max_gap=1.5 * dt + 1e-6)
+    tracks = split_tracks(
+        m[:, 1],
+        m[:, 0] / 10.0 * dt,
+        m[:, 2:4],
+        prefix=f"eth_ucy/{name}/map",
+        ts=dt,
+        velocity_window=dt,
+        dataset="eth_ucy",
+        clip=name,
+        max_gap=1.5 * dt + 1e-6,
+    )
     obs, fut, first = schoeller_windows(a[~in_map], obs_len=obs_len, pred_len=pred_len)
     return FileSpans(name, split, len(np.unique(a[:, 0])), tracks, obs, fut, first)
 
@@ -185,8 +200,7 @@ def cv_states(observed: np.ndarray, dt: float = ETH_UCY_BENCHMARK_DT) -> np.ndar
     """States ``[x, y, v, theta]`` (m, m, m/s, rad) from the last observed displacement,
     shape (n, 4) for ``observed (n, k, 2)`` (``dt`` [s] per sample)."""
     d = observed[:, -1] - observed[:, -2]
-    return np.column_stack([observed[:, -1], np.hypot(d[:, 0], d[:, 1]) / dt,
-                            np.arctan2(d[:, 1], d[:, 0])])
+    return np.column_stack([observed[:, -1], np.hypot(d[:, 0], d[:, 1]) / dt, np.arctan2(d[:, 1], d[:, 0])])
 
 
 def cv_positions(states: np.ndarray, pred_len: int) -> np.ndarray:
@@ -196,8 +210,9 @@ def cv_positions(states: np.ndarray, pred_len: int) -> np.ndarray:
     from prediction.baselines.constant_velocity import ConstantVelocityPredictor
 
     cv = ConstantVelocityPredictor(ETH_UCY_BENCHMARK_DT, 0.0)
-    return np.array([cv.predict(s, horizon=pred_len).branches[0].means[1:, :2]
-                     for s in states]).reshape(-1, pred_len, 2)
+    return np.array([cv.predict(s, horizon=pred_len).branches[0].means[1:, :2] for s in states]).reshape(
+        -1, pred_len, 2
+    )
 
 
 def branch_errors(future: np.ndarray, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -219,8 +234,15 @@ def branch_errors(future: np.ndarray, means: np.ndarray) -> tuple[np.ndarray, np
     return d.mean(axis=1), d[:, -1]
 
 
-def imm_scores(predictor: Any, states: np.ndarray, observed: np.ndarray, future: np.ndarray, *,
-               chunk: int = 512, bar: Any = None) -> dict[str, np.ndarray]:
+def imm_scores(
+    predictor: Any,
+    states: np.ndarray,
+    observed: np.ndarray,
+    future: np.ndarray,
+    *,
+    chunk: int = 512,
+    bar: Any = None,
+) -> dict[str, np.ndarray]:
     """Batched IMM predictions of windows, reduced to what the scores need.
 
     Returns
@@ -230,8 +252,12 @@ def imm_scores(predictor: Any, states: np.ndarray, observed: np.ndarray, future:
         ``min_ade``, ``min_fde`` [m] (n,) over the branches.
     """
     n, horizon = len(states), future.shape[1]
-    out = {"most_likely": np.empty((n, horizon, 2)), "mixture": np.empty((n, horizon, 2)),
-           "min_ade": np.empty(n), "min_fde": np.empty(n)}
+    out = {
+        "most_likely": np.empty((n, horizon, 2)),
+        "mixture": np.empty((n, horizon, 2)),
+        "min_ade": np.empty(n),
+        "min_fde": np.empty(n),
+    }
     for i0 in range(0, n, chunk):
         sl = slice(i0, min(i0 + chunk, n))
         preds = predictor.predict_many(states[sl], horizon=horizon, histories=list(observed[sl]))
@@ -277,23 +303,23 @@ def _learn(spans: FileSpans) -> tuple[Any, str | None]:
 def _file_info(spans: FileSpans, graph: Any, speed: float) -> dict[str, Any]:
     """Bookkeeping of one file (frames, span sizes, graph size, map speed)."""
     return {
-        "split_frame": spans.split_frame, "n_frames": spans.n_frames,
+        "split_frame": spans.split_frame,
+        "n_frames": spans.n_frames,
         "map_tracks": len(spans.map_tracks),
         "map_samples": int(sum(len(t) for t in spans.map_tracks)),
         "windows": len(spans.observed),
         "first_window_frame": float(spans.first_frame.min()) if len(spans.first_frame) else math.nan,
-        "edges": len(graph.edges) if graph is not None else 0, "map_speed": speed,
+        "edges": len(graph.edges) if graph is not None else 0,
+        "map_speed": speed,
     }
 
 
-def _scene(spans_list: list[FileSpans], params: IMMParams, *, chunk: int,
-           bar: Any) -> dict[str, Any]:
+def _scene(spans_list: list[FileSpans], params: IMMParams, *, chunk: int, bar: Any) -> dict[str, Any]:
     """Scores of one scene (its files' windows pooled; one graph per file)."""
     from prediction.imm import IMMPredictor
 
     files, failed = {}, []
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in
-                                          ("fut", "cv", "ml", "mix", "min_ade", "min_fde")}
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("fut", "cv", "ml", "mix", "min_ade", "min_fde")}
     for sp in spans_list:
         graph, err = _learn(sp)
         speed = map_speed(sp.map_tracks)
@@ -304,29 +330,46 @@ def _scene(spans_list: list[FileSpans], params: IMMParams, *, chunk: int,
         states = cv_states(sp.observed)
         pred = IMMPredictor(graph, params.with_(map_speed=speed))
         imm = imm_scores(pred, states, sp.observed, sp.future, chunk=chunk, bar=bar)
-        for key, val in (("fut", sp.future), ("cv", cv_positions(states, sp.future.shape[1])),
-                         ("ml", imm["most_likely"]), ("mix", imm["mixture"]),
-                         ("min_ade", imm["min_ade"]), ("min_fde", imm["min_fde"])):
+        for key, val in (
+            ("fut", sp.future),
+            ("cv", cv_positions(states, sp.future.shape[1])),
+            ("ml", imm["most_likely"]),
+            ("mix", imm["mixture"]),
+            ("min_ade", imm["min_ade"]),
+            ("min_fde", imm["min_fde"]),
+        ):
             parts[key].append(val)
-    out: dict[str, Any] = {"files": files, "windows": sum(f["windows"] for f in files.values()),
-                           "edges": sum(f["edges"] for f in files.values()),
-                           "failed": "; ".join(failed) or None}
+    out: dict[str, Any] = {
+        "files": files,
+        "windows": sum(f["windows"] for f in files.values()),
+        "edges": sum(f["edges"] for f in files.values()),
+        "failed": "; ".join(failed) or None,
+    }
     if failed:
         return out
     fut = np.concatenate(parts["fut"])
     out["cv"] = ade_fde(fut, np.concatenate(parts["cv"]))
     out["imm_most_likely"] = ade_fde(fut, np.concatenate(parts["ml"]))
     out["imm_mixture"] = ade_fde(fut, np.concatenate(parts["mix"]))
-    out["imm_min"] = (float(np.concatenate(parts["min_ade"]).mean()),
-                      float(np.concatenate(parts["min_fde"]).mean()))
+    out["imm_min"] = (
+        float(np.concatenate(parts["min_ade"]).mean()),
+        float(np.concatenate(parts["min_fde"]).mean()),
+    )
     return out
 
 
 # ---------------------------------------------------------------------------- the benchmark
-def imm_benchmark(root: str | Path | None = None, *, imm_set: str = "dut",
-                  map_fraction: float = 0.5, obs_len: int = 8, pred_len: int = 12,
-                  progress: bool = False, scenes: Iterable[str] | None = None,
-                  chunk: int = 512) -> dict[str, Any]:
+def imm_benchmark(
+    root: str | Path | None = None,
+    *,
+    imm_set: str = "dut",
+    map_fraction: float = 0.5,
+    obs_len: int = 8,
+    pred_len: int = 12,
+    progress: bool = False,
+    scenes: Iterable[str] | None = None,
+    chunk: int = 512,
+) -> dict[str, Any]:
     """CV and IMM ADE/FDE [m] on the test spans of the ETH/UCY test scenes (module docstring).
 
     Parameters
@@ -367,35 +410,54 @@ def imm_benchmark(root: str | Path | None = None, *, imm_set: str = "dut",
         raise ParameterError(f"unknown ETH/UCY scenes {unknown}; expected some of {list(ETH_UCY_SCENES)}")
     base, used = resolve_imm_params(imm_set)
     params = base.resampled(ETH_UCY_BENCHMARK_DT)
-    spans = {s: [file_spans(f, root, map_fraction=map_fraction, obs_len=obs_len, pred_len=pred_len)
-                 for f in ETH_UCY_SCENES[s]] for s in names}
+    spans = {
+        s: [
+            file_spans(f, root, map_fraction=map_fraction, obs_len=obs_len, pred_len=pred_len)
+            for f in ETH_UCY_SCENES[s]
+        ]
+        for s in names
+    }
     total = sum(len(sp.observed) for lst in spans.values() for sp in lst)
     with tqdm(total=total, desc="imm eth/ucy", unit="win", disable=not progress) as bar:
         res = {s: _scene(spans[s], params, chunk=chunk, bar=bar) for s in names}
     full = constant_velocity_benchmark(root)
     for s in names:
         res[s]["cv_full_file"] = full[s]
-    return {"scenes": res, "mean": _mean(res), "cv_full_file": full,
-            "settings": {"imm_set": imm_set, "imm_set_used": used, "map_fraction": map_fraction,
-                         "obs_len": obs_len, "pred_len": pred_len, "dt": ETH_UCY_BENCHMARK_DT},
-            "wall_time_s": time.perf_counter() - t0}
+    return {
+        "scenes": res,
+        "mean": _mean(res),
+        "cv_full_file": full,
+        "settings": {
+            "imm_set": imm_set,
+            "imm_set_used": used,
+            "map_fraction": map_fraction,
+            "obs_len": obs_len,
+            "pred_len": pred_len,
+            "dt": ETH_UCY_BENCHMARK_DT,
+        },
+        "wall_time_s": time.perf_counter() - t0,
+    }
 
 
 def _mean(scenes: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Mean (ADE, FDE) of every metric over the scenes that did not fail."""
     ok = [r for r in scenes.values() if r["failed"] is None]
-    out: dict[str, Any] = {"n_scenes": len(ok), "windows": sum(r["windows"] for r in ok),
-                           "edges": sum(r["edges"] for r in ok)}
+    out: dict[str, Any] = {
+        "n_scenes": len(ok),
+        "windows": sum(r["windows"] for r in ok),
+        "edges": sum(r["edges"] for r in ok),
+    }
     for key in (*METRICS, "cv_full_file"):
-        out[key] = (tuple(np.mean([r[key] for r in ok], axis=0).tolist()) if ok
-                    else (math.nan, math.nan))
+        out[key] = tuple(np.mean([r[key] for r in ok], axis=0).tolist()) if ok else (math.nan, math.nan)
     return out
 
 
 def format_markdown(result: dict[str, Any]) -> str:
     """A markdown table of :func:`imm_benchmark`'s result (ADE/FDE in metres)."""
-    head = ("| scene | windows | edges | CV ADE/FDE | IMM most-likely ADE/FDE | IMM minADE/minFDE "
-            "| IMM mixture ADE/FDE |")
+    head = (
+        "| scene | windows | edges | CV ADE/FDE | IMM most-likely ADE/FDE | IMM minADE/minFDE "
+        "| IMM mixture ADE/FDE |"
+    )
     lines = [head, "|" + " --- |" * 7]
 
     def pair(v: tuple[float, float]) -> str:
@@ -411,7 +473,9 @@ def format_markdown(result: dict[str, Any]) -> str:
     full = result["cv_full_file"]["mean"]
     s = result["settings"]
     lines.append("")
-    lines.append(f"CV on the full files (published protocol): {pair(full)} m mean. IMM set "
-                 f"{s['imm_set_used']!r}, map span = first {s['map_fraction']:.0%} of each file's "
-                 f"frames; {s['obs_len']} observed, {s['pred_len']} predicted samples of {s['dt']} s.")
+    lines.append(
+        f"CV on the full files (published protocol): {pair(full)} m mean. IMM set "
+        f"{s['imm_set_used']!r}, map span = first {s['map_fraction']:.0%} of each file's "
+        f"frames; {s['obs_len']} observed, {s['pred_len']} predicted samples of {s['dt']} s."
+    )
     return "\n".join(lines)

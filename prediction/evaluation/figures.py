@@ -16,8 +16,7 @@ from prediction.contract import Prediction
 from prediction.evaluation.datasets import Track
 from prediction.graph import WalkGraph
 
-COLOURS = {"lqr": "tab:blue", "lqr-relinearised": "tab:purple", "cv": "tab:orange",
-           "rl": "tab:green"}
+COLOURS = {"lqr": "tab:blue", "lqr-relinearised": "tab:purple", "cv": "tab:orange", "rl": "tab:green"}
 """Line colours of registry predictors (:mod:`prediction.registry`); others take ``C<i>``."""
 
 
@@ -25,9 +24,15 @@ def _colour(name: str, i: int) -> str:
     return COLOURS.get(name, f"C{i % 10}")
 
 
-def plot_dut_overlay(graph: WalkGraph, tracks: Sequence[Track], path: str | Path | None = None,
-                     *, root: str | Path | None = None, clip: str = "intersection_01",
-                     ax: Any = None) -> Any:
+def plot_dut_overlay(
+    graph: WalkGraph,
+    tracks: Sequence[Track],
+    path: str | Path | None = None,
+    *,
+    root: str | Path | None = None,
+    clip: str = "intersection_01",
+    ax: Any = None,
+) -> Any:
     """Map (strips, centre lines, nodes) and aligned tracks over a DUT background image.
 
     The background is drawn in the map frame (y down, so the y axis is inverted); road-crossing
@@ -59,17 +64,27 @@ def plot_dut_overlay(graph: WalkGraph, tracks: Sequence[Track], path: str | Path
     xy = np.concatenate([t.xy for t in tracks]) if tracks else np.zeros((1, 2))
     ax.set_xlim(min(ext[0], xy[:, 0].min()) - 1, max(ext[1], xy[:, 0].max()) + 1)
     ax.set_ylim(max(ext[2], xy[:, 1].max()) + 1, min(ext[3], xy[:, 1].min()) - 1)
-    ax.set_title(f"{graph.name}: map over background {clip}, {len(tracks)} aligned tracks "
-                 "(red: road crossing)", fontsize=9)
+    ax.set_title(
+        f"{graph.name}: map over background {clip}, {len(tracks)} aligned tracks (red: road crossing)",
+        fontsize=9,
+    )
     if path is not None:
         ax.figure.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(ax.figure)
     return ax
 
 
-def plot_prediction_vs_track(predictions: dict[str, Prediction], track: Track, start: int,
-                             graph: WalkGraph | None = None, path: str | Path | None = None, *,
-                             every: int = 10, y_down: bool = False, ax: Any = None) -> Any:
+def plot_prediction_vs_track(
+    predictions: dict[str, Prediction],
+    track: Track,
+    start: int,
+    graph: WalkGraph | None = None,
+    path: str | Path | None = None,
+    *,
+    every: int = 10,
+    y_down: bool = False,
+    ax: Any = None,
+) -> Any:
     """Analogue of Figs. 8/9: predictions from sample ``start`` of ``track`` against the
     measured track (dotted black); one panel per predictor when ``ax`` is None."""
     import matplotlib.pyplot as plt
@@ -82,7 +97,7 @@ def plot_prediction_vs_track(predictions: dict[str, Prediction], track: Track, s
         nrow = -(-len(names) // ncol)
         fig, grid = plt.subplots(nrow, ncol, figsize=(7 * ncol, 5.5 * nrow), squeeze=False)
         axes = list(grid.ravel()[: len(names)])
-        for extra in grid.ravel()[len(names):]:
+        for extra in grid.ravel()[len(names) :]:
             extra.set_visible(False)
     else:
         axes = [ax] * len(names)
@@ -90,8 +105,7 @@ def plot_prediction_vs_track(predictions: dict[str, Prediction], track: Track, s
     for i, (name, a) in enumerate(zip(names, axes, strict=True)):
         if graph is not None:
             plot_map(graph, ax=a, show_nodes=False)
-        plot_prediction(predictions[name], ax=a, every=every, mean_colour=_colour(name, i),
-                        label=name)
+        plot_prediction(predictions[name], ax=a, every=every, mean_colour=_colour(name, i), label=name)
         a.plot(track.x, track.y, "k:", lw=1.2, label="measured")
         a.plot(track.x[start], track.y[start], "ko", ms=4)
         a.set_title(f"{name}: {track.id}, t = {track.t[start]:.1f} s", fontsize=9)
@@ -107,9 +121,17 @@ def plot_prediction_vs_track(predictions: dict[str, Prediction], track: Track, s
     return axes
 
 
-def plot_metric_vs_horizon(table: list[dict], metric: str, path: str | Path | None = None, *,
-                           mode: str = "pruned", subset: str = "all", ylabel: str | None = None,
-                           reference: float | None = None, ax: Any = None) -> Any:
+def plot_metric_vs_horizon(
+    table: list[dict],
+    metric: str,
+    path: str | Path | None = None,
+    *,
+    mode: str = "pruned",
+    subset: str = "all",
+    ylabel: str | None = None,
+    reference: float | None = None,
+    ax: Any = None,
+) -> Any:
     """Analogue of Figs. 10-12 (and coverage): one line per predictor of ``metric`` against the
     horizon, from the runner's result rows."""
     import matplotlib.pyplot as plt
@@ -120,8 +142,14 @@ def plot_metric_vs_horizon(table: list[dict], metric: str, path: str | Path | No
     names = list(dict.fromkeys(r["predictor"] for r in rows))
     for i, name in enumerate(names):
         rr = sorted((r for r in rows if r["predictor"] == name), key=lambda r: r["horizon_s"])
-        ax.plot([r["horizon_s"] for r in rr], [r[metric] for r in rr], "o-", ms=3,
-                color=_colour(name, i), label=name)
+        ax.plot(
+            [r["horizon_s"] for r in rr],
+            [r[metric] for r in rr],
+            "o-",
+            ms=3,
+            color=_colour(name, i),
+            label=name,
+        )
     if reference is not None:
         ax.axhline(reference, color="k", lw=0.8, ls="--")
     ax.set_xlabel("prediction horizon [s]")

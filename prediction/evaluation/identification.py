@@ -90,20 +90,37 @@ class IdentifiedSet:
     def to_dict(self) -> dict:
         """JSON-ready dictionary."""
         p = self.params
-        return {"lqr": {"ts": p.ts, "q": p.q, "r": p.r, "W": np.asarray(p.W).tolist(),
-                        "switch_distance": p.switch_distance, "v_ref": p.v_ref},
-                "cv": {"accel_noise": self.cv_accel_noise,
-                       "initial_cov": np.asarray(self.cv_initial_cov).tolist()},
-                "meta": self.meta}
+        return {
+            "lqr": {
+                "ts": p.ts,
+                "q": p.q,
+                "r": p.r,
+                "W": np.asarray(p.W).tolist(),
+                "switch_distance": p.switch_distance,
+                "v_ref": p.v_ref,
+            },
+            "cv": {
+                "accel_noise": self.cv_accel_noise,
+                "initial_cov": np.asarray(self.cv_initial_cov).tolist(),
+            },
+            "meta": self.meta,
+        }
 
     @staticmethod
     def from_dict(name: str, d: dict) -> IdentifiedSet:
         """Inverse of :meth:`to_dict`."""
         lq = d["lqr"]
-        params = ModelParams(ts=lq["ts"], q=lq["q"], r=lq["r"], W=np.array(lq["W"]),
-                             switch_distance=lq["switch_distance"], v_ref=lq["v_ref"])
-        return IdentifiedSet(name, params, float(d["cv"]["accel_noise"]),
-                             np.array(d["cv"]["initial_cov"]), d.get("meta", {}))
+        params = ModelParams(
+            ts=lq["ts"],
+            q=lq["q"],
+            r=lq["r"],
+            W=np.array(lq["W"]),
+            switch_distance=lq["switch_distance"],
+            v_ref=lq["v_ref"],
+        )
+        return IdentifiedSet(
+            name, params, float(d["cv"]["accel_noise"]), np.array(d["cv"]["initial_cov"]), d.get("meta", {})
+        )
 
 
 def _sets_file() -> Path:
@@ -121,8 +138,7 @@ def identified_set(name: str = "dut") -> IdentifiedSet:
     p = _sets_file()
     sets = json.loads(p.read_text()) if p.exists() else {}
     if name not in sets:
-        raise ParameterError(f"no identified parameter set '{name}': known sets are "
-                             f"{sorted(sets)} (in {p})")
+        raise ParameterError(f"no identified parameter set '{name}': known sets are {sorted(sets)} (in {p})")
     return IdentifiedSet.from_dict(name, sets[name])
 
 
@@ -172,8 +188,9 @@ class IdentificationConfig:
 
     def eval_config(self) -> EvaluationConfig:
         """The runner configuration of the fitting passes (pruned mode only)."""
-        return EvaluationConfig(horizons_s=self.horizons_s, stride_s=self.stride_s,
-                                modes=("pruned",), confidence=self.confidence)
+        return EvaluationConfig(
+            horizons_s=self.horizons_s, stride_s=self.stride_s, modes=("pruned",), confidence=self.confidence
+        )
 
 
 @dataclass(frozen=True)
@@ -187,10 +204,17 @@ class ScaleFit:
     feasible: bool
 
 
-def fit_scales(part_a: Collected, part_b: Collected, measured: list[np.ndarray],
-               valid: list[np.ndarray], scales: Sequence[float], *,
-               target_coverage: float = 0.99, confidence: float = 0.99,
-               refine: int = 1) -> ScaleFit:
+def fit_scales(
+    part_a: Collected,
+    part_b: Collected,
+    measured: list[np.ndarray],
+    valid: list[np.ndarray],
+    scales: Sequence[float],
+    *,
+    target_coverage: float = 0.99,
+    confidence: float = 0.99,
+    refine: int = 1,
+) -> ScaleFit:
     """Grid search of ``P = a * P_a + b * P_b`` (same means and weights in both parts), then
     ``refine`` finer 9 x 9 grids spanning one coarse step around the best point.
 
@@ -209,13 +233,20 @@ def fit_scales(part_a: Collected, part_b: Collected, measured: list[np.ndarray],
         fa = np.geomspace(best.a / step, best.a * step, 9)
         fb = np.geomspace(best.b / step, best.b * step, 9)
         best = _scale_grid(part_a, part_b, measured, valid, fa, fb, target_coverage, confidence)
-        step = step ** 0.25
+        step = step**0.25
     return best
 
 
-def _scale_grid(part_a: Collected, part_b: Collected, measured: list[np.ndarray],
-                valid: list[np.ndarray], sa: np.ndarray, sb: np.ndarray,
-                target_coverage: float, confidence: float) -> ScaleFit:
+def _scale_grid(
+    part_a: Collected,
+    part_b: Collected,
+    measured: list[np.ndarray],
+    valid: list[np.ndarray],
+    sa: np.ndarray,
+    sb: np.ndarray,
+    target_coverage: float,
+    confidence: float,
+) -> ScaleFit:
     k = chi2_quantile(confidence, 2)
     nb = max(1, int((part_a.weights > 0).sum(axis=1).max()))
     w = part_a.weights[:, :nb]
@@ -244,12 +275,18 @@ def _scale_grid(part_a: Collected, part_b: Collected, measured: list[np.ndarray]
     else:
         score = -cov_min + 1e-6 * nll
     bi, bj = np.unravel_index(int(np.argmin(score)), score.shape)
-    return ScaleFit(float(A[bi, bj]), float(B[bi, bj]), float(nll[bi, bj]),
-                    tuple(float(c[bi, bj]) for c in covs_h), bool(feasible[bi, bj]))
+    return ScaleFit(
+        float(A[bi, bj]),
+        float(B[bi, bj]),
+        float(nll[bi, bj]),
+        tuple(float(c[bi, bj]) for c in covs_h),
+        bool(feasible[bi, bj]),
+    )
 
 
-def _measured(tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig
-              ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _measured(
+    tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     zs, oks = [], []
     for k in cfg.horizon_steps:
         z = measured_at(tracks, sp, int(k))
@@ -263,9 +300,15 @@ def _w_parts(scale_pos: float = 1.0, scale_vth: float = 1.0) -> tuple[np.ndarray
     return np.diag([d[0], d[1], 0.0, 0.0]) * scale_pos, np.diag([0.0, 0.0, d[2], d[3]]) * scale_vth
 
 
-def _lqr_parts(graph: WalkGraph, tracks: Sequence[Track], sp: StartPoints,
-               cfg: EvaluationConfig, q: float, v_ref: float, d: float
-               ) -> tuple[Collected, Collected]:
+def _lqr_parts(
+    graph: WalkGraph,
+    tracks: Sequence[Track],
+    sp: StartPoints,
+    cfg: EvaluationConfig,
+    q: float,
+    v_ref: float,
+    d: float,
+) -> tuple[Collected, Collected]:
     Wp, Wv = _w_parts()
     out = []
     for W in (Wp, Wv):
@@ -276,20 +319,19 @@ def _lqr_parts(graph: WalkGraph, tracks: Sequence[Track], sp: StartPoints,
     return out[0], out[1]
 
 
-def _cv_parts(tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig
-              ) -> tuple[Collected, Collected]:
+def _cv_parts(tracks: Sequence[Track], sp: StartPoints, cfg: EvaluationConfig) -> tuple[Collected, Collected]:
     """The two covariance parts of the constant-velocity prediction: the initial covariance
     alone (no acceleration noise) and a unit acceleration noise alone."""
     a = _cv(cfg.ts, 0.0, DEFAULT_CV_INITIAL_COV)
     b = _cv(cfg.ts, 1.0, np.zeros((4, 4)))
-    return collect(a, tracks, sp, cfg, None, False)[0]["pruned"], \
-        collect(b, tracks, sp, cfg, None, False)[0]["pruned"]
+    return collect(a, tracks, sp, cfg, None, False)[0]["pruned"], collect(b, tracks, sp, cfg, None, False)[0][
+        "pruned"
+    ]
 
 
 def _cv(ts: float, accel_noise: float, initial_cov: np.ndarray) -> ConstantVelocityPredictor:
     """The registry's ``cv`` with these options."""
-    cv = build_predictors(["cv"], None, ts=ts, cv_accel_noise=accel_noise,
-                          cv_initial_cov=initial_cov)["cv"]
+    cv = build_predictors(["cv"], None, ts=ts, cv_accel_noise=accel_noise, cv_initial_cov=initial_cov)["cv"]
     assert isinstance(cv, ConstantVelocityPredictor)
     return cv
 
@@ -302,8 +344,14 @@ class FitResult:
     grid: list[dict]
 
 
-def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConfig | None = None,
-        name: str = "fit", progress: bool = True) -> FitResult:
+def fit(
+    tracks: Sequence[Track],
+    graph: WalkGraph,
+    *,
+    config: IdentificationConfig | None = None,
+    name: str = "fit",
+    progress: bool = True,
+) -> FitResult:
     """Identify LQR and constant-velocity parameters on ``tracks`` (see module docstring)."""
     from tqdm.auto import tqdm
 
@@ -316,15 +364,30 @@ def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConf
     combos = list(itertools.product(config.q_over_r, config.v_ref, config.switch_distance))
     for q, v, d in tqdm(combos, desc=f"identify {name}", disable=not progress, leave=False):
         pa, pb = _lqr_parts(graph, tracks, sp, cfg, q, v, d)
-        sf = fit_scales(pa, pb, zs, oks, config.scales,
-                        target_coverage=config.target_coverage, confidence=config.confidence)
+        sf = fit_scales(
+            pa,
+            pb,
+            zs,
+            oks,
+            config.scales,
+            target_coverage=config.target_coverage,
+            confidence=config.confidence,
+        )
         merged_err = []
         for h, (z, ok) in enumerate(zip(zs, oks, strict=True)):
             mu = np.einsum("nb,nbj->nj", pa.weights[ok], pa.means[ok, h])
             merged_err.append(float(np.hypot(*(z[ok] - mu).T).mean()))
-        row = {"q_over_r": q, "v_ref": v, "switch_distance": d, "s_pos": sf.a, "s_vth": sf.b,
-               "nll": sf.nll, "min_coverage": min(sf.coverage), "feasible": sf.feasible,
-               "mean_euclidean": float(np.mean(merged_err))}
+        row = {
+            "q_over_r": q,
+            "v_ref": v,
+            "switch_distance": d,
+            "s_pos": sf.a,
+            "s_vth": sf.b,
+            "nll": sf.nll,
+            "min_coverage": min(sf.coverage),
+            "feasible": sf.feasible,
+            "mean_euclidean": float(np.mean(merged_err)),
+        }
         grid.append(row)
         key = (not sf.feasible, sf.nll if sf.feasible else -min(sf.coverage))
         if best is None or key < best[0]:
@@ -334,26 +397,45 @@ def fit(tracks: Sequence[Track], graph: WalkGraph, *, config: IdentificationConf
     Wp, Wv = _w_parts(sf.a, sf.b)
     params = ModelParams(q=q, r=1.0, W=Wp + Wv, switch_distance=d, v_ref=v)
     ca, cb = _cv_parts(tracks, sp, cfg)
-    cvf = fit_scales(ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage,
-                     confidence=config.confidence)
+    cvf = fit_scales(
+        ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage, confidence=config.confidence
+    )
     ident = IdentifiedSet(
-        name, params, cvf.b, DEFAULT_CV_INITIAL_COV * cvf.a,
-        meta={"n_tracks": len(tracks), "n_start_points": len(sp),
-              "clips": sorted({t.clip for t in tracks}),
-              "criterion": f"min mean NLL s.t. {config.confidence:.0%} coverage >= "
-                           f"{config.target_coverage} at horizons {list(config.horizons_s)} s "
-                           "(pruned, training start points)",
-              "lqr": {"s_pos": sf.a, "s_vth": sf.b, "nll": sf.nll,
-                      "train_coverage": list(sf.coverage), "feasible": sf.feasible},
-              "cv": {"initial_cov_scale": cvf.a, "accel_noise": cvf.b, "nll": cvf.nll,
-                     "train_coverage": list(cvf.coverage), "feasible": cvf.feasible},
-              "config": asdict(config) | {"scales": [min(config.scales), max(config.scales),
-                                                     len(config.scales)]}})
+        name,
+        params,
+        cvf.b,
+        DEFAULT_CV_INITIAL_COV * cvf.a,
+        meta={
+            "n_tracks": len(tracks),
+            "n_start_points": len(sp),
+            "clips": sorted({t.clip for t in tracks}),
+            "criterion": f"min mean NLL s.t. {config.confidence:.0%} coverage >= "
+            f"{config.target_coverage} at horizons {list(config.horizons_s)} s "
+            "(pruned, training start points)",
+            "lqr": {
+                "s_pos": sf.a,
+                "s_vth": sf.b,
+                "nll": sf.nll,
+                "train_coverage": list(sf.coverage),
+                "feasible": sf.feasible,
+            },
+            "cv": {
+                "initial_cov_scale": cvf.a,
+                "accel_noise": cvf.b,
+                "nll": cvf.nll,
+                "train_coverage": list(cvf.coverage),
+                "feasible": cvf.feasible,
+            },
+            "config": asdict(config)
+            | {"scales": [min(config.scales), max(config.scales), len(config.scales)]},
+        },
+    )
     return FitResult(ident, grid)
 
 
-def fit_constant_velocity(tracks: Sequence[Track], *, config: IdentificationConfig | None = None
-                          ) -> ConstantVelocityPredictor:
+def fit_constant_velocity(
+    tracks: Sequence[Track], *, config: IdentificationConfig | None = None
+) -> ConstantVelocityPredictor:
     """The constant-velocity baseline with its noise identified on ``tracks`` alone (the same
     criterion as :func:`fit`: smallest mean NLL with calibrated training coverage)."""
     config = config or IdentificationConfig()
@@ -361,8 +443,9 @@ def fit_constant_velocity(tracks: Sequence[Track], *, config: IdentificationConf
     sp = start_points(tracks, cfg, None)
     zs, oks = _measured(tracks, sp, cfg)
     ca, cb = _cv_parts(tracks, sp, cfg)
-    f = fit_scales(ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage,
-                   confidence=config.confidence)
+    f = fit_scales(
+        ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage, confidence=config.confidence
+    )
     return _cv(cfg.ts, f.b, DEFAULT_CV_INITIAL_COV * f.a)
 
 
@@ -371,8 +454,7 @@ def clip_folds(tracks: Sequence[Track], n_folds: int = 4) -> list[list[str]]:
     """Clips split into ``n_folds`` folds, round robin over the sorted clip names."""
     clips = sorted({t.clip for t in tracks})
     if n_folds < 2 or n_folds > len(clips):
-        raise ParameterError(f"n_folds must lie in [2, {len(clips)}] (number of clips), got "
-                             f"{n_folds}")
+        raise ParameterError(f"n_folds must lie in [2, {len(clips)}] (number of clips), got {n_folds}")
     return [clips[i::n_folds] for i in range(n_folds)]
 
 
@@ -393,16 +475,24 @@ class CrossValidation:
     folds: list[dict]
     config: EvaluationConfig
 
-    def to_markdown(self, *, subset: str = "all", mode: str = "pruned",
-                    metrics: Sequence[str] = ("mean_euclidean", "l2", "nll", "coverage",
-                                              "delta_f", "delta_lambda")) -> str:
+    def to_markdown(
+        self,
+        *,
+        subset: str = "all",
+        mode: str = "pruned",
+        metrics: Sequence[str] = ("mean_euclidean", "l2", "nll", "coverage", "delta_f", "delta_lambda"),
+    ) -> str:
         """Before/after table: one row per horizon, one column group per predictor."""
         rows = [r for r in self.rows if r["subset"] == subset and r["mode"] == mode]
         names = list(dict.fromkeys(r["predictor"] for r in rows))
         hs = sorted({r["horizon_s"] for r in rows})
         head = ["tau [s]", "n"] + [f"{m}: {n}" for m in metrics for n in names]
-        lines = [f"**held-out clips, {mode}, subset {subset}**", "",
-                 "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines = [
+            f"**held-out clips, {mode}, subset {subset}**",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "---|" * len(head),
+        ]
         for h in hs:
             by = {r["predictor"]: r for r in rows if r["horizon_s"] == h}
             vals = [f"{h:g}", str(next(iter(by.values()))["n"])]
@@ -412,8 +502,14 @@ class CrossValidation:
         return "\n".join(lines)
 
 
-def fit_folds(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, n_jobs: int = 1,
-              progress: bool = True, executor: TaskExecutor | None = None) -> list:
+def fit_folds(
+    fit_fn: Callable[..., Any],
+    jobs: Sequence[tuple],
+    *,
+    n_jobs: int = 1,
+    progress: bool = True,
+    executor: TaskExecutor | None = None,
+) -> list:
     """``fit_fn(train, graph, config=..., name=..., progress=...)`` for every job
     ``(train, graph, config, name)``, in job order.
 
@@ -441,8 +537,9 @@ def fit_folds(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, n_jobs: int 
     return map_ordered(runner, _fit_shared, items, shared=shared)
 
 
-def _shared_jobs(fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, progress: bool
-                 ) -> tuple[dict[str, list], list[tuple]]:
+def _shared_jobs(
+    fit_fn: Callable[..., Any], jobs: Sequence[tuple], *, progress: bool
+) -> tuple[dict[str, list], list[tuple]]:
     """The distinct tracks and graphs of ``jobs`` (shared once) and one small item per job:
     ``(fit_fn, track indices, graph index, config, name, progress)``."""
     tracks: dict[int, int] = {}
@@ -470,11 +567,17 @@ def _fit_shared(item: tuple, shared: dict[str, list]) -> Any:
     return fit_fn(train, shared["graphs"][g], config=config, name=name, progress=progress)
 
 
-def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
-                   config: IdentificationConfig | None = None,
-                   eval_config: EvaluationConfig | None = None,
-                   progress: bool = True, n_jobs: int = 1,
-                   executor: TaskExecutor | None = None) -> CrossValidation:
+def cross_validate(
+    tracks: Sequence[Track],
+    graph: WalkGraph,
+    *,
+    n_folds: int = 4,
+    config: IdentificationConfig | None = None,
+    eval_config: EvaluationConfig | None = None,
+    progress: bool = True,
+    n_jobs: int = 1,
+    executor: TaskExecutor | None = None,
+) -> CrossValidation:
     """Clip-wise ``n_folds`` cross-validation: fit on the other folds' clips, score the
     held-out clips with the paper's / default and the identified parameters.
 
@@ -489,8 +592,10 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
     config = config or IdentificationConfig()
     ecfg = eval_config or EvaluationConfig(horizons_s=tuple(float(h) for h in range(1, 11)))
     folds = clip_folds(tracks, n_folds)
-    jobs = [([t for t in tracks if t.clip not in held], graph, config,
-             f"fold {i + 1}/{n_folds}") for i, held in enumerate(folds)]
+    jobs = [
+        ([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}/{n_folds}")
+        for i, held in enumerate(folds)
+    ]
     fits = fit_folds(fit, jobs, n_jobs=n_jobs, progress=progress, executor=executor)
     parts: dict[str, list] = {}
     sps: list[StartPoints] = []
@@ -503,18 +608,24 @@ def cross_validate(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 
         for name, p in _fold_predictors(graph, res.ident, ecfg.ts).items():
             col, _ = collect(p, test, sp, ecfg, graph, progress, f"{name} fold {i + 1}")
             parts.setdefault(name, []).append(col)
-        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps,
-                               sp.off_map))
+        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps, sp.off_map))
         trks += test
-    sp_all = StartPoints(*(np.concatenate([getattr(s, f) for s in sps])
-                           for f in ("track", "step", "states", "future_steps", "off_map")))
+    sp_all = StartPoints(
+        *(
+            np.concatenate([getattr(s, f) for s in sps])
+            for f in ("track", "step", "states", "future_steps", "off_map")
+        )
+    )
     rows = []
     subsets = default_subsets(trks)
     for name, cols in parts.items():
         merged = {mode: Collected.concat([c[mode] for c in cols]) for mode in cols[0]}
         for sub, f in subsets.items():
-            mask = (np.ones(len(sp_all), bool) if f is None else
-                    np.array([bool(f(trks[j])) for j in sp_all.track]))
+            mask = (
+                np.ones(len(sp_all), bool)
+                if f is None
+                else np.array([bool(f(trks[j])) for j in sp_all.track])
+            )
             rows += score_rows(name, merged, trks, sp_all, ecfg, subset=sub, mask=mask)
     return CrossValidation(rows, fold_info, ecfg)
 
@@ -524,21 +635,34 @@ def _fold_predictors(graph: WalkGraph, ident: IdentifiedSet, ts: float) -> dict[
     paper's / default options and with ``ident``'s (off-map start points from the nearest
     strip, as in the evaluation protocol)."""
     default = build_predictors(["lqr", "cv"], graph, ts=ts)
-    fitted = build_predictors(["lqr", "cv"], graph, ts=ts, params=ident.params,
-                              cv_accel_noise=ident.cv_accel_noise,
-                              cv_initial_cov=ident.cv_initial_cov)
-    return {"lqr (paper)": default["lqr"], "lqr (identified)": fitted["lqr"],
-            "cv (default)": default["cv"], "cv (identified)": fitted["cv"]}
+    fitted = build_predictors(
+        ["lqr", "cv"],
+        graph,
+        ts=ts,
+        params=ident.params,
+        cv_accel_noise=ident.cv_accel_noise,
+        cv_initial_cov=ident.cv_initial_cov,
+    )
+    return {
+        "lqr (paper)": default["lqr"],
+        "lqr (identified)": fitted["lqr"],
+        "cv (default)": default["cv"],
+        "cv (identified)": fitted["cv"],
+    }
 
 
-def fit_dut(root: str | Path | None = None, *, save: bool = False,
-            config: IdentificationConfig | None = None, progress: bool = True) -> FitResult:
+def fit_dut(
+    root: str | Path | None = None,
+    *,
+    save: bool = False,
+    config: IdentificationConfig | None = None,
+    progress: bool = True,
+) -> FitResult:
     """Fit the ``"dut"`` set on all 17 DUT clips (and optionally ship it)."""
     from prediction.evaluation.datasets import load_dut
     from prediction.maps import get_map
 
-    res = fit(load_dut(root), get_map("dut_intersection"), config=config, name="dut",
-              progress=progress)
+    res = fit(load_dut(root), get_map("dut_intersection"), config=config, name="dut", progress=progress)
     if save:
         save_identified_set(res.ident)
     return res

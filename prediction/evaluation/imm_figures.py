@@ -13,26 +13,37 @@ from prediction.contract import Prediction
 from prediction.evaluation.datasets import Track
 from prediction.graph import WalkGraph
 
-MODE_COLOURS = {"graph": "tab:blue", "free": "tab:green", "stand": "tab:purple",
-                "start": "tab:orange"}
+MODE_COLOURS = {"graph": "tab:blue", "free": "tab:green", "stand": "tab:purple", "start": "tab:orange"}
 
 
-def plot_horizon_curves(rows: Sequence[dict], path: str | Path, *, subsets: Sequence[str],
-                        predictors: Sequence[str], mode: str = "mixture",
-                        title: str = "") -> Path:
+def plot_horizon_curves(
+    rows: Sequence[dict],
+    path: str | Path,
+    *,
+    subsets: Sequence[str],
+    predictors: Sequence[str],
+    mode: str = "mixture",
+    title: str = "",
+) -> Path:
     """Mean Euclidean error, NLL and 99 % coverage against the horizon, one column per subset,
     one line per predictor (``rows`` as the evaluation writes them). The coverage panel shades
     the target band [0.97, 1.00]."""
     import matplotlib.pyplot as plt
 
-    metrics = (("mean_euclidean", "mean Euclidean error [m]"), ("nll", "NLL [nats]"),
-               ("coverage", "99 % coverage"))
-    fig, axes = plt.subplots(len(metrics), len(subsets), figsize=(3.2 * len(subsets), 7.5),
-                             squeeze=False, sharex=True)
+    metrics = (
+        ("mean_euclidean", "mean Euclidean error [m]"),
+        ("nll", "NLL [nats]"),
+        ("coverage", "99 % coverage"),
+    )
+    fig, axes = plt.subplots(
+        len(metrics), len(subsets), figsize=(3.2 * len(subsets), 7.5), squeeze=False, sharex=True
+    )
     for j, sub in enumerate(subsets):
         for name in predictors:
-            sel = sorted((r for r in rows if r["mode"] == mode and r["subset"] == sub
-                          and r["predictor"] == name), key=lambda r: r["horizon_s"])
+            sel = sorted(
+                (r for r in rows if r["mode"] == mode and r["subset"] == sub and r["predictor"] == name),
+                key=lambda r: r["horizon_s"],
+            )
             if not sel:
                 continue
             h = [r["horizon_s"] for r in sel]
@@ -54,9 +65,17 @@ def plot_horizon_curves(rows: Sequence[dict], path: str | Path, *, subsets: Sequ
     return out
 
 
-def plot_modes(pred: Prediction, graph: WalkGraph, path: str | Path, *,
-               track: Track | None = None, step: int | None = None, title: str = "",
-               every: int = 10, confidence: float = 0.99) -> Path:
+def plot_modes(
+    pred: Prediction,
+    graph: WalkGraph,
+    path: str | Path,
+    *,
+    track: Track | None = None,
+    step: int | None = None,
+    title: str = "",
+    every: int = 10,
+    confidence: float = 0.99,
+) -> Path:
     """Every branch of one prediction coloured by its mode, line width by weight, with its
     ``confidence`` ellipses every ``every`` steps; optionally the measured track (past grey,
     future black) around sample ``step``."""
@@ -72,14 +91,21 @@ def plot_modes(pred: Prediction, graph: WalkGraph, path: str | Path, *,
         col = MODE_COLOURS.get(b.mode, "tab:red")
         ax.plot(b.means[:, 0], b.means[:, 1], color=col, lw=0.6 + 6 * b.weight, zorder=4)
         for k in range(every, pred.horizon + 1, every):
-            ax.add_patch(Ellipse(ell.centers[i, k], 2 * ell.semi_axes[i, k, 0],
-                                 2 * ell.semi_axes[i, k, 1],
-                                 angle=float(np.degrees(ell.angles[i, k])), fill=False,
-                                 ec=col, lw=0.4, alpha=0.35 + 0.65 * min(1.0, 4 * b.weight)))
+            ax.add_patch(
+                Ellipse(
+                    ell.centers[i, k],
+                    2 * ell.semi_axes[i, k, 0],
+                    2 * ell.semi_axes[i, k, 1],
+                    angle=float(np.degrees(ell.angles[i, k])),
+                    fill=False,
+                    ec=col,
+                    lw=0.4,
+                    alpha=0.35 + 0.65 * min(1.0, 4 * b.weight),
+                )
+            )
     if track is not None and step is not None:
         ax.plot(*track.xy[: step + 1].T, color="0.5", lw=1.5, label="observed")
-        ax.plot(*track.xy[step: step + pred.horizon + 1].T, "k--", lw=1.5,
-                label="measured future")
+        ax.plot(*track.xy[step : step + pred.horizon + 1].T, "k--", lw=1.5, label="measured future")
     for mode, col in MODE_COLOURS.items():
         w = sum(b.weight for b in pred.branches if b.mode == mode)
         ax.plot([], [], color=col, lw=3, label=f"{mode}: {w:.2f}")
@@ -97,36 +123,58 @@ def plot_modes(pred: Prediction, graph: WalkGraph, path: str | Path, *,
     return out
 
 
-def waiting_example(tracks: Sequence[Track], *, before_start_s: float = 1.5,
-                    min_wait_s: float = 2.0) -> tuple[Track, int] | None:
+def waiting_example(
+    tracks: Sequence[Track], *, before_start_s: float = 1.5, min_wait_s: float = 2.0
+) -> tuple[Track, int] | None:
     """The first track that stands at least ``min_wait_s`` and then walks away, and the sample
     ``before_start_s`` before it starts (None if there is none)."""
     for t in tracks:
         slow = t.speed < 0.3
         n_wait = round(min_wait_s / t.ts)
         for k in range(n_wait, len(t) - 40):
-            if slow[k - n_wait: k].all() and not slow[k: k + 20].any():
+            if slow[k - n_wait : k].all() and not slow[k : k + 20].any():
                 j = k - round(before_start_s / t.ts)
                 return t, j
     return None
 
 
-def draw_imm_figures(rows: Sequence[dict], out: str | Path, *, prefix: str,
-                     subsets: Sequence[str], predictors: Sequence[str] = ("imm", "cv"),
-                     example: tuple[Any, Track, int, WalkGraph] | None = None) -> list[Path]:
+def draw_imm_figures(
+    rows: Sequence[dict],
+    out: str | Path,
+    *,
+    prefix: str,
+    subsets: Sequence[str],
+    predictors: Sequence[str] = ("imm", "cv"),
+    example: tuple[Any, Track, int, WalkGraph] | None = None,
+) -> list[Path]:
     """The horizon curves (mixture and pruned modes) and, given ``(predictor, track, step,
     graph)``, the waiting pedestrian's prediction."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_horizon_curves(rows, out / f"{prefix}_curves_{m}.png", subsets=subsets,
-                                 predictors=predictors, mode=m, title=f"{prefix}: {m} mode")
-             for m in ("mixture", "pruned")]
+    paths = [
+        plot_horizon_curves(
+            rows,
+            out / f"{prefix}_curves_{m}.png",
+            subsets=subsets,
+            predictors=predictors,
+            mode=m,
+            title=f"{prefix}: {m} mode",
+        )
+        for m in ("mixture", "pruned")
+    ]
     if example is not None:
         pred_, tr, k, graph = example
         h = max(1, round(pred_.history_s / tr.ts))
-        pred = pred_.predict(tr.states[k], horizon=60, history=tr.xy[max(0, k - h): k + 1])
-        paths.append(plot_modes(pred, graph, out / f"{prefix}_waiting_pedestrian.png",
-                                track=tr, step=k,
-                                title=f"{tr.id}: standing, {k * tr.ts:.1f} s into the track; "
-                                      "6 s prediction (line width = weight)"))
+        pred = pred_.predict(tr.states[k], horizon=60, history=tr.xy[max(0, k - h) : k + 1])
+        paths.append(
+            plot_modes(
+                pred,
+                graph,
+                out / f"{prefix}_waiting_pedestrian.png",
+                track=tr,
+                step=k,
+                title=f"{tr.id}: standing, {k * tr.ts:.1f} s into the track; "
+                "6 s prediction (line width = weight)",
+            )
+        )
     return paths

@@ -97,9 +97,14 @@ class IMMFitConfig:
 
     def eval_config(self) -> EvaluationConfig:
         """The evaluation configuration of the fit (mixture mode only)."""
-        return EvaluationConfig(horizons_s=self.horizons_s, stride_s=self.stride_s,
-                                modes=("mixture",), history_s=self.history_s,
-                                confidence=self.confidence, start_subsets=False)
+        return EvaluationConfig(
+            horizons_s=self.horizons_s,
+            stride_s=self.stride_s,
+            modes=("mixture",),
+            history_s=self.history_s,
+            confidence=self.confidence,
+            start_subsets=False,
+        )
 
 
 @dataclass
@@ -122,9 +127,15 @@ def map_speed(tracks: Sequence[Track], moving_speed: float = 0.3) -> float:
     return float(np.median(v))
 
 
-def speed_shrinkage(tracks: Sequence[Track], v_map: float, *, ts: float = 0.1,
-                    ahead_s: float = 3.0, moving_speed: float = 0.3, stride_s: float = 0.5
-                    ) -> float:
+def speed_shrinkage(
+    tracks: Sequence[Track],
+    v_map: float,
+    *,
+    ts: float = 0.1,
+    ahead_s: float = 3.0,
+    moving_speed: float = 0.3,
+    stride_s: float = 0.5,
+) -> float:
     """Least-squares slope of the mean speed over the next ``ahead_s`` seconds on the speed
     now (both minus ``v_map``), over moving start points; clipped to [0, 1]."""
     k_ahead, stride = round(ahead_s / ts), max(1, round(stride_s / ts))
@@ -133,7 +144,7 @@ def speed_shrinkage(tracks: Sequence[Track], v_map: float, *, ts: float = 0.1,
         for k in range(4, len(t) - k_ahead, stride):
             if t.speed[k] < moving_speed:
                 continue
-            path = np.hypot(*np.diff(t.xy[k: k + k_ahead + 1], axis=0).T).sum()
+            path = np.hypot(*np.diff(t.xy[k : k + k_ahead + 1], axis=0).T).sum()
             x.append(t.speed[k] - v_map)
             y.append(path / ahead_s - v_map)
     if len(x) < 10:
@@ -142,8 +153,13 @@ def speed_shrinkage(tracks: Sequence[Track], v_map: float, *, ts: float = 0.1,
     return float(np.clip((xa @ ya) / max(xa @ xa, 1e-12), 0.0, 1.0))
 
 
-def startup_rate(tracks: Sequence[Track], *, standing_speed: float = 0.3,
-                 walking_speed: float = 0.5, min_standing_s: float = 0.5) -> dict[str, float]:
+def startup_rate(
+    tracks: Sequence[Track],
+    *,
+    standing_speed: float = 0.3,
+    walking_speed: float = 0.5,
+    min_standing_s: float = 0.5,
+) -> dict[str, float]:
     """Maximum-likelihood start-up rate [1/s] of standing pedestrians.
 
     A standing spell is a run of samples slower than ``standing_speed`` lasting at least
@@ -172,14 +188,16 @@ def startup_rate(tracks: Sequence[Track], *, standing_speed: float = 0.3,
     return {"rate": float(rate), "starts": int(starts), "standing_s": float(exposure)}
 
 
-def turn_frequencies(tracks: Sequence[Track], graph: WalkGraph, *, moving_speed: float = 0.3
-                     ) -> dict[str, Any]:
+def turn_frequencies(
+    tracks: Sequence[Track], graph: WalkGraph, *, moving_speed: float = 0.3
+) -> dict[str, Any]:
     """Turn probabilities ``{edge: {successor: p}}`` from the strip sequences of the tracks
     (each moving sample on the strip of best agreeing heading; one pseudo-count per
     successor)."""
     arr = graph.arrays()
     counts: dict[str, dict[str, float]] = {
-        e: {s.id: 1.0 for s in graph.successors(e)} for e in graph.edge_ids}
+        e: {s.id: 1.0 for s in graph.successors(e)} for e in graph.edge_ids
+    }
     ids = graph.edge_ids
     for t in tracks:
         seq: list[str] = []
@@ -196,10 +214,12 @@ def turn_frequencies(tracks: Sequence[Track], graph: WalkGraph, *, moving_speed:
         for a, b in zip(seq[:-1], seq[1:], strict=False):
             if b in counts.get(a, {}):
                 counts[a][b] += 1.0
-    priors = {a: {b: c / sum(succ.values()) for b, c in succ.items()}
-              for a, succ in counts.items() if succ}
-    return {"map": graph.name, "priors": priors,
-            "counts": {a: {b: c - 1.0 for b, c in s.items()} for a, s in counts.items() if s}}
+    priors = {a: {b: c / sum(succ.values()) for b, c in succ.items()} for a, succ in counts.items() if succ}
+    return {
+        "map": graph.name,
+        "priors": priors,
+        "counts": {a: {b: c - 1.0 for b, c in s.items()} for a, s in counts.items() if s},
+    }
 
 
 # ---------------------------------------------------------------------------- likelihood fit
@@ -216,8 +236,10 @@ def _prepare(tracks: Sequence[Track], graph: WalkGraph, config: IMMFitConfig) ->
     cfg = config.eval_config()
     sp = start_points(tracks, cfg, graph)
     if len(sp) == 0:
-        raise DataError("no start points to fit on: tracks are shorter than the smallest "
-                        f"horizon {min(config.horizons_s)} s plus the history")
+        raise DataError(
+            "no start points to fit on: tracks are shorter than the smallest "
+            f"horizon {min(config.horizons_s)} s plus the history"
+        )
     measured, valid = [], []
     for k in cfg.horizon_steps:
         ok = sp.future_steps >= k
@@ -229,8 +251,9 @@ def _prepare(tracks: Sequence[Track], graph: WalkGraph, config: IMMFitConfig) ->
     return _Prepared(tracks, sp, cfg, measured, valid)
 
 
-def score_imm(params: IMMParams, graph: WalkGraph, prep: _Prepared, *,
-              turn_priors: dict | None = None) -> dict[str, Any]:
+def score_imm(
+    params: IMMParams, graph: WalkGraph, prep: _Prepared, *, turn_priors: dict | None = None
+) -> dict[str, Any]:
     """Mixture NLL, coverage and mean error per fitting horizon of ``params``."""
     pred = IMMPredictor(graph, params, turn_priors=turn_priors)
     pred.history_s = prep.cfg.history_s
@@ -261,8 +284,15 @@ def _apply(params: IMMParams, key: str, value: float, base: IMMParams) -> IMMPar
     return replace(params, **change)
 
 
-def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig | None = None,
-            base: IMMParams | None = None, name: str = "fit", progress: bool = True) -> IMMFit:
+def fit_imm(
+    tracks: Sequence[Track],
+    graph: WalkGraph,
+    *,
+    config: IMMFitConfig | None = None,
+    base: IMMParams | None = None,
+    name: str = "fit",
+    progress: bool = True,
+) -> IMMFit:
     """Identify the IMM predictor on ``tracks`` and ``graph`` (see module docstring)."""
     from tqdm.auto import tqdm
 
@@ -272,8 +302,9 @@ def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig |
     rho = speed_shrinkage(tracks, v_map, ts=base.ts)
     start = startup_rate(tracks, standing_speed=base.moving_speed)
     turns = turn_frequencies(tracks, graph, moving_speed=base.moving_speed)
-    params = replace(base, map_speed=round(v_map, 3), speed_shrinkage=round(rho, 3),
-                     startup_rate=round(start["rate"], 4))
+    params = replace(
+        base, map_speed=round(v_map, 3), speed_shrinkage=round(rho, 3), startup_rate=round(start["rate"], 4)
+    )
     prep = _prepare(tracks, graph, config)
     priors = turns["priors"]
     chosen: dict[str, float] = {"graph_noise": 1.0, "free_cov_scale": 1.0}
@@ -294,30 +325,42 @@ def fit_imm(tracks: Sequence[Track], graph: WalkGraph, *, config: IMMFitConfig |
                 if key in chosen:
                     chosen[key] = value
     provenance = {
-        "fitted_on": sorted({t.dataset for t in tracks}), "map": graph.name,
-        "clips": sorted({t.clip for t in tracks}), "n_tracks": len(tracks),
-        "n_start_points": len(prep.sp), "date": _dt.date.today().isoformat(),
-        "criterion": (f"min mean mixture NLL over horizons {list(config.horizons_s)} s + "
-                      f"{config.coverage_penalty} x shortfall of training "
-                      f"{config.confidence:.0%} mixture coverage below "
-                      f"{config.target_coverage}"),
+        "fitted_on": sorted({t.dataset for t in tracks}),
+        "map": graph.name,
+        "clips": sorted({t.clip for t in tracks}),
+        "n_tracks": len(tracks),
+        "n_start_points": len(prep.sp),
+        "date": _dt.date.today().isoformat(),
+        "criterion": (
+            f"min mean mixture NLL over horizons {list(config.horizons_s)} s + "
+            f"{config.coverage_penalty} x shortfall of training "
+            f"{config.confidence:.0%} mixture coverage below "
+            f"{config.target_coverage}"
+        ),
         "closed_form": {"map_speed": v_map, "speed_shrinkage": rho, "startup": start},
-        "scales": chosen, "objective": best,
-        "train_nll": best_score["nll"], "train_coverage": best_score["coverage"],
+        "scales": chosen,
+        "objective": best,
+        "train_nll": best_score["nll"],
+        "train_coverage": best_score["coverage"],
         "train_mean_euclidean": best_score["mean_euclidean"],
-        "config": asdict(config) | {"candidates": {k: list(v) for k, v in
-                                                   config.candidates.items()}},
+        "config": asdict(config) | {"candidates": {k: list(v) for k, v in config.candidates.items()}},
     }
     return IMMFit(params, turns, provenance, trace)
 
 
 # ---------------------------------------------------------------------------- cross-validation
-def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: int = 4,
-                       config: IMMFitConfig | None = None,
-                       eval_config: EvaluationConfig | None = None,
-                       baselines: dict | None = None, n_jobs: int = 1,
-                       progress: bool = True,
-                       executor: TaskExecutor | None = None) -> dict[str, Any]:
+def cross_validate_imm(
+    tracks: Sequence[Track],
+    graph: WalkGraph,
+    *,
+    n_folds: int = 4,
+    config: IMMFitConfig | None = None,
+    eval_config: EvaluationConfig | None = None,
+    baselines: dict | None = None,
+    n_jobs: int = 1,
+    progress: bool = True,
+    executor: TaskExecutor | None = None,
+) -> dict[str, Any]:
     """Clip-wise cross-validation: fit on the other folds' clips, predict the held-out clips.
 
     The folds are fitted by :func:`~prediction.evaluation.identification.fit_folds`: in this
@@ -333,11 +376,14 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     from prediction.evaluation.identification import clip_folds, fit_folds
 
     config = config or IMMFitConfig()
-    ecfg = eval_config or EvaluationConfig(horizons_s=tuple(float(h) for h in range(1, 11)),
-                                           history_s=config.history_s)
+    ecfg = eval_config or EvaluationConfig(
+        horizons_s=tuple(float(h) for h in range(1, 11)), history_s=config.history_s
+    )
     folds = clip_folds(tracks, n_folds)
-    jobs = [([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
-            for i, held in enumerate(folds)]
+    jobs = [
+        ([t for t in tracks if t.clip not in held], graph, config, f"fold {i + 1}")
+        for i, held in enumerate(folds)
+    ]
     fits = fit_folds(fit_imm, jobs, n_jobs=n_jobs, progress=progress, executor=executor)
     parts: dict[str, list] = {}
     sps: list[StartPoints] = []
@@ -345,23 +391,28 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     fold_info: list[dict] = []
     for held, res in zip(folds, fits, strict=True):
         test = [t for t in tracks if t.clip in held]
-        fold_info.append({"held_out": held, "params": res.params.to_dict(),
-                          "provenance": res.provenance})
-        preds = {"imm": IMMPredictor(graph, res.params,
-                                     turn_priors=res.turn_priors.get("priors", {})),
-                 **(baselines or {})}
+        fold_info.append({"held_out": held, "params": res.params.to_dict(), "provenance": res.provenance})
+        preds = {
+            "imm": IMMPredictor(graph, res.params, turn_priors=res.turn_priors.get("priors", {})),
+            **(baselines or {}),
+        }
         sp = start_points(test, ecfg, graph)
         for name, pr in preds.items():
-            parts.setdefault(name, []).append(collect(pr, test, sp, ecfg, graph, progress,
-                                                      name)[0])
-        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps,
-                               sp.off_map))
+            parts.setdefault(name, []).append(collect(pr, test, sp, ecfg, graph, progress, name)[0])
+        sps.append(StartPoints(sp.track + len(trks), sp.step, sp.states, sp.future_steps, sp.off_map))
         trks += test
-    sp_all = StartPoints(*(np.concatenate([getattr(q, f) for q in sps])
-                           for f in ("track", "step", "states", "future_steps", "off_map")))
-    masks = {name: (np.ones(len(sp_all), bool) if f is None else
-                    np.array([bool(f(trks[j])) for j in sp_all.track]))
-             for name, f in default_subsets(trks).items()}
+    sp_all = StartPoints(
+        *(
+            np.concatenate([getattr(q, f) for q in sps])
+            for f in ("track", "step", "states", "future_steps", "off_map")
+        )
+    )
+    masks = {
+        name: (
+            np.ones(len(sp_all), bool) if f is None else np.array([bool(f(trks[j])) for j in sp_all.track])
+        )
+        for name, f in default_subsets(trks).items()
+    }
     masks.update(start_subsets(sp_all, True))
     rows = []
     for name, cols in parts.items():
@@ -371,9 +422,15 @@ def cross_validate_imm(tracks: Sequence[Track], graph: WalkGraph, *, n_folds: in
     return {"rows": rows, "folds": fold_info, "n_start_points": len(sp_all)}
 
 
-def fit_imm_set(dataset: str = "dut", *, map_name: str | None = None, save: bool = False,
-                root: str | None = None, config: IMMFitConfig | None = None,
-                progress: bool = True) -> IMMFit:
+def fit_imm_set(
+    dataset: str = "dut",
+    *,
+    map_name: str | None = None,
+    save: bool = False,
+    root: str | None = None,
+    config: IMMFitConfig | None = None,
+    progress: bool = True,
+) -> IMMFit:
     """Fit the IMM predictor on a whole dataset (``"dut"`` with ``dut_intersection``,
     ``"vru"`` with ``vru_intersection``) and optionally ship it as the set ``dataset``."""
     from prediction.evaluation.datasets import load_dataset
@@ -381,10 +438,12 @@ def fit_imm_set(dataset: str = "dut", *, map_name: str | None = None, save: bool
     from prediction.maps import get_map
 
     graph = get_map(map_name or f"{dataset}_intersection")
-    res = fit_imm(load_dataset(dataset, root), graph, config=config, name=dataset,
-                  progress=progress)
+    res = fit_imm(load_dataset(dataset, root), graph, config=config, name=dataset, progress=progress)
     if save:
-        save_imm_set(dataset, res.params, provenance=res.provenance,
-                     turn_priors={"map": res.turn_priors["map"],
-                                  "priors": res.turn_priors["priors"]})
+        save_imm_set(
+            dataset,
+            res.params,
+            provenance=res.provenance,
+            turn_priors={"map": res.turn_priors["map"], "priors": res.turn_priors["priors"]},
+        )
     return res

@@ -63,9 +63,12 @@ def vru_split(tracks: Sequence[Track] | None = None) -> Split:
     tracks = list(tracks if tracks is not None else load_vru())
     seq = np.array([int(t.clip.split("/")[-1].split("_")[0]) for t in tracks])
     cut = float(np.median(seq))
-    return Split("vru", [t for t, s in zip(tracks, seq, strict=True) if s < cut],
-                 [t for t, s in zip(tracks, seq, strict=True) if s >= cut],
-                 f"recordings numbered < {cut:g} learn, the rest test")
+    return Split(
+        "vru",
+        [t for t, s in zip(tracks, seq, strict=True) if s < cut],
+        [t for t, s in zip(tracks, seq, strict=True) if s >= cut],
+        f"recordings numbered < {cut:g} learn, the rest test",
+    )
 
 
 def eth_ucy_split(name: str, root: str | Path | None = None) -> Split:
@@ -77,12 +80,24 @@ def eth_ucy_split(name: str, root: str | Path | None = None) -> Split:
     dt = ETH_UCY_BENCHMARK_DT
 
     def tracks(rows: np.ndarray, tag: str) -> list[Track]:
-        return split_tracks(rows[:, 1], rows[:, 0] / 10.0 * dt, rows[:, 2:4],
-                            prefix=f"eth_ucy/{name}/{tag}", ts=dt, velocity_window=dt,
-                            dataset="eth_ucy", clip=name, max_gap=1.5 * dt + 1e-6)
+        return split_tracks(
+            rows[:, 1],
+            rows[:, 0] / 10.0 * dt,
+            rows[:, 2:4],
+            prefix=f"eth_ucy/{name}/{tag}",
+            ts=dt,
+            velocity_window=dt,
+            dataset="eth_ucy",
+            clip=name,
+            max_gap=1.5 * dt + 1e-6,
+        )
 
-    return Split(name, tracks(a[a[:, 0] < cut], "learn"), tracks(a[a[:, 0] >= cut], "test"),
-                 f"frames < {cut:g} learn, the rest test")
+    return Split(
+        name,
+        tracks(a[a[:, 0] < cut], "learn"),
+        tracks(a[a[:, 0] >= cut], "test"),
+        f"frames < {cut:g} learn, the rest test",
+    )
 
 
 def dut_splits(tracks: Sequence[Track] | None = None, n_folds: int = 4) -> list[Split]:
@@ -93,8 +108,14 @@ def dut_splits(tracks: Sequence[Track] | None = None, n_folds: int = 4) -> list[
     out = []
     for k, test in enumerate(clip_folds(tracks, n_folds)):
         held = set(test)
-        out.append(Split(f"dut_fold{k}", [t for t in tracks if t.clip not in held],
-                         [t for t in tracks if t.clip in held], f"clips {', '.join(test)} test"))
+        out.append(
+            Split(
+                f"dut_fold{k}",
+                [t for t in tracks if t.clip not in held],
+                [t for t in tracks if t.clip in held],
+                f"clips {', '.join(test)} test",
+            )
+        )
     return out
 
 
@@ -105,19 +126,26 @@ def held_out_fit(split: Split, **learn_options: Any) -> tuple[WalkGraph, dict[st
     learn_s = time.perf_counter() - t0
     test = map_check(graph, split.test)
     own = map_check(graph, split.learn)
-    return graph, {"scene": split.scene, "split": split.how, "n_learn_tracks": len(split.learn),
-                   "n_test_tracks": len(split.test), "n_nodes": len(graph.nodes),
-                   "n_edges": len(graph.edges), "learn_s": learn_s,
-                   "on_map_share_learn": own.on_map_share, "on_map_share_test": test.on_map_share,
-                   "n_test_moving": test.n_moving, "off_p90_test": test.off_distance_m["p90"]}
+    return graph, {
+        "scene": split.scene,
+        "split": split.how,
+        "n_learn_tracks": len(split.learn),
+        "n_test_tracks": len(split.test),
+        "n_nodes": len(graph.nodes),
+        "n_edges": len(graph.edges),
+        "learn_s": learn_s,
+        "on_map_share_learn": own.on_map_share,
+        "on_map_share_test": test.on_map_share,
+        "n_test_moving": test.n_moving,
+        "off_p90_test": test.off_distance_m["p90"],
+    }
 
 
 def _lqr_rows(tracks: Sequence[Track], graph: WalkGraph) -> list[dict[str, Any]]:
     from prediction.evaluation.runner import EvaluationConfig, build_predictors, evaluate
 
     config = EvaluationConfig(horizons_s=LQR_HORIZONS_S)
-    result = evaluate(tracks, build_predictors(["lqr"], graph), graph=graph, config=config,
-                      progress=False)
+    result = evaluate(tracks, build_predictors(["lqr"], graph), graph=graph, config=config, progress=False)
     return result.select(mode="pruned")
 
 
@@ -127,14 +155,20 @@ def _pool(rows_per_fold: list[list[dict[str, Any]]]) -> list[dict[str, float]]:
     for h in LQR_HORIZONS_S:
         at = [r for rows in rows_per_fold for r in rows if abs(r["horizon_s"] - h) < 1e-9]
         n = np.array([r["n"] for r in at], float)
-        out.append({"horizon_s": h, "n": int(n.sum()),
-                    "mean_euclidean": float(np.average([r["mean_euclidean"] for r in at], weights=n)),
-                    "coverage": float(np.average([r["coverage"] for r in at], weights=n))})
+        out.append(
+            {
+                "horizon_s": h,
+                "n": int(n.sum()),
+                "mean_euclidean": float(np.average([r["mean_euclidean"] for r in at], weights=n)),
+                "coverage": float(np.average([r["coverage"] for r in at], weights=n)),
+            }
+        )
     return out
 
 
-def dut_study(tracks: Sequence[Track] | None = None, *, n_folds: int = 4,
-              **learn_options: Any) -> dict[str, Any]:
+def dut_study(
+    tracks: Sequence[Track] | None = None, *, n_folds: int = 4, **learn_options: Any
+) -> dict[str, Any]:
     """Learned vs hand-made DUT map on held-out clips: map fit and LQR error/coverage.
 
     Returns
@@ -159,14 +193,17 @@ def dut_study(tracks: Sequence[Track] | None = None, *, n_folds: int = 4,
         shares["hand"].append((hand_check.on_map_share, hand_check.n_moving))
         lqr["hand"].append(_lqr_rows(split.test, hand))
         lqr["learned"].append(_lqr_rows(split.test, graph))
-    pooled = {k: float(np.average([s for s, _ in v], weights=[n for _, n in v]))
-              for k, v in shares.items()}
-    return {"folds": folds, "on_map_share_test": pooled,
-            "lqr": {k: _pool(v) for k, v in lqr.items()}}
+    pooled = {k: float(np.average([s for s, _ in v], weights=[n for _, n in v])) for k, v in shares.items()}
+    return {"folds": folds, "on_map_share_test": pooled, "lqr": {k: _pool(v) for k, v in lqr.items()}}
 
 
-def ship_learned_maps(map_dir: str | Path, figure_dir: str | Path | None = None, *,
-                      root: str | Path | None = None, **learn_options: Any) -> list[dict[str, Any]]:
+def ship_learned_maps(
+    map_dir: str | Path,
+    figure_dir: str | Path | None = None,
+    *,
+    root: str | Path | None = None,
+    **learn_options: Any,
+) -> list[dict[str, Any]]:
     """Learn the VRU and each ETH/UCY scene's map from its learn span, write map files
     ``<map_dir>/learned_<scene>.json`` and (optionally) overlay figures over the test span;
     returns the fit rows."""
@@ -188,15 +225,20 @@ def ship_learned_maps(map_dir: str | Path, figure_dir: str | Path | None = None,
 
 
 def _provenance(split: Split, row: dict[str, Any], learn_options: dict[str, Any]) -> str:
-    frame = ("the VRU dataset's metric frame" if split.scene == "vru" else
-             f"the ETH/UCY file {split.scene}'s world frame [m]")
+    frame = (
+        "the VRU dataset's metric frame"
+        if split.scene == "vru"
+        else f"the ETH/UCY file {split.scene}'s world frame [m]"
+    )
     options = ", ".join(f"{k}={v!r}" for k, v in sorted(learn_options.items())) or "defaults"
-    return (f"Learned from tracks alone by prediction.learned_map.learn_walk_graph ({options}) "
-            f"on the learn span of {split.scene} ({split.how}; {row['n_learn_tracks']} tracks), "
-            f"in {frame}. On the disjoint test span ({row['n_test_tracks']} tracks) "
-            f"{row['on_map_share_test']:.1%} of the moving samples lie on a strip with heading "
-            "agreement. Every strip has kind 'sidewalk': tracks cannot tell a crossing. "
-            "Regenerate with: pedmpc map study.")
+    return (
+        f"Learned from tracks alone by prediction.learned_map.learn_walk_graph ({options}) "
+        f"on the learn span of {split.scene} ({split.how}; {row['n_learn_tracks']} tracks), "
+        f"in {frame}. On the disjoint test span ({row['n_test_tracks']} tracks) "
+        f"{row['on_map_share_test']:.1%} of the moving samples lie on a strip with heading "
+        "agreement. Every strip has kind 'sidewalk': tracks cannot tell a crossing. "
+        "Regenerate with: pedmpc map study."
+    )
 
 
 def overlay_figure(graph: WalkGraph, split: Split, row: dict[str, Any], path: Path) -> Path:
@@ -211,8 +253,11 @@ def overlay_figure(graph: WalkGraph, split: Split, row: dict[str, Any], path: Pa
     plot_map(graph, ax)
     for patch in ax.patches:
         patch.set_alpha(0.55)
-    ax.set_title(f"{graph.name}: {row['n_edges']} edges; test span {row['on_map_share_test']:.1%} "
-                 f"on a strip\n({split.how}; grey: learn span, blue: test span)", fontsize=9)
+    ax.set_title(
+        f"{graph.name}: {row['n_edges']} edges; test span {row['on_map_share_test']:.1%} "
+        f"on a strip\n({split.how}; grey: learn span, blue: test span)",
+        fontsize=9,
+    )
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
@@ -221,19 +266,32 @@ def overlay_figure(graph: WalkGraph, split: Split, row: dict[str, Any], path: Pa
 def format_study(result: dict[str, Any]) -> str:
     """Markdown tables of :func:`ship_learned_maps` rows (``result["scenes"]``) and
     :func:`dut_study` (``result["dut"]``)."""
-    lines = ["| scene | split | learn / test tracks | edges | on a strip, learn span | "
-             "on a strip, test span | learn time [s] |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['scene']} | {r['split']} | {r['n_learn_tracks']} / {r['n_test_tracks']} | "
-              f"{r['n_edges']} | {r['on_map_share_learn']:.1%} | {r['on_map_share_test']:.1%} | "
-              f"{r['learn_s']:.2f} |" for r in result["scenes"]]
+    lines = [
+        "| scene | split | learn / test tracks | edges | on a strip, learn span | "
+        "on a strip, test span | learn time [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['scene']} | {r['split']} | {r['n_learn_tracks']} / {r['n_test_tracks']} | "
+        f"{r['n_edges']} | {r['on_map_share_learn']:.1%} | {r['on_map_share_test']:.1%} | "
+        f"{r['learn_s']:.2f} |"
+        for r in result["scenes"]
+    ]
     dut = result["dut"]
-    lines += ["", "DUT, held-out clips (4 folds): on a strip with heading agreement: learned "
-              f"{dut['on_map_share_test']['learned']:.1%}, hand-made "
-              f"{dut['on_map_share_test']['hand']:.1%}", "",
-              "| horizon [s] | n | LQR error hand [m] | LQR error learned [m] | ratio | "
-              "coverage hand | coverage learned |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "DUT, held-out clips (4 folds): on a strip with heading agreement: learned "
+        f"{dut['on_map_share_test']['learned']:.1%}, hand-made "
+        f"{dut['on_map_share_test']['hand']:.1%}",
+        "",
+        "| horizon [s] | n | LQR error hand [m] | LQR error learned [m] | ratio | "
+        "coverage hand | coverage learned |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for h, l in zip(dut["lqr"]["hand"], dut["lqr"]["learned"], strict=True):
-        lines.append(f"| {h['horizon_s']:g} | {h['n']} | {h['mean_euclidean']:.3f} | "
-                     f"{l['mean_euclidean']:.3f} | {l['mean_euclidean'] / h['mean_euclidean']:.3f} | "
-                     f"{h['coverage']:.3f} | {l['coverage']:.3f} |")
+        lines.append(
+            f"| {h['horizon_s']:g} | {h['n']} | {h['mean_euclidean']:.3f} | "
+            f"{l['mean_euclidean']:.3f} | {l['mean_euclidean'] / h['mean_euclidean']:.3f} | "
+            f"{h['coverage']:.3f} | {l['coverage']:.3f} |"
+        )
     return "\n".join(lines)

@@ -118,8 +118,9 @@ def ade_fde(measured: np.ndarray, predicted: np.ndarray) -> tuple[float, float]:
     return float(ade.mean()), float(fde.mean())
 
 
-def gaussian_mixture_nll(points: np.ndarray, means: np.ndarray, covs: np.ndarray,
-                         weights: np.ndarray) -> np.ndarray:
+def gaussian_mixture_nll(
+    points: np.ndarray, means: np.ndarray, covs: np.ndarray, weights: np.ndarray
+) -> np.ndarray:
     """Negative log-likelihood [nats] of 2-D points under Gaussian mixtures.
 
     Parameters
@@ -143,8 +144,13 @@ def gaussian_mixture_nll(points: np.ndarray, means: np.ndarray, covs: np.ndarray
     return -(zmax[:, 0] + np.log(np.exp(z - zmax).sum(axis=1)))
 
 
-def coverage(points: np.ndarray, means: np.ndarray, covs: np.ndarray,
-             confidence: float = 0.99, weights: np.ndarray | None = None) -> float:
+def coverage(
+    points: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    confidence: float = 0.99,
+    weights: np.ndarray | None = None,
+) -> float:
     """Fraction of points inside their ``confidence`` ellipse (chi2, 2 dof).
 
     With ``means (n, B, 2)``, ``covs (n, B, 2, 2)`` and ``weights (n, B)`` a point counts as
@@ -174,8 +180,9 @@ def strip_distances(graph: WalkGraph, points: np.ndarray) -> np.ndarray:
     return np.hypot(da, dl)
 
 
-def prune_to_track(prediction: Prediction, future: np.ndarray, graph: WalkGraph | None = None,
-                   *, tolerance: float = 0.25) -> Prediction:
+def prune_to_track(
+    prediction: Prediction, future: np.ndarray, graph: WalkGraph | None = None, *, tolerance: float = 0.25
+) -> Prediction:
     """The paper's pruning: drop the branches that take other turns than the measured track.
 
     Every branch gets a mismatch score, the mean over the measured future positions of the
@@ -200,8 +207,9 @@ def prune_to_track(prediction: Prediction, future: np.ndarray, graph: WalkGraph 
     if graph is not None and all(b.edges and set(b.edges) <= ids for b in prediction.branches):
         dist = strip_distances(graph, fut[fut_ok])
         cols = {e: i for i, e in enumerate(graph.edge_ids)}
-        scores = np.array([dist[:, [cols[e] for e in b.edges]].min(axis=1).mean()
-                           for b in prediction.branches])
+        scores = np.array(
+            [dist[:, [cols[e] for e in b.edges]].min(axis=1).mean() for b in prediction.branches]
+        )
     else:
         m = min(len(fut), prediction.horizon)
         steps = np.arange(1, m + 1)[fut_ok[:m]]
@@ -213,8 +221,11 @@ def prune_to_track(prediction: Prediction, future: np.ndarray, graph: WalkGraph 
     kept = [b for b, k in zip(prediction.branches, keep, strict=True) if k]
     w = np.array([b.weight for b in kept], float)
     w = w / w.sum() if w.sum() > 0 else np.full(len(kept), 1.0 / len(kept))
-    return Prediction(prediction.ts, prediction.horizon, tuple(
-        replace(b, weight=float(wi)) for b, wi in zip(kept, w, strict=True)))
+    return Prediction(
+        prediction.ts,
+        prediction.horizon,
+        tuple(replace(b, weight=float(wi)) for b, wi in zip(kept, w, strict=True)),
+    )
 
 
 # ---------------------------------------------------------------------------- per-horizon score
@@ -265,9 +276,17 @@ class HorizonScore:
         return asdict(self)
 
 
-def score_horizon(measured: np.ndarray, means: np.ndarray, covs: np.ndarray,
-                  weights: np.ndarray, *, horizon_s: float, ade_errors: np.ndarray | None = None,
-                  confidence: float = 0.99, union_coverage: bool = False) -> HorizonScore:
+def score_horizon(
+    measured: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    weights: np.ndarray,
+    *,
+    horizon_s: float,
+    ade_errors: np.ndarray | None = None,
+    confidence: float = 0.99,
+    union_coverage: bool = False,
+) -> HorizonScore:
     """Score the samples of one horizon.
 
     Parameters
@@ -294,10 +313,16 @@ def score_horizon(measured: np.ndarray, means: np.ndarray, covs: np.ndarray,
     else:
         cov_frac = coverage(measured, mean, cov, confidence)
     return HorizonScore(
-        horizon_s=float(horizon_s), n=int(len(err)), mean_error_x=float(me[0]),
-        mean_error_y=float(me[1]), l2=l2_error(err), mean_euclidean=mean_euclidean_error(err),
+        horizon_s=float(horizon_s),
+        n=int(len(err)),
+        mean_error_x=float(me[0]),
+        mean_error_y=float(me[1]),
+        l2=l2_error(err),
+        mean_euclidean=mean_euclidean_error(err),
         ade=float(np.mean(ade_errors)) if ade_errors is not None else float("nan"),
-        delta_f=delta_frobenius(err, cov), delta_lambda=delta_lambda(err, cov),
+        delta_f=delta_frobenius(err, cov),
+        delta_lambda=delta_lambda(err, cov),
         nll=float(gaussian_mixture_nll(measured, means, covs, wn).mean()),
-        coverage=cov_frac, confidence=float(confidence),
+        coverage=cov_frac,
+        confidence=float(confidence),
     )

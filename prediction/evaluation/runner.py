@@ -124,11 +124,11 @@ class EvaluationConfig:
         for h in self.horizons_s:
             k = check_positive("horizons_s", h) / ts
             if abs(k - round(k)) > 1e-6:
-                raise ParameterError(f"horizon {h} s must be a positive multiple of ts = "
-                                     f"{self.ts} s")
+                raise ParameterError(f"horizon {h} s must be a positive multiple of ts = {self.ts} s")
         if check_positive("stride_s", self.stride_s) < ts - 1e-9:
-            raise ParameterError(f"stride_s must be at least ts = {ts:g} s (start points are "
-                                 f"samples), got {self.stride_s!r}")
+            raise ParameterError(
+                f"stride_s must be at least ts = {ts:g} s (start points are samples), got {self.stride_s!r}"
+            )
         check_positive("min_history_s", self.min_history_s, allow_zero=True)
         check_positive("history_s", self.history_s)
         check_probability("confidence", self.confidence)
@@ -186,8 +186,9 @@ class StartPoints:
 
     def subset(self, mask: np.ndarray | slice) -> StartPoints:
         """The start points where ``mask`` is True (or those of a slice)."""
-        return StartPoints(self.track[mask], self.step[mask], self.states[mask],
-                           self.future_steps[mask], self.off_map[mask])
+        return StartPoints(
+            self.track[mask], self.step[mask], self.states[mask], self.future_steps[mask], self.off_map[mask]
+        )
 
 
 def off_map_mask(graph: WalkGraph, states: np.ndarray) -> np.ndarray:
@@ -210,17 +211,18 @@ def map_distance(graph: WalkGraph, points: np.ndarray, *, chunk: int = 4096) -> 
     pts = np.asarray(points, float).reshape(-1, 2)
     out = np.empty(len(pts))
     for c0 in range(0, len(pts), chunk):
-        d = pts[c0: c0 + chunk, None, :] - arr["p0"][None]
+        d = pts[c0 : c0 + chunk, None, :] - arr["p0"][None]
         along = np.einsum("nej,ej->ne", d, arr["direction"])
         lateral = arr["direction"][:, 0] * d[..., 1] - arr["direction"][:, 1] * d[..., 0]
         da = np.maximum(0.0, np.maximum(-hw - along, along - L - hw))
         dl = np.maximum(0.0, np.abs(lateral) - hw)
-        out[c0: c0 + chunk] = np.hypot(da, dl).min(axis=1)
+        out[c0 : c0 + chunk] = np.hypot(da, dl).min(axis=1)
     return out
 
 
-def start_points(tracks: Sequence[Track], config: EvaluationConfig,
-                 graph: WalkGraph | None = None) -> StartPoints:
+def start_points(
+    tracks: Sequence[Track], config: EvaluationConfig, graph: WalkGraph | None = None
+) -> StartPoints:
     """All start points of ``tracks`` with at least ``min(horizons)`` of future."""
     stride = max(1, round(config.stride_s / config.ts))
     first = round(config.min_history_s / config.ts)
@@ -232,17 +234,15 @@ def start_points(tracks: Sequence[Track], config: EvaluationConfig,
         st.append(ks)
     track = np.concatenate(ti).astype(int) if ti else np.zeros(0, int)
     step = np.concatenate(st).astype(int) if st else np.zeros(0, int)
-    states = (np.array([tracks[i].states[k] for i, k in zip(track, step, strict=True)])
-              .reshape(-1, 4))
-    future = np.array([len(tracks[i]) - 1 - k for i, k in zip(track, step, strict=True)],
-                      dtype=int)
-    off = off_map_mask(graph, states) if graph is not None and len(states) else np.zeros(
-        len(states), bool)
+    states = np.array([tracks[i].states[k] for i, k in zip(track, step, strict=True)]).reshape(-1, 4)
+    future = np.array([len(tracks[i]) - 1 - k for i, k in zip(track, step, strict=True)], dtype=int)
+    off = off_map_mask(graph, states) if graph is not None and len(states) else np.zeros(len(states), bool)
     return StartPoints(track, step, states, future, off)
 
 
-def predict_batch(predictor: Predictor, states: np.ndarray, horizon: int,
-                  histories: Sequence[np.ndarray] | None = None) -> list[Prediction]:
+def predict_batch(
+    predictor: Predictor, states: np.ndarray, horizon: int, histories: Sequence[np.ndarray] | None = None
+) -> list[Prediction]:
     """``predictor.predict_many`` when available, otherwise a loop over ``predict``, passing
     each start point's observed past positions (``history`` / ``histories``) when the predictor
     takes them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
@@ -251,13 +251,14 @@ def predict_batch(predictor: Predictor, states: np.ndarray, horizon: int,
             return predictor.predict_many(states, horizon=horizon, histories=histories)
         return predictor.predict_many(states, horizon=horizon)
     if histories is not None and accepts_keyword(predictor, "predict", "history"):
-        return [predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
-                for s, h in zip(states, histories, strict=True)]
+        return [
+            predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
+            for s, h in zip(states, histories, strict=True)
+        ]
     return [predictor.predict(s, horizon=horizon) for s in states]
 
 
-def _mode_prediction(pred: Prediction, mode: str, future: np.ndarray,
-                     graph: WalkGraph | None) -> Prediction:
+def _mode_prediction(pred: Prediction, mode: str, future: np.ndarray, graph: WalkGraph | None) -> Prediction:
     if mode == "pruned":
         return prune_to_track(pred, future, graph)
     if mode == "most_likely":
@@ -294,8 +295,12 @@ class Collected:
     @staticmethod
     def empty(m: int, like: Collected) -> Collected:
         """Uninitialised arrays for ``m`` start points, shaped and typed as ``like``'s."""
-        return Collected(*(np.empty((m, *getattr(like, f).shape[1:]), getattr(like, f).dtype)
-                           for f in ("means", "covs", "weights", "ade")))
+        return Collected(
+            *(
+                np.empty((m, *getattr(like, f).shape[1:]), getattr(like, f).dtype)
+                for f in ("means", "covs", "weights", "ade")
+            )
+        )
 
     def fill(self, start: int, part: Collected) -> None:
         """Copy ``part`` into start points ``start .. start + len(part) - 1``."""
@@ -306,13 +311,20 @@ class Collected:
     @staticmethod
     def concat(parts: Sequence[Collected]) -> Collected:
         """Stack the start points of several collections."""
-        return Collected(*(np.concatenate([getattr(p, f) for p in parts])
-                           for f in ("means", "covs", "weights", "ade")))
+        return Collected(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("means", "covs", "weights", "ade"))
+        )
 
 
-def collect(predictor: Predictor, tracks: Sequence[Track], sp: StartPoints,
-             config: EvaluationConfig, graph: WalkGraph | None, progress: bool,
-             desc: str = "predict") -> tuple[dict[str, Collected], float]:
+def collect(
+    predictor: Predictor,
+    tracks: Sequence[Track],
+    sp: StartPoints,
+    config: EvaluationConfig,
+    graph: WalkGraph | None,
+    progress: bool,
+    desc: str = "predict",
+) -> tuple[dict[str, Collected], float]:
     """Predict from every start point and keep, per mode, the branch Gaussians at the
     horizons (the ``max_branches`` most likely branches). Returns the collections and the
     prediction time [s]."""
@@ -322,35 +334,44 @@ def collect(predictor: Predictor, tracks: Sequence[Track], sp: StartPoints,
     H = int(hs.max())
     history = max(1, round(getattr(predictor, "history_s", config.history_s) / config.ts))
     m, nh, B = len(sp), len(hs), config.max_branches
-    out = {mode: Collected(np.zeros((m, nh, B, 2)), np.tile(np.eye(2), (m, nh, B, 1, 1)),
-                            np.zeros((m, B)), np.full((m, nh), np.nan)) for mode in config.modes}
+    out = {
+        mode: Collected(
+            np.zeros((m, nh, B, 2)),
+            np.tile(np.eye(2), (m, nh, B, 1, 1)),
+            np.zeros((m, B)),
+            np.full((m, nh), np.nan),
+        )
+        for mode in config.modes
+    }
     t_pred = 0.0
     with tqdm(total=m, desc=desc, disable=not progress, unit="start", leave=False) as bar:
         for c0 in range(0, m, config.chunk):
             sl = slice(c0, min(m, c0 + config.chunk))
             t0 = time.perf_counter()
-            hist = [tracks[sp.track[j]].xy[max(0, sp.step[j] - history): sp.step[j] + 1]
-                    for j in range(sl.start, sl.stop)]
+            hist = [
+                tracks[sp.track[j]].xy[max(0, sp.step[j] - history) : sp.step[j] + 1]
+                for j in range(sl.start, sl.stop)
+            ]
             preds = predict_batch(predictor, sp.states[sl], H, hist)
             t_pred += time.perf_counter() - t0
             for j, pred in zip(range(sl.start, sl.stop), preds, strict=True):
                 tr = tracks[sp.track[j]]
                 k = sp.step[j]
                 n_fut = min(H, int(sp.future_steps[j]))
-                future = tr.xy[k + 1: k + 1 + n_fut]
+                future = tr.xy[k + 1 : k + 1 + n_fut]
                 for mode in config.modes:
                     p = _mode_prediction(pred, mode, future, graph)
                     w = p.weights
                     order = np.argsort(-w, kind="stable")[:B]
                     nb = len(order)
-                    means = p.means[order][:, :, :2]          # (nb, H+1, 2)
+                    means = p.means[order][:, :, :2]  # (nb, H+1, 2)
                     covs = p.covs[order][:, :, :2, :2]
                     wk = w[order] / w[order].sum()
                     col = out[mode]
                     col.weights[j, :nb] = wk
                     col.means[j, :, :nb] = means[:, hs].transpose(1, 0, 2)
                     col.covs[j, :, :nb] = covs[:, hs].transpose(1, 0, 2, 3)
-                    merged = np.einsum("b,bkj->kj", wk, means[:, 1: n_fut + 1])
+                    merged = np.einsum("b,bkj->kj", wk, means[:, 1 : n_fut + 1])
                     d = np.hypot(*(future - merged).T)
                     csum = np.cumsum(d)
                     ok = hs <= n_fut
@@ -390,19 +411,41 @@ class EvaluationResult:
     meta: dict = field(default_factory=dict)
     start_report: StartPointReport | None = None
 
-    def select(self, *, mode: str = "pruned", subset: str = "all",
-               predictor: str | None = None) -> list[dict]:
+    def select(
+        self, *, mode: str = "pruned", subset: str = "all", predictor: str | None = None
+    ) -> list[dict]:
         """Rows of one mode and subset (and predictor)."""
-        return [r for r in self.rows if r["mode"] == mode and r["subset"] == subset
-                and (predictor is None or r["predictor"] == predictor)]
+        return [
+            r
+            for r in self.rows
+            if r["mode"] == mode
+            and r["subset"] == subset
+            and (predictor is None or r["predictor"] == predictor)
+        ]
 
-    def to_markdown(self, *, mode: str = "pruned", subset: str = "all",
-                    metrics: Sequence[str] = ("mean_euclidean", "l2", "ade", "delta_f",
-                                              "delta_lambda", "nll", "coverage")) -> str:
+    def to_markdown(
+        self,
+        *,
+        mode: str = "pruned",
+        subset: str = "all",
+        metrics: Sequence[str] = (
+            "mean_euclidean",
+            "l2",
+            "ade",
+            "delta_f",
+            "delta_lambda",
+            "nll",
+            "coverage",
+        ),
+    ) -> str:
         """A markdown table: one row per predictor and horizon."""
         head = ["predictor", "tau [s]", "n", "off-map"] + list(metrics)
-        lines = [f"**mode: {mode}, subset: {subset}**", "",
-                 "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines = [
+            f"**mode: {mode}, subset: {subset}**",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "---|" * len(head),
+        ]
         for r in self.select(mode=mode, subset=subset):
             vals = [r["predictor"], f"{r['horizon_s']:g}", str(r["n"]), str(r["n_off_map"])]
             vals += [_fmt(r[m]) for m in metrics]
@@ -424,11 +467,16 @@ class EvaluationResult:
     def write_json(self, path: str | Path) -> Path:
         """Rows, counts, runtimes and configuration as JSON."""
         p = Path(path)
-        data = {"n_tracks": self.n_tracks, "n_start_points": self.n_start_points,
-                "n_off_map": self.n_off_map, "runtime_s": self.runtime_s,
-                "config": asdict(self.config), "meta": self.meta,
-                "start_points": asdict(self.start_report) if self.start_report else None,
-                "rows": self.rows}
+        data = {
+            "n_tracks": self.n_tracks,
+            "n_start_points": self.n_start_points,
+            "n_off_map": self.n_off_map,
+            "runtime_s": self.runtime_s,
+            "config": asdict(self.config),
+            "meta": self.meta,
+            "start_points": asdict(self.start_report) if self.start_report else None,
+            "rows": self.rows,
+        }
         p.write_text(json.dumps(data, indent=1, default=_json_default) + "\n")
         return p
 
@@ -528,47 +576,64 @@ class StartPointReport:
 
     def summary(self) -> str:
         """One paragraph of counts (what was excluded, and why)."""
-        text = (f"{self.n_tracks} tracks ({self.n_tracks_without_start} too short for a start "
-                f"point), {self.n_start_points} start points, {self.n_scored} scored; "
-                f"{self.n_off_map} off the map within the limit")
+        text = (
+            f"{self.n_tracks} tracks ({self.n_tracks_without_start} too short for a start "
+            f"point), {self.n_start_points} start points, {self.n_scored} scored; "
+            f"{self.n_off_map} off the map within the limit"
+        )
         if self.n_skipped_off_map:
             text += f" ({self.n_skipped_off_map} skipped)"
         if self.max_off_map_m is not None:
-            text += (f"; {self.n_far_off_map} farther than max_off_map_m = "
-                     f"{self.max_off_map_m:g} m from every strip excluded")
+            text += (
+                f"; {self.n_far_off_map} farther than max_off_map_m = "
+                f"{self.max_off_map_m:g} m from every strip excluded"
+            )
         if self.n_far_tracks:
             more = self.n_far_tracks - len(self.far_tracks)
-            text += (f", among them every start point of {self.n_far_tracks} tracks ("
-                     + ", ".join(self.far_tracks) + (f" and {more} more" if more else "") + ")")
+            text += (
+                f", among them every start point of {self.n_far_tracks} tracks ("
+                + ", ".join(self.far_tracks)
+                + (f" and {more} more" if more else "")
+                + ")"
+            )
         if self.unscored_horizons_s:
-            text += ("; horizons reached by fewer than 2 start points (not scored): "
-                     + ", ".join(f"{h:g} s" for h in self.unscored_horizons_s))
+            text += "; horizons reached by fewer than 2 start points (not scored): " + ", ".join(
+                f"{h:g} s" for h in self.unscored_horizons_s
+            )
         return text
 
 
-def _check_inputs(tracks: Sequence[Track], predictors: dict[str, Predictor],
-                  config: EvaluationConfig) -> None:
+def _check_inputs(
+    tracks: Sequence[Track], predictors: dict[str, Predictor], config: EvaluationConfig
+) -> None:
     """ParameterError for mismatched sampling or no predictor; DataError for no track or a
     track with non-finite values."""
     if not predictors:
         raise ParameterError("predictors must hold at least one predictor, got none")
     for name, p in predictors.items():
         if abs(float(p.ts) - config.ts) > 1e-9:
-            raise ParameterError(f"predictor '{name}' has ts = {p.ts} s, the evaluation "
-                                 f"{config.ts} s")
+            raise ParameterError(f"predictor '{name}' has ts = {p.ts} s, the evaluation {config.ts} s")
     if not len(tracks):
         raise DataError("no track to evaluate: the track list is empty")
     for tr in tracks:
         if len(tr) > 1 and abs(tr.ts - config.ts) > 1e-6:
-            raise ParameterError(f"tracks are sampled at {tr.ts} s (track '{tr.id}'), the "
-                                 f"evaluation at {config.ts} s: load them with ts={config.ts}")
-        ok = (np.isfinite(tr.t) & np.isfinite(tr.xy).all(axis=1) & np.isfinite(tr.speed)
-              & np.isfinite(tr.heading))
+            raise ParameterError(
+                f"tracks are sampled at {tr.ts} s (track '{tr.id}'), the "
+                f"evaluation at {config.ts} s: load them with ts={config.ts}"
+            )
+        ok = (
+            np.isfinite(tr.t)
+            & np.isfinite(tr.xy).all(axis=1)
+            & np.isfinite(tr.speed)
+            & np.isfinite(tr.heading)
+        )
         if not ok.all():
             k = int(np.argmin(ok))
-            raise DataError(f"track '{tr.id}' sample {k} (t = {tr.t[k]:g} s) has a non-finite "
-                            f"time, position, speed or heading: expected finite values (the "
-                            f"loaders drop such samples)")
+            raise DataError(
+                f"track '{tr.id}' sample {k} (t = {tr.t[k]:g} s) has a non-finite "
+                f"time, position, speed or heading: expected finite values (the "
+                f"loaders drop such samples)"
+            )
 
 
 def _no_start_error(tracks: Sequence[Track], config: EvaluationConfig) -> DataError:
@@ -578,11 +643,13 @@ def _no_start_error(tracks: Sequence[Track], config: EvaluationConfig) -> DataEr
         f"no start point to score: the shortest horizon {h:g} s after min_history_s = "
         f"{config.min_history_s:g} s of past needs a track lasting at least "
         f"{h + config.min_history_s:g} s; the longest of the {len(tracks)} tracks, "
-        f"'{longest.id}', lasts {longest.duration if len(longest) else 0.0:.2f} s")
+        f"'{longest.id}', lasts {longest.duration if len(longest) else 0.0:.2f} s"
+    )
 
 
-def _far_mask(sp: StartPoints, tracks: Sequence[Track], config: EvaluationConfig,
-              graph: WalkGraph | None) -> np.ndarray:
+def _far_mask(
+    sp: StartPoints, tracks: Sequence[Track], config: EvaluationConfig, graph: WalkGraph | None
+) -> np.ndarray:
     """Start points beyond ``max_off_map_m`` of every strip; DataError when all are."""
     if graph is None or config.max_off_map_m is None:
         return np.zeros(len(sp), bool)
@@ -594,12 +661,14 @@ def _far_mask(sp: StartPoints, tracks: Sequence[Track], config: EvaluationConfig
             f"no start point to score: all {len(sp)} start points of {len(np.unique(sp.track))} "
             f"tracks lie farther than max_off_map_m = {config.max_off_map_m:g} m from every "
             f"strip of map '{graph.name}' (nearest: {dist[j]:.4g} m, track "
-            f"'{tracks[sp.track[j]].id}'): expected tracks in the map's frame, in metres")
+            f"'{tracks[sp.track[j]].id}'): expected tracks in the map's frame, in metres"
+        )
     return far
 
 
-def select_start_points(tracks: Sequence[Track], config: EvaluationConfig,
-                        graph: WalkGraph | None = None) -> tuple[StartPoints, StartPointReport]:
+def select_start_points(
+    tracks: Sequence[Track], config: EvaluationConfig, graph: WalkGraph | None = None
+) -> tuple[StartPoints, StartPointReport]:
     """The start points :func:`evaluate` scores, and the report of those it excludes.
 
     Raises
@@ -622,18 +691,31 @@ def select_start_points(tracks: Sequence[Track], config: EvaluationConfig,
     if config.off_map == "skip":
         sp = sp.subset(~sp.off_map)
         if not len(sp):
-            raise DataError(f"no start point to score: all {n_off} start points within "
-                            f"max_off_map_m are off the map and off_map='skip'")
+            raise DataError(
+                f"no start point to score: all {n_off} start points within "
+                f"max_off_map_m are off the map and off_map='skip'"
+            )
     reached = [(sp.future_steps >= k).sum() for k in config.horizon_steps]
     unscored = tuple(float(h) for h, n in zip(config.horizons_s, reached, strict=True) if n < 2)
     if len(unscored) == len(config.horizons_s):
-        raise DataError(f"no start point to score: fewer than 2 of the {len(sp)} start points "
-                        f"have a sample at any horizon (horizons {list(config.horizons_s)} s, "
-                        f"longest future {sp.future_steps.max() * config.ts:.2f} s)")
+        raise DataError(
+            f"no start point to score: fewer than 2 of the {len(sp)} start points "
+            f"have a sample at any horizon (horizons {list(config.horizons_s)} s, "
+            f"longest future {sp.future_steps.max() * config.ts:.2f} s)"
+        )
     report = StartPointReport(
-        len(tracks), int((n_start == 0).sum()), len(sp_all),
-        config.max_off_map_m if graph is not None else None, int(far.sum()), len(far_tracks),
-        tuple(far_tracks[:MAX_LISTED]), n_off, n_off - int(sp.off_map.sum()), len(sp), unscored)
+        len(tracks),
+        int((n_start == 0).sum()),
+        len(sp_all),
+        config.max_off_map_m if graph is not None else None,
+        int(far.sum()),
+        len(far_tracks),
+        tuple(far_tracks[:MAX_LISTED]),
+        n_off,
+        n_off - int(sp.off_map.sum()),
+        len(sp),
+        unscored,
+    )
     return sp, report
 
 
@@ -678,25 +760,33 @@ def evaluate(
     _check_inputs(tracks, predictors, config)
     sp, report = select_start_points(tracks, config, graph)
     subsets = subsets if subsets is not None else default_subsets(tracks)
-    sub_masks = {name: (np.ones(len(sp), bool) if f is None else
-                        np.array([bool(f(tracks[i])) for i in sp.track], bool))
-                 for name, f in subsets.items()}
+    sub_masks = {
+        name: (
+            np.ones(len(sp), bool) if f is None else np.array([bool(f(tracks[i])) for i in sp.track], bool)
+        )
+        for name, f in subsets.items()
+    }
     if config.start_subsets:
         sub_masks.update(start_subsets(sp, graph is not None))
     scored = {name: _scored_indices(name, sp, config) for name in predictors}
     starts = {name: sp.subset(_mask(idx, len(sp))) for name, idx in scored.items()}
-    collected = collect_all(tracks, predictors, starts, config, graph, progress=progress,
-                            executor=executor)
+    collected = collect_all(tracks, predictors, starts, config, graph, progress=progress, executor=executor)
     runtime = {}
     for name, res in collected.items():
         runtime[name] = res.seconds
         runtime[f"{name}_ms"] = 1000.0 * res.seconds / max(1, len(starts[name]))
     fallbacks = {n: r.n_fallback for n, r in collected.items() if r.n_fallback is not None}
-    rows = _score_all(tracks, sp, {n: (collected[n].modes, scored[n]) for n in predictors},
-                      sub_masks, config)
-    return EvaluationResult(rows, len(tracks), report.n_start_points, report.n_off_map, runtime,
-                            config, meta={"fallback_to_cv": fallbacks} if fallbacks else {},
-                            start_report=report)
+    rows = _score_all(tracks, sp, {n: (collected[n].modes, scored[n]) for n in predictors}, sub_masks, config)
+    return EvaluationResult(
+        rows,
+        len(tracks),
+        report.n_start_points,
+        report.n_off_map,
+        runtime,
+        config,
+        meta={"fallback_to_cv": fallbacks} if fallbacks else {},
+        start_report=report,
+    )
 
 
 def _scored_indices(name: str, sp: StartPoints, config: EvaluationConfig) -> np.ndarray:
@@ -712,9 +802,13 @@ def _mask(idx: np.ndarray, n: int) -> np.ndarray:
     return np.isin(np.arange(n), idx)
 
 
-def _score_all(tracks: Sequence[Track], sp: StartPoints,
-               collected: dict[str, tuple[dict[str, Collected], np.ndarray]],
-               sub_masks: dict[str, np.ndarray], config: EvaluationConfig) -> list[dict]:
+def _score_all(
+    tracks: Sequence[Track],
+    sp: StartPoints,
+    collected: dict[str, tuple[dict[str, Collected], np.ndarray]],
+    sub_masks: dict[str, np.ndarray],
+    config: EvaluationConfig,
+) -> list[dict]:
     """Rows of every predictor (on its start points: ``collected`` holds its collections and
     their indices in ``sp``), then the paired rows: every full-size predictor on each capped
     predictor's start points."""
@@ -731,8 +825,9 @@ def _score_all(tracks: Sequence[Track], sp: StartPoints,
         for name in full:
             col = {m: c.subset(idx) for m, c in collected[name][0].items()}
             for sub, smask in sub_masks.items():
-                rows += score_rows(name, col, tracks, sp_c, config,
-                                   subset=f"{sub} [{capped} starts]", mask=smask[idx])
+                rows += score_rows(
+                    name, col, tracks, sp_c, config, subset=f"{sub} [{capped} starts]", mask=smask[idx]
+                )
     return rows
 
 
@@ -768,8 +863,9 @@ class _TaskData:
     starts: dict[str, StartPoints]
 
 
-def _collect_task(item: tuple[str, int, int], data: _TaskData
-                  ) -> tuple[dict[str, Collected], float, int | None]:
+def _collect_task(
+    item: tuple[str, int, int], data: _TaskData
+) -> tuple[dict[str, Collected], float, int | None]:
     """One task of :func:`collect_all`: predictor ``name``'s start points ``start .. stop - 1``
     collected; the collections, the prediction time [s] and the fallbacks counted."""
     name, start, stop = item
@@ -781,10 +877,16 @@ def _collect_task(item: tuple[str, int, int], data: _TaskData
     return cols, seconds, None if before is None or after is None else int(after) - int(before)
 
 
-def collect_all(tracks: Sequence[Track], predictors: dict[str, Predictor],
-                starts: dict[str, StartPoints], config: EvaluationConfig,
-                graph: WalkGraph | None, *, progress: bool = True,
-                executor: TaskExecutor | None = None) -> dict[str, Collection]:
+def collect_all(
+    tracks: Sequence[Track],
+    predictors: dict[str, Predictor],
+    starts: dict[str, StartPoints],
+    config: EvaluationConfig,
+    graph: WalkGraph | None,
+    *,
+    progress: bool = True,
+    executor: TaskExecutor | None = None,
+) -> dict[str, Collection]:
     """:func:`collect` of every predictor at its start points, split into independent tasks.
 
     One task per predictor and chunk of ``config.chunk`` start points (the chunks of
@@ -804,16 +906,22 @@ def collect_all(tracks: Sequence[Track], predictors: dict[str, Predictor],
     """
     from tqdm.auto import tqdm
 
-    items = [(name, c0, min(len(starts[name]), c0 + config.chunk)) for name in predictors
-             for c0 in range(0, max(1, len(starts[name])), config.chunk)]
+    items = [
+        (name, c0, min(len(starts[name]), c0 + config.chunk))
+        for name in predictors
+        for c0 in range(0, max(1, len(starts[name])), config.chunk)
+    ]
     data = _TaskData(tracks, graph, config, dict(predictors), dict(starts))
-    out = {name: Collection({}, 0.0, getattr(p, "n_fallback", None))
-           for name, p in predictors.items()}
+    out = {name: Collection({}, 0.0, getattr(p, "n_fallback", None)) for name, p in predictors.items()}
     runner = executor if executor is not None else SerialExecutor()
-    with tqdm(total=sum(len(s) for s in starts.values()), desc="predict", disable=not progress,
-              unit="start", leave=False) as bar:
-        for i, (cols, seconds, n_fallback) in runner.map_unordered(_collect_task, items,
-                                                                   shared=data):
+    with tqdm(
+        total=sum(len(s) for s in starts.values()),
+        desc="predict",
+        disable=not progress,
+        unit="start",
+        leave=False,
+    ) as bar:
+        for i, (cols, seconds, n_fallback) in runner.map_unordered(_collect_task, items, shared=data):
             name, start, stop = items[i]
             res = out[name]
             for mode, col in cols.items():
@@ -840,9 +948,16 @@ def measured_at(tracks: Sequence[Track], sp: StartPoints, steps: int) -> np.ndar
     return out
 
 
-def score_rows(name: str, collected: dict[str, Collected], tracks: Sequence[Track],
-               sp: StartPoints, config: EvaluationConfig, *, subset: str = "all",
-               mask: np.ndarray | None = None) -> list[dict]:
+def score_rows(
+    name: str,
+    collected: dict[str, Collected],
+    tracks: Sequence[Track],
+    sp: StartPoints,
+    config: EvaluationConfig,
+    *,
+    subset: str = "all",
+    mask: np.ndarray | None = None,
+) -> list[dict]:
     """Result rows (every mode and horizon) of collected predictions at start points ``sp``."""
     rows = []
     mask = np.ones(len(sp), bool) if mask is None else mask
@@ -852,12 +967,25 @@ def score_rows(name: str, collected: dict[str, Collected], tracks: Sequence[Trac
             continue
         fut = measured_at(tracks, sp.subset(ok), int(k))
         for mode, col in collected.items():
-            score = score_horizon(fut, col.means[ok, h_i], col.covs[ok, h_i], col.weights[ok],
-                                  horizon_s=h_s, ade_errors=col.ade[ok, h_i],
-                                  confidence=config.confidence,
-                                  union_coverage=mode != "most_likely")
-            rows.append({"predictor": name, "mode": mode, "subset": subset, **score.as_dict(),
-                         "n_off_map": int(sp.off_map[ok].sum())})
+            score = score_horizon(
+                fut,
+                col.means[ok, h_i],
+                col.covs[ok, h_i],
+                col.weights[ok],
+                horizon_s=h_s,
+                ade_errors=col.ade[ok, h_i],
+                confidence=config.confidence,
+                union_coverage=mode != "most_likely",
+            )
+            rows.append(
+                {
+                    "predictor": name,
+                    "mode": mode,
+                    "subset": subset,
+                    **score.as_dict(),
+                    "n_off_map": int(sp.off_map[ok].sum()),
+                }
+            )
     return rows
 
 
@@ -870,9 +998,13 @@ model, so the LQR rows score the LQR model at every start point; ``rl`` falls ba
 velocity off its grid (counted in ``EvaluationResult.meta["fallback_to_cv"]``)."""
 
 
-def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
-                     options: PredictorOptions | None = None,
-                     **overrides: Any) -> dict[str, Predictor]:
+def build_predictors(
+    names: Iterable[str],
+    graph: WalkGraph | None,
+    *,
+    options: PredictorOptions | None = None,
+    **overrides: Any,
+) -> dict[str, Predictor]:
     """Predictors by name from :data:`prediction.registry.PREDICTORS` (``lqr``,
     ``lqr-relinearised``, ``cv``, ``imm``, ``rl``) with the evaluation protocol's options.
 
@@ -905,8 +1037,9 @@ def build_predictors(names: Iterable[str], graph: WalkGraph | None, *,
 
 
 # ---------------------------------------------------------------------------- ETH/UCY check
-def constant_velocity_benchmark(root: str | Path | None = None, *,
-                                protocol: str = "schoeller") -> dict[str, tuple[float, float]]:
+def constant_velocity_benchmark(
+    root: str | Path | None = None, *, protocol: str = "schoeller"
+) -> dict[str, tuple[float, float]]:
     """Constant-velocity ADE/FDE [m] on the five ETH/UCY test scenes (8 observed, 12
     predicted samples at 0.4 s, leave-one-scene-out test files), plus their mean (key
     ``"mean"``).
@@ -923,14 +1056,13 @@ def constant_velocity_benchmark(root: str | Path | None = None, *,
     cv = ConstantVelocityPredictor(ETH_UCY_BENCHMARK_DT, 0.0)
     res: dict[str, tuple[float, float]] = {}
     for scene, files in ETH_UCY_SCENES.items():
-        obs, fut = zip(*(eth_ucy_windows(f, root=root, protocol=protocol) for f in files),
-                       strict=True)
+        obs, fut = zip(*(eth_ucy_windows(f, root=root, protocol=protocol) for f in files), strict=True)
         obs, fut = np.concatenate(obs), np.concatenate(fut)
         d = obs[:, -1] - obs[:, -2]
-        states = np.column_stack([obs[:, -1], np.hypot(d[:, 0], d[:, 1]) / ETH_UCY_BENCHMARK_DT,
-                                  np.arctan2(d[:, 1], d[:, 0])])
-        pred = np.array([cv.predict(s, horizon=fut.shape[1]).branches[0].means[1:, :2]
-                         for s in states])
+        states = np.column_stack(
+            [obs[:, -1], np.hypot(d[:, 0], d[:, 1]) / ETH_UCY_BENCHMARK_DT, np.arctan2(d[:, 1], d[:, 0])]
+        )
+        pred = np.array([cv.predict(s, horizon=fut.shape[1]).branches[0].means[1:, :2] for s in states])
         res[scene] = ade_fde(fut, pred)
     res["mean"] = tuple(np.mean([res[s] for s in ETH_UCY_SCENES], axis=0).tolist())
     return res

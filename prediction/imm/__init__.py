@@ -18,9 +18,19 @@ from prediction.imm.sets import imm_params, imm_set, imm_set_names, imm_turn_pri
 from prediction.imm.tracker import PedestrianTracker, TrackerBank
 
 __all__ = [
-    "GROUPS", "EvidenceState", "ModeEvidence",
-    "free_moments", "startup_schedule",
-    "IMMParams", "IMMPredictor", "TurnPriors",
-    "imm_params", "imm_set", "imm_set_names", "imm_turn_priors", "save_imm_set",
-    "PedestrianTracker", "TrackerBank",
+    "GROUPS",
+    "EvidenceState",
+    "ModeEvidence",
+    "free_moments",
+    "startup_schedule",
+    "IMMParams",
+    "IMMPredictor",
+    "TurnPriors",
+    "imm_params",
+    "imm_set",
+    "imm_set_names",
+    "imm_turn_priors",
+    "save_imm_set",
+    "PedestrianTracker",
+    "TrackerBank",
 ]

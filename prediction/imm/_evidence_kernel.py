@@ -28,8 +28,7 @@ def _strip_distance(px, py, p0, dirs, length, hw, e):
 
 
 @njit(cache=True, fastmath=False)
-def _graph_update(q, i, px, py, phi, moving, ll_walk, c, p0, dirs, length, hw, heading, a_buf,
-                  d_buf):
+def _graph_update(q, i, px, py, phi, moving, ll_walk, c, p0, dirs, length, hw, heading, a_buf, d_buf):
     """The graph mode of row ``i`` at position ``(px, py)`` [m] walking at heading ``phi``
     [rad]: updates the strip weights ``q[i]`` in place and returns the graph mode's
     log-likelihood."""
@@ -68,8 +67,7 @@ def _graph_update(q, i, px, py, phi, moving, ll_walk, c, p0, dirs, length, hw, h
 
 
 @njit(cache=True, fastmath=False)
-def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length, hw, heading,
-              a_buf, d_buf):
+def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length, hw, heading, a_buf, d_buf):
     """One filter step of row ``i`` (in place). ``c``: constants (see :func:`constants`)."""
     w = np.zeros(3)
     for b in range(3):
@@ -86,8 +84,23 @@ def _row_step(log_w, q, ms, nobs, i, px, py, vx, vy, trans, c, p0, dirs, length,
         z = (speed - v_map) / spread
         ll_walk = -0.5 * z * z - math.log(math.sqrt(2.0 * math.pi) * spread)
         uni = -math.log(2.0 * math.pi)
-        ll_graph = _graph_update(q, i, px, py, math.atan2(vy, vx), speed >= v_move, ll_walk, c,
-                                 p0, dirs, length, hw, heading, a_buf, d_buf)
+        ll_graph = _graph_update(
+            q,
+            i,
+            px,
+            py,
+            math.atan2(vy, vx),
+            speed >= v_move,
+            ll_walk,
+            c,
+            p0,
+            dirs,
+            length,
+            hw,
+            heading,
+            a_buf,
+            d_buf,
+        )
         if math.isfinite(ms[i]):
             ms[i] = ms[i] + alpha * (speed - ms[i])
         else:
@@ -109,13 +122,30 @@ def filter_step(log_w, q, ms, nobs, rows, pos, vel, trans, c, p0, dirs, length, 
     a_buf = np.empty(q.shape[1])
     d_buf = np.empty(q.shape[1])
     for j in range(rows.shape[0]):
-        _row_step(log_w, q, ms, nobs, rows[j], pos[j, 0], pos[j, 1], vel[j, 0], vel[j, 1],
-                  trans, c, p0, dirs, length, hw, heading, a_buf, d_buf)
+        _row_step(
+            log_w,
+            q,
+            ms,
+            nobs,
+            rows[j],
+            pos[j, 0],
+            pos[j, 1],
+            vel[j, 0],
+            vel[j, 1],
+            trans,
+            c,
+            p0,
+            dirs,
+            length,
+            hw,
+            heading,
+            a_buf,
+            d_buf,
+        )
 
 
 @njit(cache=True, fastmath=False)
-def filter_history(log_w, q, ms, nobs, pos, first, window, ts, trans, c, p0, dirs, length, hw,
-                   heading):
+def filter_history(log_w, q, ms, nobs, pos, first, window, ts, trans, c, p0, dirs, length, hw, heading):
     """The loop of :meth:`ModeEvidence.run` over right-aligned histories ``pos (m, n, 2)``
     whose row ``i`` starts at sample ``first[i]``."""
     m, n = pos.shape[0], pos.shape[1]
@@ -130,5 +160,23 @@ def filter_history(log_w, q, ms, nobs, pos, first, window, ts, trans, c, p0, dir
             if k - window >= first[i]:
                 vx = (pos[i, k, 0] - pos[i, k - window, 0]) / (window * ts)
                 vy = (pos[i, k, 1] - pos[i, k - window, 1]) / (window * ts)
-            _row_step(log_w, q, ms, nobs, i, pos[i, k, 0], pos[i, k, 1], vx, vy, trans, c, p0,
-                      dirs, length, hw, heading, a_buf, d_buf)
+            _row_step(
+                log_w,
+                q,
+                ms,
+                nobs,
+                i,
+                pos[i, k, 0],
+                pos[i, k, 1],
+                vx,
+                vy,
+                trans,
+                c,
+                p0,
+                dirs,
+                length,
+                hw,
+                heading,
+                a_buf,
+                d_buf,
+            )

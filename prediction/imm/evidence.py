@@ -75,8 +75,7 @@ class EvidenceState:
 
     def copy(self) -> EvidenceState:
         """An independent copy."""
-        return EvidenceState(self.log_w.copy(), self.q.copy(), self.mean_speed.copy(),
-                             self.n_obs.copy())
+        return EvidenceState(self.log_w.copy(), self.q.copy(), self.mean_speed.copy(), self.n_obs.copy())
 
 
 class ModeEvidence:
@@ -112,14 +111,30 @@ class ModeEvidence:
         stay = 1.0 - p.switch_prob
         self._transition = np.full((3, 3), p.switch_prob / 2.0) + np.eye(3) * (stay - p.switch_prob / 2)
         self._log_prior = np.log([p.prior_stand, p.prior_free, 1.0 - p.prior_stand - p.prior_free])
-        self._consts = np.array([p.evidence_weight, self._log_half_normal, self._var_stand,
-                                 p.map_speed, p.walking_speed_spread, p.moving_speed,
-                                 p.heading_concentration, self._log_vm_norm, p.strip_gate,
-                                 p.edge_mixing, min(1.0, p.ts / SPEED_TIME_CONSTANT),
-                                 GATE_CUT, Q_CUT])
-        self._geometry = (np.ascontiguousarray(self._p0), np.ascontiguousarray(self._dir),
-                          np.ascontiguousarray(self._len), np.ascontiguousarray(self._hw),
-                          np.ascontiguousarray(self._heading))
+        self._consts = np.array(
+            [
+                p.evidence_weight,
+                self._log_half_normal,
+                self._var_stand,
+                p.map_speed,
+                p.walking_speed_spread,
+                p.moving_speed,
+                p.heading_concentration,
+                self._log_vm_norm,
+                p.strip_gate,
+                p.edge_mixing,
+                min(1.0, p.ts / SPEED_TIME_CONSTANT),
+                GATE_CUT,
+                Q_CUT,
+            ]
+        )
+        self._geometry = (
+            np.ascontiguousarray(self._p0),
+            np.ascontiguousarray(self._dir),
+            np.ascontiguousarray(self._len),
+            np.ascontiguousarray(self._hw),
+            np.ascontiguousarray(self._heading),
+        )
 
     # ------------------------------------------------------------------ geometry
     def strip_distance(self, points: np.ndarray) -> np.ndarray:
@@ -146,18 +161,28 @@ class ModeEvidence:
         """Prior state of pedestrians first seen at ``positions (m, 2)`` [m]."""
         m = len(positions)
         q, _ = self._location_prior(self.strip_distance(positions))
-        return EvidenceState(np.tile(self._log_prior, (m, 1)), q, np.full(m, np.nan),
-                             np.zeros(m, dtype=np.int64))
+        return EvidenceState(
+            np.tile(self._log_prior, (m, 1)), q, np.full(m, np.nan), np.zeros(m, dtype=np.int64)
+        )
 
-    def step(self, st: EvidenceState, rows: np.ndarray, positions: np.ndarray,
-             velocities: np.ndarray) -> None:
+    def step(
+        self, st: EvidenceState, rows: np.ndarray, positions: np.ndarray, velocities: np.ndarray
+    ) -> None:
         """One time step, in place, for the pedestrians ``rows`` with positions ``(r, 2)`` and
         velocity observations ``(r, 2)`` (NaN: no observation, prediction only)."""
         if self.backend == "numba":
-            self._kern.filter_step(st.log_w, st.q, st.mean_speed, st.n_obs,
-                                   np.asarray(rows, np.int64), np.asarray(positions, float),
-                                   np.asarray(velocities, float), self._transition,
-                                   self._consts, *self._geometry)
+            self._kern.filter_step(
+                st.log_w,
+                st.q,
+                st.mean_speed,
+                st.n_obs,
+                np.asarray(rows, np.int64),
+                np.asarray(positions, float),
+                np.asarray(velocities, float),
+                self._transition,
+                self._consts,
+                *self._geometry,
+            )
             return
         w = np.exp(st.log_w[rows]) @ self._transition
         ok = np.isfinite(velocities).all(axis=1) & np.isfinite(positions).all(axis=1)
@@ -166,22 +191,26 @@ class ModeEvidence:
             log_w[ok] = self._update(st, rows[ok], log_w[ok], positions[ok], velocities[ok])
         st.log_w[rows] = log_w - logsumexp(log_w, axis=1, keepdims=True)
 
-    def _update(self, st: EvidenceState, rows: np.ndarray, log_w: np.ndarray, pos: np.ndarray,
-                z: np.ndarray) -> np.ndarray:
+    def _update(
+        self, st: EvidenceState, rows: np.ndarray, log_w: np.ndarray, pos: np.ndarray, z: np.ndarray
+    ) -> np.ndarray:
         """Bayes' rule for one velocity observation ``z (r, 2)`` at positions ``pos (r, 2)``:
         returns the updated (unnormalised) log-weights and updates ``q`` in place."""
         p = self.params
         g = p.evidence_weight
         speed = np.hypot(z[:, 0], z[:, 1])
         ll_stand = self._log_half_normal - 0.5 * speed**2 / self._var_stand
-        ll_walk = (-0.5 * ((speed - p.map_speed) / p.walking_speed_spread) ** 2
-                   - math.log(math.sqrt(2 * math.pi) * p.walking_speed_spread))
+        ll_walk = -0.5 * ((speed - p.map_speed) / p.walking_speed_spread) ** 2 - math.log(
+            math.sqrt(2 * math.pi) * p.walking_speed_spread
+        )
         moving = speed >= p.moving_speed
         phi = np.arctan2(z[:, 1], z[:, 0])
         uniform = -math.log(2 * math.pi)
-        ll_dir = np.where(moving[:, None],
-                          p.heading_concentration * np.cos(phi[:, None] - self._heading[None])
-                          - self._log_vm_norm, uniform)
+        ll_dir = np.where(
+            moving[:, None],
+            p.heading_concentration * np.cos(phi[:, None] - self._heading[None]) - self._log_vm_norm,
+            uniform,
+        )
         dist = self.strip_distance(pos)
         ll_edge = ll_walk[:, None] + ll_dir - 0.5 * (dist / p.strip_gate) ** 2
         q_loc, near = self._location_prior(dist)
@@ -214,21 +243,30 @@ class ModeEvidence:
         """
         m = len(histories)
         w = self.params.window_steps
-        hist = [np.empty((0, 2)) if h is None else np.asarray(h, float).reshape(-1, 2)
-                for h in histories]
+        hist = [np.empty((0, 2)) if h is None else np.asarray(h, float).reshape(-1, 2) for h in histories]
         n = max([len(h) for h in hist] + [1])
         pos = np.full((m, n, 2), np.nan)
         for i, h in enumerate(hist):
             if len(h):
-                pos[i, n - len(h):] = h
+                pos[i, n - len(h) :] = h
         first = np.array([n - len(h) + _first_finite_row(h) for h in hist])
         states = np.asarray(states, float)
         start_xy = np.array([_first_finite(h) for h in hist]).reshape(m, 2)
         st = self.initial(np.where(np.isfinite(start_xy), start_xy, states[:, :2]))
         if self.backend == "numba":
-            self._kern.filter_history(st.log_w, st.q, st.mean_speed, st.n_obs, pos,
-                                      first.astype(np.int64), w, self.params.ts,
-                                      self._transition, self._consts, *self._geometry)
+            self._kern.filter_history(
+                st.log_w,
+                st.q,
+                st.mean_speed,
+                st.n_obs,
+                pos,
+                first.astype(np.int64),
+                w,
+                self.params.ts,
+                self._transition,
+                self._consts,
+                *self._geometry,
+            )
             self.observe_state_if_blind(st, states)
             return st
         for k in range(1, n):

@@ -21,8 +21,15 @@ from prediction._kernel import HAVE_NUMBA, njit
 from prediction.imm.params import IMMParams
 
 
-def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.ndarray, ts: float,
-                 horizon: int, *, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+def free_moments(
+    states: np.ndarray,
+    cov0: np.ndarray,
+    accel_noise: float | np.ndarray,
+    ts: float,
+    horizon: int,
+    *,
+    backend: str = "auto",
+) -> tuple[np.ndarray, np.ndarray]:
     """Constant-velocity means ``(m, H+1, 4)`` and covariances ``(m, H+1, 4, 4)``.
 
     Parameters
@@ -39,9 +46,13 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.n
     m = len(states)
     q_rows = np.ascontiguousarray(np.broadcast_to(np.asarray(accel_noise, float), (m,)))
     if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
-        return _free_kernel(np.ascontiguousarray(states, dtype=float),
-                            np.ascontiguousarray(cov0, dtype=float), q_rows, float(ts),
-                            int(horizon))
+        return _free_kernel(
+            np.ascontiguousarray(states, dtype=float),
+            np.ascontiguousarray(cov0, dtype=float),
+            q_rows,
+            float(ts),
+            int(horizon),
+        )
     t = ts * np.arange(horizon + 1)
     v, th = states[:, 2], states[:, 3]
     c, s = np.cos(th), np.sin(th)
@@ -63,12 +74,12 @@ def free_moments(states: np.ndarray, cov0: np.ndarray, accel_noise: float | np.n
     eye = np.eye(2)
     q = q_rows[:, None, None, None]
     covs = np.empty((m, horizon + 1, 4, 4))
-    covs[..., :2, :2] = (Ppp[:, None] + t1 * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None]
-                         + t2 * Pvv[:, None] + (q / 3) * t3 * eye)
-    covs[..., :2, 2:] = ((Ppv @ JinvT)[:, None] + t1 * (Pvv @ JinvT)[:, None]
-                         + (q / 2) * t2 * JinvT[:, None])
+    covs[..., :2, :2] = (
+        Ppp[:, None] + t1 * (Ppv + np.swapaxes(Ppv, 1, 2))[:, None] + t2 * Pvv[:, None] + (q / 3) * t3 * eye
+    )
+    covs[..., :2, 2:] = (Ppv @ JinvT)[:, None] + t1 * (Pvv @ JinvT)[:, None] + (q / 2) * t2 * JinvT[:, None]
     covs[..., 2:, :2] = np.swapaxes(covs[..., :2, 2:], -1, -2)
-    covs[..., 2:, 2:] = ((Jinv @ Pvv @ JinvT)[:, None] + q * t1 * (Jinv @ JinvT)[:, None])
+    covs[..., 2:, 2:] = (Jinv @ Pvv @ JinvT)[:, None] + q * t1 * (Jinv @ JinvT)[:, None]
     return means, 0.5 * (covs + np.swapaxes(covs, -1, -2))
 
 
@@ -102,8 +113,9 @@ def _free_kernel(states, cov0, q, ts, horizon):  # pragma: no cover - compiled
             for a in range(2):
                 for b in range(2):
                     eye = 1.0 if a == b else 0.0
-                    covs[i, k, a, b] = (Ppp[a, b] + t * (Ppv[a, b] + Ppv[b, a]) + t * t * Pvv[a, b]
-                                        + q[i] / 3.0 * t ** 3 * eye)
+                    covs[i, k, a, b] = (
+                        Ppp[a, b] + t * (Ppv[a, b] + Ppv[b, a]) + t * t * Pvv[a, b] + q[i] / 3.0 * t**3 * eye
+                    )
                     covs[i, k, a, 2 + b] = PpvJ[a, b] + t * PvvJ[a, b] + q[i] / 2.0 * t * t * Ji[b, a]
                     covs[i, k, 2 + a, 2 + b] = JPJ[a, b] + q[i] * t * JJ[a, b]
             for a in range(2):
@@ -117,8 +129,7 @@ def _free_kernel(states, cov0, q, ts, horizon):  # pragma: no cover - compiled
     return means, covs
 
 
-def stand_moments(states: np.ndarray, params: IMMParams, horizon: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def stand_moments(states: np.ndarray, params: IMMParams, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Standing mode: means ``(m, H+1, 4)`` (position held, speed 0, heading held) and
     covariances ``(m, H+1, 4, 4)`` (position variance ``s0^2 + stand_diffusion * t``)."""
     m = len(states)
@@ -158,9 +169,14 @@ def startup_schedule(params: IMMParams, horizon: int) -> tuple[np.ndarray, np.nd
     return onset[keep], prob[keep], float(1.0 - prob[keep].sum())
 
 
-def delayed_start(stand_means: np.ndarray, stand_covs: np.ndarray, walk_means: np.ndarray,
-                  walk_covs: np.ndarray, onset: int, onset_spread_s: float = 0.0
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def delayed_start(
+    stand_means: np.ndarray,
+    stand_covs: np.ndarray,
+    walk_means: np.ndarray,
+    walk_covs: np.ndarray,
+    onset: int,
+    onset_spread_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """A start-up branch: standing for ``onset`` steps, then the walk (computed from the start
     position at step 0) shifted to start there.
 

@@ -164,13 +164,31 @@ class IMMParams:
             raise ParameterError(f"graph must be a ModelParams, got {type(self.graph).__name__}")
         if abs(self.graph.ts - self.ts) > 1e-12:
             object.__setattr__(self, "graph", replace_model(self.graph, ts=self.ts))
-        for name in ("ts", "walking_speed_spread", "stand_velocity_noise", "position_noise",
-                     "strip_gate", "velocity_window", "map_speed", "speed_quantum",
-                     "startup_bin", "stand_initial_std"):
+        for name in (
+            "ts",
+            "walking_speed_spread",
+            "stand_velocity_noise",
+            "position_noise",
+            "strip_gate",
+            "velocity_window",
+            "map_speed",
+            "speed_quantum",
+            "startup_bin",
+            "stand_initial_std",
+        ):
             check_positive(name, getattr(self, name))
-        for name in ("heading_concentration", "moving_speed", "snap_limit", "free_accel_noise",
-                     "stand_diffusion", "startup_rate", "speed_shrinkage", "min_root_weight", "startup_lag",
-                     "noise_speed_exponent"):
+        for name in (
+            "heading_concentration",
+            "moving_speed",
+            "snap_limit",
+            "free_accel_noise",
+            "stand_diffusion",
+            "startup_rate",
+            "speed_shrinkage",
+            "min_root_weight",
+            "startup_lag",
+            "noise_speed_exponent",
+        ):
             check_positive(name, getattr(self, name), allow_zero=True)
         for name in ("switch_prob", "edge_mixing"):
             check_probability(name, getattr(self, name))
@@ -179,8 +197,10 @@ class IMMParams:
         check_probability("prior_stand", self.prior_stand)
         check_probability("prior_free", self.prior_free)
         if self.prior_stand + self.prior_free >= 1.0:
-            raise ParameterError("prior_stand + prior_free must be < 1 (the graph mode takes the "
-                                 f"rest), got {self.prior_stand} + {self.prior_free}")
+            raise ParameterError(
+                "prior_stand + prior_free must be < 1 (the graph mode takes the "
+                f"rest), got {self.prior_stand} + {self.prior_free}"
+            )
         check_positive("extend_dead_ends", self.extend_dead_ends, allow_zero=True)
         if not 0.0 <= float(self.lateral_keep) <= 1.0:
             raise ParameterError(f"lateral_keep must lie in [0, 1], got {self.lateral_keep!r}")
@@ -194,11 +214,15 @@ class IMMParams:
             raise ParameterError(f"weight_floor must lie in (0, 0.1), got {self.weight_floor}")
         for name in ("max_roots", "startup_bins", "max_branches"):
             if isinstance(getattr(self, name), bool) or int(getattr(self, name)) < (
-                    0 if name == "startup_bins" else 1):
+                0 if name == "startup_bins" else 1
+            ):
                 raise ParameterError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         cov = np.array(self.free_initial_cov, dtype=float)
-        if cov.shape != (4, 4) or not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(
-                0.5 * (cov + cov.T)).min() < 0:
+        if (
+            cov.shape != (4, 4)
+            or not np.all(np.isfinite(cov))
+            or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < 0
+        ):
             raise ParameterError("free_initial_cov must be a finite 4x4 positive semi-definite matrix")
         cov.setflags(write=False)
         object.__setattr__(self, "free_initial_cov", cov)
@@ -232,9 +256,13 @@ class IMMParams:
         d = dict(data)
         if "graph" in d:
             g = dict(d["graph"])
-            d["graph"] = ModelParams(ts=float(d.get("ts", 0.1)), q=float(g["q"]), r=float(g["r"]),
-                                     W=np.array(g["W"], float),
-                                     switch_distance=float(g["switch_distance"]))
+            d["graph"] = ModelParams(
+                ts=float(d.get("ts", 0.1)),
+                q=float(g["q"]),
+                r=float(g["r"]),
+                W=np.array(g["W"], float),
+                switch_distance=float(g["switch_distance"]),
+            )
         if "free_initial_cov" in d:
             d["free_initial_cov"] = np.array(d["free_initial_cov"], float)
         if "speed_bounds" in d:
@@ -257,10 +285,15 @@ class IMMParams:
             return float(min(0.5, 1.0 - (1.0 - p) ** f))
 
         graph = replace_model(self.graph, ts=ts, W=self.graph.W * f)
-        return replace(self, ts=ts, graph=graph, switch_prob=compound(self.switch_prob),
-                       edge_mixing=compound(self.edge_mixing),
-                       evidence_weight=min(1.0, self.evidence_weight * f),
-                       velocity_window=max(self.velocity_window, ts))
+        return replace(
+            self,
+            ts=ts,
+            graph=graph,
+            switch_prob=compound(self.switch_prob),
+            edge_mixing=compound(self.edge_mixing),
+            evidence_weight=min(1.0, self.evidence_weight * f),
+            velocity_window=max(self.velocity_window, ts),
+        )
 
     def key(self) -> tuple:
         """Hashable identity (for caches)."""

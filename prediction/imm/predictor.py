@@ -81,9 +81,15 @@ class IMMPredictor:
         moments and the graph mode's LQR (:class:`~prediction.LQRPredictor`); the same result.
     """
 
-    def __init__(self, graph: WalkGraph, params: IMMParams | None = None, *,
-                 turn_priors: TurnPriors | None = None, name: str = "imm",
-                 backend: Backend = "auto") -> None:
+    def __init__(
+        self,
+        graph: WalkGraph,
+        params: IMMParams | None = None,
+        *,
+        turn_priors: TurnPriors | None = None,
+        name: str = "imm",
+        backend: Backend = "auto",
+    ) -> None:
         if not isinstance(graph, WalkGraph):
             raise InputError(f"graph must be a WalkGraph, got {type(graph).__name__}")
         self.graph = graph
@@ -109,8 +115,14 @@ class IMMPredictor:
         self.turn_priors = turn_priors or {}
 
     # ------------------------------------------------------------------ public API
-    def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-                history: np.ndarray | None = None) -> Prediction:
+    def predict(
+        self,
+        state: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        history: np.ndarray | None = None,
+    ) -> Prediction:
         """Predict ``horizon`` steps of one pedestrian.
 
         Parameters
@@ -127,12 +139,21 @@ class IMMPredictor:
             velocity only.
         """
         state = check_state("state", state)
-        return self.predict_many(state[None], horizon=horizon,
-                                 cov0=None if cov0 is None else np.asarray(cov0, float)[None],
-                                 histories=[history])[0]
+        return self.predict_many(
+            state[None],
+            horizon=horizon,
+            cov0=None if cov0 is None else np.asarray(cov0, float)[None],
+            histories=[history],
+        )[0]
 
-    def predict_many(self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None,
-                     histories: Sequence[np.ndarray | None] | None = None) -> list[Prediction]:
+    def predict_many(
+        self,
+        states: np.ndarray,
+        *,
+        horizon: int,
+        cov0: np.ndarray | None = None,
+        histories: Sequence[np.ndarray | None] | None = None,
+    ) -> list[Prediction]:
         """Predict many pedestrians at once (batched); ``histories`` as in :meth:`predict`."""
         horizon = _check_horizon(horizon)
         states = check_shape("states", states, (None, 4))
@@ -145,8 +166,9 @@ class IMMPredictor:
         if len(histories) != m:
             raise InputError(f"histories: one per state expected, got {len(histories)} for {m}")
         hist = [_check_history(i, h) for i, h in enumerate(histories)]
-        return self.predict_from_evidence(states, self.evidence.run(hist, states),
-                                          horizon=horizon, cov0=self._covs0(cov0, m))
+        return self.predict_from_evidence(
+            states, self.evidence.run(hist, states), horizon=horizon, cov0=self._covs0(cov0, m)
+        )
 
     def tracker(self) -> PedestrianTracker:
         """A new :class:`~prediction.imm.tracker.PedestrianTracker` using this predictor."""
@@ -155,8 +177,9 @@ class IMMPredictor:
         return PedestrianTracker(self)
 
     # ------------------------------------------------------------------ assembly
-    def predict_from_evidence(self, states: np.ndarray, st: EvidenceState, *, horizon: int,
-                              cov0: np.ndarray) -> list[Prediction]:
+    def predict_from_evidence(
+        self, states: np.ndarray, st: EvidenceState, *, horizon: int, cov0: np.ndarray
+    ) -> list[Prediction]:
         """Predictions from a filter state (one row per state)."""
         p = self.params
         w = st.weights
@@ -165,8 +188,7 @@ class IMMPredictor:
         roots = self._graph_roots(states, st.q, dist, moving)
         cands: list[list[_Candidate]] = [[] for _ in states]
         q_free = p.free_accel_noise * self._noise_factor(states[:, 2])
-        free_m, free_c = free_moments(states, cov0, q_free, p.ts, horizon,
-                                      backend=self.evidence.backend)
+        free_m, free_c = free_moments(states, cov0, q_free, p.ts, horizon, backend=self.evidence.backend)
         stand_m, stand_c = stand_moments(states, p, horizon)
         for i in range(len(states)):
             w_free = w[i, FREE] + (w[i, GRAPH] if not roots[i] else 0.0)
@@ -175,8 +197,9 @@ class IMMPredictor:
         self._add_standing(cands, states, stand_m, stand_c, st.q, dist, w[:, STAND], horizon)
         return [self._finish(c, horizon) for c in cands]
 
-    def _graph_roots(self, states: np.ndarray, q: np.ndarray, dist: np.ndarray,
-                     moving: np.ndarray) -> list[list[tuple[int, float]]]:
+    def _graph_roots(
+        self, states: np.ndarray, q: np.ndarray, dist: np.ndarray, moving: np.ndarray
+    ) -> list[list[tuple[int, float]]]:
         """Per pedestrian, the strips the graph mode starts on and their probabilities."""
         p = self.params
         agree = np.cos(states[:, 3:4] - self._heading[None]) >= 0.0
@@ -202,8 +225,7 @@ class IMMPredictor:
         lo, hi = p.speed_bounds
         return np.clip(np.round(v / p.speed_quantum) * p.speed_quantum, lo, hi)
 
-    def _reference_speeds(self, states: np.ndarray, st: EvidenceState, moving: np.ndarray
-                          ) -> np.ndarray:
+    def _reference_speeds(self, states: np.ndarray, st: EvidenceState, moving: np.ndarray) -> np.ndarray:
         p = self.params
         v_obs = np.where(np.isfinite(st.mean_speed), st.mean_speed, states[:, 2])
         v = np.where(moving, p.map_speed + p.speed_shrinkage * (v_obs - p.map_speed), p.map_speed)
@@ -220,29 +242,48 @@ class IMMPredictor:
         if lqr is None:
             W = self.params.graph.W * float(self._noise_factor(np.array(key)))
             params = replace_model(self.params.graph, v_ref=key, max_branches=64, W=W)
-            lqr = LQRPredictor(self._walk_graph, params, backend=self.backend,
-                               name=f"{self.name}-graph", heading_consistent=True)
+            lqr = LQRPredictor(
+                self._walk_graph,
+                params,
+                backend=self.backend,
+                name=f"{self.name}-graph",
+                heading_consistent=True,
+            )
             self._lqr[key] = lqr
         return lqr
 
-    def _walk(self, rows: list[tuple[int, int, float]], states: np.ndarray, covs: np.ndarray,
-              speeds: np.ndarray, horizon: int) -> list[Prediction]:
+    def _walk(
+        self,
+        rows: list[tuple[int, int, float]],
+        states: np.ndarray,
+        covs: np.ndarray,
+        speeds: np.ndarray,
+        horizon: int,
+    ) -> list[Prediction]:
         """Graph predictions of rows ``(pedestrian, edge, weight)`` from ``states (r, 4)``,
         grouped by reference speed ``speeds (r,)``."""
         out: dict[int, Prediction] = {}
         for v in np.unique(speeds):
             sel = np.flatnonzero(speeds == v)
             preds = self._lqr_for(float(v)).predict_rooted(
-                states[sel], [[(self._ids[rows[j][1]], 1.0)] for j in sel], horizon=horizon,
-                cov0=covs[sel])
+                states[sel], [[(self._ids[rows[j][1]], 1.0)] for j in sel], horizon=horizon, cov0=covs[sel]
+            )
             for j, pr in zip(sel, preds, strict=True):
                 assert pr is not None  # every row has its root edge: predict_rooted gives a Prediction
                 out[int(j)] = pr
         return [out[j] for j in range(len(rows))]
 
-    def _add_graph(self, cands: list[list[_Candidate]], states: np.ndarray, cov0: np.ndarray,
-                   st: EvidenceState, roots: list[list[tuple[int, float]]], w_graph: np.ndarray,
-                   moving: np.ndarray, horizon: int) -> None:
+    def _add_graph(
+        self,
+        cands: list[list[_Candidate]],
+        states: np.ndarray,
+        cov0: np.ndarray,
+        st: EvidenceState,
+        roots: list[list[tuple[int, float]]],
+        w_graph: np.ndarray,
+        moving: np.ndarray,
+        horizon: int,
+    ) -> None:
         rows = [(i, e, wr) for i, r in enumerate(roots) for e, wr in r]
         if not rows:
             return
@@ -259,8 +300,9 @@ class IMMPredictor:
             for b, pb in zip(pred.branches, tp, strict=True):
                 means = b.means.copy()
                 means[:, :2] += shift[j]
-                cands[i].append(_Candidate("graph", b.edges, means, b.covs, b.switch_steps,
-                                           float(w_graph[i] * wr * pb)))
+                cands[i].append(
+                    _Candidate("graph", b.edges, means, b.covs, b.switch_steps, float(w_graph[i] * wr * pb))
+                )
 
     def _lateral_shift(self, xy: np.ndarray, edge: np.ndarray) -> np.ndarray:
         """The part of each position's offset from its strip's centre line that the graph mode
@@ -270,9 +312,17 @@ class IMMPredictor:
         hw = self._half_width[edge]
         return (self.params.lateral_keep * np.clip(lat, -hw, hw))[:, None] * self._normal[edge]
 
-    def _add_standing(self, cands: list[list[_Candidate]], states: np.ndarray,
-                      stand_m: np.ndarray, stand_c: np.ndarray, q: np.ndarray, dist: np.ndarray,
-                      w_stand: np.ndarray, horizon: int) -> None:
+    def _add_standing(
+        self,
+        cands: list[list[_Candidate]],
+        states: np.ndarray,
+        stand_m: np.ndarray,
+        stand_c: np.ndarray,
+        q: np.ndarray,
+        dist: np.ndarray,
+        w_stand: np.ndarray,
+        horizon: int,
+    ) -> None:
         """The standing branch of every pedestrian and, where it is likely enough and a strip
         is near, its start-up branches (the standing branch keeps the probability of no
         start within the horizon)."""
@@ -284,18 +334,26 @@ class IMMPredictor:
             near = near[np.argsort(-q[i, near], kind="stable")][: p.max_roots]
             tot = q[i, near].sum()
             starts = onset.size and tot > 0 and w_stand[i] * (1.0 - stay) >= p.weight_floor
-            cands[i].append(_Candidate("stand", (), stand_m[i], stand_c[i], (),
-                                       w_stand[i] * (stay if starts else 1.0)))
+            cands[i].append(
+                _Candidate("stand", (), stand_m[i], stand_c[i], (), w_stand[i] * (stay if starts else 1.0))
+            )
             if starts:
                 rows += [(i, int(e), float(q[i, e] / tot)) for e in near]
         if rows:
-            self._add_startups(cands, rows, states, stand_m, stand_c, w_stand, onset, prob,
-                               horizon)
+            self._add_startups(cands, rows, states, stand_m, stand_c, w_stand, onset, prob, horizon)
 
-    def _add_startups(self, cands: list[list[_Candidate]], rows: list[tuple[int, int, float]],
-                      states: np.ndarray, stand_m: np.ndarray, stand_c: np.ndarray,
-                      w_stand: np.ndarray, onset: np.ndarray, prob: np.ndarray,
-                      horizon: int) -> None:
+    def _add_startups(
+        self,
+        cands: list[list[_Candidate]],
+        rows: list[tuple[int, int, float]],
+        states: np.ndarray,
+        stand_m: np.ndarray,
+        stand_c: np.ndarray,
+        w_stand: np.ndarray,
+        onset: np.ndarray,
+        prob: np.ndarray,
+        horizon: int,
+    ) -> None:
         """Start-up branches: a walk along each row's strip, delayed to each onset."""
         p = self.params
         ped = np.array([r[0] for r in rows])
@@ -310,11 +368,17 @@ class IMMPredictor:
             tp = tp / tp.sum()
             for b, pb in zip(pred.branches, tp, strict=True):
                 for k_on, pk in zip(onset.tolist(), prob.tolist(), strict=True):
-                    mm, cc = delayed_start(stand_m[i], stand_c[i], b.means, b.covs, k_on,
-                                           p.startup_bin)
-                    cands[i].append(_Candidate("start", b.edges, mm, cc,
-                                               tuple(k_on + s for s in b.switch_steps),
-                                               float(w_stand[i] * wr * pb * pk)))
+                    mm, cc = delayed_start(stand_m[i], stand_c[i], b.means, b.covs, k_on, p.startup_bin)
+                    cands[i].append(
+                        _Candidate(
+                            "start",
+                            b.edges,
+                            mm,
+                            cc,
+                            tuple(k_on + s for s in b.switch_steps),
+                            float(w_stand[i] * wr * pb * pk),
+                        )
+                    )
 
     def _turn_prob(self, edges: tuple[str, ...]) -> float:
         """Product of the turn probabilities along an edge sequence (cached)."""
@@ -336,11 +400,22 @@ class IMMPredictor:
         w = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
         floor = min(p.weight_floor, 0.5 / len(w))
         w = floor + (1.0 - floor * len(w)) * w
-        order = sorted(range(len(cands)), key=lambda j: (_MODE_ORDER[cands[j].mode], cands[j].edges,
-                                                         -w[j]))
-        return Prediction(p.ts, horizon, tuple(
-            Branch(cands[j].edges, cands[j].means, cands[j].covs, cands[j].switches, float(w[j]),
-                   mode=cands[j].mode) for j in order))
+        order = sorted(range(len(cands)), key=lambda j: (_MODE_ORDER[cands[j].mode], cands[j].edges, -w[j]))
+        return Prediction(
+            p.ts,
+            horizon,
+            tuple(
+                Branch(
+                    cands[j].edges,
+                    cands[j].means,
+                    cands[j].covs,
+                    cands[j].switches,
+                    float(w[j]),
+                    mode=cands[j].mode,
+                )
+                for j in order
+            ),
+        )
 
     def _covs0(self, cov0: np.ndarray | None, m: int) -> np.ndarray:
         if cov0 is None:
@@ -380,8 +455,12 @@ def extend_dead_ends(graph: WalkGraph, length: float) -> WalkGraph:
         moved[name] = Node(name, float(xy[0]), float(xy[1]))
     if not moved:
         return graph
-    return WalkGraph([moved.get(n, node) for n, node in nodes.items()], graph.edges.values(),
-                     name=graph.name, allow_disconnected=True)
+    return WalkGraph(
+        [moved.get(n, node) for n, node in nodes.items()],
+        graph.edges.values(),
+        name=graph.name,
+        allow_disconnected=True,
+    )
 
 
 def _turn_table(graph: WalkGraph, priors: TurnPriors) -> dict[tuple[str, str], float]:
@@ -392,8 +471,9 @@ def _turn_table(graph: WalkGraph, priors: TurnPriors) -> dict[tuple[str, str], f
         given = dict(priors.get(a, {}))
         unknown = sorted(set(given) - set(succ))
         if unknown:
-            raise ParameterError(f"turn priors of edge '{a}' name {unknown}, which are not its "
-                                 f"successors {succ}")
+            raise ParameterError(
+                f"turn priors of edge '{a}' name {unknown}, which are not its successors {succ}"
+            )
         if not succ:
             continue
         raw = np.array([float(given.get(s, 1.0 / len(succ))) for s in succ])
@@ -403,8 +483,7 @@ def _turn_table(graph: WalkGraph, priors: TurnPriors) -> dict[tuple[str, str], f
             table[(a, s)] = float(v)
     unknown_edges = sorted(set(priors) - set(graph.edge_ids))
     if unknown_edges:
-        raise ParameterError(f"turn priors name edges {unknown_edges} that map "
-                             f"'{graph.name}' does not have")
+        raise ParameterError(f"turn priors name edges {unknown_edges} that map '{graph.name}' does not have")
     return table
 
 

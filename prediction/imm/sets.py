@@ -66,8 +66,14 @@ def imm_turn_priors(name: str, graph: WalkGraph) -> dict[str, dict[str, float]]:
     return {a: {b: float(v) for b, v in succ.items() if b in ids} for a, succ in priors.items()}
 
 
-def save_imm_set(name: str, params: IMMParams, *, provenance: dict[str, Any],
-                 turn_priors: dict[str, Any] | None = None, path: str | Path | None = None) -> Path:
+def save_imm_set(
+    name: str,
+    params: IMMParams,
+    *,
+    provenance: dict[str, Any],
+    turn_priors: dict[str, Any] | None = None,
+    path: str | Path | None = None,
+) -> Path:
     """Add or replace a set in the shipped file (or in ``path``)."""
     p = Path(path) if path is not None else _sets_path()
     sets = json.loads(p.read_text()) if p.is_file() else {}

@@ -62,8 +62,9 @@ class PedestrianTracker:
         """Current probabilities of the mode groups ``stand``, ``free``, ``graph``."""
         if self._state is None:
             p = self.predictor.params
-            return dict(zip(GROUPS, (p.prior_stand, p.prior_free,
-                                     1 - p.prior_stand - p.prior_free), strict=True))
+            return dict(
+                zip(GROUPS, (p.prior_stand, p.prior_free, 1 - p.prior_stand - p.prior_free), strict=True)
+            )
         return dict(zip(GROUPS, self._state.weights[0].tolist(), strict=True))
 
     def update(self, observation: Sequence[float] | np.ndarray, t: float | None = None) -> None:
@@ -154,7 +155,8 @@ class PedestrianTracker:
         st = self._state.copy()
         self.predictor.evidence.observe_state_if_blind(st, x[None])
         return self.predictor.predict_from_evidence(
-            x[None], st, horizon=horizon, cov0=self.predictor._covs0(cov0, 1))[0]
+            x[None], st, horizon=horizon, cov0=self.predictor._covs0(cov0, 1)
+        )[0]
 
 
 class TrackerBank:

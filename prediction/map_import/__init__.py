@@ -38,21 +38,45 @@ from prediction.map_import.osm_map import DEFAULT_WIDTHS, import_osm_result, par
 from prediction.map_import.projection import GeoOrigin, LocalProjection, TransverseMercator
 
 __all__ = [
-    "import_lanelet2", "import_osm", "import_map", "lanelet2_available",
-    "import_lanelet2_result", "import_osm_result", "Lanelet2Options", "BuildOptions",
-    "BuildResult", "DroppedPart", "ImportResult", "MapImportWarning", "MissingExtraError",
-    "Polyline", "build_walk_graph", "DEFAULT_WIDTHS", "parse_width", "GeoOrigin",
-    "LocalProjection", "TransverseMercator", "LANELET2_HINT",
+    "import_lanelet2",
+    "import_osm",
+    "import_map",
+    "lanelet2_available",
+    "import_lanelet2_result",
+    "import_osm_result",
+    "Lanelet2Options",
+    "BuildOptions",
+    "BuildResult",
+    "DroppedPart",
+    "ImportResult",
+    "MapImportWarning",
+    "MissingExtraError",
+    "Polyline",
+    "build_walk_graph",
+    "DEFAULT_WIDTHS",
+    "parse_width",
+    "GeoOrigin",
+    "LocalProjection",
+    "TransverseMercator",
+    "LANELET2_HINT",
 ]
 
 FORMATS = ("lanelet2", "osm")
 
 
-def import_lanelet2(path: str | Path, *, origin: Any = None, use_explicit: bool = True,
-                    sidewalk_width: float = 2.0, sidewalk_offset: float | None = None,
-                    crosswalk_default_width: float = 3.0, name: str | None = None,
-                    keep: Literal["largest", "all"] = "largest", respect_one_way: bool = False,
-                    build: BuildOptions | None = None) -> WalkGraph:
+def import_lanelet2(
+    path: str | Path,
+    *,
+    origin: Any = None,
+    use_explicit: bool = True,
+    sidewalk_width: float = 2.0,
+    sidewalk_offset: float | None = None,
+    crosswalk_default_width: float = 3.0,
+    name: str | None = None,
+    keep: Literal["largest", "all"] = "largest",
+    respect_one_way: bool = False,
+    build: BuildOptions | None = None,
+) -> WalkGraph:
     """Import a lanelet2 map (``.osm``) as a walk graph.
 
     Parameters
@@ -96,18 +120,27 @@ def import_lanelet2(path: str | Path, *, origin: Any = None, use_explicit: bool 
         Broken XML, no pedestrian elements and no curbstones, an unsupported projection or an
         origin out of range.
     """
-    opts = Lanelet2Options(use_explicit=use_explicit, sidewalk_width=sidewalk_width,
-                           sidewalk_offset=sidewalk_offset,
-                           crosswalk_default_width=crosswalk_default_width,
-                           respect_one_way=respect_one_way,
-                           build=replace(build or BuildOptions(), keep=keep))
+    opts = Lanelet2Options(
+        use_explicit=use_explicit,
+        sidewalk_width=sidewalk_width,
+        sidewalk_offset=sidewalk_offset,
+        crosswalk_default_width=crosswalk_default_width,
+        respect_one_way=respect_one_way,
+        build=replace(build or BuildOptions(), keep=keep),
+    )
     return import_lanelet2_result(path, origin=origin, options=opts, name=name).graph
 
 
-def import_osm(path: str | Path, *, origin: Any = None,
-               default_widths: Mapping[str, float] | None = None, name: str | None = None,
-               include_paths: bool = True, keep: Literal["largest", "all"] = "largest",
-               build: BuildOptions | None = None) -> WalkGraph:
+def import_osm(
+    path: str | Path,
+    *,
+    origin: Any = None,
+    default_widths: Mapping[str, float] | None = None,
+    name: str | None = None,
+    include_paths: bool = True,
+    keep: Literal["largest", "all"] = "largest",
+    build: BuildOptions | None = None,
+) -> WalkGraph:
     """Import the footways of a plain OpenStreetMap XML file as a walk graph (no lanelet2).
 
     Parameters
@@ -136,8 +169,14 @@ def import_osm(path: str | Path, *, origin: Any = None,
         Broken XML, no footways, a bad origin or width.
     """
     opts = replace(build or BuildOptions(), keep=keep)
-    return import_osm_result(path, origin=origin, default_widths=default_widths, name=name,
-                             include_paths=include_paths, options=opts).graph
+    return import_osm_result(
+        path,
+        origin=origin,
+        default_widths=default_widths,
+        name=name,
+        include_paths=include_paths,
+        options=opts,
+    ).graph
 
 
 def import_map(path: str | Path, format: Literal["lanelet2", "osm"], **options: Any) -> WalkGraph:

@@ -239,8 +239,10 @@ def _segments(polylines: Sequence[Polyline], opts: BuildOptions) -> _Segments:
                 bidir.append(pl.bidirectional)
                 src.append(pl.source)
     if not a:
-        raise MapError("no walking line is long enough to make a strip "
-                       f"(need >= {opts.min_length} m, got {len(polylines)} lines)")
+        raise MapError(
+            "no walking line is long enough to make a strip "
+            f"(need >= {opts.min_length} m, got {len(polylines)} lines)"
+        )
     return _Segments(np.array(a), np.array(b), np.array(w), kind, bidir, src)
 
 
@@ -254,7 +256,7 @@ def _crossings(seg: _Segments, i: int, tol: float) -> tuple[np.ndarray, np.ndarr
     """Proper crossings of segment ``i`` with the segments after it, both hit more than
     ``tol`` [m] from their ends: indices ``j``, parameters on ``i`` and on ``j``."""
     p, r = seg.a[i], seg.b[i] - seg.a[i]
-    q, s = seg.a[i + 1:], seg.b[i + 1:] - seg.a[i + 1:]
+    q, s = seg.a[i + 1 :], seg.b[i + 1 :] - seg.a[i + 1 :]
     den = _cross2(r[None], s)
     ok = np.abs(den) > 1e-12
     den = np.where(ok, den, 1.0)
@@ -276,9 +278,9 @@ def _touches(seg: _Segments, tol: float, chunk: int = 256) -> list[tuple[int, fl
     lo, hi = np.minimum(seg.a, seg.b) - tol, np.maximum(seg.a, seg.b) + tol
     out: set[tuple[int, float]] = set()
     for c in range(0, len(ends), chunk):
-        p = ends[c:c + chunk]
+        p = ends[c : c + chunk]
         near = ((p[:, None] >= lo[None]) & (p[:, None] <= hi[None])).all(axis=2)
-        near &= owner[c:c + chunk, None] != np.arange(n)[None]
+        near &= owner[c : c + chunk, None] != np.arange(n)[None]
         cols = np.flatnonzero(near.any(axis=0))
         if cols.size == 0:
             continue
@@ -357,8 +359,18 @@ def _strips_from_segments(seg: _Segments, opts: BuildOptions) -> tuple[np.ndarra
         ids = [int(label[k]) for k in chain]
         for u, v in zip(ids[:-1], ids[1:], strict=True):
             if u != v:
-                _add_strip(merged, _Strip(u, v, float(seg.width[i]), seg.kind[i], True,
-                                          seg.bidirectional[i], frozenset([seg.source[i]])))
+                _add_strip(
+                    merged,
+                    _Strip(
+                        u,
+                        v,
+                        float(seg.width[i]),
+                        seg.kind[i],
+                        True,
+                        seg.bidirectional[i],
+                        frozenset([seg.source[i]]),
+                    ),
+                )
     return nodes, list(merged.values())
 
 
@@ -372,8 +384,9 @@ def _add_strip(merged: dict[tuple[int, int], _Strip], s: _Strip) -> None:
         merged[(s.a, s.b)] = s
         return
     kind = CROSSWALK if CROSSWALK in (old.kind, s.kind) else old.kind
-    merged[(s.a, s.b)] = _Strip(s.a, s.b, max(old.width, s.width), kind, old.fwd or s.fwd,
-                                old.bwd or s.bwd, old.sources | s.sources)
+    merged[(s.a, s.b)] = _Strip(
+        s.a, s.b, max(old.width, s.width), kind, old.fwd or s.fwd, old.bwd or s.bwd, old.sources | s.sources
+    )
 
 
 # ---------------------------------------------------------------------------- 4. stubs
@@ -420,8 +433,9 @@ class _Target:
         return self.foot
 
 
-def _node_targets(n: int, nodes: np.ndarray, back: np.ndarray, exclude: set[int],
-                  join_dist: float, alive: np.ndarray) -> list[_Target]:
+def _node_targets(
+    n: int, nodes: np.ndarray, back: np.ndarray, exclude: set[int], join_dist: float, alive: np.ndarray
+) -> list[_Target]:
     """Nodes with strips (``alive``) within ``join_dist`` [m] of node ``n``, not back along
     its own strip."""
     d = nodes - nodes[n]
@@ -431,8 +445,9 @@ def _node_targets(n: int, nodes: np.ndarray, back: np.ndarray, exclude: set[int]
     return [_Target(float(dist[k]), node=int(k)) for k in np.flatnonzero(ok) if int(k) not in exclude]
 
 
-def _strip_targets(n: int, nodes: np.ndarray, strips: list[_Strip], back: np.ndarray,
-                   opts: BuildOptions) -> list[_Target]:
+def _strip_targets(
+    n: int, nodes: np.ndarray, strips: list[_Strip], back: np.ndarray, opts: BuildOptions
+) -> list[_Target]:
     """Interior points of strips not touching node ``n`` within ``join_dist`` [m] of it."""
     a = nodes[[s.a for s in strips]]
     b = nodes[[s.b for s in strips]]
@@ -451,15 +466,26 @@ def _strip_targets(n: int, nodes: np.ndarray, strips: list[_Strip], back: np.nda
     return out
 
 
-def _best_target(n: int, nodes: np.ndarray, strips: list[_Strip], back: np.ndarray,
-                 opts: BuildOptions, blocked: Blocked | None) -> _Target | None:
+def _best_target(
+    n: int,
+    nodes: np.ndarray,
+    strips: list[_Strip],
+    back: np.ndarray,
+    opts: BuildOptions,
+    blocked: Blocked | None,
+) -> _Target | None:
     """The nearest admissible join target of the dangling node ``n`` whose own strip points
     along ``back`` (a node is preferred to a strip point less than ``snap_tol`` nearer)."""
     alive = _degrees(len(nodes), strips) > 0
     cands = _node_targets(n, nodes, back, {n}, opts.join_dist, alive)
     cands += _strip_targets(n, nodes, strips, back, opts)
-    cands.sort(key=lambda c: (c.dist - (opts.snap_tol if c.node is not None else 0.0),
-                              c.node if c.node is not None else -1, c.strip or -1))
+    cands.sort(
+        key=lambda c: (
+            c.dist - (opts.snap_tol if c.node is not None else 0.0),
+            c.node if c.node is not None else -1,
+            c.strip or -1,
+        )
+    )
     for c in cands:
         if blocked is None or not blocked(nodes[n], c.point(nodes)):
             return c
@@ -476,8 +502,9 @@ def _split_strip(nodes: list[np.ndarray], strips: list[_Strip], i: int, foot: np
     return k
 
 
-def _join_ends(nodes_arr: np.ndarray, strips: list[_Strip], opts: BuildOptions,
-               blocked: Blocked | None) -> tuple[np.ndarray, list[_Strip], int]:
+def _join_ends(
+    nodes_arr: np.ndarray, strips: list[_Strip], opts: BuildOptions, blocked: Blocked | None
+) -> tuple[np.ndarray, list[_Strip], int]:
     """Join every dangling end (in order of position) to its best target, unless that target
     is already its neighbour (the other end of a corner joined it first); returns the nodes
     (N', 2) [m], the strips and the number of connectors."""
@@ -541,12 +568,12 @@ def _part_summary(nodes: np.ndarray, strips: list[_Strip], part: list[int]) -> D
     length = sum(float(np.hypot(*(nodes[strips[i].a] - nodes[strips[i].b]))) for i in part)
     centre = nodes[ids].mean(axis=0)
     sources = sorted({src for i in part for src in strips[i].sources})
-    return DroppedPart(len(ids), len(part), length, (float(centre[0]), float(centre[1])),
-                       tuple(sources))
+    return DroppedPart(len(ids), len(part), length, (float(centre[0]), float(centre[1])), tuple(sources))
 
 
-def _select_parts(nodes: np.ndarray, strips: list[_Strip], keep: str
-                  ) -> tuple[list[_Strip], list[DroppedPart]]:
+def _select_parts(
+    nodes: np.ndarray, strips: list[_Strip], keep: str
+) -> tuple[list[_Strip], list[DroppedPart]]:
     """The strips kept and a summary of the parts dropped (largest total length kept)."""
     parts = _parts(len(nodes), strips)
     summaries = [_part_summary(nodes, strips, p) for p in parts]
@@ -583,15 +610,19 @@ def _warn_dropped(name: str, kept: list[_Strip], nodes: np.ndarray, dropped: lis
         f"dropped {len(dropped)} other parts ({sum(p.n_strips for p in dropped)} strips, {lost:.0f} m), "
         f"the largest near ({big.centre[0]:.0f}, {big.centre[1]:.0f}) m from "
         f"{', '.join(big.sources[:4])}{' ...' if len(big.sources) > 4 else ''} "
-        "(pass keep='all' to keep every part)")
+        "(pass keep='all' to keep every part)"
+    )
 
 
 # ---------------------------------------------------------------------------- 7. names
-def _to_graph(nodes: np.ndarray, strips: list[_Strip], name: str, opts: BuildOptions
-              ) -> tuple[WalkGraph, dict[str, tuple[str, ...]]]:
+def _to_graph(
+    nodes: np.ndarray, strips: list[_Strip], name: str, opts: BuildOptions
+) -> tuple[WalkGraph, dict[str, tuple[str, ...]]]:
     """The WalkGraph of the strips, nodes named in order of position."""
-    used = sorted({k for s in strips for k in (s.a, s.b)},
-                  key=lambda k: (round(float(nodes[k][0]), 3), round(float(nodes[k][1]), 3)))
+    used = sorted(
+        {k for s in strips for k in (s.a, s.b)},
+        key=lambda k: (round(float(nodes[k][0]), 3), round(float(nodes[k][1]), 3)),
+    )
     digits = max(4, len(str(len(used) - 1)))
     names = {k: f"N{i:0{digits}d}" for i, k in enumerate(used)}
     node_objs = [Node(names[k], float(nodes[k][0]), float(nodes[k][1])) for k in used]
@@ -606,9 +637,13 @@ def _to_graph(nodes: np.ndarray, strips: list[_Strip], name: str, opts: BuildOpt
     return graph, sources
 
 
-def build_walk_graph(polylines: Sequence[Polyline], *, name: str = "imported",
-                     options: BuildOptions | None = None, blocked: Blocked | None = None
-                     ) -> BuildResult:
+def build_walk_graph(
+    polylines: Sequence[Polyline],
+    *,
+    name: str = "imported",
+    options: BuildOptions | None = None,
+    blocked: Blocked | None = None,
+) -> BuildResult:
     """Build a walk graph from walking polylines (see the module docstring for the steps).
 
     Parameters

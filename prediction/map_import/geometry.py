@@ -40,7 +40,7 @@ def douglas_peucker_indices(xy: np.ndarray, tol: float) -> np.ndarray:
         i, j = stack.pop()
         if j <= i + 1:
             continue
-        dist = point_segment_distance(xy[i + 1:j], xy[i], xy[j])
+        dist = point_segment_distance(xy[i + 1 : j], xy[i], xy[j])
         k = int(np.argmax(dist))
         if dist[k] > tol:
             m = i + 1 + k
@@ -58,8 +58,7 @@ def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.hypot(*(p - a - t[:, None] * ab).T)
 
 
-def points_segments_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray
-                             ) -> tuple[np.ndarray, np.ndarray]:
+def points_segments_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distances [m] and segment parameters of points to many segments.
 
     Parameters

@@ -144,13 +144,16 @@ def _geo_reference_origin(doc: OsmDocument) -> GeoOrigin | None:
         raise MapError(
             f"'{doc.path}': unsupported projection '{doc.geo_reference}' in <geoReference>: the "
             "lanelet2 import projects with lanelet2's UtmProjector, so only '+proj=utm' (with "
-            f"optional +lat_0/+lon_0 origin) is accepted, got proj={proj!r}")
+            f"optional +lat_0/+lon_0 origin) is accepted, got proj={proj!r}"
+        )
     if "lat_0" in params and "lon_0" in params:
         try:
             origin = (float(params["lat_0"]), float(params["lon_0"]))
         except ValueError:
-            raise MapError(f"'{doc.path}': <geoReference> +lat_0/+lon_0 must be numbers, got "
-                           f"{params['lat_0']!r}, {params['lon_0']!r}") from None
+            raise MapError(
+                f"'{doc.path}': <geoReference> +lat_0/+lon_0 must be numbers, got "
+                f"{params['lat_0']!r}, {params['lon_0']!r}"
+            ) from None
         return check_origin(GeoOrigin(*origin, "geoReference"), where=f"'{doc.path}'", utm=True)
     return None
 
@@ -159,9 +162,11 @@ def _check_zone(doc: OsmDocument, origin: GeoOrigin) -> None:
     """Refuse a ``<geoReference>`` UTM zone that differs from the origin's zone."""
     zone = parse_proj_string(doc.geo_reference or "").get("zone")
     if zone and zone.isdigit() and int(zone) != _utm_zone(origin.lon):
-        raise MapError(f"'{doc.path}': <geoReference> declares UTM zone {zone}, but the origin "
-                       f"({origin.lat:.6f}, {origin.lon:.6f}) lies in zone {_utm_zone(origin.lon)}; "
-                       "lanelet2's UtmProjector uses the origin's zone")
+        raise MapError(
+            f"'{doc.path}': <geoReference> declares UTM zone {zone}, but the origin "
+            f"({origin.lat:.6f}, {origin.lon:.6f}) lies in zone {_utm_zone(origin.lon)}; "
+            "lanelet2's UtmProjector uses the origin's zone"
+        )
 
 
 def file_origin(doc: OsmDocument) -> GeoOrigin:
@@ -203,8 +208,11 @@ def load_lanelet2_map(path: str | Path, origin: Any = None) -> tuple[Any, GeoOri
     doc = read_osm_xml(path)
     if doc.geo_reference:
         _geo_reference_origin(doc)  # reject an unsupported projection even with an origin given
-    o = (check_origin(origin, where=f"'{doc.path}' (origin option)", utm=True) if origin is not None
-         else file_origin(doc))
+    o = (
+        check_origin(origin, where=f"'{doc.path}' (origin option)", utm=True)
+        if origin is not None
+        else file_origin(doc)
+    )
     if doc.geo_reference:
         _check_zone(doc, o)
     lanelet2 = require_lanelet2()
@@ -328,14 +336,20 @@ def walkway_areas(lmap: Any, max_width: float) -> list[tuple[np.ndarray, list[Po
         if _attr(area, "subtype") != "walkway":
             continue
         ring = _xy(area.outerBoundPolygon())
-        lines = [Polyline(line.points, min(line.width, max_width), SIDEWALK, True, f"area {area.id}#{k}")
-                 for k, line in enumerate(polygon_skeleton(ring))]
+        lines = [
+            Polyline(line.points, min(line.width, max_width), SIDEWALK, True, f"area {area.id}#{k}")
+            for k, line in enumerate(polygon_skeleton(ring))
+        ]
         out.append((ring, lines))
     return out
 
 
-def area_links(areas: list[tuple[np.ndarray, list[Polyline]]], others: list[Polyline],
-               reach: float = 1.0, snap: float = 0.5) -> list[Polyline]:
+def area_links(
+    areas: list[tuple[np.ndarray, list[Polyline]]],
+    others: list[Polyline],
+    reach: float = 1.0,
+    snap: float = 0.5,
+) -> list[Polyline]:
     """Links from the ends of crosswalks and walkway lanelets that lie in (or within ``reach``
     [m] of) a walkway area to the nearest point of that area's skeleton, when it is more
     than ``snap`` [m] away: a crossing that ends anywhere on a plaza is connected to it."""
@@ -356,8 +370,15 @@ def area_links(areas: list[tuple[np.ndarray, list[Polyline]]], others: list[Poly
                 k = int(np.argmin(dist[0]))
                 if dist[0, k] > snap:
                     foot = a[k] + t[0, k] * (b[k] - a[k])
-                    out.append(Polyline(np.array([end, foot]), float(min(widths[k], pl.width)),
-                                        SIDEWALK, True, f"{lines[0].source.split('#')[0]} link"))
+                    out.append(
+                        Polyline(
+                            np.array([end, foot]),
+                            float(min(widths[k], pl.width)),
+                            SIDEWALK,
+                            True,
+                            f"{lines[0].source.split('#')[0]} link",
+                        )
+                    )
     return out
 
 
@@ -600,8 +621,15 @@ def curbstone_sidewalks(lmap: Any, opts: Lanelet2Options, roads: RoadIndex) -> t
         if side == 0:
             skipped += 1
             continue
-        out.append(Polyline(offset_polyline(curb, side * opts.offset), opts.sidewalk_width, SIDEWALK,
-                            True, f"curbstone {cid}"))
+        out.append(
+            Polyline(
+                offset_polyline(curb, side * opts.offset),
+                opts.sidewalk_width,
+                SIDEWALK,
+                True,
+                f"curbstone {cid}",
+            )
+        )
     return out, skipped
 
 
@@ -628,8 +656,7 @@ def _explicit(lmap: Any, opts: Lanelet2Options) -> list[Polyline]:
     return linear + [pl for _, lines in areas for pl in lines] + links
 
 
-def _road_only(lmap: Any, opts: Lanelet2Options, roads: RoadIndex, counts: dict[str, int]
-               ) -> list[Polyline]:
+def _road_only(lmap: Any, opts: Lanelet2Options, roads: RoadIndex, counts: dict[str, int]) -> list[Polyline]:
     """Polylines of the road-only path: curbstone sidewalks and marking crossings."""
     crossings = marking_crossings(lmap, opts, skip_covered=False)
     sidewalks, skipped = curbstone_sidewalks(lmap, opts, roads)
@@ -644,20 +671,25 @@ def _choose_mode(path: Path, counts: dict[str, int], opts: Lanelet2Options) -> s
         raise MapError(
             f"'{path}' has no pedestrian elements (expected lanelets with subtype crosswalk or "
             "walkway, or areas with subtype walkway) and no curbstone line strings (type=curbstone) "
-            f"to put sidewalks beside; got {counts['lanelets']} lanelets, none of them usable")
+            f"to put sidewalks beside; got {counts['lanelets']} lanelets, none of them usable"
+        )
     if opts.use_explicit and explicit:
         return "explicit"
     if counts["curbstones"] == 0:
-        raise MapError(f"'{path}': use_explicit=False needs curbstone line strings (type=curbstone), "
-                       "the map has none")
+        raise MapError(
+            f"'{path}': use_explicit=False needs curbstone line strings (type=curbstone), the map has none"
+        )
     if opts.use_explicit:
-        warn(f"'{path}' has no crosswalk/walkway lanelets or walkway areas: sidewalks are "
-                      "placed beside the curbstones instead")
+        warn(
+            f"'{path}' has no crosswalk/walkway lanelets or walkway areas: sidewalks are "
+            "placed beside the curbstones instead"
+        )
     return "curbstone"
 
 
-def import_lanelet2_result(path: str | Path, *, origin: Any = None, options: Lanelet2Options | None = None,
-                           name: str | None = None) -> ImportResult:
+def import_lanelet2_result(
+    path: str | Path, *, origin: Any = None, options: Lanelet2Options | None = None, name: str | None = None
+) -> ImportResult:
     """Import a lanelet2 map as a walk graph, with the details of how (see the module
     docstring and :func:`prediction.map_import.import_lanelet2`).
 
@@ -674,8 +706,12 @@ def import_lanelet2_result(path: str | Path, *, origin: Any = None, options: Lan
     mode = _choose_mode(path, counts, opts)
     roads = RoadIndex(lmap)
     polylines = _explicit(lmap, opts) if mode == "explicit" else _road_only(lmap, opts, roads, counts)
-    roads.crossing_rects = [(a, b, p.width) for p in polylines if p.kind == CROSSWALK
-                            for a, b in zip(p.points[:-1], p.points[1:], strict=True)]
+    roads.crossing_rects = [
+        (a, b, p.width)
+        for p in polylines
+        if p.kind == CROSSWALK
+        for a, b in zip(p.points[:-1], p.points[1:], strict=True)
+    ]
     build = build_walk_graph(polylines, name=name or path.stem, options=opts.build, blocked=roads.blocked)
     counts["polylines"] = len(polylines)
     return ImportResult(build, o, mode, counts)

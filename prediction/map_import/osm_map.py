@@ -55,9 +55,24 @@ DEFAULT_WIDTHS: dict[str, float] = {
 }
 """Default strip width [m] per way class, used when a way has no readable ``width`` tag."""
 
-ROADS = {"motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential",
-         "service", "living_street", "motorway_link", "trunk_link", "primary_link",
-         "secondary_link", "tertiary_link", "road", "busway"}
+ROADS = {
+    "motorway",
+    "trunk",
+    "primary",
+    "secondary",
+    "tertiary",
+    "unclassified",
+    "residential",
+    "service",
+    "living_street",
+    "motorway_link",
+    "trunk_link",
+    "primary_link",
+    "secondary_link",
+    "tertiary_link",
+    "road",
+    "busway",
+}
 LANE_WIDTH = 3.25  # [m] per lane, for the length of crossings at crossing nodes
 DEFAULT_ROAD_WIDTH = 6.5  # [m]
 _FEET = re.compile(r"(\d+(?:\.\d+)?)\s*(?:'|ft|feet|foot)\s*(?:(\d+(?:\.\d+)?)\s*(?:\"|in|inch|inches))?")
@@ -109,8 +124,10 @@ def _width(way: OsmWay, cls: str, widths: Mapping[str, float], path: Path) -> fl
         return float(widths[cls])
     value = parse_width(raw)
     if value is None or not value > 0:
-        warn(f"'{path}': way {way.id} has an unreadable width {raw!r} (expected e.g. '2', "
-                      f"'2.5 m', \"3'\"); using the {cls} default {widths[cls]} m")
+        warn(
+            f"'{path}': way {way.id} has an unreadable width {raw!r} (expected e.g. '2', "
+            f"'2.5 m', \"3'\"); using the {cls} default {widths[cls]} m"
+        )
         return float(widths[cls])
     return value
 
@@ -127,8 +144,10 @@ def _origin(doc: OsmDocument, origin: Any) -> GeoOrigin:
         raise MapError(f"{where} has no <node> elements: expected OpenStreetMap XML with nodes")
     lat = np.array([n.lat for n in doc.nodes.values()])
     lon = np.array([n.lon for n in doc.nodes.values()])
-    return check_origin(GeoOrigin(float(lat.min() + lat.max()) / 2, float(lon.min() + lon.max()) / 2,
-                                  "node bounding box"), where=where)
+    return check_origin(
+        GeoOrigin(float(lat.min() + lat.max()) / 2, float(lon.min() + lon.max()) / 2, "node bounding box"),
+        where=where,
+    )
 
 
 Selected = list[tuple[OsmWay, str, list[str]]]
@@ -140,9 +159,11 @@ def _resolve(doc: OsmDocument, way: OsmWay) -> list[str]:
     refs = [r for r in way.refs if r in doc.nodes]
     if len(refs) < len(way.refs):
         missing = [r for r in way.refs if r not in doc.nodes]
-        warn(f"'{doc.path}': way {way.id} refers to {len(missing)} nodes missing from the "
-                      f"file ({', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}); they are "
-                      "skipped")
+        warn(
+            f"'{doc.path}': way {way.id} refers to {len(missing)} nodes missing from the "
+            f"file ({', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}); they are "
+            "skipped"
+        )
     return refs
 
 
@@ -180,8 +201,9 @@ def _xy(doc: OsmDocument, proj: LocalProjection, refs: list[str]) -> np.ndarray:
     return np.column_stack([x, y])
 
 
-def way_polylines(doc: OsmDocument, proj: LocalProjection, ways: Selected,
-                  widths: Mapping[str, float]) -> list[Polyline]:
+def way_polylines(
+    doc: OsmDocument, proj: LocalProjection, ways: Selected, widths: Mapping[str, float]
+) -> list[Polyline]:
     """Polylines [m] of the selected walkable ways (plazas as skeleton centre lines)."""
     use = Counter(r for _, _, refs in ways for r in set(refs))
     shared = {r for r, c in use.items() if c > 1}
@@ -212,8 +234,9 @@ def _road_width(tags: Mapping[str, str]) -> float:
     return LANE_WIDTH * int(lanes) if lanes.isdigit() and int(lanes) > 0 else DEFAULT_ROAD_WIDTH
 
 
-def crossing_node_polylines(doc: OsmDocument, proj: LocalProjection, ways: Selected,
-                            widths: Mapping[str, float]) -> list[Polyline]:
+def crossing_node_polylines(
+    doc: OsmDocument, proj: LocalProjection, ways: Selected, widths: Mapping[str, float]
+) -> list[Polyline]:
     """Crossings across the road at crossing nodes that no selected way passes through."""
     on_foot = {r for _, _, refs in ways for r in refs}
     out = []
@@ -225,15 +248,22 @@ def crossing_node_polylines(doc: OsmDocument, proj: LocalProjection, ways: Selec
             tags = doc.nodes[r].tags
             if r in on_foot or not (tags.get("highway") == "crossing" or "crossing" in tags):
                 continue
-            xy = _xy(doc, proj, refs[max(0, i - 1): i + 2])
+            xy = _xy(doc, proj, refs[max(0, i - 1) : i + 2])
             u = xy[-1] - xy[0]
             if len(xy) < 2 or np.hypot(*u) < 1e-6:
                 continue
             n = np.array([-u[1], u[0]]) / np.hypot(*u)
             p = _xy(doc, proj, [r])[0]
             half = 0.5 * _road_width(way.tags) * n
-            out.append(Polyline(np.array([p - half, p + half]), float(widths["crosswalk"]), CROSSWALK,
-                                True, f"crossing node {r}"))
+            out.append(
+                Polyline(
+                    np.array([p - half, p + half]),
+                    float(widths["crosswalk"]),
+                    CROSSWALK,
+                    True,
+                    f"crossing node {r}",
+                )
+            )
             on_foot.add(r)
     return out
 
@@ -250,9 +280,15 @@ def _widths(default_widths: Mapping[str, float] | None) -> dict[str, float]:
     return widths
 
 
-def import_osm_result(path: str | Path, *, origin: Any = None,
-                      default_widths: Mapping[str, float] | None = None, name: str | None = None,
-                      include_paths: bool = True, options: BuildOptions | None = None) -> ImportResult:
+def import_osm_result(
+    path: str | Path,
+    *,
+    origin: Any = None,
+    default_widths: Mapping[str, float] | None = None,
+    name: str | None = None,
+    include_paths: bool = True,
+    options: BuildOptions | None = None,
+) -> ImportResult:
     """Import the footways of an OpenStreetMap XML file as a walk graph, with details (see
     the module docstring and :func:`prediction.map_import.import_osm`).
 
@@ -274,9 +310,14 @@ def import_osm_result(path: str | Path, *, origin: Any = None,
         raise MapError(
             f"'{doc.path}' has no footways: expected ways tagged highway=footway, highway=pedestrian"
             f"{', highway=path/steps' if include_paths else ''} or footway=crossing; got {len(doc.ways)} "
-            f"ways with highway={dict(found.most_common(5))}")
+            f"ways with highway={dict(found.most_common(5))}"
+        )
     crossings = crossing_node_polylines(doc, proj, ways, widths)
     build = build_walk_graph(lines + crossings, name=name or doc.path.stem, options=options)
-    counts = {"ways": len(doc.ways), "nodes": len(doc.nodes), "polylines": len(lines),
-              "crossing_nodes": len(crossings)}
+    counts = {
+        "ways": len(doc.ways),
+        "nodes": len(doc.nodes),
+        "polylines": len(lines),
+        "crossing_nodes": len(crossings),
+    }
     return ImportResult(build, o, "osm", counts)

@@ -88,8 +88,9 @@ def _parse_root(path: Path) -> ET.Element:
     except ET.ParseError as exc:
         raise MapError(f"'{path}' is not valid XML ({exc}); expected OpenStreetMap XML") from None
     if root.tag != "osm":
-        raise MapError(f"'{path}': expected an OpenStreetMap XML file with root element <osm>, "
-                       f"got <{root.tag}>")
+        raise MapError(
+            f"'{path}': expected an OpenStreetMap XML file with root element <osm>, got <{root.tag}>"
+        )
     return root
 
 
@@ -98,8 +99,9 @@ def _bounds(root: ET.Element, path: Path) -> tuple[float, float, float, float] |
     b = root.find("bounds")
     if b is None:
         return None
-    minlat, minlon, maxlat, maxlon = (_float(b, k, path, "<bounds>")
-                                      for k in ("minlat", "minlon", "maxlat", "maxlon"))
+    minlat, minlon, maxlat, maxlon = (
+        _float(b, k, path, "<bounds>") for k in ("minlat", "minlon", "maxlat", "maxlon")
+    )
     return minlat, minlon, maxlat, maxlon
 
 
@@ -132,5 +134,6 @@ def read_osm_xml(path: str | Path) -> OsmDocument:
         ways[wid] = OsmWay(wid, refs, _tags(w))
     geo = root.find("geoReference")
     geo_text = (geo.text or "").strip() if geo is not None else None
-    return OsmDocument(path, nodes, ways, _bounds(root, path), geo_text or None,
-                       sum(1 for _ in root.iter("relation")))
+    return OsmDocument(
+        path, nodes, ways, _bounds(root, path), geo_text or None, sum(1 for _ in root.iter("relation"))
+    )

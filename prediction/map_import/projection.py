@@ -75,27 +75,35 @@ def check_origin(origin: Any, *, where: str = "origin", utm: bool = False) -> Ge
     if not (math.isfinite(lat) and math.isfinite(lon)):
         raise MapError(f"{where}: origin must be finite, got lat={lat}, lon={lon}")
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise MapError(f"{where}: origin out of range: expected lat in [-90, 90] and lon in "
-                       f"[-180, 180] deg, got lat={lat}, lon={lon} (swapped?)")
+        raise MapError(
+            f"{where}: origin out of range: expected lat in [-90, 90] and lon in "
+            f"[-180, 180] deg, got lat={lat}, lon={lon} (swapped?)"
+        )
     lo, hi = UTM_LAT_RANGE
     if utm and not lo <= lat <= hi:
-        raise MapError(f"{where}: origin latitude {lat} deg is outside the UTM grid ({lo} to {hi} deg); "
-                       "the lanelet2 import projects with lanelet2's UtmProjector")
+        raise MapError(
+            f"{where}: origin latitude {lat} deg is outside the UTM grid ({lo} to {hi} deg); "
+            "the lanelet2 import projects with lanelet2's UtmProjector"
+        )
     return GeoOrigin(lat, lon, source)
 
 
 def _series(n: float) -> tuple[float, list[float], list[float]]:
     """Rectifying radius factor and the Krueger alpha (forward) and beta (inverse) series."""
-    n2, n3, n4 = n * n, n ** 3, n ** 4
+    n2, n3, n4 = n * n, n**3, n**4
     a_hat = (1 + n2 / 4 + n4 / 64) / (1 + n)
-    alpha = [n / 2 - 2 * n2 / 3 + 5 * n3 / 16 + 41 * n4 / 180,
-             13 * n2 / 48 - 3 * n3 / 5 + 557 * n4 / 1440,
-             61 * n3 / 240 - 103 * n4 / 140,
-             49561 * n4 / 161280]
-    beta = [n / 2 - 2 * n2 / 3 + 37 * n3 / 96 - n4 / 360,
-            n2 / 48 + n3 / 15 - 437 * n4 / 1440,
-            17 * n3 / 480 - 37 * n4 / 840,
-            4397 * n4 / 161280]
+    alpha = [
+        n / 2 - 2 * n2 / 3 + 5 * n3 / 16 + 41 * n4 / 180,
+        13 * n2 / 48 - 3 * n3 / 5 + 557 * n4 / 1440,
+        61 * n3 / 240 - 103 * n4 / 140,
+        49561 * n4 / 161280,
+    ]
+    beta = [
+        n / 2 - 2 * n2 / 3 + 37 * n3 / 96 - n4 / 360,
+        n2 / 48 + n3 / 15 - 437 * n4 / 1440,
+        17 * n3 / 480 - 37 * n4 / 840,
+        4397 * n4 / 161280,
+    ]
     return a_hat, alpha, beta
 
 
@@ -112,8 +120,9 @@ class TransverseMercator:
         Added to ``x`` and ``y`` [m].
     """
 
-    def __init__(self, lon0: float, *, k0: float = 1.0, false_easting: float = 0.0,
-                 false_northing: float = 0.0) -> None:
+    def __init__(
+        self, lon0: float, *, k0: float = 1.0, false_easting: float = 0.0, false_northing: float = 0.0
+    ) -> None:
         self.lon0, self.k0 = float(lon0), float(k0)
         self.x0, self.y0 = float(false_easting), float(false_northing)
         n = WGS84_F / (2 - WGS84_F)
@@ -150,7 +159,7 @@ class TransverseMercator:
     def _latitude(self, chi: np.ndarray) -> np.ndarray:
         """Geodetic latitude [rad] from conformal latitude ``chi`` [rad] (Newton iteration on
         the isometric latitude, converged to 1e-15 rad)."""
-        e, e2 = self._e, self._e ** 2
+        e, e2 = self._e, self._e**2
         target = np.arctanh(np.clip(np.sin(chi), -1 + 1e-16, 1 - 1e-16))
         phi = chi.copy()
         for _ in range(8):

@@ -72,8 +72,9 @@ def _chain_length(xy: np.ndarray, chain: list[int]) -> float:
     return float(np.hypot(*np.diff(xy[chain], axis=0).T).sum())
 
 
-def _prune(adj: dict[int, set[int]], xy: np.ndarray, clearance: np.ndarray,
-           prune_factor: float, slack: float) -> None:
+def _prune(
+    adj: dict[int, set[int]], xy: np.ndarray, clearance: np.ndarray, prune_factor: float, slack: float
+) -> None:
     """Remove, in place and repeatedly, leaf branches shorter than ``prune_factor`` times the
     clearance [m] at the junction they leave (plus ``slack`` [m])."""
     while True:
@@ -82,7 +83,8 @@ def _prune(adj: dict[int, set[int]], xy: np.ndarray, clearance: np.ndarray,
             chain = _walk(adj, leaf, next(iter(adj[leaf])))
             junction = chain[-1]
             if len(adj[junction]) >= 3 and (
-                    _chain_length(xy, chain) < prune_factor * clearance[junction] + slack):
+                _chain_length(xy, chain) < prune_factor * clearance[junction] + slack
+            ):
                 doomed.update(chain[:-1])
         if not doomed:
             return
@@ -108,8 +110,7 @@ def _chains(adj: dict[int, set[int]]) -> list[list[int]]:
     return out
 
 
-def _extend(points: np.ndarray, r_start: float, r_end: float, grow_start: bool, grow_end: bool
-            ) -> np.ndarray:
+def _extend(points: np.ndarray, r_start: float, r_end: float, grow_start: bool, grow_end: bool) -> np.ndarray:
     """Extend the free ends of a polyline along its end directions by the end clearances."""
     pts = points.copy()
     for flag, idx, r, sign in ((grow_start, 0, r_start, -1), (grow_end, -1, r_end, 1)):
@@ -127,8 +128,9 @@ def _extend(points: np.ndarray, r_start: float, r_end: float, grow_start: bool, 
     return pts
 
 
-def polygon_skeleton(ring: np.ndarray, *, spacing: float = 0.25, prune_factor: float = 2.0,
-                     min_length: float = 1.0) -> list[SkeletonLine]:
+def polygon_skeleton(
+    ring: np.ndarray, *, spacing: float = 0.25, prune_factor: float = 2.0, min_length: float = 1.0
+) -> list[SkeletonLine]:
     """Centre lines of a polygon (approximate medial axis).
 
     Parameters
@@ -162,8 +164,13 @@ def polygon_skeleton(ring: np.ndarray, *, spacing: float = 0.25, prune_factor: f
     _prune(adj, xy, clearance, prune_factor, spacing)
     lines = []
     for chain in _chains(adj):
-        pts = _extend(xy[chain], clearance[chain[0]], clearance[chain[-1]],
-                      len(adj[chain[0]]) == 1, len(adj[chain[-1]]) == 1)
+        pts = _extend(
+            xy[chain],
+            clearance[chain[0]],
+            clearance[chain[-1]],
+            len(adj[chain[0]]) == 1,
+            len(adj[chain[-1]]) == 1,
+        )
         lines.append(SkeletonLine(pts, float(2.0 * np.percentile(clearance[chain], 25))))
     if sum(float(np.hypot(*np.diff(s.points, axis=0).T).sum()) for s in lines) < min_length:
         return _axis_line(ring)

@@ -28,8 +28,9 @@ def int_in(lo: int, hi: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def float_in(lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False,
-             unit: str = "") -> Callable[[str], float]:
+def float_in(
+    lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False, unit: str = ""
+) -> Callable[[str], float]:
     """An argparse type: a finite float in ``[lo, hi]`` (each end optionally open)."""
 
     def parse(text: str) -> float:
@@ -41,8 +42,7 @@ def float_in(lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = Fal
         too_high = value >= hi if open_hi else value > hi
         if not math.isfinite(value) or too_low or too_high:
             span = f"{'(' if open_lo else '['}{lo:g}, {hi:g}{')' if open_hi else ']'}"
-            raise argparse.ArgumentTypeError(f"must be a finite number in {span}{unit}, "
-                                             f"got {text}")
+            raise argparse.ArgumentTypeError(f"must be a finite number in {span}{unit}, got {text}")
         return value
 
     parse.__name__ = "number"

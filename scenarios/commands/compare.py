@@ -20,23 +20,38 @@ from scenarios.commands._args import float_in, int_in
 def register(subparsers: Any) -> None:
     """Add the ``compare`` sub-command."""
     p = subparsers.add_parser(
-        "compare", help="draw the paper's Fig. 4 and Fig. 5 (RL baseline vs LQR)",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "compare",
+        help="draw the paper's Fig. 4 and Fig. 5 (RL baseline vs LQR)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default out/compare/)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default out/compare/)")
     p.add_argument("--overwrite", action="store_true", help="replace figures already in --out")
-    p.add_argument("--alpha", type=float_in(0.0, 1e6, open_lo=True), default=100.0,
-                   help="RL inverse temperature (paper: 20, 50, 100, 1000; default 100)")
-    p.add_argument("--samples", type=int_in(1, 100_000), default=100,
-                   help="RL samples (default 100)")
+    p.add_argument(
+        "--alpha",
+        type=float_in(0.0, 1e6, open_lo=True),
+        default=100.0,
+        help="RL inverse temperature (paper: 20, 50, 100, 1000; default 100)",
+    )
+    p.add_argument("--samples", type=int_in(1, 100_000), default=100, help="RL samples (default 100)")
     p.add_argument("--seed", type=int_in(0), default=0, help="RL sampling seed (default 0)")
-    p.add_argument("--horizon", type=int_in(1, 1000), default=200,
-                   help="Fig. 4 horizon in steps of 0.1 s, 1..1000 (default 200)")
-    p.add_argument("--horizon-fig5", type=int_in(1, 1000), default=100,
-                   help="Fig. 5 horizon in steps of 0.1 s, 1..1000 (default 100)")
-    p.add_argument("--no-cache", action="store_true",
-                   help="do not read or write cached value functions (~/.cache/pedmpc/rl)")
+    p.add_argument(
+        "--horizon",
+        type=int_in(1, 1000),
+        default=200,
+        help="Fig. 4 horizon in steps of 0.1 s, 1..1000 (default 200)",
+    )
+    p.add_argument(
+        "--horizon-fig5",
+        type=int_in(1, 1000),
+        default=100,
+        help="Fig. 5 horizon in steps of 0.1 s, 1..1000 (default 100)",
+    )
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not read or write cached value functions (~/.cache/pedmpc/rl)",
+    )
     p.set_defaults(func=run)
 
 
@@ -53,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
     with atomic_path(out / names[0]) as tmp:
         fig4_rl_vs_lqr(tmp, params=params, horizon=args.horizon, seed=args.seed, **cache)
     with atomic_path(out / names[1]) as tmp:
-        fig5_symmetric_goal(tmp, params=params, horizon=args.horizon_fig5, seed=args.seed,
-                            **cache)
+        fig5_symmetric_goal(tmp, params=params, horizon=args.horizon_fig5, seed=args.seed, **cache)
     print(f"wrote {out / names[0]}\nwrote {out / names[1]}")
     return 0

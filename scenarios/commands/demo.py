@@ -26,20 +26,28 @@ DEFAULT_SCENARIO = "crossing_straight"
 def register(subparsers: Any) -> None:
     """Add the ``demo`` sub-command."""
     p = subparsers.add_parser(
-        "demo", help="run the default scenario, write out/demo/demo.gif and demo_summary.png",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "demo",
+        help="run the default scenario, write out/demo/demo.gif and demo_summary.png",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=None, help="output folder (default out/demo/)")
     p.add_argument("--overwrite", action="store_true", help="replace a demo already in --out")
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
-                   help=f"library scenario name or .toml path (default {DEFAULT_SCENARIO})")
-    p.add_argument("--predictor", default="lqr",
-                   help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
+    p.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        help=f"library scenario name or .toml path (default {DEFAULT_SCENARIO})",
+    )
+    p.add_argument("--predictor", default="lqr", help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
     p.add_argument("--seed", type=int_in(0), default=0, help="episode seed >= 0 (default 0)")
-    p.add_argument("--every", type=int_in(1), default=2,
-                   help="GIF frame stride in 0.1 s policy steps, >= 1 (default 2)")
-    p.add_argument("--mp4", action="store_true",
-                   help="also write <out>/demo.mp4 (needs imageio-ffmpeg: pip install 'pedmpc[video]')")
+    p.add_argument(
+        "--every", type=int_in(1), default=2, help="GIF frame stride in 0.1 s policy steps, >= 1 (default 2)"
+    )
+    p.add_argument(
+        "--mp4",
+        action="store_true",
+        help="also write <out>/demo.mp4 (needs imageio-ffmpeg: pip install 'pedmpc[video]')",
+    )
     p.set_defaults(func=run)
 
 
@@ -71,11 +79,13 @@ def run(args: argparse.Namespace) -> int:
         summary_plot(episode, tmp)
     fails = check_expectations(m, scenario.expect)
     goal = f"reached at {m.time_to_goal:.1f} s" if m.goal_reached else "not reached"
-    print(f"scenario {scenario.name!r}, predictor {episode.predictor!r}, seed {args.seed}: "
-          f"{'COLLISION' if m.collision else 'no collision'}, min clearance "
-          f"{m.min_clearance:.2f} m, goal {goal}, "
-          f"fallbacks {m.fallback_count}, solve {m.solve_ms_median:.1f} ms median, "
-          f"episode {m.real_time_factor:.0f}x real time")
+    print(
+        f"scenario {scenario.name!r}, predictor {episode.predictor!r}, seed {args.seed}: "
+        f"{'COLLISION' if m.collision else 'no collision'}, min clearance "
+        f"{m.min_clearance:.2f} m, goal {goal}, "
+        f"fallbacks {m.fallback_count}, solve {m.solve_ms_median:.1f} ms median, "
+        f"episode {m.real_time_factor:.0f}x real time"
+    )
     print("expectations: " + ("met" if not fails else "FAILED: " + "; ".join(fails)))
     for v in videos:
         print(f"wrote {v}")

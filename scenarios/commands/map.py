@@ -32,9 +32,12 @@ PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 def register(subparsers: Any) -> None:
     """Add the ``map`` sub-command and its actions."""
-    p = subparsers.add_parser("map", help="list, import, learn, draw or check walk graphs",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser(
+        "map",
+        help="list, import, learn, draw or check walk graphs",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="action", metavar="ACTION")
     sub.add_parser("list", help="list the built-in maps").set_defaults(func=run_list)
     _register_import(sub)
@@ -47,14 +50,21 @@ def register(subparsers: Any) -> None:
     c = sub.add_parser("check", help="score a map against tracks (table and JSON)")
     c.add_argument("map", help="built-in map name or map file")
     c.add_argument("--tracks", required=True, help="tracks CSV or dataset name (see above)")
-    c.add_argument("--min-speed", type=float_in(0.0, 10.0), default=0.3,
-                   help="samples at least this fast are counted [m/s] (default 0.3)")
+    c.add_argument(
+        "--min-speed",
+        type=float_in(0.0, 10.0),
+        default=0.3,
+        help="samples at least this fast are counted [m/s] (default 0.3)",
+    )
     _out_options(c, "report JSON file (default out/map/<map>_check.json)")
     c.set_defaults(func=run_check)
     s = sub.add_parser("study", help="learned maps on held-out tracks (DUT, VRU, ETH/UCY)")
-    s.add_argument("--out", type=Path, default=None,
-                   help="folder for study.json, study.md, the maps and figures "
-                        "(default out/map-study/)")
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for study.json, study.md, the maps and figures (default out/map-study/)",
+    )
     s.add_argument("--overwrite", action="store_true", help="replace existing results in --out")
     s.set_defaults(func=run_study)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -68,21 +78,45 @@ def _out_options(parser: argparse.ArgumentParser, help_text: str) -> None:
 def _register_import(sub: Any) -> None:
     i = sub.add_parser("import", help="walk graph from a lanelet2 or OpenStreetMap file")
     i.add_argument("file", type=Path, help="the .osm map file")
-    i.add_argument("--format", choices=("lanelet2", "osm"), required=True,
-                   help="lanelet2 (needs pedmpc[maps]) or plain OpenStreetMap footways")
-    i.add_argument("--origin", nargs=2, type=finite_float, metavar=("LAT", "LON"), default=None,
-                   help="projection origin [deg] (default: read from the file, see "
-                        "docs/map_import.md)")
-    i.add_argument("--no-explicit", action="store_true",
-                   help="lanelet2: ignore crosswalk/walkway elements, build sidewalks from "
-                        "curbstones and crossings from zebra markings")
-    i.add_argument("--sidewalk-width", type=float_in(0.1, 50.0), default=None,
-                   help="lanelet2 curbstone path: sidewalk strip width [m]")
-    i.add_argument("--sidewalk-offset", type=float_in(0.0, 50.0), default=None,
-                   help="lanelet2 curbstone path: curb to sidewalk centre line [m]")
-    i.add_argument("--keep", choices=("largest", "all"), default="largest",
-                   help="largest: the largest connected part (default; the dropped parts are "
-                        "listed); all: every part (a disconnected graph)")
+    i.add_argument(
+        "--format",
+        choices=("lanelet2", "osm"),
+        required=True,
+        help="lanelet2 (needs pedmpc[maps]) or plain OpenStreetMap footways",
+    )
+    i.add_argument(
+        "--origin",
+        nargs=2,
+        type=finite_float,
+        metavar=("LAT", "LON"),
+        default=None,
+        help="projection origin [deg] (default: read from the file, see docs/map_import.md)",
+    )
+    i.add_argument(
+        "--no-explicit",
+        action="store_true",
+        help="lanelet2: ignore crosswalk/walkway elements, build sidewalks from "
+        "curbstones and crossings from zebra markings",
+    )
+    i.add_argument(
+        "--sidewalk-width",
+        type=float_in(0.1, 50.0),
+        default=None,
+        help="lanelet2 curbstone path: sidewalk strip width [m]",
+    )
+    i.add_argument(
+        "--sidewalk-offset",
+        type=float_in(0.0, 50.0),
+        default=None,
+        help="lanelet2 curbstone path: curb to sidewalk centre line [m]",
+    )
+    i.add_argument(
+        "--keep",
+        choices=("largest", "all"),
+        default="largest",
+        help="largest: the largest connected part (default; the dropped parts are "
+        "listed); all: every part (a disconnected graph)",
+    )
     i.add_argument("--name", default=None, help="map name (default: the file stem)")
     _out_options(i, "map file .json/.toml (default out/map/<stem>.json)")
     i.set_defaults(func=run_import)
@@ -92,12 +126,16 @@ def _register_learn(sub: Any) -> None:
     le = sub.add_parser("learn", help="walk graph learned from tracks alone")
     le.add_argument("--csv", required=True, help="tracks CSV or dataset name (see above)")
     le.add_argument("--name", default=None, help="map name (default: the CSV stem)")
-    le.add_argument("--cell", type=float_in(0.1, 20.0), default=None,
-                    help="snap / support distance [m] (default 1.5)")
-    le.add_argument("--min-speed", type=float_in(0.0, 10.0), default=None,
-                    help="moving-sample speed threshold [m/s] (default 0.3)")
-    le.add_argument("--max-lines", type=int_in(1, 200), default=None,
-                    help="most desire lines (default 16)")
+    le.add_argument(
+        "--cell", type=float_in(0.1, 20.0), default=None, help="snap / support distance [m] (default 1.5)"
+    )
+    le.add_argument(
+        "--min-speed",
+        type=float_in(0.0, 10.0),
+        default=None,
+        help="moving-sample speed threshold [m/s] (default 0.3)",
+    )
+    le.add_argument("--max-lines", type=int_in(1, 200), default=None, help="most desire lines (default 16)")
     _out_options(le, "map file .json/.toml (default out/map/<name>.json)")
     le.set_defaults(func=run_learn)
 
@@ -148,8 +186,9 @@ def _import_options(args: argparse.Namespace, name: str) -> dict[str, Any]:
     elif args.no_explicit or any(v is not None for v in lanelet2_only.values()):
         from prediction import ParameterError
 
-        raise ParameterError("--no-explicit, --sidewalk-width and --sidewalk-offset apply to "
-                             "--format lanelet2 only")
+        raise ParameterError(
+            "--no-explicit, --sidewalk-width and --sidewalk-offset apply to --format lanelet2 only"
+        )
     return options
 
 
@@ -169,16 +208,17 @@ def run_import(args: argparse.Namespace) -> int:
         print(f"note: {w.message}")
     _save_graph(graph, out)
     kinds = sorted({e.kind for e in graph.edges.values()})
-    print(f"imported {args.file} ({args.format}): {len(graph.nodes)} nodes, {len(graph.edges)} "
-          f"edges ({', '.join(kinds)})\nwrote {out}")
+    print(
+        f"imported {args.file} ({args.format}): {len(graph.nodes)} nodes, {len(graph.edges)} "
+        f"edges ({', '.join(kinds)})\nwrote {out}"
+    )
     return 0
 
 
 def _out_file(args: argparse.Namespace, default_name: str, suffixes: tuple[str, ...]) -> Path:
     from scenarios.outputs import prepare_output_file
 
-    return prepare_output_file(args.out, "map", default_name, overwrite=args.overwrite,
-                               suffixes=suffixes)
+    return prepare_output_file(args.out, "map", default_name, overwrite=args.overwrite, suffixes=suffixes)
 
 
 def run_learn(args: argparse.Namespace) -> int:
@@ -189,14 +229,17 @@ def run_learn(args: argparse.Namespace) -> int:
     name = args.name or Path(args.csv.split(":")[-1]).stem
     out = _out_file(args, f"{name}.json", MAP_SUFFIXES)
     tracks = load_tracks(args.csv)
-    options = {k: getattr(args, k) for k in ("cell", "min_speed", "max_lines")
-               if getattr(args, k) is not None}
+    options = {
+        k: getattr(args, k) for k in ("cell", "min_speed", "max_lines") if getattr(args, k) is not None
+    }
     graph = learn_walk_graph(tracks, name=name, **options)
     _save_graph(graph, out)
     report = map_check(graph, tracks)
-    print(f"learned {name!r} from {len(tracks)} tracks: {len(graph.nodes)} nodes, "
-          f"{len(graph.edges)} edges; {report.on_map_share:.1%} of {report.n_moving} moving "
-          f"samples on a strip with heading agreement (on its own tracks)\nwrote {out}")
+    print(
+        f"learned {name!r} from {len(tracks)} tracks: {len(graph.nodes)} nodes, "
+        f"{len(graph.edges)} edges; {report.on_map_share:.1%} of {report.n_moving} moving "
+        f"samples on a strip with heading agreement (on its own tracks)\nwrote {out}"
+    )
     return 0
 
 
@@ -248,8 +291,7 @@ def run_study(args: argparse.Namespace) -> int:
     from prediction.evaluation.learned_map_study import dut_study, format_study, ship_learned_maps
     from scenarios.outputs import atomic_write_text, prepare_output_dir
 
-    out = prepare_output_dir(args.out, "map-study", ["study.json", "study.md"],
-                             overwrite=args.overwrite)
+    out = prepare_output_dir(args.out, "map-study", ["study.json", "study.md"], overwrite=args.overwrite)
     (out / "maps").mkdir(exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
     result = {"scenes": ship_learned_maps(out / "maps", out / "figures"), "dut": dut_study()}

@@ -39,13 +39,24 @@ from typing import Any
 from scenarios.commands._args import int_in
 
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
-SWEEP_FILES = ("manifest.json", "episodes.jsonl", "episodes.csv", "summary.csv", "sweep.json",
-               "table.md", "study.json")
+SWEEP_FILES = (
+    "manifest.json",
+    "episodes.jsonl",
+    "episodes.csv",
+    "summary.csv",
+    "sweep.json",
+    "table.md",
+    "study.json",
+)
 """Every file a sweep writes into its folder (scenarios.sweep_store, scenarios.sweep); a study
 (``--study``) writes ``study.json`` instead of ``episodes.csv`` and ``sweep.json``."""
-PLANNER_FLAGS = (("--confidence", "confidence"), ("--chance-form", "chance_form"),
-                 ("--horizon-risk", "horizon_risk"), ("--far-confidence", "far_confidence"),
-                 ("--near-horizon", "near_horizon"))
+PLANNER_FLAGS = (
+    ("--confidence", "confidence"),
+    ("--chance-form", "chance_form"),
+    ("--horizon-risk", "horizon_risk"),
+    ("--far-confidence", "far_confidence"),
+    ("--near-horizon", "near_horizon"),
+)
 """Sweep options that override an ``MPCConfig`` field (flag, field)."""
 MAX_LISTED_FAILURES = 20
 EXIT_INTERRUPTED = 130
@@ -54,8 +65,10 @@ EXIT_INTERRUPTED = 130
 def register(subparsers: Any) -> None:
     """Add the ``scenario`` sub-command."""
     p = subparsers.add_parser(
-        "scenario", help="list, run, st or sweep the closed-loop scenario library",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "scenario",
+        help="list, run, st or sweep the closed-loop scenario library",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="action", metavar="ACTION")
     sub.add_parser("list", help="list the library scenarios").set_defaults(func=run_list)
@@ -63,86 +76,147 @@ def register(subparsers: Any) -> None:
     r.add_argument("name", help="library scenario name or .toml path")
     from scenarios.predictors import CLOSED_LOOP_PREDICTORS
 
-    r.add_argument("--predictor", default="lqr",
-                   help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
+    r.add_argument("--predictor", default="lqr", help=f"{CLOSED_LOOP_PREDICTORS.help_text()} (default lqr)")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", type=Path, default=None,
-                   help="folder for the log and pictures (default out/scenario-run with "
-                        "--gif/--mp4; without any of the three nothing is written)")
+    r.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the log and pictures (default out/scenario-run with "
+        "--gif/--mp4; without any of the three nothing is written)",
+    )
     r.add_argument("--gif", action="store_true", help="also write the GIF and summary plot")
-    r.add_argument("--mp4", action="store_true",
-                   help="also write an MP4 and the summary plot (needs pedmpc[video])")
-    r.add_argument("--overwrite", action="store_true",
-                   help="replace this run's files in an existing --out")
+    r.add_argument(
+        "--mp4", action="store_true", help="also write an MP4 and the summary plot (needs pedmpc[video])"
+    )
+    r.add_argument("--overwrite", action="store_true", help="replace this run's files in an existing --out")
     r.set_defaults(func=run_one)
-    st = sub.add_parser("st", help="arc length over time of one seed's runs against the zebras' "
-                        "blocked times and the yield reference (PNG)")
+    st = sub.add_parser(
+        "st",
+        help="arc length over time of one seed's runs against the zebras' "
+        "blocked times and the yield reference (PNG)",
+    )
     st.add_argument("name", help="library scenario name or .toml path")
     st.add_argument("--seed", type=int, default=0)
-    st.add_argument("--predictor", default="lqr,cv,oracle",
-                    help="comma-separated predictors (default lqr,cv,oracle)")
-    st.add_argument("--out", type=Path, default=None,
-                    help="picture file .png/.pdf/.svg (default out/scenario-st/st_<name>_<seed>.png)")
+    st.add_argument(
+        "--predictor", default="lqr,cv,oracle", help="comma-separated predictors (default lqr,cv,oracle)"
+    )
+    st.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="picture file .png/.pdf/.svg (default out/scenario-st/st_<name>_<seed>.png)",
+    )
     st.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     st.set_defaults(func=run_st)
     _register_sweep(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
-SWEEP_DEFAULTS = {"scenarios": "tag:crossing", "seeds": 200, "seed0": 0,
-                  "predictor": "lqr,cv,none,oracle"}
+SWEEP_DEFAULTS = {"scenarios": "tag:crossing", "seeds": 200, "seed0": 0, "predictor": "lqr,cv,none,oracle"}
 """Defaults of the grid options of a sweep (not allowed with --study, which declares its own)."""
 
 
 def _register_sweep(sub: Any) -> None:
     """Add ``scenario sweep``."""
-    s = sub.add_parser("sweep", help="seeded sweep over scenarios x predictors, or a declared "
-                       "study (resumable, local or on a Ray cluster)")
-    s.add_argument("--scenarios", default=None,
-                   help="comma-separated names, or tag:TAG (default tag:crossing)")
-    s.add_argument("--seeds", type=int_in(1), default=None,
-                   help="seeds per scenario, >= 1 (default 200)")
+    s = sub.add_parser(
+        "sweep",
+        help="seeded sweep over scenarios x predictors, or a declared "
+        "study (resumable, local or on a Ray cluster)",
+    )
+    s.add_argument(
+        "--scenarios", default=None, help="comma-separated names, or tag:TAG (default tag:crossing)"
+    )
+    s.add_argument("--seeds", type=int_in(1), default=None, help="seeds per scenario, >= 1 (default 200)")
     s.add_argument("--seed0", type=int, default=None, help="first seed (default 0)")
-    s.add_argument("--predictor", default=None,
-                   help="comma-separated predictors (default lqr,cv,none,oracle)")
-    s.add_argument("--study", type=Path, default=None,
-                   help="a study file (TOML, pedmpc-study/1: grids over scenarios, predictors, "
-                        "seeds and planner options, and a shard size; docs/cluster.md) instead "
-                        "of --scenarios/--seeds/--seed0/--predictor and the planner options")
-    s.add_argument("--shards", default=None, metavar="A:B",
-                   help="with --study: run only shards A to B-1 (also A, A: or :B; default all)")
-    s.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="local: this machine's processes (default); ray: a Ray cluster (needs "
-                        "pip install 'pedmpc[cluster]')")
-    s.add_argument("--address", default=None,
-                   help="with --backend ray: the cluster (auto, HOST:6379 or ray://HOST:10001); "
-                        "default a local Ray with --workers CPUs, shut down after the run")
-    s.add_argument("--workers", type=int_in(1), default=None,
-                   help="processes, or the local Ray's CPUs with --backend ray (default: "
-                        "CPUs, <= 4)")
-    s.add_argument("--out", type=Path, default=None,
-                   help="output folder (default out/sweep, or a fresh out/sweep-N when it holds "
-                        "a sweep)")
+    s.add_argument(
+        "--predictor", default=None, help="comma-separated predictors (default lqr,cv,none,oracle)"
+    )
+    s.add_argument(
+        "--study",
+        type=Path,
+        default=None,
+        help="a study file (TOML, pedmpc-study/1: grids over scenarios, predictors, "
+        "seeds and planner options, and a shard size; docs/cluster.md) instead "
+        "of --scenarios/--seeds/--seed0/--predictor and the planner options",
+    )
+    s.add_argument(
+        "--shards",
+        default=None,
+        metavar="A:B",
+        help="with --study: run only shards A to B-1 (also A, A: or :B; default all)",
+    )
+    s.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: this machine's processes (default); ray: a Ray cluster (needs "
+        "pip install 'pedmpc[cluster]')",
+    )
+    s.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the cluster (auto, HOST:6379 or ray://HOST:10001); "
+        "default a local Ray with --workers CPUs, shut down after the run",
+    )
+    s.add_argument(
+        "--workers",
+        type=int_in(1),
+        default=None,
+        help="processes, or the local Ray's CPUs with --backend ray (default: CPUs, <= 4)",
+    )
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default out/sweep, or a fresh out/sweep-N when it holds a sweep)",
+    )
     again = s.add_mutually_exclusive_group()
-    again.add_argument("--overwrite", action="store_true",
-                       help="start again in an --out that holds a sweep (its files are replaced)")
-    again.add_argument("--resume", action="store_true",
-                       help="continue the sweep in --out: same options, only the episodes not "
-                            "yet done (and the failed ones) run; any backend")
+    again.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again in an --out that holds a sweep (its files are replaced)",
+    )
+    again.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the sweep in --out: same options, only the episodes not "
+        "yet done (and the failed ones) run; any backend",
+    )
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     level = s.add_mutually_exclusive_group()
-    level.add_argument("--confidence", type=float, default=None,
-                       help="planner's per-step chance-constraint level (default 0.99)")
-    level.add_argument("--horizon-risk", type=float, default=None,
-                       help="whole-horizon risk bound per obstacle instead of a per-step level")
-    s.add_argument("--chance-form", choices=("halfplane", "ellipse"), default=None,
-                   help="planner's chance-constraint form (default halfplane)")
-    s.add_argument("--far-confidence", type=float, default=None,
-                   help="fail-safe planner: the nominal plan's level after --near-horizon, "
-                        "accepted only with a full-level braking path (not with "
-                        "--horizon-risk)")
-    s.add_argument("--near-horizon", type=float, default=None,
-                   help="fail-safe planner: seconds at the full level (default 1.5)")
+    level.add_argument(
+        "--confidence",
+        type=float,
+        default=None,
+        help="planner's per-step chance-constraint level (default 0.99)",
+    )
+    level.add_argument(
+        "--horizon-risk",
+        type=float,
+        default=None,
+        help="whole-horizon risk bound per obstacle instead of a per-step level",
+    )
+    s.add_argument(
+        "--chance-form",
+        choices=("halfplane", "ellipse"),
+        default=None,
+        help="planner's chance-constraint form (default halfplane)",
+    )
+    s.add_argument(
+        "--far-confidence",
+        type=float,
+        default=None,
+        help="fail-safe planner: the nominal plan's level after --near-horizon, "
+        "accepted only with a full-level braking path (not with "
+        "--horizon-risk)",
+    )
+    s.add_argument(
+        "--near-horizon",
+        type=float,
+        default=None,
+        help="fail-safe planner: seconds at the full level (default 1.5)",
+    )
     s.set_defaults(func=run_sweep)
 
 
@@ -153,8 +227,7 @@ def run_list(args: argparse.Namespace) -> int:
     for name in scenario_names():
         sc = load_scenario(name)
         tags = ",".join(sc.tags)
-        print(f"{name:24s} [{tags}] {sc.ego.route:8s} {len(sc.pedestrians)} ped spec(s)  "
-              f"{sc.description}")
+        print(f"{name:24s} [{tags}] {sc.ego.route:8s} {len(sc.pedestrians)} ped spec(s)  {sc.description}")
     return 0
 
 
@@ -210,18 +283,27 @@ def run_st(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.name)
     names = parse_predictors(args.predictor)
-    out = prepare_output_file(args.out, "scenario-st", f"st_{sc.name}_{args.seed}.png",
-                              overwrite=args.overwrite, suffixes=PICTURE_SUFFIXES)
+    out = prepare_output_file(
+        args.out,
+        "scenario-st",
+        f"st_{sc.name}_{args.seed}.png",
+        overwrite=args.overwrite,
+        suffixes=PICTURE_SUFFIXES,
+    )
     episodes = [run_episode(sc, p, seed=args.seed, log_predictions=False) for p in names]
     with atomic_path(out) as tmp:
         st_diagram(sc, args.seed, episodes, tmp)
     ref = yield_reference(sc, args.seed)
-    print(f"yield reference: goal at {ref.time_to_goal:.2f} s ({ref.ratio:.3f}x the free "
-          f"{ref.free_time:.2f} s); waits " + ", ".join(f"{n} {w:.2f} s" for n, w in ref.waits))
+    print(
+        f"yield reference: goal at {ref.time_to_goal:.2f} s ({ref.ratio:.3f}x the free "
+        f"{ref.free_time:.2f} s); waits " + ", ".join(f"{n} {w:.2f} s" for n, w in ref.waits)
+    )
     for ep in episodes:
         m = ep.metrics
-        print(f"{ep.predictor:>16s}: goal {m.time_to_goal:.2f} s, min clearance "
-              f"{m.min_clearance:.2f} m, collision {m.collision}")
+        print(
+            f"{ep.predictor:>16s}: goal {m.time_to_goal:.2f} s, min clearance "
+            f"{m.min_clearance:.2f} m, collision {m.collision}"
+        )
     print(f"wrote {out}")
     return 0
 
@@ -266,10 +348,10 @@ def _check_sweep_args(args: argparse.Namespace) -> None:
 
     check_backend(args.backend, args.address)
     grid = [f"--{k}" for k in SWEEP_DEFAULTS if getattr(args, k) is not None] + [
-        flag for flag, attr in PLANNER_FLAGS if getattr(args, attr) is not None]
+        flag for flag, attr in PLANNER_FLAGS if getattr(args, attr) is not None
+    ]
     if args.study is not None and grid:
-        raise ScenarioError(f"--study {args.study}: the study file declares the grid; drop "
-                            f"{', '.join(grid)}")
+        raise ScenarioError(f"--study {args.study}: the study file declares the grid; drop {', '.join(grid)}")
     if args.study is None and args.shards is not None:
         raise ScenarioError("--shards needs --study (a plain sweep is not sharded)")
     if args.study is None:
@@ -290,8 +372,7 @@ def _sweep_request(args: argparse.Namespace) -> tuple[list[Any], list[str], list
         if twice:
             raise ScenarioError(f"{flag}: {twice} listed twice (each runs once per seed)")
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
-    options = {attr: getattr(args, attr) for _, attr in PLANNER_FLAGS
-               if getattr(args, attr) is not None}
+    options = {attr: getattr(args, attr) for _, attr in PLANNER_FLAGS if getattr(args, attr) is not None}
     check_planner_options(options)
     return scenarios, predictors, seeds, options
 
@@ -302,8 +383,16 @@ def sweep_command(args: argparse.Namespace, folder: Path, *, resume: bool) -> st
     if args.study is not None:
         parts += ["--study", str(args.study)] + ["--shards", args.shards] * (args.shards is not None)
     else:
-        parts += ["--scenarios", args.scenarios, "--seeds", str(args.seeds), "--seed0",
-                  str(args.seed0), "--predictor", args.predictor]
+        parts += [
+            "--scenarios",
+            args.scenarios,
+            "--seeds",
+            str(args.seeds),
+            "--seed0",
+            str(args.seed0),
+            "--predictor",
+            args.predictor,
+        ]
     if args.backend != "local":
         parts += ["--backend", args.backend] + ["--address", args.address] * bool(args.address)
     if args.workers:
@@ -331,13 +420,18 @@ def _open_sweep_folder(args: argparse.Namespace, make_manifest: Any) -> tuple[Pa
     from scenarios.sweep_store import check_resume, read_manifest, resumed_manifest, write_manifest
 
     if args.resume and args.out is None:
-        raise OutputError("--resume needs --out: the folder of the sweep to continue (the "
-                          "interrupted run printed its resume command)")
+        raise OutputError(
+            "--resume needs --out: the folder of the sweep to continue (the "
+            "interrupted run printed its resume command)"
+        )
     if args.resume and not Path(args.out).exists():
-        raise OutputError(f"--resume: --out {args.out} does not exist; give the folder of the "
-                          "sweep to continue, or run without --resume")
-    folder = prepare_output_dir(args.out, "sweep", () if args.resume else SWEEP_FILES,
-                                overwrite=args.overwrite)
+        raise OutputError(
+            f"--resume: --out {args.out} does not exist; give the folder of the "
+            "sweep to continue, or run without --resume"
+        )
+    folder = prepare_output_dir(
+        args.out, "sweep", () if args.resume else SWEEP_FILES, overwrite=args.overwrite
+    )
     command = sweep_command(args, folder, resume=args.resume)
     manifest = make_manifest(command)
     if args.resume:
@@ -373,12 +467,16 @@ def run_sweep(args: argparse.Namespace) -> int:
     scenarios, predictors, seeds, options = request
     study = grid_study(scenarios, predictors, seeds[0], len(seeds), options)
     folder, manifest = _open_sweep_folder(
-        args, lambda cmd: new_manifest(cmd, *request, n_tasks=study.n_tasks, backend=args.backend))
+        args, lambda cmd: new_manifest(cmd, *request, n_tasks=study.n_tasks, backend=args.backend)
+    )
     store = EpisodeStore(folder / EPISODES)
     done = study.done_flags(store)
     workers, n_done = args.workers or default_workers(), sum(done)
-    print(f"sweep: {study.n_tasks} episodes ({n_done} already done) on {_where(args, workers)}; "
-          f"writing {folder}", file=sys.stderr)
+    print(
+        f"sweep: {study.n_tasks} episodes ({n_done} already done) on {_where(args, workers)}; "
+        f"writing {folder}",
+        file=sys.stderr,
+    )
     t0 = time.perf_counter()
     try:
         executor = _study_executor(args, study, min(workers, max(1, study.n_tasks - n_done)))
@@ -388,23 +486,29 @@ def run_sweep(args: argparse.Namespace) -> int:
     return _finish_sweep(args, study, store, folder, manifest, time.perf_counter() - t0, workers)
 
 
-def _interrupted(args: argparse.Namespace, study: Any, store: Any, folder: Path,
-                 manifest: dict[str, Any], wall: float) -> int:
+def _interrupted(
+    args: argparse.Namespace, study: Any, store: Any, folder: Path, manifest: dict[str, Any], wall: float
+) -> int:
     """After Ctrl-C: the manifest ``interrupted`` with the counts of the folder's rows, the
     command that continues printed; exit code 130."""
     from scenarios.study import study_counts
     from scenarios.sweep_store import finish_manifest, write_manifest
 
     counts = study_counts(study, store)
-    write_manifest(folder, finish_manifest(manifest, "interrupted", wall,
-                                           counts=(counts.ok, counts.errors)))
-    _print_interrupted(counts.ok, counts.errors, study.n_tasks,
-                       sweep_command(args, folder, resume=True))
+    write_manifest(folder, finish_manifest(manifest, "interrupted", wall, counts=(counts.ok, counts.errors)))
+    _print_interrupted(counts.ok, counts.errors, study.n_tasks, sweep_command(args, folder, resume=True))
     return EXIT_INTERRUPTED
 
 
-def _finish_sweep(args: argparse.Namespace, study: Any, store: Any, folder: Path,
-                  manifest: dict[str, Any], wall: float, workers: int) -> int:
+def _finish_sweep(
+    args: argparse.Namespace,
+    study: Any,
+    store: Any,
+    folder: Path,
+    manifest: dict[str, Any],
+    wall: float,
+    workers: int,
+) -> int:
     """Summarize the folder's episodes (streamed), write the files and the manifest; the exit
     code."""
     from scenarios.study import summarize_study
@@ -415,8 +519,12 @@ def _finish_sweep(args: argparse.Namespace, study: Any, store: Any, folder: Path
     manifest = finish_manifest(manifest, "complete", wall, counts=(c["ok"], c["errors"]))
     _write_sweep_outputs(folder, study, store, result, manifest, workers)
     write_manifest(folder, manifest)
-    return _report_failures(_failed_rows(study, store), folder,
-                            sweep_command(args, folder, resume=True), total=c["ok"] + c["errors"])
+    return _report_failures(
+        _failed_rows(study, store),
+        folder,
+        sweep_command(args, folder, resume=True),
+        total=c["ok"] + c["errors"],
+    )
 
 
 def _where(args: argparse.Namespace, workers: int) -> str:
@@ -427,8 +535,11 @@ def _where(args: argparse.Namespace, workers: int) -> str:
 
 
 def _print_interrupted(n_ok: int, failed: int, total: int, resume: str) -> None:
-    print(f"interrupted: {n_ok} of {total} episodes done"
-          f"{f' ({failed} failed)' if failed else ''}; resume with: {resume}", file=sys.stderr)
+    print(
+        f"interrupted: {n_ok} of {total} episodes done"
+        f"{f' ({failed} failed)' if failed else ''}; resume with: {resume}",
+        file=sys.stderr,
+    )
 
 
 def run_study(args: argparse.Namespace) -> int:
@@ -443,24 +554,31 @@ def run_study(args: argparse.Namespace) -> int:
 
     study = load_study(args.study)
     first, stop = parse_shards(args.shards, study)
-    folder, manifest = _open_sweep_folder(
-        args, lambda cmd: study_manifest(cmd, study, backend=args.backend))
+    folder, manifest = _open_sweep_folder(args, lambda cmd: study_manifest(cmd, study, backend=args.backend))
     manifest["runs"][-1]["shards"] = f"{first}:{stop}"
     store = EpisodeStore(folder / EPISODES)
     workers = args.workers or default_workers()
     span, done = study.shard_range(first, stop), study.done_flags(store)
-    print(f"study {study.name}: {study.n_tasks} episodes in {study.n_shards} shard(s) of "
-          f"{study.shard_size}; shards {first}:{stop} ({len(span)} episodes, "
-          f"{sum(done[i] for i in span)} already done) on {_where(args, workers)}; writing "
-          f"{folder}", file=sys.stderr)
+    print(
+        f"study {study.name}: {study.n_tasks} episodes in {study.n_shards} shard(s) of "
+        f"{study.shard_size}; shards {first}:{stop} ({len(span)} episodes, "
+        f"{sum(done[i] for i in span)} already done) on {_where(args, workers)}; writing "
+        f"{folder}",
+        file=sys.stderr,
+    )
     t0 = time.perf_counter()
     try:
-        stream_study(study, store, _study_executor(args, study, workers), shards=(first, stop),
-                     progress=not args.no_progress, done=done)
+        stream_study(
+            study,
+            store,
+            _study_executor(args, study, workers),
+            shards=(first, stop),
+            progress=not args.no_progress,
+            done=done,
+        )
     except KeyboardInterrupt:
         return _interrupted(args, study, store, folder, manifest, time.perf_counter() - t0)
-    return _finish_study(args, study, store, folder, manifest, time.perf_counter() - t0,
-                         (first, stop))
+    return _finish_study(args, study, store, folder, manifest, time.perf_counter() - t0, (first, stop))
 
 
 def _study_executor(args: argparse.Namespace, study: Any, workers: int) -> Any:
@@ -468,13 +586,25 @@ def _study_executor(args: argparse.Namespace, study: Any, workers: int) -> Any:
     from scenarios.backends import make_executor, shared_data, stderr_line
 
     if args.backend == "ray":
-        return make_executor("ray", workers=workers, address=args.address, announce=stderr_line,
-                             shared=shared_data(study.scenarios, study.predictors))
+        return make_executor(
+            "ray",
+            workers=workers,
+            address=args.address,
+            announce=stderr_line,
+            shared=shared_data(study.scenarios, study.predictors),
+        )
     return make_executor("local", workers=workers)
 
 
-def _finish_study(args: argparse.Namespace, study: Any, store: Any, folder: Path,
-                  manifest: dict[str, Any], wall: float, shards: tuple[int, int]) -> int:
+def _finish_study(
+    args: argparse.Namespace,
+    study: Any,
+    store: Any,
+    folder: Path,
+    manifest: dict[str, Any],
+    wall: float,
+    shards: tuple[int, int],
+) -> int:
     """Summarize the folder's episodes, write the files and the manifest; the exit code."""
     from scenarios.study import summarize_study
     from scenarios.sweep_store import finish_manifest, write_manifest
@@ -482,19 +612,23 @@ def _finish_study(args: argparse.Namespace, study: Any, store: Any, folder: Path
     result = summarize_study(study, store)
     c = result["counts"]
     missing = c["total"] - c["ok"] - c["errors"]
-    manifest = finish_manifest(manifest, "partial" if missing else "complete", wall,
-                               counts=(c["ok"], c["errors"]))
+    manifest = finish_manifest(
+        manifest, "partial" if missing else "complete", wall, counts=(c["ok"], c["errors"])
+    )
     _write_study_outputs(folder, study, result, manifest)
     write_manifest(folder, manifest)
     if missing:
         rest = argparse.Namespace(**{**vars(args), "shards": None})
-        print(f"study {study.name}: shards {shards[0]}:{shards[1]} done; {missing} of "
-              f"{c['total']} episodes in other shards not run yet; run them with: "
-              f"{sweep_command(rest, folder, resume=True)} (or --shards A:B --resume)",
-              file=sys.stderr)
+        print(
+            f"study {study.name}: shards {shards[0]}:{shards[1]} done; {missing} of "
+            f"{c['total']} episodes in other shards not run yet; run them with: "
+            f"{sweep_command(rest, folder, resume=True)} (or --shards A:B --resume)",
+            file=sys.stderr,
+        )
     failed = _failed_rows(study, store)
-    return _report_failures(failed, folder, sweep_command(args, folder, resume=True),
-                            total=c["ok"] + c["errors"])
+    return _report_failures(
+        failed, folder, sweep_command(args, folder, resume=True), total=c["ok"] + c["errors"]
+    )
 
 
 def _failed_rows(study: Any, store: Any) -> list[dict[str, Any]]:
@@ -503,15 +637,13 @@ def _failed_rows(study: Any, store: Any) -> list[dict[str, Any]]:
     for row in store.iter_rows():
         i = study.index_of(row["key"])
         if i is not None and row.get("status") == "error":
-            failed[i] = {k: row.get(k) for k in ("scenario", "predictor", "seed", "status",
-                                                 "error")}
+            failed[i] = {k: row.get(k) for k in ("scenario", "predictor", "seed", "status", "error")}
         elif i is not None:
             failed.pop(i, None)
     return [failed[i] for i in sorted(failed)]
 
 
-def _write_study_outputs(folder: Path, study: Any, result: dict[str, Any],
-                         manifest: dict[str, Any]) -> None:
+def _write_study_outputs(folder: Path, study: Any, result: dict[str, Any], manifest: dict[str, Any]) -> None:
     """Print the tables; write ``summary.csv``, ``study.json`` and ``table.md``."""
     from scenarios.outputs import atomic_write_text
     from scenarios.sweep import format_table, json_safe, write_csv
@@ -527,29 +659,52 @@ def _write_study_outputs(folder: Path, study: Any, result: dict[str, Any],
         head = f"Planner options {json.dumps(opts)}:\n\n" if study.planner_grid else ""
         sections.append(f"{head}{format_table(mine)}\n\nPer scenario:\n\n{format_table(per)}")
     partial = "" if c["ok"] + c["errors"] == c["total"] else " (partial: other shards not run)"
-    header = (f"Study {study.name}: {c['ok'] + c['errors']} of {c['total']} episodes{partial} "
-              f"({len(study.scenarios)} scenarios x {len(study.predictors)} predictors x "
-              f"{study.seed_count} seeds x {len(study.option_sets)} planner option set(s), "
-              f"references included), {wall:.0f} s over {len(manifest['runs'])} run(s) on "
-              f"{', '.join(backends)}, pedmpc {', '.join(versions)}"
-              + (f"; {c['errors']} failed" if c["errors"] else ""))
+    header = (
+        f"Study {study.name}: {c['ok'] + c['errors']} of {c['total']} episodes{partial} "
+        f"({len(study.scenarios)} scenarios x {len(study.predictors)} predictors x "
+        f"{study.seed_count} seeds x {len(study.option_sets)} planner option set(s), "
+        f"references included), {wall:.0f} s over {len(manifest['runs'])} run(s) on "
+        f"{', '.join(backends)}, pedmpc {', '.join(versions)}"
+        + (f"; {c['errors']} failed" if c["errors"] else "")
+    )
     text = header + "\n\n" + "\n\n".join(sections) + "\n"
     print(text)
-    meta = {"study": manifest.get("study"), "seeds": manifest["seeds"],
-            "planner_options": manifest["planner_options"], "predictors": list(study.predictors),
-            "scenarios": [sc.name for sc in study.scenarios], "counts": c, "wall_time_s": wall,
-            "versions": versions, "backends": backends, "runs": len(manifest["runs"])}
-    paths = [write_csv(folder / "summary.csv", result["summary"] + result["per_scenario"]),
-             atomic_write_text(folder / "study.json", json.dumps(json_safe(
-                 {"meta": meta, **{k: result[k] for k in ("empty_time_to_goal", "summary",
-                                                          "per_scenario")}}),
-                 indent=1, allow_nan=False) + "\n"),
-             atomic_write_text(folder / "table.md", text)]
+    meta = {
+        "study": manifest.get("study"),
+        "seeds": manifest["seeds"],
+        "planner_options": manifest["planner_options"],
+        "predictors": list(study.predictors),
+        "scenarios": [sc.name for sc in study.scenarios],
+        "counts": c,
+        "wall_time_s": wall,
+        "versions": versions,
+        "backends": backends,
+        "runs": len(manifest["runs"]),
+    }
+    paths = [
+        write_csv(folder / "summary.csv", result["summary"] + result["per_scenario"]),
+        atomic_write_text(
+            folder / "study.json",
+            json.dumps(
+                json_safe(
+                    {
+                        "meta": meta,
+                        **{k: result[k] for k in ("empty_time_to_goal", "summary", "per_scenario")},
+                    }
+                ),
+                indent=1,
+                allow_nan=False,
+            )
+            + "\n",
+        ),
+        atomic_write_text(folder / "table.md", text),
+    ]
     print("\n".join(f"wrote {p}" for p in paths) + f"\n({wall:.0f} s)")
 
 
-def _write_sweep_outputs(folder: Path, study: Any, store: Any, result: dict[str, Any],
-                         manifest: dict[str, Any], workers: int) -> None:
+def _write_sweep_outputs(
+    folder: Path, study: Any, store: Any, result: dict[str, Any], manifest: dict[str, Any], workers: int
+) -> None:
     """Print the tables; write ``episodes.csv``, ``summary.csv``, ``sweep.json``, ``table.md``
     (the episodes streamed from ``store`` in task order, the references left out)."""
     from scenarios.outputs import atomic_write_text
@@ -562,24 +717,33 @@ def _write_sweep_outputs(folder: Path, study: Any, store: Any, result: dict[str,
     print(table + "\n\nper scenario:\n" + per_table)
     seeds, options, wall = manifest["seeds"], manifest["planner_options"], manifest["wall_time_s"]
     versions = sorted({r.get("version", "unknown") for r in manifest["runs"]})
-    meta = {"scenarios": [s["name"] for s in manifest["scenarios"]],
-            "predictors": manifest["predictors"], "seeds": [seeds[0], seeds[-1]],
-            "workers": workers, "wall_time_s": wall, "planner_options": options,
-            "backends": sorted({r.get("backend", "local") for r in manifest["runs"]}),
-            "versions": versions, "runs": len(manifest["runs"]), "errors": manifest["errors"]}
+    meta = {
+        "scenarios": [s["name"] for s in manifest["scenarios"]],
+        "predictors": manifest["predictors"],
+        "seeds": [seeds[0], seeds[-1]],
+        "workers": workers,
+        "wall_time_s": wall,
+        "planner_options": options,
+        "backends": sorted({r.get("backend", "local") for r in manifest["runs"]}),
+        "versions": versions,
+        "runs": len(manifest["runs"]),
+        "errors": manifest["errors"],
+    }
     rows = StoredRows(study, store)
-    paths = write_results(folder, lambda: rows(study.episode_indices()), summary, per, empty,
-                          meta)
-    notes = (f"; planner options {options}" if options else "") + (
-        f"; {manifest['errors']} failed" if manifest["errors"] else "") + (
-        f"; {len(manifest['runs'])} runs (resumed)" if len(manifest["runs"]) > 1 else "")
+    paths = write_results(folder, lambda: rows(study.episode_indices()), summary, per, empty, meta)
+    notes = (
+        (f"; planner options {options}" if options else "")
+        + (f"; {manifest['errors']} failed" if manifest["errors"] else "")
+        + (f"; {len(manifest['runs'])} runs (resumed)" if len(manifest["runs"]) > 1 else "")
+    )
     n_episodes = sum(d["episodes"] + d["errors"] for d in summary)
     md = atomic_write_text(
         folder / "table.md",
         f"{n_episodes} episodes ({len(manifest['scenarios'])} scenarios x "
         f"{len(manifest['predictors'])} predictors x {len(seeds)} seeds), {wall:.0f} s, last run "
         f"on {workers} workers, pedmpc {', '.join(versions)}{notes}\n\n"
-        f"{table}\n\nPer scenario:\n\n{per_table}\n")
+        f"{table}\n\nPer scenario:\n\n{per_table}\n",
+    )
     print("\n".join(f"wrote {p}" for p in [*paths, md]) + f"\n({wall:.0f} s)")
 
 
@@ -588,8 +752,9 @@ def _plain(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in d.items() if k != "planner_options"} for d in summary]
 
 
-def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str, *,
-                     total: int | None = None) -> int:
+def _report_failures(
+    rows: list[dict[str, Any]], folder: Path, resume: str, *, total: int | None = None
+) -> int:
     """Print the failed episodes (if any) on stderr; the exit code (1 when some failed).
 
     ``total`` is the number of episodes done (default ``len(rows)``).
@@ -600,8 +765,9 @@ def _report_failures(rows: list[dict[str, Any]], folder: Path, resume: str, *,
     if not failed:
         return 0
     done = total if total is not None else len(rows)
-    print(f"{len(failed)} of {done} episodes failed (status 'error' in {folder / EPISODES}):",
-          file=sys.stderr)
+    print(
+        f"{len(failed)} of {done} episodes failed (status 'error' in {folder / EPISODES}):", file=sys.stderr
+    )
     for r in failed[:MAX_LISTED_FAILURES]:
         print(f"  {r['scenario']} {r['predictor']} seed {r['seed']}: {r['error']}", file=sys.stderr)
     if len(failed) > MAX_LISTED_FAILURES:
