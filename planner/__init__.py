@@ -2,9 +2,9 @@
 
 Public API::
 
-    from planner import MPCConfig, MPCPlanner, intersection_paths
+    from planner import MPCConfig, MPCPlanner, straight_path
     planner = MPCPlanner(MPCConfig(horizon=30, n_slots=8, n_discs=3))
-    path = intersection_paths()["left"]
+    path = straight_path((2.0, -40.0), math.pi / 2, 80.0)   # or any ReferencePath
     result = planner.solve(x0, predictions, reference=path)   # -> PlanResult
     result.control                                            # [a, delta] to apply
 
@@ -25,7 +25,7 @@ from planner.failsafe import FailSafePlanner
 from planner.fallback import braking_plan
 from planner.mpc import MPCPlanner, PlanResult
 from planner.protocol import Planner
-from planner.reference import ReferencePath, intersection_paths, straight_path
+from planner.reference import ReferencePath, straight_path
 from planner.vehicle import VehicleParams, casadi_step, rollout, step
 
 __all__ = [
@@ -45,7 +45,6 @@ __all__ = [
     "VehicleParams",
     "braking_plan",
     "casadi_step",
-    "intersection_paths",
     "mahalanobis_radius",
     "risk_allocation",
     "rollout",

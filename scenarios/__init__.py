@@ -51,6 +51,7 @@ from scenarios.predictors import (
     make_predictor,
     vehicle_prediction,
 )
+from scenarios.routes import intersection_paths
 from scenarios.spec import (
     EgoSpec,
     Expectations,
@@ -63,6 +64,7 @@ from scenarios.spec import (
 )
 
 __all__ = [
+    "intersection_paths",
     "Episode",
     "EpisodeMetrics",
     "check_expectations",

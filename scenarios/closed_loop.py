@@ -105,7 +105,7 @@ def default_planner(horizon: int = 30, **options: Any) -> Any:
 
 def ego_route(scenario: Scenario) -> tuple[Any, float]:
     """The ego's :class:`planner.ReferencePath` and the arc length of its goal [m]."""
-    from planner import intersection_paths
+    from scenarios.routes import intersection_paths
 
     ego = scenario.ego
     approach = ego.start_distance + PATH_MARGIN_BEHIND

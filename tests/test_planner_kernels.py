@@ -13,11 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from planner import MPCConfig, MPCPlanner, intersection_paths, straight_path
+from planner import MPCConfig, MPCPlanner, straight_path
 from planner import _kernels as K
 from planner.constraints import ObstacleTracks, as_obstacle_tracks, fill_slots, min_ellipse_value
 from prediction.contract import Branch, Prediction
 from prediction.gaussian import eig_sym2, shape_matrix_from_axes
+from scenarios.routes import intersection_paths
 from tests.synthetic_predictions import constant_velocity_prediction
 
 PATHS = {**intersection_paths(), "short": straight_path((2.0, -50.0), math.pi / 2, 10.0)}

@@ -12,13 +12,13 @@ from planner import (
     MPCConfig,
     MPCPlanner,
     ObstacleArrays,
-    intersection_paths,
     mahalanobis_radius,
     step,
     straight_path,
 )
 from planner.vehicle import disc_centers
 from prediction.errors import InputError, ParameterError
+from scenarios.routes import intersection_paths
 from tests.synthetic_predictions import constant_velocity_prediction
 
 PATH = straight_path((2.0, -80.0), math.pi / 2, 200.0, speed=8.0)

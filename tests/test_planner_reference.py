@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from planner import ReferencePath, intersection_paths, straight_path
+from planner import ReferencePath, straight_path
 from prediction.errors import InputError
+from scenarios.routes import intersection_paths
 
 
 def test_straight_path_projection_and_pose() -> None:
