@@ -58,6 +58,8 @@ SOLVERS: dict[str, dict] = {
     "fatrop": {"solver": "fatrop"},
     "rti": {"solver": "rti"},  # the default: HPIPM on the stage-structured QP, compiled
     "rti-vm": {"solver": "rti", "codegen": False},
+    # the default without the direct HPIPM driver: CasADi's conic("hpipm") per iteration
+    "rti-conic": {"solver": "rti", "direct_qp": False},
     "rti-piqp": {"solver": "rti", "qp_solver": "piqp"},
     "rti-osqp": {"solver": "rti", "qp_solver": "osqp"},
     "rti-daqp": {"solver": "rti", "qp_solver": "daqp"},
@@ -115,7 +117,7 @@ def run_case(solver: str, n_slots: int, horizon: int, steps: int) -> dict:
     t0 = time.perf_counter()
     planner = FailSafePlanner(cfg) if solver == "failsafe" else MPCPlanner(cfg)
     build_s = time.perf_counter() - t0
-    backend = getattr(planner.nominal if solver == "failsafe" else planner, "backend", "")
+    backend = getattr(planner.nominal if isinstance(planner, FailSafePlanner) else planner, "backend", "")
     path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
     x = np.array([2.0, -80.0, math.pi / 2, 8.0])
     peds = np.array([[p[0], p[1]] for p in PEDESTRIANS])
@@ -218,14 +220,19 @@ def summary(rows: list[dict]) -> str:
     out = []
     for m in sorted({r["n_slots"] for r in rows if r["solver"] == "rti" and r["horizon"] == 30}):
         med, mx, cpu = (median("rti", m, f) for f in ("median_ms", "max_ms", "cpu_median_ms"))
+        if med is None or mx is None or cpu is None:
+            continue
         ipopt = median("ipopt", m, "median_ms")
         base, base_cpu = median("rti@baseline", m, "median_ms"), median("rti@baseline", m, "cpu_median_ms")
         line = (
             f"rti, {m} slots, N = 30: median {med:.2f} ms (target <= {TARGETS['median_ms']}), "
             f"max {mx:.2f} ms (<= {TARGETS['max_ms']}), CPU median {cpu:.2f} ms"
         )
-        if ipopt:
-            line += f", {ipopt / med:.1f}x faster than IPOPT (>= {TARGETS['x_ipopt']:g})"
+        ipopt_cpu, cpu_max = median("ipopt", m, "cpu_median_ms"), median("rti", m, "cpu_max_ms")
+        line += f", CPU max {cpu_max:.2f} ms"
+        if ipopt and ipopt_cpu and cpu:
+            line += f", {ipopt / med:.1f}x faster than IPOPT (>= {TARGETS['x_ipopt']:g}; "
+            line += f"CPU {ipopt_cpu / cpu:.1f}x)"
         if base and base_cpu:
             line += f", {base / med:.2f}x faster than the baseline ({base:.2f} ms; CPU {base_cpu / cpu:.2f}x)"
         out.append(line)
@@ -277,9 +284,13 @@ def run_baseline(tree: str, n_slots: int, horizon: int, steps: int) -> dict:
     return {**json.loads(proc.stdout.strip().splitlines()[-1]), "solver": "rti@baseline"}
 
 
-def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, list[list[ca.DM]]]:
-    """The QP data (the conic solver's inputs) of every QP of the default planner's run."""
-    planner = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3))
+def capture_qps(
+    n_slots: int, horizon: int, steps: int, inputs: list[list[np.ndarray]] | None = None
+) -> tuple[MPCPlanner, list[list[ca.DM]]]:
+    """The QP data (the conic solver's inputs) of every QP of the default planner's run (on
+    CasADi's conic path, whose QP data function is called from Python); the data function's
+    inputs ``(w, p, vmax)`` are appended to ``inputs`` when given."""
+    planner = MPCPlanner(MPCConfig(horizon=horizon, n_slots=n_slots, n_discs=3, direct_qp=False))
     data: list[list[ca.DM]] = []
     qp_iterations = _qp_of(planner.config, planner)
     real = qp_iterations.data_fn
@@ -290,9 +301,11 @@ def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, lis
         def call(self, args: list) -> list:
             out = real.call(args)
             data.append(out)
+            if inputs is not None:
+                inputs.append([np.asarray(a, dtype=float).ravel() for a in args])
             return out
 
-    qp_iterations.data_fn = Spy()  # type: ignore[assignment]
+    qp_iterations.data_fn = Spy()
     path = straight_path((2.0, -100.0), math.pi / 2, 250.0, speed=8.0)
     x = np.array([2.0, -80.0, math.pi / 2, 8.0])
     for preds in scene(steps):
@@ -304,7 +317,8 @@ def capture_qps(n_slots: int, horizon: int, steps: int) -> tuple[MPCPlanner, lis
 def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dict]:
     """Every QP solver on the same QP sequence (zero primal guess, the previous solution's
     multipliers shifted by one stage as dual guess); CPU time of the solve call alone."""
-    ref_planner, data = capture_qps(n_slots, horizon, steps)
+    inputs: list[list[np.ndarray]] = []
+    ref_planner, data = capture_qps(n_slots, horizon, steps, inputs)
     tight = _qp_of(
         MPCConfig(
             horizon=horizon,
@@ -370,7 +384,62 @@ def qp_compare(n_slots: int, horizon: int, steps: int, repeats: int) -> list[dic
             f"failures {fails}  max |du0 - ref| {rows[-1]['max_du0_error']:.1e}",
             flush=True,
         )
+    rows.append(driver_compare(ref_planner, inputs, ref, repeats))
     return rows
+
+
+def driver_compare(
+    planner: MPCPlanner, inputs: list[list[np.ndarray]], ref: list[np.ndarray], repeats: int
+) -> dict:
+    """The direct HPIPM driver (:mod:`planner.hpipm_driver`) on the same iterations: CPU time
+    of one ``step`` (QP data, HPIPM and projection in one C call), the first input of the new
+    iterate against the tight reference step, and the largest difference of the new iterate
+    from the conic path's (CasADi's data function, ``conic("hpipm")``, projection)."""
+    solver = _qp_of(MPCConfig(**{k: getattr(planner.config, k) for k in ("horizon", "n_slots", "n_discs")}))
+    driver = solver.driver
+    assert driver is not None, solver.backend
+    conic = _qp_of(planner.config, planner)
+    lay = planner.layout
+    iu = lay.u_idx[0, :2]
+    cpu, errs, diffs, its, fails = [], [], [], [], 0
+    for rep in range(repeats):
+        for j, (w, p, vmax) in enumerate(inputs):
+            c0 = time.process_time()
+            w_new, _, _, status, n_it = driver.step(w, p, vmax)
+            cpu.append(time.process_time() - c0)
+            if rep == 0:
+                fails += status != 0
+                its.append(n_it)
+                w_ref = np.asarray(conic.project_fn.call([ca.DM(w), ca.DM(ref[j]), ca.DM(p)])[0]).ravel()
+                errs.append(float(np.max(np.abs(w_new[iu] - w_ref[iu]))))
+                dw = conic.qp.call(conic.data_fn.call([ca.DM(w), ca.DM(p), ca.DM(vmax)]) + conic.pad)[0]
+                w_conic = np.asarray(conic.project_fn.call([ca.DM(w), dw, ca.DM(p)])[0]).ravel()
+                diffs.append(float(np.max(np.abs(w_new - w_conic))))
+    c = np.array(cpu) * 1e3
+    row = {
+        "qp_solver": "hpipm driver (data+QP+projection)",
+        "n_slots": lay.n_slots,
+        "horizon": lay.horizon,
+        "n_qps": len(inputs),
+        "repeats": repeats,
+        "cpu_median_ms": float(np.median(c)),
+        "cpu_p95_ms": float(np.percentile(c, 95)),
+        "cpu_max_ms": float(np.max(c)),
+        "wall_median_ms": float("nan"),
+        "iter_median": float(np.median(its)),
+        "iter_max": int(np.max(its)),
+        "failures": int(fails),
+        "max_du0_error": float(np.max(errs)),
+        "median_du0_error": float(np.median(errs)),
+        "max_diff_to_conic_path": float(np.max(diffs)),
+        "load_avg_1min": os.getloadavg()[0],
+    }
+    print(
+        f"  driver M={lay.n_slots:<2} CPU median {row['cpu_median_ms']:8.3f} ms  failures {fails}  "
+        f"max |w_new - conic path's| {row['max_diff_to_conic_path']:.1e}",
+        flush=True,
+    )
+    return row
 
 
 def _qp_of(config: MPCConfig, planner: MPCPlanner | None = None) -> Any:
@@ -427,7 +496,7 @@ def machine() -> dict:
         "model": model,
         "platform": platform.platform(),
         "python": platform.python_version(),
-        "casadi": ca.__version__,
+        "casadi": ca.CasadiMeta.version(),
         "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
     }
 

@@ -5,7 +5,9 @@ source (``casadi.CodeGenerator``), compiles it with ``gcc -O2 -shared -fPIC`` in
 library and loads each function back with ``casadi.external``. The library is cached on disk
 under a name holding a hash of the generated source, the compiler, its flags and the CasADi
 version: any change of the problem definition (horizon, slots, weights, vehicle, ...) gives a
-new file, an unchanged problem reuses the old one without compiling.
+new file, an unchanged problem reuses the old one without compiling. :func:`compile_library`
+does the same for a whole C source with extra flags (the direct HPIPM driver,
+:mod:`planner.hpipm_driver`).
 
 - Cache location: ``$PEDMPC_CACHE`` if set, else ``~/.cache/pedmpc/mpc``. Clear it with
   ``rm -rf ~/.cache/pedmpc/mpc`` or :func:`clear_cache` (files are rebuilt on demand).
@@ -166,9 +168,47 @@ def compile_functions(
     return Compiled(loaded, True, note, lib)
 
 
-def _compile(source: str, compiler: str, lib: Path) -> str | None:
-    """Compile ``source`` into ``lib`` (atomically: a temporary file, then a rename);
-    returns None or what went wrong."""
+def compile_library(
+    name: str, source: str, flags: Sequence[str] = (), *, directory: Path | None = None
+) -> tuple[Path | None, str]:
+    """A shared library of the C ``source`` (from the cache, or compiled now).
+
+    Parameters
+    ----------
+    name : str
+        Stem of the library file (``<name>_<hash>.so``).
+    source : str
+        The whole translation unit.
+    flags : sequence of str
+        Extra compiler and linker flags after the source (include and library paths, ``-l``
+        options); part of the hash.
+    directory : Path, optional
+        Cache directory (default :func:`cache_dir`).
+
+    Returns
+    -------
+    path : Path or None
+        The library, None when it could not be built.
+    note : str
+        ``"compiled <path> in <t> s"``, ``"cached <path>"`` or why it failed.
+    """
+    compiler = find_compiler()
+    if compiler is None:
+        return None, "no C compiler"
+    root = cache_dir() if directory is None else Path(directory)
+    lib = root / f"{name}_{source_hash(source + chr(10).join(flags), compiler)}.so"
+    if lib.exists():
+        return lib, f"cached {lib}"
+    t0 = time.perf_counter()
+    error = _compile(source, compiler, lib, tuple(flags))
+    if error is not None:
+        return None, error
+    return lib, f"compiled {lib} in {time.perf_counter() - t0:.1f} s"
+
+
+def _compile(source: str, compiler: str, lib: Path, flags: tuple[str, ...] = ()) -> str | None:
+    """Compile ``source`` into ``lib`` (atomically: a temporary file, then a rename) with the
+    extra ``flags``; returns None or what went wrong."""
     global _compile_count
     try:
         lib.parent.mkdir(parents=True, exist_ok=True)
@@ -177,7 +217,7 @@ def _compile(source: str, compiler: str, lib: Path) -> str | None:
             src.write_text(source)
             _compile_count += 1
             proc = subprocess.run(
-                [compiler, *CFLAGS, str(src), "-o", str(out), "-lm"],
+                [compiler, *CFLAGS, str(src), "-o", str(out), *flags, "-lm"],
                 capture_output=True,
                 text=True,
                 timeout=COMPILE_TIMEOUT,

@@ -135,6 +135,14 @@ class MPCConfig:
         on disk, see :mod:`planner.codegen`); False: CasADi's virtual machine; None (default):
         as ``$PEDMPC_CODEGEN`` says (unset: compile). Falls back to the virtual machine, with
         a note in ``MPCPlanner.backend``, when no compiler is available.
+    direct_qp : bool or None
+        For ``"rti"``/``"sqp"`` with ``qp_solver="hpipm"`` and compiled functions: run each
+        iteration (QP data, HPIPM, projection) in one call of a compiled C driver linked
+        against the CasADi wheel's HPIPM (:mod:`planner.hpipm_driver`; the same iterates as
+        CasADi's conic, without its per-call conversions); False: CasADi's ``conic``; None
+        (default): as ``$PEDMPC_DIRECT_QP`` says (unset: the driver). Falls back to the conic,
+        with a note in ``MPCPlanner.backend``, when the driver cannot be built or the
+        options are not supported (a warning when ``True``).
     max_iter : int
         Iteration cap of the NLP solvers (SQP iterations for ``"sqp"``).
     rti_max_iter : int
@@ -209,6 +217,7 @@ class MPCConfig:
     qp_solver: QPSolver | str = "hpipm"
     qp_options: dict | None = field(default=None, hash=False)
     codegen: bool | None = None
+    direct_qp: bool | None = None
     max_iter: int = 100
     rti_max_iter: int = 3
     rescue_solver: RescueSolver | None = None
@@ -306,6 +315,8 @@ class MPCConfig:
             raise ParameterError(f"MPCConfig.verbose must be True or False, got {self.verbose!r}")
         if self.codegen is not None and not isinstance(self.codegen, bool):
             raise ParameterError(f"MPCConfig.codegen must be True, False or None, got {self.codegen!r}")
+        if self.direct_qp is not None and not isinstance(self.direct_qp, bool):
+            raise ParameterError(f"MPCConfig.direct_qp must be True, False or None, got {self.direct_qp!r}")
         if self.qp_options is not None and not (
             isinstance(self.qp_options, dict) and all(isinstance(k, str) for k in self.qp_options)
         ):

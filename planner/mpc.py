@@ -138,7 +138,8 @@ class MPCPlanner:
         The solver of ``config.solver``.
     backend : str
         How the solver's functions are evaluated (``"compiled ..."``, ``"cached ..."``,
-        ``"casadi vm: ..."``, ``"casadi nlpsol"``).
+        ``"casadi vm: ..."``, ``"casadi nlpsol"``), for RTI/SQP with HPIPM followed by how the
+        QP is solved (``"; QP by hpipm driver: ..."`` or ``"; QP by casadi conic: <reason>"``).
     """
 
     def __init__(self, config: MPCConfig | None = None) -> None:

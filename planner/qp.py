@@ -5,7 +5,9 @@ The QP in the step ``dw`` at ``w`` is laid out the way a Riccati-based interior-
 path constraints, linearised at ``z_{k+1}`` with the linearised dynamics substituted (so they
 depend on stage ``k``'s variables only); the Gauss-Newton Hessian is block diagonal per stage.
 After every QP step the states are replaced by the model's rollout of the (clipped) inputs, so
-the checked plan and the next linearisation are dynamically exact.
+the checked plan and the next linearisation are dynamically exact. By default each iteration
+(QP data, HPIPM, projection) runs in one call of a compiled C driver
+(:mod:`planner.hpipm_driver`); CasADi's ``conic`` is the fallback with the same iterates.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import numpy as np
 
 from planner.codegen import compile_functions, env_enabled
 from planner.config import MPCConfig
+from planner.hpipm_driver import HpipmDriver, StageDims, direct_driver
+from planner.hpipm_driver import env_enabled as driver_env_enabled
 from planner.layout import N_INPUT, N_REF, N_SLOT, NZ, BoundsTemplate, Layout, path_bounds
 from planner.problem import StageModel
 from planner.vehicle import NU, NX
@@ -258,12 +262,17 @@ class QPIterations:
         QP data, rollout projection and rollout (compiled when enabled, see
         :mod:`planner.codegen`).
     qp : casadi.Function
-        The conic solver.
+        The conic solver (also built when the driver is used: the fallback and reference).
+    driver : HpipmDriver or None
+        The direct HPIPM driver (:mod:`planner.hpipm_driver`) that runs each iteration when
+        ``qp_solver="hpipm"``, the functions are compiled and ``MPCConfig.direct_qp`` (or
+        ``$PEDMPC_DIRECT_QP``) allows it; None: CasADi's conic path.
     lbg, ubg : ndarray
         Bounds of the constraint rows (dynamics gaps, path constraints), stage by stage.
     backend : str
         How the functions are evaluated (``"compiled ..."``, ``"cached ..."``, ``"casadi vm:
-        ..."``).
+        ..."``), then how the QP is solved when the driver was considered (``"; QP by hpipm
+        driver: cached <path>"``, ``"; QP by casadi conic: <why not the driver>"``).
     """
 
     def __init__(
@@ -289,14 +298,34 @@ class QPIterations:
         self.qp = conic(config, layout, fns[0].sparsity_out(0), fns[0].sparsity_out(2))
         self.pad = [ca.DM()] * (self.qp.n_in() - fns[0].n_out())  # default inputs
         self.backend = "casadi vm: code generation disabled"
+        self.driver: HpipmDriver | None = None
         if env_enabled() if config.codegen is None else config.codegen:
             built = compile_functions("pedmpc_qp", fns)
-            fns = [built.functions[f.name()] for f in fns]
             self.backend = built.note
             if not built.compiled and config.codegen:
                 warnings.warn(f"MPCConfig(codegen=True): {built.note}", RuntimeWarning, stacklevel=4)
+            if built.compiled:
+                self._build_driver(layout, fns)
+            fns = [built.functions[f.name()] for f in fns]
         self.data_fn, self.project_fn, self.rollout_fn = fns
         self.max_steps = config.rti_max_iter if config.solver == "rti" else config.max_iter
+
+    def _build_driver(self, layout: Layout, fns: list[ca.Function]) -> None:
+        """The direct HPIPM driver (:mod:`planner.hpipm_driver`) when ``MPCConfig.direct_qp``
+        (or ``$PEDMPC_DIRECT_QP``) asks for it; the reason in :attr:`backend` otherwise."""
+        c = self.config
+        wanted = driver_env_enabled() if c.direct_qp is None else c.direct_qp
+        if not wanted or c.qp_solver != "hpipm":
+            return
+        N = layout.horizon
+        dims = StageDims([NZ] * (N + 1), [N_INPUT] * N + [0], [layout.n_path] * N + [0])
+        self.driver, note = direct_driver(dims, fns[0], fns[1], conic_options(c, layout))
+        if self.driver is None:
+            self.backend += f"; QP by casadi conic: {note}"
+            if c.direct_qp:
+                warnings.warn(f"MPCConfig(direct_qp=True): {note}", RuntimeWarning, stacklevel=5)
+        else:
+            self.backend += f"; QP by hpipm driver: {note}"
 
     def run(
         self, w0: np.ndarray, p: np.ndarray, vmax: np.ndarray, acceptable: Callable[[np.ndarray], bool]
@@ -304,6 +333,8 @@ class QPIterations:
         """SQP steps from ``w0`` with parameters ``p`` and speed bounds ``vmax`` [m/s]; RTI
         stops at the first ``acceptable`` iterate, both at a step below
         :data:`STEP_TOLERANCE`."""
+        if self.driver is not None:
+            return self._run_driver(self.driver, w0, p, vmax, acceptable)
         rti = self.config.solver == "rti"
         w = w0  # never modified in place
         # DM once per run: numpy -> DM conversion costs ~0.1 us per entry (less from a list)
@@ -318,6 +349,32 @@ class QPIterations:
                 return SolverRun(w, False, f"QP failed ({self.config.qp_solver}: non-finite step)", it)
             w = np.array(w_dm.nonzeros())
             if float(step) < STEP_TOLERANCE:
+                return SolverRun(w, True, "converged", it)
+            if rti and acceptable(w):
+                return SolverRun(w, True, "rti step", it)
+        return SolverRun(w, True, "rti step" if rti else "max_iter (QP steps not converged)", self.max_steps)
+
+    def _run_driver(
+        self,
+        driver: HpipmDriver,
+        w0: np.ndarray,
+        p: np.ndarray,
+        vmax: np.ndarray,
+        acceptable: Callable[[np.ndarray], bool],
+    ) -> SolverRun:
+        """:meth:`run` with every iteration in one call of the direct driver (the same
+        iterates and statuses as the conic path)."""
+        rti = self.config.solver == "rti"
+        w = w0  # never modified in place
+        driver.set_parameters(p, vmax)
+        for it in range(1, self.max_steps + 1):
+            w_new, step, sq, status, _ = driver.iterate(w)
+            if status != 0:
+                return SolverRun(w, False, f"QP failed (hpipm: {status})", it)
+            if not math.isfinite(sq):
+                return SolverRun(w, False, "QP failed (hpipm: non-finite step)", it)
+            w = w_new
+            if step < STEP_TOLERANCE:
                 return SolverRun(w, True, "converged", it)
             if rti and acceptable(w):
                 return SolverRun(w, True, "rti step", it)

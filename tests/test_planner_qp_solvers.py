@@ -1,7 +1,8 @@
 """QP solvers of the RTI planner, compiled functions and their cache.
 
 Every planner here is small (N = 10, one or two slots) and uses CasADi's virtual machine,
-except the module's one compiled problem (a temporary cache: one compiler run per session).
+except the module's one compiled problem (a temporary cache: one compiler run per session),
+solved by CasADi's conic (the direct HPIPM driver: ``tests/test_planner_hpipm_driver.py``).
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ def compiled(cache) -> tuple[MPCPlanner, int]:
     before = codegen.compile_count()
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PEDMPC_CACHE", str(cache))
-        planner = MPCPlanner(MPCConfig(codegen=True, **SMALL))
+        planner = MPCPlanner(MPCConfig(codegen=True, direct_qp=False, **SMALL))
     return planner, codegen.compile_count() - before
 
 
@@ -151,12 +152,12 @@ def test_second_build_reuses_the_cached_library(compiled, cache, monkeypatch) ->
     mtime = libs[0].stat().st_mtime_ns
     before = codegen.compile_count()
     monkeypatch.setenv("PEDMPC_CACHE", str(cache))
-    again = MPCPlanner(MPCConfig(codegen=True, **SMALL))
+    again = MPCPlanner(MPCConfig(codegen=True, direct_qp=False, **SMALL))
     assert codegen.compile_count() == before  # no compiler run
     assert again.backend == f"cached {libs[0]}"
     assert libs[0].stat().st_mtime_ns == mtime
     # parameters that are not part of the problem's code (levels, corridor) share the library
-    other = MPCPlanner(MPCConfig(codegen=True, confidence=0.95, corridor_left=2.0, **SMALL))
+    other = MPCPlanner(MPCConfig(codegen=True, direct_qp=False, confidence=0.95, corridor_left=2.0, **SMALL))
     assert other.backend == again.backend and codegen.compile_count() == before
 
 
