@@ -37,7 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -322,7 +322,7 @@ def measure_single(runs: int) -> tuple[dict, dict, dict]:
     relin = LQRPredictor(graph, model="relinearised")
     out: dict[str, dict] = {}
     bare: dict[str, dict] = {}
-    counts: dict[str, dict] = {}
+    counts: dict[int, dict] = {}
     for h in HORIZONS:
         res = {}
         if fast is not None:
@@ -453,6 +453,11 @@ def _lscpu() -> list[str]:
         return []
 
 
+def _table(header: list[str], rows: Sequence[Sequence[object]]) -> str:
+    """:func:`markdown_table` of any rows."""
+    return markdown_table(header, [list[object](r) for r in rows])
+
+
 def _ms(stats: dict) -> str:
     return f"{stats['median'] * 1e3:.3f} ms"
 
@@ -487,7 +492,7 @@ def print_tables(results: dict, runs: int) -> None:
         f"Prediction runtime, median of up to {runs} runs, from x0 on paper_intersection "
         f"({results['machine']['cpus']} cores), variants timed in turn\n"
     )
-    print(markdown_table(header, rows))
+    print(_table(header, rows))
     if counts:
         print(
             "\nsegment-steps / branches / branch-steps per horizon: "
@@ -504,7 +509,7 @@ def print_tables(results: dict, runs: int) -> None:
     ratios = results.get("ratios", {})
     if ratios:
         rows = [[k] + [f"{v[h]:.2f}x" for h in HORIZONS] for k, v in ratios.items()]
-        print("\n" + markdown_table(["ratio (medians)"] + [f"{h} steps" for h in HORIZONS], rows))
+        print("\n" + _table(["ratio (medians)"] + [f"{h} steps" for h in HORIZONS], rows))
     warm = results.get("warm_loops", {})
     if warm:
         print(
@@ -523,7 +528,7 @@ def print_tables(results: dict, runs: int) -> None:
             if not name.startswith("_")
         ]
         print("\n100 pedestrians at once, median (minor page faults per call)\n")
-        print(markdown_table(["variant"] + [f"{h} steps" for h in hs], rows))
+        print(_table(["variant"] + [f"{h} steps" for h in hs], rows))
     blas = results.get("blas", {})
     if blas.get("threadpoolctl"):
         print(
@@ -586,18 +591,21 @@ def other_predictor(tree: Path) -> Any:
     return lqr.LQRPredictor(maps.paper_intersection(), backend="numba")
 
 
-def measure_ratios(runs: int, batch_runs: int, rounds: int = 1, other: Any = None) -> dict:
+def measure_ratios(
+    runs: int, batch_runs: int, rounds: int = 1, other: Any = None, horizons: tuple[int, ...] = HORIZONS
+) -> dict:
     """The array path against the bare kernels doing the same segment-steps, per horizon
     (``predict_arrays``, ``predict_arrays full_cov``, ``predict``; round robin, wall and CPU
     medians; ``rounds`` rounds, each ratio the median of the rounds'), and 100 pedestrians x
     200 steps (``predict_batch_arrays``), with the machine's load average before and after.
     ``other``: a predictor of another version (:func:`other_predictor`), timed in the same
-    rounds (its variants prefixed ``other ``)."""
+    rounds (its variants prefixed ``other ``). ``horizons``: e.g. ``(1,)`` for the fixed cost
+    of a call."""
     if not HAVE_NUMBA:
         return {}
     fast = LQRPredictor(paper_intersection(), backend="numba")
     out: dict[str, Any] = {"load_before": os.getloadavg(), "rounds": rounds, "horizons": {}}
-    for h in HORIZONS:
+    for h in horizons:
         calls, rows = _bare_calls(fast, h, 1)
         v: dict[str, Variant] = {
             **{
@@ -666,7 +674,7 @@ def print_ratios(res: dict) -> None:
         for n in names
         for clock, key in (("wall", "ratio"), ("CPU", "cpu_ratio"))
     ]
-    print(markdown_table(["ratio (medians)"] + [f"{h} steps" for h in hs], rows))
+    print(_table(["ratio (medians)"] + [f"{h} steps" for h in hs], rows))
     rows = [
         [n]
         + [
@@ -677,7 +685,7 @@ def print_ratios(res: dict) -> None:
         for n in first
         if n != "segment_steps"
     ]
-    print("\n" + markdown_table(["wall / CPU (medians)"] + [f"{h} steps" for h in hs], rows))
+    print("\n" + _table(["wall / CPU (medians)"] + [f"{h} steps" for h in hs], rows))
     for name, b in res["batch_100x200"].items():
         print(
             f"\n100 pedestrians x 200 steps, {name}: {b['median'] * 1e3:.2f} ms wall, "
@@ -707,6 +715,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--rounds", type=int, default=1, help="--ratios: rounds (median of them)")
     ap.add_argument(
+        "--horizons",
+        type=lambda t: tuple(int(h) for h in t.split(",")),
+        default=HORIZONS,
+        help="--ratios: comma-separated horizons [steps] (default 50,100,150,200)",
+    )
+    ap.add_argument(
         "--against",
         type=Path,
         default=None,
@@ -717,7 +731,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = 100 if args.quick else args.runs
     if args.ratios:
         other = other_predictor(args.against) if args.against else None
-        res = measure_ratios(runs, max(20, runs // 20), args.rounds, other)
+        res = measure_ratios(runs, max(20, runs // 20), args.rounds, other, args.horizons)
         print_ratios(res)
         print(f"wrote {write_json('predictor_ratios', {'machine': machine(), **res})}")
         return 0

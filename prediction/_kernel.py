@@ -6,10 +6,12 @@ scalar loops so that numba compiles them; used automatically when numba is insta
 :data:`HAVE_NUMBA` is False and nothing here is compiled.
 
 A prediction is one compiled call, without any per-branch Python object:
-:func:`predict_filled` (roots, trees, branch index and the filled output arrays; the hot path)
-or :func:`index_states` / :func:`index_roots` (everything but the output arrays, which the
-caller allocates and fills with :func:`fill_branches`: large, float32 or workspace outputs;
-given roots). They are made of:
+:func:`predict_filled` (roots, trees, branch index and the filled output arrays), its
+one-state form :func:`predict_state` (the hot path, called through :func:`entry_point`: no
+type dispatch), or :func:`index_states` / :func:`index_roots` (everything but the output
+arrays, which the caller allocates and fills with :func:`fill_branches`: large, float32 or
+workspace outputs; given roots). Scratch arrays of one type share one allocation where they
+can (each allocation and release costs about 0.1 us). They are made of:
 
 - :func:`locate_roots`: the edges each state starts on (strip containment, heading, hand-over
   near an edge's end), the rules of :meth:`prediction.lqr.LQRPredictor._initial_segments`;
@@ -41,6 +43,7 @@ each costs the dispatcher ~0.1 us a call), prepared once by
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -137,17 +140,17 @@ def locate_roots(states, geo, succ_ptr, succ_idx, d, cos_reversal):
     """
     m = states.shape[0]
     E = geo.shape[0]
-    status = np.zeros(m, np.int64)
     cap = m * E  # at most every edge per state
-    r_ped = np.empty(cap, np.int64)
-    r_edge = np.empty(cap, np.int64)
-    r_w = np.empty(cap)
-    r_stop = np.zeros(cap, np.bool_)
-    along = np.empty(E)
-    lat = np.empty(E)
-    hits = np.empty(E, np.int64)
-    keep = np.empty(E, np.int64)
-    handing = np.zeros(E, np.bool_)
+    # three allocations (one per type) carved into the arrays: each allocation costs ~0.1 us
+    iw = np.empty(m + 2 * cap + 2 * E, np.int64)
+    status, r_ped, r_edge = iw[:m], iw[m : m + cap], iw[m + cap : m + 2 * cap]
+    hits, keep = iw[m + 2 * cap : m + 2 * cap + E], iw[m + 2 * cap + E :]
+    fw = np.empty(cap + 2 * E)
+    r_w, along, lat = fw[:cap], fw[cap : cap + E], fw[cap + E :]
+    bw = np.zeros(cap + E, np.bool_)
+    r_stop, handing = bw[:cap], bw[cap:]
+    for i in range(m):
+        status[i] = 0
     n = 0
     for i in range(m):
         x = states[i]
@@ -246,8 +249,9 @@ def _state_roots(states, P0s, geo, succ_ptr, succ_idx, d, cos_reversal):
     for i in range(status.shape[0]):
         if code == DONE and status[i] != 0:
             code = OFF_MAP
-    r_x0 = np.empty((r_ped.shape[0], 4))
-    r_P0 = np.empty((r_ped.shape[0], 16))
+    r = r_ped.shape[0]
+    buf = np.empty(20 * r)
+    r_x0, r_P0 = buf[: 4 * r].reshape((r, 4)), buf[4 * r :].reshape((r, 16))
     for j in range(r_ped.shape[0]):
         for k in range(4):
             r_x0[j, k] = states[r_ped[j], k]
@@ -462,9 +466,8 @@ def grow_segments(
     n = r_ped.shape[0]
     cap = max(4 * n, 32)
     segi, segf, n_branch = _root_table(r_ped, r_edge, r_w, r_stop, r_x0, r_P0, n_ped, cap)
-    P0p = np.empty((4, 4))
-    Pp = np.empty((4, 4))
-    P_stop = np.empty((4, 4))
+    scratch = np.empty((3, 4, 4))
+    P0p, Pp, P_stop = scratch[0], scratch[1], scratch[2]
     head = 0
     while head < n:
         j = head
@@ -642,23 +645,23 @@ def _seq_less(a, la, b, lb, rank):
 @njit(cache=True, fastmath=False)
 def _leaf_chains(n_seg, segi):
     """Leaves (ascending segment id) and their chains root..leaf, padded with -1."""
-    has_child = np.zeros(n_seg, np.bool_)
-    depth = np.zeros(n_seg, np.int64)
+    flags = np.zeros(2 * n_seg, np.int64)  # one allocation: has_child (0/1), depth
+    has_child, depth = flags[:n_seg], flags[n_seg:]
     for i in range(n_seg):
         p = segi[i, PARENT]
         if p >= 0:  # a parent has a lower id than its children (breadth-first)
-            has_child[p] = True
+            has_child[p] = 1
             depth[i] = depth[p] + 1
     n_leaf = 0
     max_depth = 0
     for i in range(n_seg):
-        if not has_child[i]:
+        if has_child[i] == 0:
             n_leaf += 1
             max_depth = max(max_depth, depth[i])
     chains = _minus_ones(n_leaf, max_depth + 1)
     b = 0
     for i in range(n_seg):
-        if not has_child[i]:
+        if has_child[i] == 0:
             j = i
             while j >= 0:
                 chains[b, depth[j]] = j
@@ -672,8 +675,8 @@ def _edge_sequences(chains, segi):
     """Per leaf: edges followed ``(B, depth)`` (consecutive repeats of a stopped dead end
     merged, -1 padded), the step each became the reference, and the sequence lengths."""
     n_leaf, depth = chains.shape
-    seq = _minus_ones(n_leaf, depth)
-    sw = _minus_ones(n_leaf, depth)
+    both = _minus_ones(2 * n_leaf, depth)  # one allocation
+    seq, sw = both[:n_leaf], both[n_leaf:]
     seqlen = np.zeros(n_leaf, np.int64)
     for b in range(n_leaf):
         L = 0
@@ -695,13 +698,14 @@ def _branch_order(chains, segi, seq, seqlen, n_ped, rank):
     """``offsets (n_ped+1,)`` and the leaves in output order: by pedestrian, then by edge
     sequence (stable insertion sort)."""
     n_leaf = chains.shape[0]
-    offsets = np.zeros(n_ped + 1, np.int64)
+    work = np.zeros(2 * n_ped + 1 + n_leaf, np.int64)  # one allocation: offsets, next slots, order
+    offsets, fill, order = work[: n_ped + 1], work[n_ped + 1 : 2 * n_ped + 1], work[2 * n_ped + 1 :]
     for b in range(n_leaf):
         offsets[segi[chains[b, 0], PED] + 1] += 1
     for p in range(n_ped):
         offsets[p + 1] += offsets[p]
-    order = np.empty(n_leaf, np.int64)
-    fill = offsets[:-1].copy()
+    for p in range(n_ped):
+        fill[p] = offsets[p]
     for b in range(n_leaf):
         ped = segi[chains[b, 0], PED]
         q = fill[ped]
@@ -727,18 +731,21 @@ def branch_index(n_seg, segi, segf, n_ped, rank):
     chains = _leaf_chains(n_seg, segi)
     n_leaf, depth = chains.shape
     seq, sw, seqlen = _edge_sequences(chains, segi)
-    total = np.zeros(n_ped)
+    wt = np.zeros(n_leaf + n_ped)  # one allocation: the weights, their totals per pedestrian
+    weights, total = wt[:n_leaf], wt[n_leaf:]
     for b in range(n_leaf):  # leaf weights, summed in leaf order
         total[segi[chains[b, 0], PED]] += segf[chains[b, _last(chains[b])], 0]
     offsets, order = _branch_order(chains, segi, seq, seqlen, n_ped, rank)
-    weights = np.empty(n_leaf)
     for q in range(n_leaf):
         b = order[q]
         weights[q] = segf[chains[b, _last(chains[b])], 0] / total[segi[chains[b, 0], PED]]
     dmax = 1
     for b in range(n_leaf):
         dmax = max(dmax, seqlen[b])
-    return offsets, weights, _rows(seq, order, dmax), _rows(sw, order, dmax), _rows(chains, order, depth)
+    es = np.empty((2, n_leaf, dmax), np.int64)  # one allocation: edges, switch steps
+    _rows_into(seq, order, es[0])
+    _rows_into(sw, order, es[1])
+    return offsets, weights, es[0], es[1], _rows(chains, order, depth)
 
 
 @njit(cache=True, fastmath=False)
@@ -755,10 +762,16 @@ def _minus_ones(n, m):
 def _rows(a, order, m):
     """``a[order, :m]``."""
     out = np.empty((order.shape[0], m), np.int64)
-    for i in range(order.shape[0]):
-        for k in range(m):
-            out[i, k] = a[order[i], k]
+    _rows_into(a, order, out)
     return out
+
+
+@njit(cache=True, fastmath=False)
+def _rows_into(a, order, out):
+    """``out[:] = a[order, :out.shape[1]]``."""
+    for i in range(order.shape[0]):
+        for k in range(out.shape[1]):
+            out[i, k] = a[order[i], k]
 
 
 @njit(cache=True, fastmath=False)
@@ -782,8 +795,8 @@ def fill_branches(chains, segi, segf, cfg, geo, tables, topo, means, cov, full_c
     ts = config(cfg)[2]
     table_of_edge = topology(topo, geo.shape[0])[0]
     owner = _minus_ones(1, segi.shape[0])[0]
-    Pp = np.empty((4, 4))
-    P0p = np.empty((4, 4))
+    scratch = np.empty((2, 4, 4))
+    Pp, P0p = scratch[0], scratch[1]
     S = means.shape[1]
     for b in range(chains.shape[0]):
         for q in range(chains.shape[1]):
@@ -975,3 +988,39 @@ def predict_filled(states, P0s, cfg, geo, tables, topo, full_cov, fill_limit):
         np.empty((0, S, 4)),
         np.empty((0, S, 2, 2)),
     )
+
+
+@njit(cache=True, fastmath=False)
+def predict_state(x, P0s, cfg, geo, tables, topo, full_cov, fill_limit):
+    """:func:`predict_filled` of one state ``x (4,)`` (float64, C order): the entry of the
+    single-pedestrian hot path (called through :func:`entry_point`)."""
+    return predict_filled(x.reshape((1, 4)), P0s, cfg, geo, tables, topo, full_cov, fill_limit)
+
+
+def entry_point(kernel: Any, args: tuple) -> Any:
+    """The compiled function of a kernel for the types of some arguments, called without
+    numba's type dispatch (about 0.1 us per argument saved).
+
+    Parameters
+    ----------
+    kernel : numba dispatcher
+        A function of this module (e.g. :func:`predict_state`).
+    args : tuple
+        Arguments whose types select the compiled function (compiled, or loaded from the cache,
+        now).
+
+    Returns
+    -------
+    callable
+        The compiled function: its arguments are not checked, so the caller must pass
+        arguments of exactly these types (arrays of the same dtype, dimensions, layout and
+        writeability). Without numba, or with a numba that has no such entry, ``kernel``.
+    """
+    if not HAVE_NUMBA:
+        return kernel
+    from numba import typeof  # noqa: PLC0415
+
+    try:
+        return kernel.compile(tuple(typeof(a) for a in args))
+    except AttributeError:  # pragma: no cover - a numba without Dispatcher.compile
+        return kernel

@@ -1,4 +1,4 @@
-"""The prediction contract consumed by planners and evaluation (see DESIGN.md).
+"""The prediction contract consumed by planners and evaluation (``docs/prediction.md``, "Output contract").
 
 Every predictor returns a :class:`Prediction`: a tuple of :class:`Branch` objects, each with
 per-step means ``(H+1, 4)`` and covariances ``(H+1, 4, 4)`` of the pedestrian state

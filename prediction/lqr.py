@@ -8,8 +8,9 @@ segments of a tree level (across pedestrians, in :meth:`LQRPredictor.predict_man
 one batch. The relinearised variant (the paper's comparison model) steps the unicycle one step at
 a time, relinearising about the predicted mean, and shares the branching rules.
 
-With numba the whole prediction is one compiled call (:func:`prediction._kernel.predict_filled`)
-that returns packed arrays (:meth:`LQRPredictor.predict_arrays`,
+With numba the whole prediction is one compiled call (:func:`prediction._kernel.predict_filled`;
+for one state with the defaults, :func:`prediction._kernel.predict_state` called without type
+dispatch once the horizon is prepared) that returns packed arrays (:meth:`LQRPredictor.predict_arrays`,
 :meth:`LQRPredictor.predict_batch_arrays`); :meth:`LQRPredictor.predict` wraps the same arrays
 as a :class:`Prediction`. The numpy path pins BLAS to one thread around its small products
 (:func:`set_blas_threads` to fix the pools once instead).
@@ -31,12 +32,14 @@ from prediction._kernel import (
     HAVE_NUMBA,
     INLINE_FILL_BYTES,
     TOO_LARGE,
+    entry_point,
     fill_branches,
     index_roots,
     index_states,
     kernel_tables,
     pack_topology,
     predict_filled,
+    predict_state,
 )
 from prediction.arrays import ArrayWorkspace, PredictionArrays, _empty, check_dtype
 from prediction.contract import Branch, Prediction, Predictor
@@ -52,7 +55,7 @@ from prediction.model import (
     unicycle_jacobians,
     unicycle_rk4,
 )
-from prediction.validation import check_finite, check_psd, check_shape, check_state
+from prediction.validation import as_float_array, check_finite, check_psd, check_shape, check_state
 
 try:  # pragma: no cover - threadpoolctl is a dependency; without it BLAS is left alone
     from threadpoolctl import ThreadpoolController
@@ -136,6 +139,13 @@ class _Out(NamedTuple):
     fill_limit: int  # kernel fills outputs up to this size [bytes] itself (-1: never)
 
 
+class _Hot(NamedTuple):
+    """A prepared hot path: the compiled entry and its arguments after the state."""
+
+    entry: Any
+    args: tuple
+
+
 def _out_options(full_cov: bool, dtype: Any, workspace: ArrayWorkspace | None) -> _Out:
     """Checked output options (cached for the common ones)."""
     if workspace is None and (full_cov is True or full_cov is False):
@@ -164,6 +174,17 @@ _OUTS.update({(f, t): _out_options(f, t, None) for f in (False, True) for t in _
 _FULL64 = _OUTS[True, np.float64]
 
 _F8 = np.dtype(np.float64)
+_NO_STATE = np.empty(0)  # the hot path's stand-in for a state that is not numeric
+
+
+def _entry_type(state: Any) -> bool:
+    """Whether ``state`` is an ndarray of the type the hot path's entry is compiled for when it
+    has shape ``(4,)`` (float64, C order, aligned, writeable; the kernel only reads it), so that
+    it is passed without a copy."""
+    if type(state) is not np.ndarray or state.dtype is not _F8:
+        return False
+    flags = state.flags
+    return bool(flags.carray and flags.writeable)
 
 
 _BLAS: dict[str, Any] = {"controller": None, "fixed": False}
@@ -290,6 +311,13 @@ class LQRPredictor(Predictor):
         self._edge_tables(graph)
         self._kernel_inputs(graph.arrays()["half_width"])
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The state to pickle (process and Ray workers), without the hot path's compiled
+        entries (not picklable; the first call of each horizon prepares them again)."""
+        state = self.__dict__.copy()
+        state["_hot"] = ({}, {})
+        return state
+
     @property
     def _stepwise(self) -> bool:
         """True: the step-by-step reference implementation instead of the fast paths (tests)."""
@@ -298,7 +326,8 @@ class LQRPredictor(Predictor):
     @_stepwise.setter
     def _stepwise(self, value: bool) -> None:
         self._stepwise_flag = bool(value)
-        self._plans.clear()  # the compiled hot path is off while stepping
+        for plans in self._hot:  # the compiled hot path is off while stepping
+            plans.clear()
 
     def _edge_tables(self, graph: WalkGraph) -> None:
         """Per-edge data of the numpy path (computed once): geometry, reference speeds,
@@ -344,8 +373,9 @@ class LQRPredictor(Predictor):
         # per horizon (and per horizon bucket, keyed -bucket): the tables of every speed
         self._kernel_tables: dict[int, np.ndarray] = {}
         self._kernel_args_cache: dict[int, tuple] = {}
-        # per (horizon, full_cov): the arguments of predict_filled after the states (hot path)
-        self._plans: dict[tuple[int, bool], tuple] = {}
+        # per full_cov (index 0: position covariances, 1: full), per horizon: the hot path's
+        # compiled entry and its arguments after the state (:meth:`_prepare_hot`)
+        self._hot: tuple[dict[int, _Hot], dict[int, _Hot]] = ({}, {})
 
     # ------------------------------------------------------------------ public API
     def predict(self, state: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None) -> Prediction:
@@ -374,9 +404,9 @@ class LQRPredictor(Predictor):
             State on no strip (with ``off_map="error"``).
         """
         if cov0 is None:
-            arr = self._hot(state, horizon, True)
+            arr = self._hot_arrays(state, horizon, True)
             if arr is None and self._uses_kernel() and type(horizon) is int and horizon >= 1:
-                x = np.array(state, dtype=float)
+                x = np.array(as_float_array("state", state))
                 arr = self._single(x, horizon, self._P0s, _FULL64) if x.shape == (4,) else None
             if arr is not None:  # None: off the map or not finite (handled below)
                 return arr.to_prediction(0)
@@ -457,18 +487,21 @@ class LQRPredictor(Predictor):
         MapError
             State on no strip (with ``off_map="error"``).
         """
-        if cov0 is None and workspace is None and dtype is np.float64 and type(horizon) is int:
-            plan = self._plans.get((horizon, full_cov))
-            if plan is not None:  # the steps of _hot, inlined (the planner's hot path)
-                x = (
-                    state.copy()
-                    if type(state) is np.ndarray and state.dtype is _F8
-                    else np.array(state, dtype=float)
-                )
-                if x.shape == (4,):
-                    code, offsets, weights, edges, switches, means, cov = predict_filled(
-                        x[None], self._P0s, *plan
-                    )
+        if (
+            (full_cov is False or full_cov is True)
+            and cov0 is None
+            and workspace is None
+            and dtype is np.float64
+            and type(horizon) is int
+        ):
+            hot = self._hot[full_cov].get(horizon)
+            if hot is not None:  # the steps of _hot_arrays, inlined (the planner's hot path)
+                try:  # passed as is when of the entry's type (the kernel only reads it)
+                    x = state if _entry_type(state) else np.array(state, dtype=float)
+                except (TypeError, ValueError):  # not numeric: the general path names the problem
+                    x = _NO_STATE
+                if x.shape == (4,):  # the entry takes exactly this type: no dispatch
+                    code, offsets, weights, edges, switches, means, cov = hot.entry(x, *hot.args)
                     if code == DONE:
                         return PredictionArrays.trusted(
                             self.ts,
@@ -635,7 +668,7 @@ class LQRPredictor(Predictor):
         self, state: Any, horizon: Any, cov0: Any, full_cov: Any, dtype: Any, workspace: Any
     ) -> PredictionArrays:
         """:meth:`predict_arrays` with every argument checked (the general path)."""
-        x = np.array(state, dtype=float)  # a writeable copy (read-only arrays would compile anew)
+        x = np.array(as_float_array("state", state))  # a writeable copy (one kernel type)
         if x.shape != (4,):
             _bad_state(state)
         horizon = _check_horizon(horizon)
@@ -652,21 +685,23 @@ class LQRPredictor(Predictor):
         check_state("state", x)
         return self._arrays(x[None], P0s.reshape(1, 4, 4), horizon, out)
 
-    def _hot(self, state: Any, horizon: Any, full_cov: Any) -> PredictionArrays | None:
+    def _hot_arrays(self, state: Any, horizon: Any, full_cov: bool) -> PredictionArrays | None:
         """The compiled prediction with the default covariance and float64 outputs filled in
-        the kernel, once a call has prepared ``(horizon, full_cov)`` (:meth:`_kernel_args`):
-        no validation beyond the shape (the kernel reports a state off the map or not finite).
-        None: any other case, left to the general path. (:meth:`predict_arrays` has these
-        steps inlined: each Python call costs about 0.3 us there.)"""
-        plan = self._plans.get((horizon, full_cov)) if type(horizon) is int else None
-        if plan is None:
+        the kernel, once a call has prepared ``horizon`` (:meth:`_prepare_hot`): no validation
+        beyond the shape (the kernel reports a state off the map or not finite). None: any
+        other case, left to the general path. (:meth:`predict_arrays` has these steps inlined:
+        each Python call costs about 0.3 us there.)"""
+        hot = self._hot[full_cov].get(horizon) if type(horizon) is int else None
+        if hot is None:
             return None
-        # a writeable C-ordered float64 copy (other array types would compile anew)
-        x = state.copy() if type(state) is np.ndarray and state.dtype is _F8 else np.array(state, dtype=float)
-        if x.shape != (4,):
+        try:
+            x = state if _entry_type(state) else np.array(state, dtype=float)
+        except (TypeError, ValueError):  # not numeric: the general path names the problem
             return None
-        res = predict_filled(x[None], self._P0s, *plan)
-        return self._packed(res, horizon, plan[-2]) if res[0] == DONE else None
+        if x.shape != (4,):  # the entry takes exactly this type: no dispatch
+            return None
+        res = hot.entry(x, *hot.args)
+        return self._packed(res, horizon, full_cov) if res[0] == DONE else None
 
     def _single(self, x: np.ndarray, horizon: int, P0s: np.ndarray, out: _Out) -> PredictionArrays | None:
         """One compiled prediction of one state ``x (4,)``; None when the state is off the map
@@ -710,7 +745,7 @@ class LQRPredictor(Predictor):
     def _kernel_args(self, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Arguments of the compiled kernels that depend on the graph, the parameters and the
         horizon only, ``(cfg, geo, tables, topo)`` (see :mod:`prediction._kernel`; cached per
-        horizon; also prepares :meth:`_hot` for this horizon)."""
+        horizon; also prepares the hot path for this horizon, :meth:`_prepare_hot`)."""
         args = self._kernel_args_cache.get(horizon)
         if args is None:
             cfg = np.array(
@@ -726,10 +761,19 @@ class LQRPredictor(Predictor):
             )
             args = (cfg, self._geo, self._kernel_tables_for(horizon), self._topo)
             self._kernel_args_cache[horizon] = args
-        if self._uses_kernel() and (horizon, False) not in self._plans:
-            for full in (False, True):
-                self._plans[horizon, full] = args + (full, INLINE_FILL_BYTES)
+        if self._uses_kernel() and horizon not in self._hot[0]:
+            self._prepare_hot(horizon, args)
         return args
+
+    def _prepare_hot(self, horizon: int, args: tuple) -> None:
+        """The hot path's entries for ``horizon`` (both covariance options): the compiled
+        :func:`~prediction._kernel.predict_state` for a state of type float64 ``(4,)`` in C
+        order, writeable (:func:`~prediction._kernel.entry_point`: no type dispatch per call),
+        with its other arguments."""
+        for full in (False, True):
+            hot_args = (self._P0s, *args, full, INLINE_FILL_BYTES)
+            entry = entry_point(predict_state, (np.zeros(4), *hot_args))
+            self._hot[full][horizon] = _Hot(entry, hot_args)
 
     def _kernel_run(
         self, states: np.ndarray, covs0: np.ndarray, horizon: int, out: _Out
@@ -1319,5 +1363,5 @@ def _check_horizon(horizon: int) -> int:
 
 
 def _bad_state(state: object) -> np.ndarray:
-    arr = np.asarray(state, dtype=float)
+    arr = as_float_array("state", state)
     raise InputError(f"state must have shape (4,) = [x, y, v, theta], got {arr.shape}")

@@ -83,6 +83,7 @@ def _only_path(monkeypatch, backend: str) -> None:
 
     if backend != "numba":
         monkeypatch.setattr(lqr_module, "predict_filled", fail)
+        monkeypatch.setattr(lqr_module, "predict_state", fail)
         monkeypatch.setattr(lqr_module, "index_states", fail)
         monkeypatch.setattr(lqr_module, "index_roots", fail)
     if backend != "numpy":

@@ -65,5 +65,61 @@ class ConstantVelocityPredictor:
         means, covs = means[0], covs[0]
         return Prediction(self.ts, horizon, (Branch((), means, covs, (), 1.0),))
 
+    def predict_many(
+        self, states: np.ndarray, *, horizon: int, cov0: np.ndarray | None = None
+    ) -> list[Prediction]:
+        """:meth:`predict` of every row of ``states``, in one vectorised computation (the same
+        predictions, value for value).
+
+        Parameters
+        ----------
+        states : array_like (n, 4)
+            ``[x, y, v, theta]`` per pedestrian [m, m, m/s, rad].
+        horizon : int
+            Number of steps of ``ts`` (>= 1).
+        cov0 : array_like (n, 4, 4) or (4, 4), optional
+            Covariances of the states (default: ``initial_cov``).
+
+        Returns
+        -------
+        list of Prediction
+            One single-branch prediction per row.
+
+        Raises
+        ------
+        InputError
+            Wrong shape or non-finite ``states`` / ``cov0``, bad ``horizon``.
+        ParameterError
+            A ``cov0`` not symmetric positive semi-definite.
+        """
+        from prediction.lqr import _check_horizon
+
+        horizon = _check_horizon(horizon)
+        x = check_shape("states", states, (None, 4))
+        for i in range(x.shape[0]):
+            check_state(f"state[{i}]" if x.shape[0] > 1 else "state", x[i])
+        if x.shape[0] == 0:
+            return []
+        P0 = self._batch_cov0(cov0, x.shape[0])
+        from prediction.imm.modes import free_moments
+
+        means, covs = free_moments(x, P0, self.accel_noise, self.ts, horizon)
+        return [
+            Prediction(self.ts, horizon, (Branch((), m, c, (), 1.0),))
+            for m, c in zip(means, covs, strict=True)
+        ]
+
+    def _batch_cov0(self, cov0: np.ndarray | None, n: int) -> np.ndarray:
+        """``cov0`` as ``(n, 4, 4)`` (default ``initial_cov``), each finite, symmetric PSD."""
+        if cov0 is None:
+            return np.broadcast_to(self.initial_cov, (n, 4, 4))
+        c = check_finite("cov0", cov0)
+        if c.shape == (4, 4):
+            return np.broadcast_to(check_psd("cov0", c), (n, 4, 4))
+        c = check_shape("cov0", c, (n, 4, 4))
+        for ci in c:
+            check_psd("cov0", ci)
+        return c
+
     def __repr__(self) -> str:
         return f"ConstantVelocityPredictor(ts={self.ts}, accel_noise={self.accel_noise})"

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from prediction.contract import Prediction, Predictor
+from prediction.contract import Prediction, Predictor, as_batch_predictor
 from prediction.errors import DataError, ParameterError
 from prediction.evaluation.datasets import MAX_LISTED, Track
 from prediction.evaluation.metrics import MODES, prune_to_track, score_horizon
@@ -243,19 +243,21 @@ def start_points(
 def predict_batch(
     predictor: Predictor, states: np.ndarray, horizon: int, histories: Sequence[np.ndarray] | None = None
 ) -> list[Prediction]:
-    """``predictor.predict_many`` when available, otherwise a loop over ``predict``, passing
-    each start point's observed past positions (``history`` / ``histories``) when the predictor
-    takes them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
-    if hasattr(predictor, "predict_many"):
-        if histories is not None and accepts_keyword(predictor, "predict_many", "histories"):
-            return predictor.predict_many(states, horizon=horizon, histories=histories)
-        return predictor.predict_many(states, horizon=horizon)
-    if histories is not None and accepts_keyword(predictor, "predict", "history"):
-        return [
-            predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
-            for s, h in zip(states, histories, strict=True)
-        ]
-    return [predictor.predict(s, horizon=horizon) for s in states]
+    """``predict_many`` of ``predictor`` as a batch predictor (:func:`as_batch_predictor`: its
+    own, or a loop over ``predict``), passing each start point's observed past positions
+    (``histories`` to ``predict_many``, ``history`` to ``predict``) when the predictor takes
+    them (the RL baseline's goal filter, the IMM predictor's mode weights)."""
+    batch = as_batch_predictor(predictor)
+    if histories is not None:
+        if batch is predictor and accepts_keyword(batch, "predict_many", "histories"):
+            # a keyword beyond the BatchPredictor protocol, checked just above
+            return list(batch.predict_many(states, horizon=horizon, histories=histories))  # type: ignore[call-arg]
+        if batch is not predictor and accepts_keyword(predictor, "predict", "history"):
+            return [
+                predictor.predict(s, horizon=horizon, history=h)  # type: ignore[call-arg]
+                for s, h in zip(states, histories, strict=True)
+            ]
+    return list(batch.predict_many(states, horizon=horizon))
 
 
 def _mode_prediction(pred: Prediction, mode: str, future: np.ndarray, graph: WalkGraph | None) -> Prediction:
