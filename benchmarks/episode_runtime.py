@@ -10,8 +10,10 @@ default planner, after one warm-up episode per case. Each episode's own time log
 (``Episode.timing``, :data:`scenarios.closed_loop.PHASES`) splits every step's wall and CPU
 time into the planner (``solve``), the prediction (pedestrians and cars), the simulation
 (highway-env's step) and the rest (sensing, recording, the episode's setup and log, spread over
-its steps). Target: >= 30x real time, i.e. <= 3.3 ms per 0.1 s step in total. Prints markdown
-tables and writes ``benchmarks/results/episode_runtime.json``.
+its steps). Target: >= 30x real time, i.e. <= 3.3 ms per 0.1 s step in total. The episodes of
+a case share one planner and, as in a sweep's worker, one env (``scenarios.env.episode_env``).
+Prints markdown tables (with the load average before and after) and writes
+``benchmarks/results/episode_runtime.json``.
 """
 
 from __future__ import annotations
@@ -128,12 +130,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--predictor", default="lqr")
     args = ap.parse_args(argv)
     planner = default_planner()
+    load = [os.getloadavg()[0]]
     cases = {label: run_case(name, planner, args.predictor, args.seeds) for label, name in CASES.items()}
-    out = {"machine": machine(), "predictor": args.predictor, "target": TARGET, "cases": cases}
+    load.append(os.getloadavg()[0])
+    out = {
+        "machine": machine(),
+        "predictor": args.predictor,
+        "target": TARGET,
+        "load_average": load,
+        "cases": cases,
+    }
     print(
         f"Closed-loop episode runtime ({args.predictor}, {args.seeds} seeds, no rendering, "
         f"{out['machine']['cpus']} cores; target >= {TARGET:g}x real time, "
-        f"<= {100 / TARGET:.1f} ms per step)\n"
+        f"<= {100 / TARGET:.1f} ms per step; load average {load[0]:.1f} at the start, "
+        f"{load[1]:.1f} at the end)\n"
     )
     print(tables(cases))
     print(f"\nwrote {write_json('episode_runtime', out)}")

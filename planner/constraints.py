@@ -7,12 +7,14 @@ more than slots, inflates them by the disc radius and parks unused slots far awa
 
 Two input forms are accepted by :func:`as_obstacle_tracks`:
 
-- a list of :class:`prediction.contract.Prediction` (one per pedestrian, any ``ts``, any
-  horizon): every branch is one *track*; times are resampled onto ``k * dt`` by linear
-  interpolation of the mean and covariance, the last ellipse is held beyond the prediction's
-  horizon, and the ellipse at step ``k`` has the per-step confidence ``confidences[k]``;
-  an optional body radius per prediction is added to its ellipses with the ego disc radius in
-  one Minkowski step;
+- a list of predictions, each a :class:`prediction.contract.Prediction` (one pedestrian) or a
+  :class:`prediction.arrays.PredictionArrays` (packed branches of several pedestrians, no
+  per-branch object; any ``ts``, any horizon): every branch is one *track*; times are
+  resampled onto ``k * dt`` by linear interpolation of the mean and covariance, the last
+  ellipse is held beyond the prediction's horizon, and the ellipse at step ``k`` has the
+  per-step confidence ``confidences[k]``; an optional body radius per pedestrian is added to
+  its ellipses with the ego disc radius in one Minkowski step. Both forms of the same
+  prediction give the same tracks, bit for bit;
 - :class:`ObstacleArrays` (plain centres ``(M, N+1, 2)`` and shape matrices
   ``(M, N+1, 2, 2)``, already at the caller's confidence), mostly for tests.
 """
@@ -30,6 +32,7 @@ from scipy.special import ndtri
 
 from planner import _kernels
 from planner._kernels import PARK_OFFSET, PARK_RADIUS  # noqa: F401  (part of this module's API)
+from prediction.arrays import PredictionArrays
 from prediction.contract import Branch, Prediction
 from prediction.errors import InputError, ParameterError
 from prediction.gaussian import eig_sym2
@@ -314,8 +317,9 @@ def _check_radii(radii: object, n: int, per: str) -> np.ndarray:
             f"obstacle radii must be a sequence of {n} radii [m], one per {per} (not per "
             f"branch), got shape {r.shape}"
         )
-    if not np.all(np.isfinite(r)) or np.any(r < 0):
-        raise InputError(f"obstacle radii must be finite and >= 0 [m], got {r.tolist()}")
+    values = r.tolist()
+    if not all(math.isfinite(x) and x >= 0 for x in values):  # floats: a few, faster than numpy
+        raise InputError(f"obstacle radii must be finite and >= 0 [m], got {values}")
     return r
 
 
@@ -333,18 +337,52 @@ def _interpolation(
     return j0, j1, j - j0
 
 
+_Item = tuple[Branch, float] | tuple[PredictionArrays, np.ndarray]
+"""A group member: one branch with its body radius [m], or packed branches with one radius
+per branch."""
+
+
+def _stacked(items: list[_Item]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Means ``(B, H+1, 4)``, covariances ``(B, H+1, 4, 4)`` (or their position blocks
+    ``(B, H+1, 2, 2)`` when packed branches are among ``items``) and body radii ``(B,)`` [m]
+    of a group's branches, in order (float64, C order: one type for the kernels)."""
+    if len(items) == 1 and isinstance(items[0][0], PredictionArrays):
+        arr, rad = items[0]
+        means = np.ascontiguousarray(arr.means, dtype=float)
+        return means, np.ascontiguousarray(arr.pos_covs, dtype=float), np.asarray(rad, dtype=float)
+    branches = [x for x, _ in items if isinstance(x, Branch)]
+    if len(branches) == len(items):
+        means = np.stack([b.means for b in branches]).astype(float, copy=False)
+        covs = np.stack([b.covs for b in branches]).astype(float, copy=False)
+        return means, covs, np.array([r for _, r in items], dtype=float)
+    means_l, covs_l, rad_l = [], [], []
+    for x, r in items:
+        if isinstance(x, PredictionArrays):
+            means_l.append(x.means)
+            covs_l.append(x.pos_covs)
+            rad_l.append(np.asarray(r, dtype=float))
+        else:
+            means_l.append(x.means[None])
+            covs_l.append(x.covs[None, :, :2, :2])
+            rad_l.append(np.array([r], dtype=float))
+    return (
+        np.concatenate(means_l).astype(float, copy=False),
+        np.concatenate(covs_l).astype(float, copy=False),
+        np.concatenate(rad_l),
+    )
+
+
 def _resample(
-    items: list[tuple[Branch, float]],
+    means: np.ndarray,
+    covs: np.ndarray,
     grid: tuple[np.ndarray, ...],
     scale: np.ndarray,
     growth: np.ndarray | None,
     out: tuple[np.ndarray, ...],
 ) -> None:
     """Ellipses (centres, semi-axes, angles and, with ``growth``, the shape parameters grown by
-    it: ``out``) of branches of one time grid, their means and position covariances
-    interpolated linearly in time."""
-    means = np.stack([b.means for b, _ in items]).astype(float, copy=False)  # (B, H+1, 4)
-    covs = np.stack([b.covs for b, _ in items]).astype(float, copy=False)  # (B, H+1, 4, 4)
+    it: ``out``) of branches ``means (B, H+1, 4)``, ``covs (B, H+1, >=2, >=2)`` of one time
+    grid, their means and position covariances interpolated linearly in time."""
     j0, j1, w = grid
     if growth is None:
         ok = _kernels.positions_finite(means, covs)
@@ -357,26 +395,43 @@ def _resample(
         check_finite("predicted covariances", covs[:, :, :2, :2])
 
 
+def _n_pedestrians(obstacles: Sequence[Prediction | PredictionArrays]) -> int:
+    """Pedestrians of a list of predictions (one per :class:`Prediction`, ``n_pedestrians``
+    per :class:`PredictionArrays`): the length of its radii."""
+    return sum(p.n_pedestrians if isinstance(p, PredictionArrays) else 1 for p in obstacles)
+
+
 def _grouped(
-    predictions: Sequence[Prediction], radii: np.ndarray
-) -> dict[tuple[float, int], list[tuple[Branch, float]]]:
-    """The branches with their body radii, grouped by time grid ``(ts, horizon)``."""
-    groups: dict[tuple[float, int], list[tuple[Branch, float]]] = {}
-    for i, (pred, radius) in enumerate(zip(predictions, radii.tolist(), strict=True)):
-        if not isinstance(pred, Prediction):
+    predictions: Sequence[Prediction | PredictionArrays], radii: np.ndarray
+) -> dict[tuple[float, int], list[_Item]]:
+    """The branches with their body radii (``radii``: one per pedestrian), grouped by time grid
+    ``(ts, horizon)``."""
+    groups: dict[tuple[float, int], list[_Item]] = {}
+    rad = radii.tolist()
+    j = 0  # the first pedestrian of the next prediction
+    for i, pred in enumerate(predictions):
+        packed = isinstance(pred, PredictionArrays)
+        if not (packed or isinstance(pred, Prediction)):
             raise InputError(
-                f"obstacles[{i}] must be a prediction.contract.Prediction, got {type(pred).__name__}"
+                f"obstacles[{i}] must be a prediction.contract.Prediction or a "
+                f"prediction.arrays.PredictionArrays, got {type(pred).__name__}"
             )
         ts = pred.ts
         if not (isinstance(ts, float) and 0.0 < ts < math.inf):  # the fast path: a valid float
             check_positive(f"obstacles[{i}].ts", ts)
         group = groups.setdefault((float(ts), int(pred.horizon)), [])
-        group += [(b, radius) for b in pred.branches]
+        if isinstance(pred, PredictionArrays):
+            m = pred.n_pedestrians
+            group.append((pred, np.repeat(radii[j : j + m], pred.branch_counts)))
+            j += m
+        else:
+            group += [(b, rad[j]) for b in pred.branches]
+            j += 1
     return groups
 
 
 def tracks_from_predictions(
-    predictions: Sequence[Prediction],
+    predictions: Sequence[Prediction | PredictionArrays],
     *,
     dt: float,
     n_steps: int,
@@ -391,10 +446,13 @@ def tracks_from_predictions(
 
     Means and position covariances are interpolated linearly in time (a convex combination of
     covariances stays positive semi-definite); beyond a prediction's horizon its last step is
-    held. Each branch becomes one track; the ellipse at step ``k`` has the scale
-    :func:`mahalanobis_radius` ``(confidences[k], chance_form)`` (or ``scale[k]``, when given:
-    the same, computed once by the caller) and every branch of prediction ``i`` carries the
-    body radius ``radii[i]`` [m] (default 0). With ``inflate`` [m], the shape parameters for
+    held. Each branch becomes one track, in the order of ``predictions`` and their branches
+    (a :class:`~prediction.arrays.PredictionArrays` gives the tracks of the
+    :class:`~prediction.contract.Prediction` list it packs); the ellipse at step ``k`` has the
+    scale :func:`mahalanobis_radius` ``(confidences[k], chance_form)`` (or ``scale[k]``, when
+    given: the same, computed once by the caller) and every branch of pedestrian ``i`` carries
+    the body radius ``radii[i]`` [m] (default 0; one per :class:`Prediction`, one per packed
+    pedestrian of a :class:`PredictionArrays`). With ``inflate`` [m], the shape parameters for
     that disc radius (:meth:`ObstacleTracks.shape_params`) are computed in the same pass.
     """
     check_positive("dt", dt)
@@ -402,29 +460,29 @@ def tracks_from_predictions(
     confidences = check_shape("confidences", confidences, (n_steps + 1,))
     if scale is None:
         scale = mahalanobis_radius(confidences, chance_form)
-    radii = (
-        np.zeros(len(predictions)) if radii is None else _check_radii(radii, len(predictions), "prediction")
-    )
-    groups = _grouped(predictions, radii)  # one pass per grid
-    T = sum(len(items) for items in groups.values())
+    n_ped = _n_pedestrians(predictions)
+    per = "prediction" if n_ped == len(predictions) else "pedestrian of the predictions"
+    radii = np.zeros(n_ped) if radii is None else _check_radii(radii, n_ped, per)
+    stacks = [(key, _stacked(items)) for key, items in _grouped(predictions, radii).items() if items]
+    T = sum(means.shape[0] for _, (means, _, _) in stacks)
     if T == 0:
         return _empty_tracks(n_steps)
     centers, axes = np.empty((T, n_steps + 1, 2)), np.empty((T, n_steps + 1, 2))
     angles = np.empty((T, n_steps + 1))
     params = None if inflate is None else np.empty((T, n_steps + 1, 3))
     scale = np.ascontiguousarray(scale, dtype=float)
-    rad_all: list[float] = []
-    for (ts, horizon), items in groups.items():
+    row = 0
+    for (ts, horizon), (means, covs, rad) in stacks:
         grid = _interpolation(float(time_offset), float(dt), int(n_steps), ts, horizon)
-        rows = slice(len(rad_all), len(rad_all) + len(items))
-        rad = [r for _, r in items]
+        rows = slice(row, row + means.shape[0])
         if params is None or inflate is None:
-            _resample(items, grid, scale, None, (centers[rows], axes[rows], angles[rows]))
+            _resample(means, covs, grid, scale, None, (centers[rows], axes[rows], angles[rows]))
         else:  # the growth of ObstacleTracks.growth(inflate)
-            growth = float(inflate) + np.asarray(rad)
-            _resample(items, grid, scale, growth, (centers[rows], axes[rows], angles[rows], params[rows]))
-        rad_all.extend(rad)
-    tracks = ObstacleTracks(centers, axes, angles, np.asarray(rad_all))
+            out = (centers[rows], axes[rows], angles[rows], params[rows])
+            _resample(means, covs, grid, scale, float(inflate) + rad, out)
+        row = rows.stop
+    rad_all = np.concatenate([rad for _, (_, _, rad) in stacks])
+    tracks = ObstacleTracks(centers, axes, angles, rad_all)
     if params is not None and inflate is not None:
         tracks._cache[float(inflate)] = params
     return tracks
@@ -445,7 +503,7 @@ def as_obstacle_tracks(
     """Normalise any accepted obstacle input (see the module docstring) to tracks.
 
     ``None`` or an empty sequence means no obstacle. ``radii`` (one body radius [m] per
-    prediction, or per track of an :class:`ObstacleArrays`) must match the obstacles;
+    predicted pedestrian, or per track of an :class:`ObstacleArrays`) must match the obstacles;
     ``scale``, ``inflate``: see :func:`tracks_from_predictions`.
     """
     if obstacles is None:
@@ -458,7 +516,7 @@ def as_obstacle_tracks(
             return tracks
         r = _check_radii(radii, obstacles.n_tracks, "ObstacleArrays track")
         return ObstacleTracks(tracks.centers, tracks.semi_axes, tracks.angles, r)
-    if isinstance(obstacles, Prediction):
+    if isinstance(obstacles, Prediction | PredictionArrays):
         obstacles = [obstacles]
     if isinstance(obstacles, Sequence) and not isinstance(obstacles, str | bytes):
         return tracks_from_predictions(
@@ -473,7 +531,8 @@ def as_obstacle_tracks(
             inflate=inflate,
         )
     raise InputError(
-        f"obstacles must be None, an ObstacleArrays or a list of Prediction, got {type(obstacles).__name__}"
+        "obstacles must be None, an ObstacleArrays or a list of Prediction / PredictionArrays, "
+        f"got {type(obstacles).__name__}"
     )
 
 

@@ -14,6 +14,7 @@ from planner.config import MPCConfig
 from planner.constraints import ObstacleArrays, check_levels, step_confidences
 from planner.reference import ReferencePath
 from planner.vehicle import NU, NX
+from prediction.arrays import PredictionArrays
 from prediction.contract import Prediction
 from prediction.errors import InputError, ParameterError
 from prediction.validation import check_positive, check_shape
@@ -26,7 +27,8 @@ def nonfinite(value: object) -> bool:
 
 def obstacle_fault(obstacles: object) -> str | None:
     """The first obstacle holding a non-finite value (None: all finite, or not obstacles at
-    all, which :func:`planner.constraints.as_obstacle_tracks` reports)."""
+    all, which :func:`planner.constraints.as_obstacle_tracks` reports). A branch of packed
+    predictions (:class:`~prediction.arrays.PredictionArrays`) is numbered within them."""
     if isinstance(obstacles, ObstacleArrays):
         arrays = (obstacles.centers, obstacles.shape_matrices)
         return (
@@ -34,10 +36,15 @@ def obstacle_fault(obstacles: object) -> str | None:
             if all(np.all(np.isfinite(a)) for a in arrays)
             else "obstacles (ObstacleArrays) hold non-finite values"
         )
-    preds = [obstacles] if isinstance(obstacles, Prediction) else obstacles
+    preds = [obstacles] if isinstance(obstacles, Prediction | PredictionArrays) else obstacles
     if not isinstance(preds, Sequence) or isinstance(preds, str | bytes):
         return None
     for i, pred in enumerate(preds):
+        if isinstance(pred, PredictionArrays):
+            fault = _packed_fault(i, pred)
+            if fault is not None:
+                return fault
+            continue
         if not isinstance(pred, Prediction):
             continue
         if nonfinite(pred.ts):
@@ -47,6 +54,16 @@ def obstacle_fault(obstacles: object) -> str | None:
             if not (np.all(np.isfinite(means[:, :2])) and np.all(np.isfinite(covs[:, :2, :2]))):
                 return f"obstacles[{i}] branch {b} has non-finite means or covariances"
     return None
+
+
+def _packed_fault(i: int, pred: PredictionArrays) -> str | None:
+    """The non-finite value of packed predictions ``obstacles[i]``, described (None: finite)."""
+    if nonfinite(pred.ts):
+        return f"obstacles[{i}].ts is {pred.ts}"
+    means, covs = np.asarray(pred.means), np.asarray(pred.pos_covs)
+    ok = np.isfinite(means[:, :, :2]).all(axis=(1, 2)) & np.isfinite(covs[:, :, :2, :2]).all(axis=(1, 2, 3))
+    bad = np.flatnonzero(~ok)
+    return f"obstacles[{i}] branch {int(bad[0])} has non-finite means or covariances" if bad.size else None
 
 
 def _first_nonfinite(name: str, arr: np.ndarray) -> str | None:

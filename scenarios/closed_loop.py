@@ -12,18 +12,23 @@ them and the other cars, solves the planner and advances the env by the applied 
 (:meth:`scenarios.env.PedestrianIntersectionEnv.step_control`: highway-env's simulation
 without the observation, reward and info the loop does not read), then records the new state.
 The true pedestrian states at the policy steps are taken from the tracks once, before the loop.
+A predictor with an array path (:class:`prediction.ArrayPredictor`, e.g. the LQR) predicts a
+step's pedestrians into one :class:`prediction.PredictionArrays`, handed to the planner and the
+log as it is (:class:`StepPredictor`; no per-branch object, the same values). The env of a
+finished episode is reset for the next one of the process (:func:`scenarios.env.episode_env`).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prediction.contract import Prediction
+from prediction.arrays import PredictionArrays
+from prediction.contract import ArrayPredictor, Prediction, as_batch_predictor
 from scenarios.episode import (
     Episode,
     EpisodeMetrics,
@@ -44,7 +49,9 @@ from scenarios.geometry import (
 from scenarios.pedestrians import PedestrianTracks, spawn_pedestrians
 from scenarios.predictors import (
     OraclePredictor,
+    array_path,
     make_predictor,
+    planner_takes_packed,
     vehicle_prediction,
 )
 from scenarios.spec import Scenario
@@ -60,6 +67,7 @@ __all__ = [
     "Episode",
     "EpisodeMetrics",
     "PhaseTimer",
+    "StepPredictor",
     "check_expectations",
     "closed_loop_predictor",
     "default_planner",
@@ -217,7 +225,8 @@ def _predict(
     predictor: Any, states: np.ndarray, ids: list[int], time_s: float, horizon: int
 ) -> list[Prediction]:
     """Predictions of the pedestrians ``ids`` measured at ``states`` ``(n, 4)`` at ``time_s``
-    [s]: the oracle's true futures, a tracker fed then asked by id, or the states predicted."""
+    [s]: the oracle's true futures, a tracker fed then asked by id, or the states predicted
+    (in one batch, :func:`prediction.as_batch_predictor`)."""
     if not ids:
         return []
     if isinstance(predictor, OraclePredictor):
@@ -229,9 +238,58 @@ def _predict(
             p if p is not None else predictor.predict(s, horizon=horizon)
             for p, s in zip(preds, states, strict=True)
         ]
-    if hasattr(predictor, "predict_many"):
-        return list(predictor.predict_many(states, horizon=horizon))
-    return [predictor.predict(s, horizon=horizon) for s in states]
+    return list(as_batch_predictor(predictor).predict_many(states, horizon=horizon))
+
+
+@dataclass(frozen=True)
+class StepPredictor:
+    """An episode's prediction of the sensed pedestrians at each step, its path chosen once.
+
+    With :attr:`packed` (the predictor's array path, :func:`~scenarios.predictors.array_path`)
+    a step's states are predicted in one :meth:`~prediction.ArrayPredictor.predict_batch_arrays`
+    call (:meth:`~prediction.ArrayPredictor.predict_arrays` for a single state: the same values)
+    into one :class:`~prediction.PredictionArrays`, no per-branch object (what a planner
+    accepting packed obstacles is given); a state that path rejects with one of :attr:`catch`
+    sends the step through :func:`_predict` (the predictor's fallback). Otherwise every step
+    goes through :func:`_predict`.
+
+    Attributes
+    ----------
+    predictor : Predictor
+        The episode's predictor (:func:`closed_loop_predictor`).
+    packed : ArrayPredictor or None
+    catch : tuple of exception types
+    horizon : int
+        Prediction steps.
+    """
+
+    predictor: Any
+    packed: ArrayPredictor | None
+    catch: tuple[type[Exception], ...]
+    horizon: int
+
+    @classmethod
+    def of(cls, predictor: Any, horizon: int, *, packed: bool) -> StepPredictor:
+        """The step predictor of ``predictor`` (the array path only with ``packed``)."""
+        path, catch = array_path(predictor) if packed else (None, ())
+        batch = predictor
+        if path is None and not (isinstance(predictor, OraclePredictor) or hasattr(predictor, "observe")):
+            batch = as_batch_predictor(predictor)  # checked once, not every step
+        return cls(batch, path, catch, int(horizon))
+
+    def __call__(
+        self, states: np.ndarray, ids: list[int], time_s: float
+    ) -> list[Prediction] | PredictionArrays:
+        """Predictions of the pedestrians ``ids`` measured at ``states`` ``(n, 4)`` at
+        ``time_s`` [s]: packed when the array path predicts every state, else a list."""
+        if self.packed is not None and ids:
+            try:
+                if len(ids) == 1:  # the predictor's single-state path: a quarter of the batch's cost
+                    return self.packed.predict_arrays(states[0], horizon=self.horizon)
+                return self.packed.predict_batch_arrays(states, horizon=self.horizon)
+            except self.catch:
+                pass  # some state the array path cannot predict: the predictor's own fallback
+        return _predict(self.predictor, states, ids, time_s, self.horizon)
 
 
 @dataclass
@@ -243,6 +301,8 @@ class _Context:
     scenario : Scenario
     planner : MPCPlanner-like
     predictor : Predictor
+    predict : StepPredictor
+        The pedestrians' prediction at each step (``predictor``'s path).
     tracks : PedestrianTracks
         True pedestrian tracks.
     path : planner.ReferencePath
@@ -259,11 +319,16 @@ class _Context:
     ped_states : ndarray (n_steps + 1, P, 4)
         True pedestrian states at the policy steps.
     ped_active : ndarray of bool (n_steps + 1, P)
+    any_active : ndarray of bool (n_steps + 1,)
+        Some pedestrian is active at the step.
+    no_clearance : ndarray (P,)
+        The clearances [m] of a step without an active pedestrian (all inf; not to be modified).
     """
 
     scenario: Scenario
     planner: Any
     predictor: Any
+    predict: StepPredictor
     tracks: PedestrianTracks
     path: Any
     goal_s: float
@@ -274,6 +339,12 @@ class _Context:
     n_steps: int
     ped_states: np.ndarray
     ped_active: np.ndarray
+    any_active: np.ndarray = field(init=False)
+    no_clearance: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.any_active = np.asarray(self.ped_active.any(axis=1))
+        self.no_clearance = np.full(self.ped_active.shape[1], np.inf)
 
     @property
     def n_plan(self) -> int:
@@ -302,6 +373,7 @@ def _context(scenario: Scenario, predictor: Any, planner: Any, seed: int) -> _Co
         scenario,
         planner,
         predictor,
+        StepPredictor.of(predictor, pred_h, packed=planner_takes_packed(planner)),
         tracks,
         path,
         goal_s,
@@ -358,7 +430,7 @@ def _plan(
     rec: EpisodeRecorder,
     k: int,
     ego: np.ndarray,
-    obstacles: list[Prediction],
+    obstacles: list[Prediction | PredictionArrays],
     radii: list[float],
 ) -> tuple[float, float]:
     """Solve the planner at step ``k`` (a braking plan if it raises), record the plan and its
@@ -415,9 +487,12 @@ def _record_state(
     pedestrian clearances, the other cars ``(8, 5)`` and the crash flag; returns the arc length
     [m] and whether the episode is over (goal passed, crash or pedestrian touched)."""
     s = float(ctx.path.project(ego[:2], s_hint=s_hint))
-    clear = np.where(
-        ctx.ped_active[k], ego_clearance(ego, ctx.ped_states[k, :, :2], ctx.tracks.radius), np.inf
-    )
+    if ctx.any_active[k]:
+        clear = np.where(
+            ctx.ped_active[k], ego_clearance(ego, ctx.ped_states[k, :, :2], ctx.tracks.radius), np.inf
+        )
+    else:  # nobody there (the clearance is per pedestrian: the same values)
+        clear = ctx.no_clearance
     rec.state(k, ego, s, clear, vehicles, crashed)
     done = s >= ctx.goal_s or crashed or bool(len(clear) and np.min(clear) <= 0.0)
     return s, done
@@ -435,12 +510,13 @@ def _run_steps(ctx: _Context, env: Any, rec: EpisodeRecorder, timer: PhaseTimer,
         ids, meas = _sense(ctx, k, ego)
         rec.sensed(k, ids, meas)
         timer.lap("sense")
-        preds = _predict(ctx.predictor, meas, ids, k * ctx.scenario.dt, ctx.pred_h)
+        preds = ctx.predict(meas, ids, k * ctx.scenario.dt)
         rec.predictions(k, ids, preds)
         cars = _car_obstacles(ctx, rec.vehicles[k], ego)
         timer.lap("predict")
         radii = [float(radius[i]) for i in ids] + [0.0] * len(cars)  # bodies: added by the planner
-        a, delta = _plan(ctx, rec, k, ego, [*preds, *cars], radii)
+        peds = [preds] if isinstance(preds, PredictionArrays) else preds
+        a, delta = _plan(ctx, rec, k, ego, [*peds, *cars], radii)
         timer.lap("plan")
         ego, vehicles = base.step_control(a, delta)
         timer.lap("simulate")
@@ -451,6 +527,23 @@ def _run_steps(ctx: _Context, env: Any, rec: EpisodeRecorder, timer: PhaseTimer,
             timer.lap("render")
         if done:
             break
+
+
+def _drive(ctx: _Context, rec: EpisodeRecorder, timer: PhaseTimer, seed: int, frame_callback: Any) -> None:
+    """Reset an env to the episode (seeded; the env of an earlier episode of this process when
+    not rendering, :func:`scenarios.env.episode_env`) and run its steps; the env is given back
+    after a normal end, closed after an error."""
+    from scenarios.env import episode_env, release_env
+
+    env = episode_env(ctx.scenario.to_env_config(), render_mode="rgb_array" if frame_callback else None)
+    try:
+        env.reset(seed=int(seed), options={"pedestrians": ctx.tracks})
+        timer.lap("setup")
+        _run_steps(ctx, env, rec, timer, frame_callback)
+    except BaseException:
+        env.close()
+        raise
+    release_env(env)
 
 
 def run_episode(
@@ -486,19 +579,11 @@ def run_episode(
         off the map (constant velocity predicts them, see :func:`closed_loop_predictor`).
         ``Episode.timing`` holds the wall and CPU time per phase (:data:`PHASES`).
     """
-    from scenarios.env import make_env
-
     wall0 = time.perf_counter()
     timer = PhaseTimer()
     ctx = _context(scenario, predictor, planner, seed)
     rec = EpisodeRecorder(ctx.n_steps, ctx.tracks.n, ctx.n_plan, log_predictions=log_predictions)
-    env = make_env(scenario.to_env_config(), render_mode="rgb_array" if frame_callback else None)
-    try:
-        env.reset(seed=int(seed), options={"pedestrians": ctx.tracks})
-        timer.lap("setup")
-        _run_steps(ctx, env, rec, timer, frame_callback)
-    finally:
-        env.close()
+    _drive(ctx, rec, timer, seed, frame_callback)
     episode = rec.episode(
         scenario=scenario.name,
         predictor=str(getattr(ctx.predictor, "name", type(ctx.predictor).__name__)),

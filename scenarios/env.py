@@ -28,7 +28,9 @@ highway-env works in a y-down frame: positions are mirrored at this boundary
 (``y_hw = -y``, ``psi_hw = -psi``, ``delta_hw = -delta``).
 
 Given tracks replace the seeded ones: ``env.reset(seed=..., options={"pedestrians": tracks})``
-(what the closed loop does). Importing this module imports highway-env (and pygame) and
+(what the closed loop does). The closed loop takes its env from :func:`episode_env`, which
+reuses the env of an earlier episode of the process (reconfigured, then reset and seeded by
+the episode: the same simulation as a new env). Importing this module imports highway-env (and pygame) and
 registers :data:`ENV_ID`; nothing else in the package imports highway-env at import time. See
 ``docs/env.md``.
 """
@@ -100,19 +102,66 @@ def register_env() -> str:
     return ENV_ID
 
 
+def loop_config(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` with headings observed continuous unless it says otherwise
+    (``config["pedmpc"]["continuous_heading"]``: no 2 pi jump when a left turn passes west, as
+    a planner tracking its reference needs)."""
+    return {**config, "pedmpc": {"continuous_heading": True, **config.get("pedmpc", {})}}
+
+
 def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> Any:
     """``gymnasium.make`` of :data:`ENV_ID` for a planner in the loop (``run_episode``).
 
-    ``config`` is typically ``Scenario.to_env_config()``; unless it says otherwise, headings are
-    observed continuous (``config["pedmpc"]["continuous_heading"]``: no 2 pi jump when a left
-    turn passes west, as a planner tracking its reference needs).
+    ``config`` is typically ``Scenario.to_env_config()``, applied through :func:`loop_config`.
     """
     import gymnasium as gym
 
     if render_mode == "rgb_array":
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    config = {**config, "pedmpc": {"continuous_heading": True, **config.get("pedmpc", {})}}
-    return gym.make(register_env(), config=config, render_mode=render_mode, disable_env_checker=True)
+    return gym.make(
+        register_env(), config=loop_config(config), render_mode=render_mode, disable_env_checker=True
+    )
+
+
+MAX_IDLE_ENVS = 2
+"""Envs of finished episodes a process keeps for the next ones (:func:`episode_env`)."""
+_IDLE_ENVS: list[Any] = []
+
+
+def episode_env(config: dict[str, Any], *, render_mode: str | None = None) -> Any:
+    """An env for one closed-loop episode: what :func:`make_env` gives, reusing an env that an
+    earlier episode of this process gave back (:func:`release_env`) when not rendering.
+
+    A reused env is configured from highway-env's defaults with ``config`` alone
+    (:meth:`PedestrianIntersectionEnv.reconfigure`, what a new env starts from); seeded by the
+    episode's ``reset(seed=...)``, it then simulates what a new one would, bit for bit. It is
+    the caller's alone until given back (an env is never shared by two running episodes).
+    """
+    if render_mode is None:
+        try:
+            env = _IDLE_ENVS.pop()
+        except IndexError:
+            pass
+        else:
+            env.unwrapped.reconfigure(loop_config(config))
+            return env
+    return make_env(config, render_mode=render_mode)
+
+
+def release_env(env: Any) -> None:
+    """Give back the env of a finished episode (:func:`episode_env`): kept for the next one
+    when it does not render and fewer than :data:`MAX_IDLE_ENVS` are idle, else closed. An
+    episode that raised closes its env instead (its state is not to be trusted)."""
+    if env.unwrapped.render_mode is None and len(_IDLE_ENVS) < MAX_IDLE_ENVS and env not in _IDLE_ENVS:
+        _IDLE_ENVS.append(env)
+    else:
+        env.close()
+
+
+def clear_idle_envs() -> None:
+    """Close and forget the idle envs (the next :func:`episode_env` makes a new one)."""
+    while _IDLE_ENVS:
+        _IDLE_ENVS.pop().close()
 
 
 def to_hw(xy: np.ndarray) -> np.ndarray:
@@ -488,6 +537,13 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self._k = 0
         super().__init__(config=config, render_mode=render_mode)
 
+    def reconfigure(self, config: dict | None) -> None:
+        """Replace the whole config by the defaults updated with ``config`` (:meth:`configure`):
+        the config and scenario of an env made with ``config``, for the next ``reset``."""
+        self._base_scenario = None
+        self.config = self.default_config()
+        self.configure(config)
+
     def configure(self, config: dict | None) -> None:
         """Update the config; ``config["scenario"]`` first sets every key from the scenario
         (:func:`scenario_env_config`), the other given keys then override it (``pedmpc`` and its
@@ -803,8 +859,8 @@ class PedestrianIntersectionEnv(IntersectionEnv):
         self.road.vehicles.append(ego)
         self.controlled_vehicles = [ego]
         self.pedestrians = []
+        self._tracks_hw = _TracksHW.of(self.tracks)
         if self.tracks is not None:
-            self._tracks_hw = _TracksHW.of(self.tracks)
             states, active = self.tracks.at(0.0)
             for s, a, r in zip(states, active, self.tracks.radius, strict=True):
                 ped = Pedestrian(self.road, to_hw(s[:2]), radius=float(r))
@@ -899,15 +955,20 @@ __all__ = [
     "MAP_EXTENT",
     "PEDESTRIAN_SPEED_BOUND",
     "REWARD_WEIGHTS",
+    "MAX_IDLE_ENVS",
     "SPEED_BOUND",
     "EgoProgress",
     "EgoVehicle",
     "Pedestrian",
     "PedestrianIntersectionEnv",
     "PedestrianObservation",
+    "clear_idle_envs",
+    "episode_env",
+    "loop_config",
     "make_env",
     "merge_pedmpc",
     "register_env",
+    "release_env",
     "resolve_scenario",
     "scenario_env_config",
     "to_hw",

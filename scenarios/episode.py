@@ -20,12 +20,16 @@ from typing import Any
 
 import numpy as np
 
+from prediction.arrays import PredictionArrays
 from prediction.contract import Prediction
+from prediction.gaussian import ellipse_axes
 from scenarios.pedestrians import PedestrianTracks
 from scenarios.spec import Expectations
 
 N_VEHICLE_ROWS = 8
 """Rows of the other cars' log (``Episode.vehicles``), as the env's observation."""
+LOG_CONFIDENCE = 0.99
+"""Confidence of the logged prediction ellipses (``Episode.pred_axes``)."""
 
 
 # --------------------------------------------------------------------------- results
@@ -382,7 +386,7 @@ class EpisodeRecorder:
         self.status: list[str] = []
         self.steps = 0
         self.log_predictions = log_predictions
-        self._preds: list[tuple[int, int, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._preds: list[tuple[np.ndarray, ...]] = []  # per step: the columns of its branches
 
     def state(
         self, k: int, ego: np.ndarray, s: float, clearance: np.ndarray, vehicles: np.ndarray, crashed: bool
@@ -400,16 +404,27 @@ class EpisodeRecorder:
         if len(ids):
             self.observed[k, ids] = measured
 
-    def predictions(self, k: int, ids: Sequence[int], preds: Sequence[Prediction]) -> None:
-        """Step ``k``'s predictions of pedestrians ``ids`` (kept with ``log_predictions``)."""
-        if not self.log_predictions:
+    def predictions(self, k: int, ids: Sequence[int], preds: Sequence[Prediction] | PredictionArrays) -> None:
+        """Step ``k``'s predictions of pedestrians ``ids`` (kept with ``log_predictions``): one
+        :class:`Prediction` per pedestrian, or all of them packed (the same log)."""
+        if not self.log_predictions or not len(ids):
             return
-        for i, pr in zip(ids, preds, strict=True):
-            ell = pr.ellipses(0.99)
-            for b in range(pr.n_branches):
-                self._preds.append(
-                    (k, i, float(ell.weights[b]), ell.centers[b], ell.semi_axes[b], ell.angles[b])
-                )
+        if isinstance(preds, PredictionArrays):
+            counts, weights = preds.branch_counts, preds.weights
+            axes, angles = ellipse_axes(preds.pos_covs, LOG_CONFIDENCE)
+            centres = preds.means[:, :, :2]
+        else:
+            ells = [pr.ellipses(LOG_CONFIDENCE) for pr in preds]
+            counts = np.array([pr.n_branches for pr in preds])
+            weights = np.concatenate([e.weights for e in ells])
+            axes = np.concatenate([e.semi_axes for e in ells])
+            angles = np.concatenate([e.angles for e in ells])
+            centres = np.concatenate([e.centers for e in ells])
+        ped = np.repeat(np.asarray(ids, dtype=int), counts)
+        step = np.full(len(ped), k, dtype=int)
+        self._preds.append(
+            (step, ped, np.array(weights, dtype=float), np.array(centres, dtype=float), axes, angles)
+        )
 
     def plan(
         self,
@@ -447,8 +462,7 @@ class EpisodeRecorder:
                 np.zeros((0, h1, 2)),
                 np.zeros((0, h1)),
             )
-        step, ped, weight, centres, axes, angles = (np.array(x) for x in zip(*self._preds, strict=True))
-        return step.astype(int), ped.astype(int), weight, centres, axes, angles
+        return tuple(np.concatenate(column) for column in zip(*self._preds, strict=True))
 
     def episode(
         self,

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner.constraints import mahalanobis_radius
-from prediction.contract import Branch, Prediction
+from prediction.contract import ArrayPredictor, Branch, Prediction
 from prediction.graph import WalkGraph
 from prediction.registry import PREDICTORS, PredictorOptions, PredictorSpec
 from prediction.validation import check_state
@@ -251,6 +251,35 @@ def make_predictor(
     """
     options = ClosedLoopOptions(ts=ts, tracks=tracks, confidence=confidence, chance_form=chance_form)
     return CLOSED_LOOP_PREDICTORS.make(name, graph, options=options)
+
+
+def array_path(predictor: Any) -> tuple[ArrayPredictor | None, tuple[type[Exception], ...]]:
+    """The array path of a closed-loop predictor and the errors that leave it.
+
+    An :class:`~prediction.ArrayPredictor` (e.g. :class:`~prediction.LQRPredictor`) is its own
+    path (no error leaves it: a state it cannot predict raises as from ``predict_many``); a
+    :class:`~prediction.fallback.FallbackPredictor` around one (the registry's ``lqr``) has its
+    primary's, left on the fallback's ``catch`` errors (a state for the fallback). Trackers, the
+    oracle and other predictors have none: ``(None, ())``.
+    """
+    from prediction.fallback import FallbackPredictor
+
+    if isinstance(predictor, OraclePredictor | TrackingPredictor) or hasattr(predictor, "observe"):
+        return None, ()
+    if isinstance(predictor, FallbackPredictor):
+        primary = predictor.primary
+        ok = isinstance(primary, ArrayPredictor) and not hasattr(primary, "observe")
+        return (primary, tuple(predictor.catch)) if ok else (None, ())
+    return (predictor, ()) if isinstance(predictor, ArrayPredictor) else (None, ())
+
+
+def planner_takes_packed(planner: Any) -> bool:
+    """Whether ``planner.solve`` takes packed predictions among its obstacles
+    (:class:`prediction.PredictionArrays`, see :mod:`planner.constraints`): the planners of
+    :mod:`planner` (:class:`~planner.MPCPlanner`, :class:`~planner.FailSafePlanner`)."""
+    from planner import FailSafePlanner, MPCPlanner
+
+    return isinstance(planner, MPCPlanner | FailSafePlanner)
 
 
 def vehicle_prediction(

@@ -129,6 +129,7 @@ class _Captured(Exception):
     ("name", "seed"), [("random_arrivals_straight", 0), ("group_crossing", 3), ("late_starter", 11)]
 )
 def test_reset_spawns_the_tracks_run_episode_builds(monkeypatch, planner, name, seed):
+    monkeypatch.setattr(pedenv, "_IDLE_ENVS", [])  # no env of an earlier episode: one is made
     captured = {}
     real_make_env = pedenv.make_env
 
