@@ -220,7 +220,7 @@ class MPCPlanner:
         ----------
         x0 : ndarray, shape (4,)
             Current state ``[px, py, psi, v]`` [m, m, rad, m/s].
-        obstacles : None, list of Prediction, Prediction or ObstacleArrays
+        obstacles : None, Prediction, list of Prediction / PredictionArrays, or ObstacleArrays
             See :mod:`planner.constraints`.
         reference : ReferencePath
             Path to follow; its ``speed`` is the reference speed [m/s].
