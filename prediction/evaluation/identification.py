@@ -373,22 +373,7 @@ def fit(
             target_coverage=config.target_coverage,
             confidence=config.confidence,
         )
-        merged_err = []
-        for h, (z, ok) in enumerate(zip(zs, oks, strict=True)):
-            mu = np.einsum("nb,nbj->nj", pa.weights[ok], pa.means[ok, h])
-            merged_err.append(float(np.hypot(*(z[ok] - mu).T).mean()))
-        row = {
-            "q_over_r": q,
-            "v_ref": v,
-            "switch_distance": d,
-            "s_pos": sf.a,
-            "s_vth": sf.b,
-            "nll": sf.nll,
-            "min_coverage": min(sf.coverage),
-            "feasible": sf.feasible,
-            "mean_euclidean": float(np.mean(merged_err)),
-        }
-        grid.append(row)
+        grid.append(_grid_row(q, v, d, sf, _merged_error(pa, zs, oks)))
         key = (not sf.feasible, sf.nll if sf.feasible else -min(sf.coverage))
         if best is None or key < best[0]:
             best = (key, q, v, d, sf)
@@ -400,37 +385,61 @@ def fit(
     cvf = fit_scales(
         ca, cb, zs, oks, config.scales, target_coverage=config.target_coverage, confidence=config.confidence
     )
-    ident = IdentifiedSet(
-        name,
-        params,
-        cvf.b,
-        DEFAULT_CV_INITIAL_COV * cvf.a,
-        meta={
-            "n_tracks": len(tracks),
-            "n_start_points": len(sp),
-            "clips": sorted({t.clip for t in tracks}),
-            "criterion": f"min mean NLL s.t. {config.confidence:.0%} coverage >= "
-            f"{config.target_coverage} at horizons {list(config.horizons_s)} s "
-            "(pruned, training start points)",
-            "lqr": {
-                "s_pos": sf.a,
-                "s_vth": sf.b,
-                "nll": sf.nll,
-                "train_coverage": list(sf.coverage),
-                "feasible": sf.feasible,
-            },
-            "cv": {
-                "initial_cov_scale": cvf.a,
-                "accel_noise": cvf.b,
-                "nll": cvf.nll,
-                "train_coverage": list(cvf.coverage),
-                "feasible": cvf.feasible,
-            },
-            "config": asdict(config)
-            | {"scales": [min(config.scales), max(config.scales), len(config.scales)]},
+    meta = _fit_meta(tracks, sp, config, sf, cvf)
+    return FitResult(IdentifiedSet(name, params, cvf.b, DEFAULT_CV_INITIAL_COV * cvf.a, meta=meta), grid)
+
+
+def _merged_error(pa: Collected, zs: list[np.ndarray], oks: list[np.ndarray]) -> float:
+    """Mean Euclidean error [m] of the weight-merged mean over the horizons."""
+    merged_err = []
+    for h, (z, ok) in enumerate(zip(zs, oks, strict=True)):
+        mu = np.einsum("nb,nbj->nj", pa.weights[ok], pa.means[ok, h])
+        merged_err.append(float(np.hypot(*(z[ok] - mu).T).mean()))
+    return float(np.mean(merged_err))
+
+
+def _grid_row(q: float, v: float, d: float, sf: ScaleFit, mean_euclidean: float) -> dict:
+    """One row of the LQR grid's scores."""
+    return {
+        "q_over_r": q,
+        "v_ref": v,
+        "switch_distance": d,
+        "s_pos": sf.a,
+        "s_vth": sf.b,
+        "nll": sf.nll,
+        "min_coverage": min(sf.coverage),
+        "feasible": sf.feasible,
+        "mean_euclidean": mean_euclidean,
+    }
+
+
+def _fit_meta(
+    tracks: Sequence[Track], sp: StartPoints, config: IdentificationConfig, sf: ScaleFit, cvf: ScaleFit
+) -> dict:
+    """What an identified set records of its fit: data, criterion, both fits, the config."""
+    return {
+        "n_tracks": len(tracks),
+        "n_start_points": len(sp),
+        "clips": sorted({t.clip for t in tracks}),
+        "criterion": f"min mean NLL s.t. {config.confidence:.0%} coverage >= "
+        f"{config.target_coverage} at horizons {list(config.horizons_s)} s "
+        "(pruned, training start points)",
+        "lqr": {
+            "s_pos": sf.a,
+            "s_vth": sf.b,
+            "nll": sf.nll,
+            "train_coverage": list(sf.coverage),
+            "feasible": sf.feasible,
         },
-    )
-    return FitResult(ident, grid)
+        "cv": {
+            "initial_cov_scale": cvf.a,
+            "accel_noise": cvf.b,
+            "nll": cvf.nll,
+            "train_coverage": list(cvf.coverage),
+            "feasible": cvf.feasible,
+        },
+        "config": asdict(config) | {"scales": [min(config.scales), max(config.scales), len(config.scales)]},
+    }
 
 
 def fit_constant_velocity(

@@ -70,6 +70,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _data_arguments(p)
+    _scoring_arguments(p)
+    _output_arguments(p)
+    _backend_arguments(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _data_arguments(p: argparse.ArgumentParser) -> None:
+    """The tracks and the map: ``--dataset``/``--csv``, ``--data-root``, ``--map``."""
     src = p.add_mutually_exclusive_group()
     src.add_argument(
         "--dataset",
@@ -90,6 +100,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="built-in map name or .json/.toml map file (default: dut_intersection "
         "for --dataset dut; none otherwise)",
     )
+
+
+def _scoring_arguments(p: argparse.ArgumentParser) -> None:
+    """What is scored and how: predictors, horizons, parameters, start points, clips."""
     p.add_argument(
         "--predictors",
         default=None,
@@ -139,6 +153,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="start points for rl (sampling-based, ~60 ms each)",
     )
     p.add_argument("--clips", default=None, help="comma list of clips (DUT), default all")
+
+
+def _output_arguments(p: argparse.ArgumentParser) -> None:
+    """Where results and figures go, and the benchmark-only modes."""
     p.add_argument(
         "--out",
         type=Path,
@@ -163,6 +181,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="only run the ETH/UCY benchmark of the imm predictor on walk graphs "
         "learned from a disjoint time span of each test scene (about 1 min)",
     )
+
+
+def _backend_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the predictions run: ``--backend``, ``--address``, ``--workers``."""
     p.add_argument(
         "--backend",
         choices=("local", "ray"),
@@ -184,8 +206,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="local: worker processes (default 1: this process); ray without "
         "--address: the local Ray's CPUs (default: CPUs, <= 4)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

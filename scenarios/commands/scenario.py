@@ -124,6 +124,14 @@ def _register_sweep(sub: Any) -> None:
         help="seeded sweep over scenarios x predictors, or a declared "
         "study (resumable, local or on a Ray cluster)",
     )
+    _sweep_grid_arguments(s)
+    _sweep_run_arguments(s)
+    _sweep_planner_arguments(s)
+    s.set_defaults(func=run_sweep)
+
+
+def _sweep_grid_arguments(s: argparse.ArgumentParser) -> None:
+    """What a sweep runs: the grid options, or a study file and its shards."""
     s.add_argument(
         "--scenarios", default=None, help="comma-separated names, or tag:TAG (default tag:crossing)"
     )
@@ -146,6 +154,10 @@ def _register_sweep(sub: Any) -> None:
         metavar="A:B",
         help="with --study: run only shards A to B-1 (also A, A: or :B; default all)",
     )
+
+
+def _sweep_run_arguments(s: argparse.ArgumentParser) -> None:
+    """Where and how a sweep runs: backend, workers, output folder, resume, progress."""
     s.add_argument(
         "--backend",
         choices=("local", "ray"),
@@ -184,6 +196,10 @@ def _register_sweep(sub: Any) -> None:
         "yet done (and the failed ones) run; any backend",
     )
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _sweep_planner_arguments(s: argparse.ArgumentParser) -> None:
+    """The planner options of a sweep's episodes (levels, form, the fail-safe planner)."""
     level = s.add_mutually_exclusive_group()
     level.add_argument(
         "--confidence",
@@ -217,7 +233,6 @@ def _register_sweep(sub: Any) -> None:
         default=None,
         help="fail-safe planner: seconds at the full level (default 1.5)",
     )
-    s.set_defaults(func=run_sweep)
 
 
 def run_list(args: argparse.Namespace) -> int:
