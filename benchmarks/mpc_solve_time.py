@@ -501,8 +501,8 @@ def machine() -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Run the sweep (or the QP comparison), print the table, write the JSON."""
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line, checked; ``out`` filled with the default JSON path."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="only N = 30 (and 8 slots unless --slots)")
     ap.add_argument("--slots", default=None, help="comma-separated slot counts (default 1,4,8,16)")
@@ -526,18 +526,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.steps < 100:
         ap.error(f"--steps must be >= 100, got {args.steps}")
-    solvers = [s for s in args.solvers.split(",") if s]
-    unknown = [s for s in solvers if s not in SOLVERS]
+    unknown = [s for s in args.solvers.split(",") if s and s not in SOLVERS]
     if unknown:
         ap.error(f"unknown solvers {unknown}; choose from {list(SOLVERS)}")
-    slots = (
-        [int(s) for s in args.slots.split(",")]
-        if args.slots
-        else [8]
-        if args.quick or args.qp_compare
-        else [1, 4, 8, 16]
-    )
-    horizons = [30] if args.quick or args.qp_compare else [20, 30, 50]
     if args.out is None:
         name = (
             "mpc_solve_time_qp.json"
@@ -547,6 +538,45 @@ def main(argv: list[str] | None = None) -> None:
             else "mpc_solve_time.json"
         )
         args.out = str(Path(__file__).parent / "results" / name)
+    return args
+
+
+def run_sweep(
+    solvers: list[str], slots: list[int], horizons: list[int], args: argparse.Namespace
+) -> list[dict]:
+    """Every case's rows, all solvers of a case back to back (comparable ratios)."""
+    rows = []
+    for n in horizons:
+        for m in slots:
+            for rep in range(args.repeats):
+                for s in solvers + (["rti@baseline"] if args.baseline else []):
+                    row = (
+                        run_baseline(args.baseline, m, n, args.steps)
+                        if s == "rti@baseline"
+                        else run_case(s, m, n, args.steps)
+                    )
+                    rows.append({**row, "repeat": rep})
+                    print(
+                        f"{s:>12} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
+                        f"max {row['max_ms']:7.2f} ms  CPU median {row['cpu_median_ms']:6.2f} ms  "
+                        f"fallbacks {row['fallbacks']}  load {row['load_avg_1min']:.1f}",
+                        flush=True,
+                    )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the sweep (or the QP comparison), print the table, write the JSON."""
+    args = parse_args(argv)
+    solvers = [s for s in args.solvers.split(",") if s]
+    slots = (
+        [int(s) for s in args.slots.split(",")]
+        if args.slots
+        else [8]
+        if args.quick or args.qp_compare
+        else [1, 4, 8, 16]
+    )
+    horizons = [30] if args.quick or args.qp_compare else [20, 30, 50]
     meta = {
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -561,24 +591,7 @@ def main(argv: list[str] | None = None) -> None:
         rows = [r for m in slots for r in qp_compare(m, 30, args.steps, max(1, args.repeats))]
         table = qp_markdown(rows)
     else:
-        rows = []
-        for n in horizons:
-            for m in slots:
-                for rep in range(args.repeats):
-                    # all solvers of a case back to back: comparable ratios
-                    for s in solvers + (["rti@baseline"] if args.baseline else []):
-                        row = (
-                            run_baseline(args.baseline, m, n, args.steps)
-                            if s == "rti@baseline"
-                            else run_case(s, m, n, args.steps)
-                        )
-                        rows.append({**row, "repeat": rep})
-                        print(
-                            f"{s:>12} M={m:<2} N={n:<2} median {row['median_ms']:7.2f} ms  "
-                            f"max {row['max_ms']:7.2f} ms  CPU median {row['cpu_median_ms']:6.2f} ms  "
-                            f"fallbacks {row['fallbacks']}  load {row['load_avg_1min']:.1f}",
-                            flush=True,
-                        )
+        rows = run_sweep(solvers, slots, horizons, args)
         table = markdown(rows) + "\n\n" + summary(rows) + _same_loop(rows)
     print()
     print(table)
